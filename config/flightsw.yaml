@@ -7,7 +7,7 @@
 scheduler:
   base_period_s: 0.05          # base tick T (s): 20 Hz; tick k is due at t0 + k*T (absolute, no drift)
   clock: wall                  # wall: time.monotonic (real time) | lockstep: simulation time from the ground link
-  cpu_affinity: [1]            # CPUs the service runs on (exists on 2- and 4-core boards; [] = inherited)
+  cpu_affinity: [1]            # CPUs the service runs on; = CPUAffinity= in deploy/flightsw.service (CPU 1 exists on 2- and 4-core boards; [] = inherited)
   policy: fifo                 # fifo: SCHED_FIFO when permitted (else SCHED_OTHER + one warning) | other
   priority: 80                 # SCHED_FIFO priority, 1..99 (keep below the CAN/kernel IRQ threads)
   mlockall: true               # lock all current and future pages (needs LimitMEMLOCK=infinity)

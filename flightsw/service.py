@@ -35,6 +35,7 @@ import traceback
 
 from flightsw import log as flog
 from flightsw import telemetry as ftlm
+from flightsw import jitstats
 from flightsw.clock import LockstepClock, WallClock
 from flightsw.config import ConfigError, load_flight_config
 from flightsw.ports import SystemStatePayload
@@ -191,7 +192,8 @@ class Service:
         for line in self.sched.lines():
             print(line, file=sys.stderr)
         self.log.info("stopped", signal=self.stop_signal, ticks=int(self.sched.ticks),
-                      missed_ticks=int(self.sched.missed_ticks), watchdog_pings=self.watchdog_pings)
+                      missed_ticks=int(self.sched.missed_ticks), watchdog_pings=self.watchdog_pings,
+                      numba=jitstats.summary())   # any compile in the loop shows here
         self.telemetry.close()
         self.notifier.close()
         flog.flush()
@@ -231,6 +233,7 @@ def main(argv: list[str]) -> int:
             warm["warm_up_s"] = round(warm_up(), 3)
         except Exception as exc:          # noqa: BLE001 - never fatal: the loop compiles lazily then
             warm["warm_up_error"] = repr(exc)
+    warm["numba"] = jitstats.summary()       # compiled here vs loaded from NUMBA_CACHE_DIR (install-time cache)
 
     from flightsw import topology
     try:

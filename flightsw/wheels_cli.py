@@ -35,6 +35,49 @@ import numpy as np
 BIAS_SIGNS = (1.0, -1.0, -1.0, 1.0)
 
 
+CAN_UNIT = "rwhil-can@{channel}.service"      # deploy/rwhil-can@.service: brings the interface up
+
+
+def bring_up_command(channel: str, bitrate: int) -> str:
+    """The commands that bring a SocketCAN interface up (the shipped unit, or by hand)."""
+    return (f"sudo systemctl start {CAN_UNIT.format(channel=channel)}   (or by hand: sudo ip link set {channel} "
+            f"type can bitrate {bitrate} restart-ms 100 && sudo ip link set {channel} up)")
+
+
+def can_interface_problem(interface: str, channel: str, bitrate: int) -> str | None:
+    """Why a SocketCAN channel cannot be used, with the command that fixes it; None if it can.
+
+    Reads /sys/class/net (no socket, no privilege): the interface must exist, be a CAN device
+    and be administratively up. Other python-can interfaces (USB adapters with their own
+    drivers) are not checked here; opening the bus reports their errors."""
+    if interface != "socketcan":
+        return None
+    net = Path("/sys/class/net") / channel
+    if not net.exists():
+        return (f"CAN interface {channel!r} does not exist (can.interface: socketcan, can.channel: {channel}); "
+                f"load the controller's driver (on-chip: modprobe mttcan; USB adapter: plug it in), then bring "
+                f"it up: {bring_up_command(channel, bitrate)}")
+    try:
+        link_type = int((net / "type").read_text())
+        flags = int((net / "flags").read_text(), 16)
+    except (OSError, ValueError):
+        return None
+    if link_type != 280:                          # ARPHRD_CAN
+        return f"network interface {channel!r} is not a CAN interface (link type {link_type}, CAN is 280)"
+    if not flags & 0x1:                           # IFF_UP
+        return f"CAN interface {channel!r} exists but is down; bring it up: {bring_up_command(channel, bitrate)}"
+    return None
+
+
+def bus_description(cfg) -> str:
+    """One line saying which bus a command talks to: emulated drives or the real interface."""
+    c = cfg.can
+    if c.emulator is not None:
+        what = "built-in emulator" if c.emulator == "builtin" else f"emulator {c.emulator}"
+        return f"bus: emulated ({what} on {c.interface} channel {c.channel!r}; no real drives)"
+    return f"bus: {c.interface} channel {c.channel!r} at {c.bitrate} bit/s (real drives)"
+
+
 def _load(path):
     from flightsw.config import FlightConfig, load_flight_config
     return load_flight_config(path) if path else FlightConfig()
@@ -142,8 +185,19 @@ def scan_main(argv) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    c = cfg.can
+    problem = can_interface_problem(c.interface, c.channel, c.bitrate) if c.emulator is None else None
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     clock = WallClock()
-    bus, emu = _open(cfg, clock)
+    try:
+        bus, emu = _open(cfg, clock)
+    except (OSError, ImportError, ValueError) as e:      # python-can's CanError is an OSError
+        print(f"error: cannot open CAN interface {c.interface!r} channel {c.channel!r}: {e}"
+              + (f"; bring it up: {bring_up_command(c.channel, c.bitrate)}" if c.interface == "socketcan" else ""),
+              file=sys.stderr)
+        return 2
     try:
         drv = _driver(cfg, bus, clock, "velocity", emu.poll if emu else None, 0.05)
         rows = scan_nodes(drv, args.timeout)
@@ -151,6 +205,8 @@ def scan_main(argv) -> int:
         bus.shutdown()
         if emu:
             emu.bus.shutdown()
+    # the bus line goes to stderr with --json, so that stdout stays one JSON document
+    print(bus_description(cfg), file=sys.stderr if args.json else sys.stdout)
     print(json.dumps(rows) if args.json else _table(rows))
     return 0 if all(r["answers"] and "error" not in r for r in rows) else 1
 

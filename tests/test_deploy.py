@@ -22,6 +22,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 UNIT = ROOT / "deploy" / "flightsw.service"
+CAN_UNIT = ROOT / "deploy" / "rwhil-can@.service"
+CONFIG = ROOT / "config" / "flightsw.yaml"
+MAX_EXPOSURE = 3.0          # issue 12 item 6: `systemd-analyze security` exposure at most 3.0
 INSTALL_EXEC = "/opt/rwhil/.venv/bin/flightsw"
 
 REQUIRED = {
@@ -74,6 +77,7 @@ def verifiable_copy(tmp_path: Path, text: str) -> Path:
     assert text.count(INSTALL_EXEC) == 1
     copy = tmp_path / "flightsw.service"
     copy.write_text(text.replace(INSTALL_EXEC, exe))
+    shutil.copy(CAN_UNIT, tmp_path / CAN_UNIT.name)      # the unit flightsw.service Requires=
     return copy
 
 
@@ -127,6 +131,7 @@ def test_verify_rejects_the_missing_install_binary(tmp_path):
         pytest.skip(f"{INSTALL_EXEC} exists on this machine (a real install)")
     copy = tmp_path / "flightsw.service"
     copy.write_text(UNIT.read_text())
+    shutil.copy(CAN_UNIT, tmp_path / CAN_UNIT.name)
     r = verify(copy)
     assert r.returncode != 0 and INSTALL_EXEC in r.stderr + r.stdout
 
@@ -136,3 +141,88 @@ def test_readme_covers_the_install():
     for needle in ("useradd", "/etc/flightsw", "chmod 0600", "systemctl enable",
                    "journalctl -u flightsw", "flightsw-profile", "check-config"):
         assert needle in text, f"deploy/README.md does not mention {needle!r}"
+
+
+def exposure(path: Path) -> tuple[float, str]:
+    """`systemd-analyze security --offline=true` on a unit file: (overall exposure, full output)."""
+    r = subprocess.run(["systemd-analyze", "security", "--offline=true", str(path)], capture_output=True,
+                       text=True, timeout=60)
+    out = r.stdout + r.stderr
+    m = re.search(r"Overall exposure level for \S+: (\d+(?:\.\d+)?)", out)
+    assert m, f"no exposure figure in the output (rc {r.returncode}):\n{out}"
+    return float(m.group(1)), out
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_security_exposure_at_most_3(tmp_path):
+    score, out = exposure(verifiable_copy(tmp_path, UNIT.read_text()))
+    print(f"systemd-analyze security: exposure {score} (limit {MAX_EXPOSURE})")
+    assert score <= MAX_EXPOSURE, out
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_exposure_check_sees_the_sandbox(tmp_path):
+    """The figure above comes from the sandbox directives: without them the same unit is far worse."""
+    text = UNIT.read_text()
+    sandbox = text[text.index("# ---- sandbox"):text.index("[Install]")]
+    bare = text.replace(sandbox, "\n")
+    hardened, _ = exposure(verifiable_copy(tmp_path, text))
+    (tmp_path / "bare").mkdir()
+    unhardened, _ = exposure(verifiable_copy(tmp_path / "bare", bare))
+    print(f"exposure: {unhardened} without the sandbox section, {hardened} with it")
+    assert unhardened > 8.0 and hardened <= MAX_EXPOSURE < unhardened
+
+
+def test_unit_sandbox_keeps_what_the_service_needs():
+    """The sandbox must not take away what the loop needs: real-time scheduling, executable JIT
+    memory, the CAN and UDP sockets, a writable log and numba cache directory."""
+    values, _ = parse_unit(UNIT.read_text())
+    svc = {k: v for (sec, k), v in values.items() if sec == "Service"}
+    assert svc.get("RestrictRealtime", "no") == "no"
+    assert svc.get("MemoryDenyWriteExecute", "no") == "no"
+    assert svc.get("ProcSubset", "all") == "all"
+    families = svc["RestrictAddressFamilies"].split()
+    assert {"AF_CAN", "AF_INET", "AF_UNIX"} <= set(families)
+    assert svc["ProtectSystem"] == "strict" and svc["NoNewPrivileges"] == "yes"
+    assert svc["CapabilityBoundingSet"] == "" and svc.get("AmbientCapabilities", "") == ""
+    # with no capability, SCHED_FIFO and mlockall come from the limits alone
+    assert svc["LimitMEMLOCK"] == "infinity" and int(svc["LimitRTPRIO"]) >= int(svc["CPUSchedulingPriority"])
+    # numba's cache lives in the writable CacheDirectory= (the venv is read-only to the service)
+    assert "Environment=NUMBA_CACHE_DIR=/var/cache/" + svc["CacheDirectory"] + "/numba" in UNIT.read_text()
+    import yaml
+    log_dir = yaml.safe_load(CONFIG.read_text())["logging"]["dir"]
+    assert log_dir.startswith("/var/lib/" + svc["StateDirectory"] + "/"), log_dir
+
+
+def test_unit_and_config_agree_on_cpu_and_priority():
+    import yaml
+    values, _ = parse_unit(UNIT.read_text())
+    sched = yaml.safe_load(CONFIG.read_text())["scheduler"]
+    unit_cpus = {int(c) for c in values[("Service", "CPUAffinity")].split()}
+    assert set(sched["cpu_affinity"]) <= unit_cpus, (sched["cpu_affinity"], unit_cpus)
+    assert set(sched["cpu_affinity"]) == unit_cpus, "the unit gives the process CPUs the loop does not use"
+    assert int(values[("Service", "CPUSchedulingPriority")]) == sched["priority"]
+
+
+def test_can_unit_brings_can0_up_before_flightsw():
+    values, directives = parse_unit(CAN_UNIT.read_text())
+    starts = [line for line in CAN_UNIT.read_text().splitlines() if line.startswith("ExecStart=")]
+    assert any("type can bitrate 1000000" in s and "restart-ms" in s for s in starts), starts
+    assert starts[-1].endswith("link set %I up")
+    assert values[("Unit", "Before")] == "flightsw.service"
+    assert not [(n, k) for n, k, prev in directives if not prev.startswith("#")]
+    unit, _ = parse_unit(UNIT.read_text())
+    assert unit[("Unit", "Requires")] == "rwhil-can@can0.service"
+    import yaml
+    can = yaml.safe_load(CONFIG.read_text())["can"]
+    assert can["channel"] == "can0" and can["bitrate"] == 1_000_000
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_can_unit_verifies_clean(tmp_path):
+    ip = re.search(r"ExecStart=(\S+)", CAN_UNIT.read_text()).group(1)
+    if not Path(ip).exists():
+        pytest.skip(f"{ip} not on this machine (apt-get install iproute2)")
+    shutil.copy(CAN_UNIT, tmp_path / CAN_UNIT.name)
+    r = verify(tmp_path / "rwhil-can@can0.service")
+    assert r.returncode == 0 and (r.stdout + r.stderr).strip() == "", (r.stdout, r.stderr)
