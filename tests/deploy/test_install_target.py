@@ -1,0 +1,180 @@
+"""tools/install-target into a temporary prefix on this machine (x86_64, the same script as on the
+Jetson), then the installed service started on a copy of the installed config.
+
+The Python it picks here is this machine's python3 (3.11): the uv route the script takes on
+JetPack 4/5 (`uv python install 3.12`, a python-build-standalone download from GitHub) cannot
+run here, GitHub being unreachable from this machine; it is documented in deploy/README.md and
+the message when it fails is checked below with a PATH that has neither a new Python nor uv.
+
+The install creates a new venv with the runtime dependencies from pip's local cache and
+compiles the numba cache once (about 45-60 s here; printed with -s). Everything it writes is
+under the test's temporary directory (--etc, --cache-dir, --state-dir point there).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import socket
+import stat
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+INSTALL = ROOT / "tools" / "install-target"
+RUN_S = 10.0
+pytestmark = pytest.mark.slow           # one install (~1-2 min here) shared by the module
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    base = tmp_path_factory.mktemp("target")
+    d = {"prefix": base / "opt" / "rwhil", "etc": base / "etc" / "flightsw",
+         "cache": base / "var" / "cache" / "flightsw", "state": base / "var" / "lib" / "flightsw"}
+    t0 = time.monotonic()
+    r = subprocess.run(["bash", str(INSTALL), str(d["prefix"]), "--etc", str(d["etc"]), "--cache-dir",
+                        str(d["cache"]), "--state-dir", str(d["state"]), "--user", "nosuchuser-rwhil"],
+                       capture_output=True, text=True, timeout=900, cwd=ROOT)
+    d["seconds"] = time.monotonic() - t0
+    d["rc"], d["out"], d["err"] = r.returncode, r.stdout, r.stderr
+    print(f"\ninstall-target took {d['seconds']:.0f} s, exit {r.returncode}")
+    assert r.returncode in (0, 3), f"install failed (exit {r.returncode}):\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
+    return d
+
+
+def venv_python(d) -> str:
+    return str(d["prefix"] / ".venv" / "bin" / "python")
+
+
+def test_install_says_which_python_and_it_is_the_venvs(installed):
+    m = re.search(r"^python: (\S+) — Python (\d+\.\d+\.\d+) \((.+?)\)", installed["out"], re.M)
+    assert m, installed["out"]
+    exe, version = m.group(1), m.group(2)
+    got = subprocess.run([venv_python(installed), "-c", "import sys, platform; print(platform.python_version()); "
+                          "print(sys.base_prefix)"], capture_output=True, text=True, timeout=60).stdout.split()
+    assert got[0] == version and tuple(map(int, version.split(".")[:2])) >= (3, 10)
+    assert Path(exe).resolve().is_relative_to(Path(got[1]).resolve()), (exe, got)
+
+
+def test_target_venv_is_runtime_only_and_imports_the_installed_code(installed):
+    code = ("import importlib.util as u, flightsw, sys; "
+            "print([m for m in ('pytest', 'hypothesis', 'canopen', 'scipy') if u.find_spec(m)]); "
+            "print(flightsw.__file__)")
+    r = subprocess.run([venv_python(installed), "-c", code], capture_output=True, text=True, timeout=60,
+                       cwd=installed["prefix"])
+    extras, where = r.stdout.splitlines()
+    assert extras == "[]", extras                            # no test extras on the target
+    assert Path(where).is_relative_to(installed["prefix"] / ".venv"), where   # not an editable link to the checkout
+
+
+def test_installed_files_and_modes(installed):
+    cfg, key = installed["etc"] / "flightsw.yaml", installed["etc"] / "link.key"
+    assert stat.S_IMODE(cfg.stat().st_mode) == 0o644 and stat.S_IMODE(key.stat().st_mode) == 0o600
+    data = yaml.safe_load(cfg.read_text())
+    assert data["link"]["key_file"] == str(key)
+    assert data["logging"]["dir"] == str(installed["state"] / "logs")
+    unit = (installed["prefix"] / "deploy" / "flightsw.service").read_text()
+    exe = installed["prefix"] / ".venv" / "bin" / "flightsw"
+    assert f"ExecStart={exe} run --config {cfg}\n" in unit
+    assert (installed["prefix"] / "deploy" / "rwhil-can@.service").exists()
+    out = installed["out"]
+    assert f"{cfg}: ok" in out                               # check-config ran on the installed file
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_rendered_unit_verifies_clean(installed):
+    """The rendered unit's ExecStart= exists (this install): verified as is, no substitution."""
+    r = subprocess.run(["systemd-analyze", "verify", str(installed["prefix"] / "deploy" / "flightsw.service")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and (r.stdout + r.stderr).strip() == "", (r.stdout, r.stderr)
+
+
+def test_install_compiled_the_cache_and_a_fresh_process_hit_it(installed):
+    m = re.search(r"numba cache: compiled (\d+) kernel\(s\) in [\d.]+ s; a fresh process then loaded (\d+) "
+                  r"from the cache and compiled (\d+)", installed["out"])
+    assert m, installed["out"]
+    first, hits, second = map(int, m.groups())
+    assert first > 0 and hits > 0 and second == 0       # an empty cache compiles: the counter can see it
+    assert any((installed["cache"] / "numba").rglob("*.nbi"))
+
+
+def test_bench_check_names_the_missing_can_interface(installed):
+    out = installed["out"]
+    if Path("/sys/class/net/can0").exists():
+        pytest.skip("this machine has a can0")
+    assert installed["rc"] == 3
+    assert "FAILED  CAN: CAN interface 'can0' does not exist" in out and "rwhil-can@can0.service" in out
+    assert re.search(r"^(ok|FAILED)\s+real-time: ", out, re.M)
+
+
+def _files(root: Path) -> dict:
+    return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in root.rglob("*") if p.is_file()}
+
+
+def test_installed_service_starts_from_the_cache(installed, tmp_path):
+    """The installed service, for 10 s, on a copy of the installed config that selects the
+    emulated bus: the started event reports no compilation (all kernels from the install-time
+    cache), nothing is compiled in the loop either, and the cache is not rewritten."""
+    data = yaml.safe_load((installed["etc"] / "flightsw.yaml").read_text())
+    data["can"].update({"interface": "virtual", "channel": f"deploy-{os.getpid()}", "emulator": "builtin"})
+    # shared machine: loopback and free ports instead of the installed 0.0.0.0:47200 / 47201 / 47300
+    ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ground.bind(("127.0.0.1", 0))
+    data["link"].update({"bind_host": "127.0.0.1", "bind_port": 0, "ground_port": ground.getsockname()[1]})
+    data["telemetry"]["port"] = 0
+    data["logging"]["dir"] = str(tmp_path / "logs")
+    cfg = tmp_path / "flightsw-emulated.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    cache = installed["cache"] / "numba"
+    before = _files(cache)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONUNBUFFERED="1")    # as the unit sets them
+    exe = installed["prefix"] / ".venv" / "bin" / "flightsw"
+    try:
+        r = subprocess.run([str(exe), "run", "--config", str(cfg), "--duration", str(RUN_S)], capture_output=True,
+                           text=True, timeout=120, env=env, cwd=installed["prefix"])
+    finally:
+        ground.close()
+    assert r.returncode == 0, r.stderr[-3000:]
+    events = {}
+    for line in r.stdout.splitlines():
+        if line.startswith("{"):
+            e = json.loads(line)
+            events.setdefault(e["event"], e)
+    started, stopped = events["started"], events["stopped"]
+    print(f"\nstarted: warm_up_s {started['warm_up_s']}, numba {started['numba']}")
+    assert started["numba"]["cache_dir"] == str(cache)
+    assert started["numba"]["compiled"] == 0, started["numba"]["compiled_functions"]
+    assert started["numba"]["cache_hits"] > 0
+    assert stopped["numba"]["compiled"] == 0 and stopped["ticks"] > 0
+    assert _files(cache) == before                      # nothing recompiled and written back
+
+
+def test_wrong_python_is_refused_with_the_version(tmp_path):
+    fake = tmp_path / "python3.6"
+    fake.write_text("#!/bin/sh\necho 3.6.9\n")
+    fake.chmod(0o755)
+    r = subprocess.run(["bash", str(INSTALL), str(tmp_path / "prefix"), "--python", str(fake)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1
+    assert f"wrong Python: --python {fake} is 3.6.9; flightsw needs >= 3.10" in r.stderr
+    assert not (tmp_path / "prefix").exists()                # nothing written
+
+
+def test_no_new_python_and_no_uv_says_how_to_get_one(tmp_path):
+    """JetPack 4 as far as this script can see: python3 is 3.6 and there is no uv on PATH."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for tool in ("dirname", "realpath", "id", "awk", "mkdir", "sed", "cat", "cut"):
+        (bin_dir / tool).symlink_to(shutil.which(tool))
+    (bin_dir / "python3").write_text("#!/bin/sh\necho 3.6.9\n")
+    (bin_dir / "python3").chmod(0o755)
+    r = subprocess.run([shutil.which("bash"), str(INSTALL), str(tmp_path / "prefix")], capture_output=True,
+                       text=True, timeout=60, env={"PATH": str(bin_dir), "HOME": str(tmp_path)})
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    assert "no Python >= 3.10 on PATH (python3 is 3.6.9" in r.stderr and "no uv" in r.stderr
+    assert "install.sh" in r.stderr and "--python" in r.stderr
