@@ -112,6 +112,40 @@ def test_bench_check_names_the_missing_can_interface(installed):
     assert re.search(r"^(ok|FAILED)\s+real-time: ", out, re.M)
 
 
+def unit_environment(d) -> dict:
+    """The Environment= of the rendered unit (the service runs with these under systemd)."""
+    env = {}
+    for line in (d["prefix"] / "deploy" / "flightsw.service").read_text().splitlines():
+        if line.startswith("Environment="):
+            k, _, v = line[len("Environment="):].partition("=")
+            env[k] = v
+    return env
+
+
+def emulated_copy(d, tmp_path) -> tuple[Path, socket.socket]:
+    """A copy of the installed config with the emulated bus; loopback and free ports (shared
+    machine) instead of the installed 0.0.0.0:47200 / 47201 / 47300. Returns (file, ground socket)."""
+    data = yaml.safe_load((d["etc"] / "flightsw.yaml").read_text())
+    data["can"].update({"interface": "virtual", "channel": f"deploy-{os.getpid()}-{time.monotonic_ns()}",
+                        "emulator": "builtin"})
+    ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ground.bind(("127.0.0.1", 0))
+    data["link"].update({"bind_host": "127.0.0.1", "bind_port": 0, "ground_port": ground.getsockname()[1]})
+    data["telemetry"]["port"] = 0
+    data["logging"]["dir"] = str(tmp_path / "logs")
+    cfg = tmp_path / "flightsw-emulated.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    return cfg, ground
+
+
+def service_env(d) -> dict:
+    # as the unit sets them, with the cache of this install
+    env = dict(os.environ)
+    env.update(unit_environment(d))
+    env["NUMBA_CACHE_DIR"] = str(d["cache"] / "numba")
+    return env
+
+
 def _files(root: Path) -> dict:
     return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in root.rglob("*") if p.is_file()}
 
@@ -120,19 +154,10 @@ def test_installed_service_starts_from_the_cache(installed, tmp_path):
     """The installed service, for 10 s, on a copy of the installed config that selects the
     emulated bus: the started event reports no compilation (all kernels from the install-time
     cache), nothing is compiled in the loop either, and the cache is not rewritten."""
-    data = yaml.safe_load((installed["etc"] / "flightsw.yaml").read_text())
-    data["can"].update({"interface": "virtual", "channel": f"deploy-{os.getpid()}", "emulator": "builtin"})
-    # shared machine: loopback and free ports instead of the installed 0.0.0.0:47200 / 47201 / 47300
-    ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    ground.bind(("127.0.0.1", 0))
-    data["link"].update({"bind_host": "127.0.0.1", "bind_port": 0, "ground_port": ground.getsockname()[1]})
-    data["telemetry"]["port"] = 0
-    data["logging"]["dir"] = str(tmp_path / "logs")
-    cfg = tmp_path / "flightsw-emulated.yaml"
-    cfg.write_text(yaml.safe_dump(data))
+    cfg, ground = emulated_copy(installed, tmp_path)
     cache = installed["cache"] / "numba"
     before = _files(cache)
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONUNBUFFERED="1")    # as the unit sets them
+    env = service_env(installed)
     exe = installed["prefix"] / ".venv" / "bin" / "flightsw"
     try:
         r = subprocess.run([str(exe), "run", "--config", str(cfg), "--duration", str(RUN_S)], capture_output=True,
@@ -178,3 +203,60 @@ def test_no_new_python_and_no_uv_says_how_to_get_one(tmp_path):
     assert r.returncode == 1, (r.stdout, r.stderr)
     assert "no Python >= 3.10 on PATH (python3 is 3.6.9" in r.stderr and "no uv" in r.stderr
     assert "install.sh" in r.stderr and "--python" in r.stderr
+
+
+def allowed_syscalls(unit_text: str) -> set[str]:
+    """The unit's SystemCallFilter= lines with systemd's rules: the first allow-list starts the
+    set, a "~" line removes its calls, a later allow line adds them back. Groups expanded with
+    `systemd-analyze syscall-filter` (this systemd's own definitions)."""
+    cache: dict[str, set[str]] = {}
+
+    def expand(item: str) -> set[str]:
+        if not item.startswith("@"):
+            return {item}
+        if item not in cache:
+            out = subprocess.run(["systemd-analyze", "syscall-filter", item], capture_output=True, text=True,
+                                 timeout=60).stdout
+            names: set[str] = set()
+            for line in out.splitlines()[1:]:
+                t = line.strip()
+                if t and not t.startswith("#"):
+                    names |= expand(t)
+            cache[item] = names
+        return cache[item]
+
+    allowed: set[str] = set()
+    for line in unit_text.splitlines():
+        if line.startswith("SystemCallFilter="):
+            value = line[len("SystemCallFilter="):]
+            deny = value.startswith("~")
+            names = set().union(*(expand(x) for x in value.lstrip("~").split()))
+            allowed = allowed - names if deny else allowed | names
+    return allowed
+
+
+@pytest.mark.skipif(shutil.which("strace") is None or shutil.which("systemd-analyze") is None,
+                    reason="needs strace and systemd-analyze (apt-get install strace systemd)")
+def test_every_system_call_of_a_run_is_allowed_by_the_unit(installed, tmp_path):
+    """A filtered call fails with EPERM under the unit: trace a run (warm-up from the cache,
+    real-time set-up, the loop, the safe stop) and check every call it made against the filter."""
+    unit = (installed["prefix"] / "deploy" / "flightsw.service").read_text()
+    allowed = allowed_syscalls(unit)
+    assert "sched_setscheduler" in allowed and "reboot" not in allowed and "mount" not in allowed
+    cfg, ground = emulated_copy(installed, tmp_path)
+    trace = tmp_path / "strace.txt"
+    exe = installed["prefix"] / ".venv" / "bin" / "flightsw"
+    try:
+        r = subprocess.run(["strace", "-f", "-c", "-o", str(trace), str(exe), "run", "--config", str(cfg),
+                            "--duration", "3"], capture_output=True, text=True, timeout=180,
+                           env=service_env(installed), cwd=installed["prefix"])
+    finally:
+        ground.close()
+    assert r.returncode == 0, r.stderr[-2000:]
+    used = set()
+    for line in trace.read_text().splitlines():
+        parts = line.split()
+        if parts and parts[0][0].isdigit() and parts[-1] != "total":
+            used.add(parts[-1])
+    assert len(used) > 30, used                      # the table was read
+    assert not used - allowed, f"system calls the unit's filter refuses: {sorted(used - allowed)}"
