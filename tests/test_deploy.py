@@ -139,7 +139,9 @@ def test_verify_rejects_the_missing_install_binary(tmp_path):
 def test_readme_covers_the_install():
     text = (ROOT / "deploy" / "README.md").read_text()
     for needle in ("useradd", "/etc/flightsw", "chmod 0600", "systemctl enable",
-                   "journalctl -u flightsw", "flightsw-profile", "check-config"):
+                   "journalctl -u flightsw", "flightsw-profile", "check-config",
+                   "tools/install-target", "uv python install", "rwhil-can@can0", "wheels scan",
+                   "wheels test", "node id", "quick stop", "consumer_heartbeat_ms", "max_speed_rad_s"):
         assert needle in text, f"deploy/README.md does not mention {needle!r}"
 
 

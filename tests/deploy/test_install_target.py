@@ -19,6 +19,7 @@ import shutil
 import socket
 import stat
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -260,3 +261,21 @@ def test_every_system_call_of_a_run_is_allowed_by_the_unit(installed, tmp_path):
             used.add(parts[-1])
     assert len(used) > 30, used                      # the table was read
     assert not used - allowed, f"system calls the unit's filter refuses: {sorted(used - allowed)}"
+
+
+def test_uv_route_runs_to_the_download_and_says_how_to_mirror_it(tmp_path):
+    """The JetPack 4/5 branch (--uv): uv finds no managed Python in PREFIX/python and
+    `uv python install` is pointed at an empty local mirror (no download anywhere: the build
+    machine cannot reach GitHub), so it fails, and the message says how to bring the build."""
+    uv = Path(sys.executable).parent / "uv"               # the test venv's (uv is a test extra)
+    if not uv.exists():
+        pytest.skip("uv not installed in the test venv (tools/bootstrap installs the test extras)")
+    env = dict(os.environ, PATH=f"{uv.parent}:{os.environ['PATH']}",
+               UV_PYTHON_INSTALL_MIRROR=(tmp_path / "empty-mirror").as_uri())
+    r = subprocess.run(["bash", str(INSTALL), str(tmp_path / "prefix"), "--uv"], capture_output=True,
+                       text=True, timeout=300, env=env)
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    assert "--uv given: using a uv-managed standalone Python 3.12" in r.stdout
+    assert f"uv-managed Pythons in {tmp_path / 'prefix' / 'python'}" in r.stdout
+    assert "uv python install 3.12 failed" in r.stderr and "UV_PYTHON_INSTALL_MIRROR=file://DIR" in r.stderr
+    assert not (tmp_path / "prefix" / ".venv").exists()
