@@ -228,3 +228,25 @@ def test_can_unit_verifies_clean(tmp_path):
     shutil.copy(CAN_UNIT, tmp_path / CAN_UNIT.name)
     r = verify(tmp_path / "rwhil-can@can0.service")
     assert r.returncode == 0 and (r.stdout + r.stderr).strip() == "", (r.stdout, r.stderr)
+
+
+MDWE_PROBE = """
+import ctypes, sys
+libc = ctypes.CDLL(None, use_errno=True)
+if libc.prctl(65, 1, 0, 0, 0) != 0:             # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN (Linux >= 6.3)
+    sys.exit(77)
+from flightsw.bench.cycle import warm_up
+warm_up()
+"""
+
+
+def test_memory_deny_write_execute_would_stop_the_service(tmp_path):
+    """Why the unit leaves MemoryDenyWriteExecute= off: under the kernel's equivalent (W^X, no
+    gaining PROT_EXEC) the service's own warm-up cannot even allocate executable memory."""
+    r = subprocess.run([sys.executable, "-c", MDWE_PROBE], capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba")))
+    if r.returncode == 77:
+        pytest.skip("this kernel has no PR_SET_MDWE (Linux < 6.3)")
+    assert r.returncode != 0 and "cannot allocate executable memory" in r.stderr, r.stderr[-2000:]
+    values, _ = parse_unit(UNIT.read_text())
+    assert values.get(("Service", "MemoryDenyWriteExecute"), "no") == "no"
