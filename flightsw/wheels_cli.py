@@ -1,6 +1,6 @@
 """`flightsw wheels scan|test`: bench tools for the drives (the paper's HIL-a step).
 
-``scan [--config FILE]``: NMT reset communication per configured node, wait for the boot-up
+``scan [--config FILE] [--interface I --channel C --bitrate B]``: NMT reset communication per configured node, wait for the boot-up
 frame (bounded), then SDO reads of the identity 0x1018:01..04, the device name 0x1008 (shown
 "-" when the object is absent, as on the emulator), the statusword 0x6041 (CiA 402 state) and
 the error register 0x1001; printed as a table, exit 0 when every node answered, 1 otherwise.
@@ -179,12 +179,23 @@ def scan_main(argv) -> int:
     ap.add_argument("--config")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--timeout", type=float, default=0.5, help="boot-up wait per node, s")
+    ap.add_argument("--interface", help="python-can interface, e.g. socketcan (overrides can.interface; "
+                                        "any but 'virtual' means real drives: no emulator)")
+    ap.add_argument("--channel", help="e.g. can0 (overrides can.channel)")
+    ap.add_argument("--bitrate", type=int, help="bit/s (overrides can.bitrate)")
     args = ap.parse_args(argv)
     try:
         cfg = _load(args.config)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.interface or args.channel or args.bitrate:
+        import dataclasses
+        over = {k: v for k, v in (("interface", args.interface), ("channel", args.channel),
+                                  ("bitrate", args.bitrate)) if v}
+        if args.interface and args.interface != "virtual":
+            over["emulator"] = None
+        cfg = dataclasses.replace(cfg, can=dataclasses.replace(cfg.can, **over))
     c = cfg.can
     problem = can_interface_problem(c.interface, c.channel, c.bitrate) if c.emulator is None else None
     if problem:

@@ -53,3 +53,11 @@ def test_scan_says_emulated_on_the_emulated_bus(tmp_path):
              "--json")
     assert r.returncode == 0 and "bus: emulated" in r.stderr
     assert [row["node"] for row in json.loads(r.stdout)] == [1, 2, 3, 4]
+
+
+def test_scan_interface_and_channel_options_mean_real_drives():
+    """`flightsw wheels scan --interface socketcan --channel X` (no config): the issue's first check."""
+    name = "rwcan" + uuid.uuid4().hex[:6]
+    r = subprocess.run([FLIGHTSW, "wheels", "scan", "--interface", "socketcan", "--channel", name],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and f"CAN interface {name!r} does not exist" in r.stderr, r.stderr

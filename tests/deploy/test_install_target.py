@@ -206,10 +206,11 @@ def test_no_new_python_and_no_uv_says_how_to_get_one(tmp_path):
     assert "install.sh" in r.stderr and "--python" in r.stderr
 
 
-def allowed_syscalls(unit_text: str) -> set[str]:
-    """The unit's SystemCallFilter= lines with systemd's rules: the first allow-list starts the
-    set, a "~" line removes its calls, a later allow line adds them back. Groups expanded with
-    `systemd-analyze syscall-filter` (this systemd's own definitions)."""
+def refused_syscalls(unit_text: str, used: set[str]) -> set[str]:
+    """Those of ``used`` the unit's SystemCallFilter= lines refuse, with systemd's rules: the
+    first line decides the mode (allow list, or deny list when it starts with "~"), later lines
+    of the other kind take their calls out of the set, of the same kind add them. Groups are
+    expanded with `systemd-analyze syscall-filter` (this systemd's own definitions)."""
     cache: dict[str, set[str]] = {}
 
     def expand(item: str) -> set[str]:
@@ -226,14 +227,19 @@ def allowed_syscalls(unit_text: str) -> set[str]:
             cache[item] = names
         return cache[item]
 
-    allowed: set[str] = set()
+    deny_mode = None
+    listed: set[str] = set()
     for line in unit_text.splitlines():
         if line.startswith("SystemCallFilter="):
             value = line[len("SystemCallFilter="):]
             deny = value.startswith("~")
+            if deny_mode is None:
+                deny_mode = deny
             names = set().union(*(expand(x) for x in value.lstrip("~").split()))
-            allowed = allowed - names if deny else allowed | names
-    return allowed
+            listed = listed | names if deny == deny_mode else listed - names
+    if deny_mode is None:
+        return set()
+    return used & listed if deny_mode else used - listed
 
 
 @pytest.mark.skipif(shutil.which("strace") is None or shutil.which("systemd-analyze") is None,
@@ -242,8 +248,8 @@ def test_every_system_call_of_a_run_is_allowed_by_the_unit(installed, tmp_path):
     """A filtered call fails with EPERM under the unit: trace a run (warm-up from the cache,
     real-time set-up, the loop, the safe stop) and check every call it made against the filter."""
     unit = (installed["prefix"] / "deploy" / "flightsw.service").read_text()
-    allowed = allowed_syscalls(unit)
-    assert "sched_setscheduler" in allowed and "reboot" not in allowed and "mount" not in allowed
+    probe = {"sched_setscheduler", "sched_setaffinity", "read", "reboot", "mount", "ptrace", "setrlimit"}
+    assert refused_syscalls(unit, probe) == {"reboot", "mount", "ptrace", "setrlimit"}
     cfg, ground = emulated_copy(installed, tmp_path)
     trace = tmp_path / "strace.txt"
     exe = installed["prefix"] / ".venv" / "bin" / "flightsw"
@@ -260,7 +266,8 @@ def test_every_system_call_of_a_run_is_allowed_by_the_unit(installed, tmp_path):
         if parts and parts[0][0].isdigit() and parts[-1] != "total":
             used.add(parts[-1])
     assert len(used) > 30, used                      # the table was read
-    assert not used - allowed, f"system calls the unit's filter refuses: {sorted(used - allowed)}"
+    refused = refused_syscalls(unit, used)
+    assert not refused, f"system calls the unit's filter refuses: {sorted(refused)}"
 
 
 def test_uv_route_runs_to_the_download_and_says_how_to_mirror_it(tmp_path):
