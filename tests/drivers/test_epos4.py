@@ -338,7 +338,7 @@ def test_emulator_vs_canopen_sdo_and_cia402():
         node.sdo[0x1017].raw = 50
         assert node.sdo[0x1017].raw == 50
         with pytest.raises(canopen.SdoAbortedError) as e:
-            node.sdo.upload(0x2000, 0)
+            node.sdo.upload(0x5FFF, 0)        # (0x2000 is the node id: it exists on an EPOS4)
         assert e.value.code == 0x06020000
         with pytest.raises(canopen.SdoAbortedError) as e:
             node.sdo.upload(0x6041, 7)

@@ -1,9 +1,15 @@
 """EPOS4 + EC 60 flat emulator: one CANopen device per node id on a python-can bus.
 
-Each node has its own object dictionary (built from :data:`objects.OBJECTS`), an SDO server
-(expedited; aborts for a missing object 0x06020000, a missing subindex 0x06090011, read-only
-0x06010002, write-only 0x06010001, length 0x06070010, value range 0x06090030/31/32, state
-0x08000022), an NMT slave (boot-up, heartbeat producer 0x1017, start/stop/pre-op/resets), the
+Each node has its own object dictionary (built from :data:`objects.OBJECTS`, which states the
+source of every value), an SDO server (:mod:`sdo_server`: expedited and segmented, both ways;
+block transfer answered 0x05040001; aborts for a missing object 0x06020000, a missing subindex
+0x06090011, read-only 0x06010002, write-only 0x06010001, length 0x06070010/12/13, value
+0x06090030/31/32, state 0x08000022, store/restore signature 0x08000020), the error history
+0x1003 (count, newest first, cleared by writing 0), store / restore 0x1010 / 0x1011 ("save" /
+"load": the saved parameters are what reset node and reset communication come back to),
+COB-ID SYNC 0x1005 and EMCY 0x1014, position actual 0x6064 (integrated from the rotor speed in
+Hall increments), the profile velocity ramp (mode 3: 0x6083 up, 0x6084 down and on halt,
+controlword bit 8), TxPDO inhibit times (0x180n:03), an NMT slave (boot-up, heartbeat producer 0x1017, start/stop/pre-op/resets), the
 CiA 402 state machine (:mod:`cia402`) including fault reaction, fault and fault reset, RxPDOs
 buffered and applied on SYNC (transmission type 0..240; 254/255 applied at once), TxPDOs sent
 on SYNC, EMCY on faults, and a heartbeat consumer (0x1016): when the configured master's
@@ -24,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -36,6 +41,7 @@ import can
 from flightsw.configschema import ConfigError, build, read_yaml, rng
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, sdo
 from flightsw.drivers.epos4.cia402 import State
+from flightsw.drivers.epos4.sdo_server import SdoServer
 from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth, P_QSD
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
@@ -160,29 +166,42 @@ class _Node:
         self.persistent_fault: Optional[int] = None
         self.overcurrent_A: Optional[float] = None
         self.booted = False
+        self.stored: Optional[dict] = None         # parameters saved by 0x1010 ("non-volatile")
+        self.sdo_server = SdoServer(self)
+        self.pv_active = False                     # profile velocity generator running
+        self.pv_ref_rad_s = 0.0                    # its output (the velocity loop's reference)
+        self.pv_target_rad_s = 0.0
         self.reset_node()
 
     # -- dictionary
     def reset_node(self):
-        self.od = {k: o.default for k, o in od.BY_KEY.items()}
+        self.od = {k: od.default_for(o, self.id) for k, o in od.BY_KEY.items()}
         self.od[(od.IDENTITY, 4)] = 0x1000 + self.id
+        if self.stored:
+            self.od.update(self.stored)
+        self.position_inc = 0.0                    # 0x6064 before rounding (no absolute encoder)
         self.reset_communication()
         self.state = State.SWITCH_ON_DISABLED     # transition 1 happens at once on an EPOS4
         self.prev_cw = 0
+        self.pv_active = False
         self.physics.set_command("disabled", 0.0)
         self._update_statusword()
 
     def reset_communication(self):
         for (i, s), o in od.BY_KEY.items():
             if 0x1000 <= i < 0x2000 and i not in (od.ERROR_HISTORY, od.IDENTITY):
-                self.od[(i, s)] = o.default
-                if s == 1 and (od.RPDO_COMM <= i < od.RPDO_COMM + 4 or od.TPDO_COMM <= i < od.TPDO_COMM + 4):
-                    self.od[(i, s)] = o.default + self.id       # default COB-ID = base + node id
+                self.od[(i, s)] = od.default_for(o, self.id)   # COB-IDs: base + node id
+                if self.stored and (i, s) in self.stored:
+                    self.od[(i, s)] = self.stored[(i, s)]
         self.nmt = nmt.PRE_OPERATIONAL
         self.rpdo_pending = [None, None, None, None]
         self.sync_count = [0, 0, 0, 0]
+        self.tpdo_last_s = [-math.inf] * 4      # last event-driven send (inhibit time)
+        self.tpdo_held = [False, False, False, False]   # an event waits for its inhibit time
         self.master_hb_last: Optional[float] = None
         self.next_hb: Optional[float] = None
+        self.sdo_server.reset()
+        self.emu._sync_dirty = True
 
     @property
     def on_bus(self) -> bool:
@@ -199,7 +218,12 @@ class _Node:
             return
         dt = now - self.t_phys
         if dt > 0:
-            self.physics.advance(dt)
+            if self.pv_active and self.pv_ref_rad_s != self.pv_target_rad_s:
+                self._advance_profile(dt)
+            else:
+                w0 = self.physics.speed_rad_s
+                self.physics.advance(dt)
+                self._integrate_position(w0, dt)
             self.t_phys = now
         if self.state == State.FAULT_REACTION_ACTIVE and abs(self.physics.speed_rad_s) < 0.5:
             self.state = State.FAULT
@@ -208,6 +232,31 @@ class _Node:
         if self.overcurrent_A is not None and abs(self.physics.true_current_A) > self.overcurrent_A \
                 and self.state not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
             self.fault(0x2310, immediate=True)
+
+    def _integrate_position(self, w0_rad_s: float, dt: float):
+        """0x6064: Hall increments, 6 x pole pairs per revolution (trapezoid of the rotor speed)."""
+        inc_per_rad = od.HALL_INCREMENTS_PER_POLE_PAIR * self.od[(od.MOTOR_DATA, 3)] / (2.0 * math.pi)
+        self.position_inc += 0.5 * (w0_rad_s + self.physics.speed_rad_s) * dt * inc_per_rad
+
+    def _advance_profile(self, dt: float):
+        """Profile velocity mode: the reference ramps at 0x6083 (away from 0) / 0x6084 (towards
+        0, and through 0 on a sign change), updated every physics step until it reaches the target."""
+        ph = self.physics
+        acc = self.od[(od.PROFILE_ACCEL, 0)] / RPM_PER_RAD_S
+        dec = self.od[(od.PROFILE_DECEL, 0)] / RPM_PER_RAD_S
+        h = ph.dt_s
+        left = dt
+        while left > 1e-12:
+            if self.pv_ref_rad_s == self.pv_target_rad_s:
+                step = left                                  # reached: the rest in one go
+            else:
+                step = h if left > h else left
+                self.pv_ref_rad_s = _ramp(self.pv_ref_rad_s, self.pv_target_rad_s, acc, dec, step)
+                ph.set_command("velocity", self.pv_ref_rad_s)
+            w0 = ph.speed_rad_s
+            ph.advance(step)
+            self._integrate_position(w0, step)
+            left -= step
 
     def update_readouts(self):
         p = self.physics
@@ -219,6 +268,7 @@ class _Node:
         rated = self.od[(od.MOTOR_RATED_TORQUE, 0)] * 1e-6
         kt = self.od[(od.MOTOR_DATA, 5)] * 1e-6
         self.od[(od.TORQUE_ACTUAL, 0)] = max(-32768, min(32767, round(i_mA * 1e-3 * kt / rated * 1000.0)))
+        self.od[(od.POSITION_ACTUAL, 0)] = ((math.floor(self.position_inc) + 2 ** 31) % 2 ** 32) - 2 ** 31
 
     # -- CiA 402
     def _update_statusword(self):
@@ -247,6 +297,7 @@ class _Node:
         self.apply_drive()
 
     def _quick_stop(self):
+        self.pv_active = False
         self.physics._p[P_QSD] = self.od[(od.QUICK_STOP_DECEL, 0)] / RPM_PER_RAD_S
         self.physics.set_command("quick_stop", 0.0)
 
@@ -254,10 +305,22 @@ class _Node:
         st = self.state
         if st == State.OPERATION_ENABLED:
             mode = self.od[(od.MODES_OF_OPERATION, 0)]
-            if mode in (od.MODE_CSV, od.MODE_PV):
+            if mode != od.MODE_PV:
+                self.pv_active = False
+            if mode == od.MODE_CSV:
                 vmax = self.od[(od.MAX_MOTOR_SPEED, 0)]
                 rpm = max(-vmax, min(vmax, self.od[(od.TARGET_VELOCITY, 0)]))
                 self.physics.set_command("velocity", rpm / RPM_PER_RAD_S)
+            elif mode == od.MODE_PV:
+                # CiA 402 profile velocity: the target through the profile ramp; halt
+                # (controlword bit 8) ramps to 0 at the profile deceleration
+                vmax = self.od[(od.MAX_MOTOR_SPEED, 0)]
+                rpm = 0 if self.prev_cw & 0x0100 else max(-vmax, min(vmax, self.od[(od.TARGET_VELOCITY, 0)]))
+                self.pv_target_rad_s = rpm / RPM_PER_RAD_S
+                if not self.pv_active:               # the profile starts from the speed the drive measures
+                    self.pv_active = True
+                    self.pv_ref_rad_s = self.physics.measured_speed_rad_s
+                    self.physics.set_command("velocity", self.pv_ref_rad_s)
             elif mode == od.MODE_CST:
                 rated = self.od[(od.MOTOR_RATED_TORQUE, 0)] * 1e-6
                 kt = self.od[(od.MOTOR_DATA, 5)] * 1e-6
@@ -267,8 +330,9 @@ class _Node:
             else:
                 self.physics.set_command("disabled", 0.0)
         elif st in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE):
-            pass
+            self.pv_active = False
         else:
+            self.pv_active = False
             self.physics.set_command("disabled", 0.0)
 
     def emcy(self, code: int, register: Optional[int] = None):
@@ -276,10 +340,13 @@ class _Node:
         self.od[(od.ERROR_REGISTER, 0)] = reg
         if code:
             self.od[(od.ERROR_CODE, 0)] = code
-            hist = [self.od[(od.ERROR_HISTORY, k)] for k in range(1, 5)]
-            for k, v in enumerate([code] + hist, start=1):
-                self.od[(od.ERROR_HISTORY, k)] = v
-        self.send(emcy.EMCY_BASE + self.id, emcy.encode(code, reg))
+            for k in range(_HISTORY_LEN, 1, -1):          # newest first: shift the older ones down
+                self.od[(od.ERROR_HISTORY, k)] = self.od[(od.ERROR_HISTORY, k - 1)]
+            self.od[(od.ERROR_HISTORY, 1)] = code
+            self.od[(od.ERROR_HISTORY, 0)] = min(self.od[(od.ERROR_HISTORY, 0)] + 1, _HISTORY_LEN)
+        cob = self.od[(od.COB_ID_EMCY, 0)]
+        if not cob & 0x80000000:                          # bit 31: EMCY not valid
+            self.send(cob & 0x7FF, emcy.encode(code, reg))
 
     def fault(self, code: int, immediate: bool = False):
         self.emcy(code)
@@ -322,35 +389,27 @@ class _Node:
         if len(data) != 8:
             self.emu.counters["sdo_bad_length"] += 1
             return
-        cs = data[0]
-        index, sub = struct.unpack_from("<HB", data, 1)
-        reply = self._sdo(cs, index, sub, data)
-        self.send(sdo.SDO_TX_BASE + self.id, reply)
+        reply = self.sdo_server.request(data)
+        if reply is not None:
+            self.send(sdo.SDO_TX_BASE + self.id, reply)
 
-    def _sdo(self, cs, index, sub, data) -> bytes:
-        ccs = cs >> 5
-        if ccs not in (1, 2) or (ccs == 1 and not cs & 0x02):
-            return sdo.abort(index, sub, 0x05040001)      # only expedited transfers
+    # -- the SDO server's view of the dictionary (sdo_server.SdoServer)
+    def sdo_lookup(self, index: int, sub: int):
         o = od.BY_KEY.get((index, sub))
         if o is None:
-            return sdo.abort(index, sub, 0x06090011 if index in od.INDICES else 0x06020000)
-        if ccs == 2:     # upload
-            if o.access == "wo":
-                return sdo.abort(index, sub, 0x06010001)
-            self.update_readouts()
-            return sdo.upload_response(index, sub, o.encode(self.od[(index, sub)]))
-        # download
-        if o.access in ("ro", "const"):
-            return sdo.abort(index, sub, 0x06010002)
-        n = 4 - ((cs >> 2) & 0x03) if cs & 0x01 else 4
-        if n != o.size:
-            return sdo.abort(index, sub, 0x06070010)
-        value = o.decode(bytes(data[4:4 + n]))
+            return None, (0x06090011 if index in od.INDICES else 0x06020000)
+        return o, 0
+
+    def sdo_read(self, o: od.Obj):
+        self.update_readouts()
+        return self.od[(o.index, o.sub)]
+
+    def sdo_write(self, o: od.Obj, value) -> int:
         code = self._check_write(o, value)
         if code:
-            return sdo.abort(index, sub, code)
+            return code
         self.write(o, value)
-        return sdo.download_response(index, sub)
+        return 0
 
     def _check_write(self, o: od.Obj, value: int) -> int:
         if o.min is not None and value < o.min:
@@ -360,6 +419,22 @@ class _Node:
         i = o.index
         if i == od.MODES_OF_OPERATION and value not in od.VALID_MODES:
             return 0x06090030
+        if i == od.ERROR_HISTORY and value != 0:
+            return 0x06090030                  # CiA 301: only 0 may be written (clears the history)
+        if i == od.STORE_PARAMETERS and value != od.SIGNATURE_SAVE:
+            return 0x08000020                  # CiA 301: wrong signature, nothing stored
+        if i == od.RESTORE_DEFAULTS and value != od.SIGNATURE_LOAD:
+            return 0x08000020
+        if i == od.COB_ID_SYNC and value & 0x60000000:
+            return 0x06090030                  # a SYNC consumer only, 11-bit identifiers
+        if i == od.COB_ID_EMCY:
+            cur = self.od[(i, 0)]
+            if value & 0x20000000:
+                return 0x06090030
+            if not cur & 0x80000000 and not value & 0x80000000 and (cur ^ value) & 0x1FFFFFFF:
+                return 0x06090030              # CiA 301: the id may not change while EMCY is valid
+        if od.TPDO_COMM <= i < od.TPDO_COMM + 4 and o.sub == 3 and not self.od[(i, 1)] & 0x80000000:
+            return 0x08000022                  # CiA 301: inhibit time fixed while the PDO exists
         if (od.RPDO_MAP <= i < od.RPDO_MAP + 4) or (od.TPDO_MAP <= i < od.TPDO_MAP + 4):
             comm = od.RPDO_COMM + (i - od.RPDO_MAP) if i < od.TPDO_MAP else od.TPDO_COMM + (i - od.TPDO_MAP)
             if self.nmt == nmt.OPERATIONAL:
@@ -386,8 +461,19 @@ class _Node:
 
     def write(self, o: od.Obj, value: int):
         key = (o.index, o.sub)
+        if o.index == od.STORE_PARAMETERS:           # "save": the dictionary's parameters as they are
+            self.stored = {k: self.od[k] for k in _STORABLE}
+            return
+        if o.index == od.RESTORE_DEFAULTS:           # "load": factory values from the next reset on
+            self.stored = None
+            return
         self.od[key] = value
-        if o.index == od.CONTROLWORD:
+        if o.index == od.ERROR_HISTORY:
+            for k in range(1, _HISTORY_LEN + 1):
+                self.od[(od.ERROR_HISTORY, k)] = 0
+        elif o.index == od.COB_ID_SYNC:
+            self.emu._sync_dirty = True
+        elif o.index == od.CONTROLWORD:
             self.controlword(value)
         elif o.index == od.MODES_OF_OPERATION:
             self.od[(od.MODES_DISPLAY, 0)] = value
@@ -455,6 +541,13 @@ class _Node:
             if event:
                 if tt < 254:
                     continue
+                inhibit_s = self.od[(od.TPDO_COMM + n, 3)] * 1e-4
+                now = self.t_phys if self.t_phys is not None else 0.0
+                if inhibit_s > 0.0 and now - self.tpdo_last_s[n] < inhibit_s:
+                    self.tpdo_held[n] = True           # sent once the inhibit time is over
+                    continue
+                self.tpdo_last_s[n] = now
+                self.tpdo_held[n] = False
             else:
                 if not 1 <= tt <= 240:
                     continue
@@ -462,13 +555,29 @@ class _Node:
                 if self.sync_count[n] < tt:
                     continue
                 self.sync_count[n] = 0
-            mi = od.TPDO_MAP + n
-            out = bytearray()
-            for k in range(1, self.od[(mi, 0)] + 1):
-                e = self.od[(mi, k)]
-                o = od.BY_KEY[(e >> 16, (e >> 8) & 0xFF)]
-                out += o.encode(self.od[(o.index, o.sub)])
-            self.send(cob & 0x7FF, bytes(out))
+            self._send_tpdo(n, cob)
+
+    def _send_tpdo(self, n: int, cob: int):
+        mi = od.TPDO_MAP + n
+        out = bytearray()
+        for k in range(1, self.od[(mi, 0)] + 1):
+            e = self.od[(mi, k)]
+            o = od.BY_KEY[(e >> 16, (e >> 8) & 0xFF)]
+            out += o.encode(self.od[(o.index, o.sub)])
+        self.send(cob & 0x7FF, bytes(out))
+
+    def _send_held_tpdos(self, now: float):
+        for n in range(4):
+            if not self.tpdo_held[n]:
+                continue
+            cob = self.od[(od.TPDO_COMM + n, 1)]
+            if self.nmt != nmt.OPERATIONAL or cob & 0x80000000 or self.od[(od.TPDO_COMM + n, 2)] < 254:
+                self.tpdo_held[n] = False
+            elif now - self.tpdo_last_s[n] >= self.od[(od.TPDO_COMM + n, 3)] * 1e-4 - 1e-12:
+                self.tpdo_held[n] = False
+                self.tpdo_last_s[n] = now
+                self.update_readouts()
+                self._send_tpdo(n, cob)
 
     def on_master_heartbeat(self, master_id: int, now: float):
         cfg = self.od[(od.CONSUMER_HEARTBEAT, 1)]
@@ -476,6 +585,8 @@ class _Node:
             self.master_hb_last = now
 
     def timers(self, now: float):
+        if self.tpdo_held[0] or self.tpdo_held[1] or self.tpdo_held[2] or self.tpdo_held[3]:
+            self._send_held_tpdos(now)
         if self.bus_off_until is not None and now >= self.bus_off_until:
             self.bus_off_until = None
             self.fault(0x81FD)              # reported once the controller is back on the bus
@@ -495,6 +606,27 @@ class _Node:
 
 def _clip_i32(v: int) -> int:
     return max(-2 ** 31, min(2 ** 31 - 1, v))
+
+
+_HISTORY_LEN = max(s for i, s in od.BY_KEY if i == od.ERROR_HISTORY)      # entries of 0x1003
+# what 0x1010 "save" keeps: parameters (rw, not process data), not the history or the commands
+_STORABLE = tuple(k for k, o in od.BY_KEY.items()
+                  if o.access == "rw" and not o.pdo
+                  and o.index not in (od.ERROR_HISTORY, od.STORE_PARAMETERS, od.RESTORE_DEFAULTS))
+
+
+def _ramp(ref: float, target: float, accel: float, decel: float, h: float) -> float:
+    """One step h of a CiA 402 velocity profile from ``ref`` towards ``target``: at ``decel``
+    while |speed| falls (a lower target, or towards 0 before a sign change), else at ``accel``."""
+    if ref * target < 0.0 or abs(target) < abs(ref):
+        goal = 0.0 if ref * target < 0.0 else target
+        step = decel * h
+    else:
+        goal = target
+        step = accel * h
+    if abs(goal - ref) <= step:
+        return goal
+    return ref + step if goal > ref else ref - step
 
 
 # ---- the emulator ------------------------------------------------------------------------
@@ -519,6 +651,8 @@ class Epos4Emulator:
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self._rx = {}
+        self._sync_dirty = True           # recompute the SYNC COB-IDs (0x1005) before the next frame
+        self._sync_cobs: frozenset = frozenset((0x080,))
         self.events: list = []            # FaultEventConfig, sorted by time, consumed as due
         self.events_applied: list = []
         for nid in node_ids:
@@ -601,10 +735,13 @@ class Epos4Emulator:
                 if n.on_bus and data[1] in (0, n.id):
                     n.on_nmt(data[0])
             return
-        if cob == 0x080:
+        if self._sync_dirty:
+            self._sync_dirty = False
+            self._sync_cobs = frozenset(n.od[(od.COB_ID_SYNC, 0)] & 0x7FF for n in self.nodes.values())
+        if cob in self._sync_cobs:
             if len(data) == 0:
                 for n in self.nodes.values():
-                    if n.on_bus:
+                    if n.on_bus and n.od[(od.COB_ID_SYNC, 0)] & 0x7FF == cob:
                         n.on_sync()
             else:
                 self.counters["ignored"] += 1

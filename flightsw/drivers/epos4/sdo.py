@@ -1,8 +1,18 @@
-"""CiA 301 SDO, expedited transfers (every EPOS4 object the driver uses fits in 4 bytes).
+"""CiA 301 SDO frames: expedited transfers, segmented-transfer frames, abort codes.
 
 Request COB-ID 0x600 + node, reply 0x580 + node. Download (write): ccs 0x2F/0x2B/0x27/0x23
 for 1/2/3/4 bytes, reply 0x60. Upload (read): request 0x40, reply 0x4F/0x4B/0x47/0x43.
 Abort: 0x80, index, sub, u32 code.
+
+Segmented (CiA 301 7.2.4.3), byte 0 = command specifier:
+- upload: initiate request 0x40 -> reply 0x41 (size indicated, u32 size in bytes 4..7); then
+  segment requests 0x60 | t << 4 -> replies t << 4 | n << 1 | c with 7 - n data bytes in 1..7
+  (t: toggle, 0 first, alternating; c: last segment);
+- download: initiate 0x21 (size indicated, u32 size) -> 0x60; segments t << 4 | n << 1 | c with
+  7 - n data bytes -> replies 0x20 | t << 4.
+Block transfer (ccs 5 upload, 6 download) is not offered: a server answers 0x05040001.
+The server is :mod:`flightsw.drivers.epos4.sdo_server`; the driver uses expedited transfers
+and, outside the cycle, segmented uploads (``Epos4Driver.sdo_read_bytes``).
 """
 from __future__ import annotations
 
@@ -23,6 +33,8 @@ ABORT_CODES = {
     0x06040042: "number and length of objects to be mapped exceeds PDO length",
     0x06040043: "general parameter incompatibility",
     0x06070010: "data type does not match, length of service parameter does not match",
+    0x06070012: "data type does not match, length of service parameter too high",
+    0x06070013: "data type does not match, length of service parameter too low",
     0x06090011: "subindex does not exist",
     0x06090030: "invalid value for parameter (download only)",
     0x06090031: "value of parameter written too high",
@@ -63,6 +75,31 @@ def upload_response(index: int, sub: int, payload: bytes) -> bytes:
 
 def abort(index: int, sub: int, code: int) -> bytes:
     return struct.pack("<BHBI", 0x80, index, sub, code)
+
+
+# segmented transfer command specifiers (byte 0)
+CS_ABORT = 0x80
+INITIATE_UPLOAD_SEGMENTED = 0x41          # server reply: size indicated, u32 size in bytes 4..7
+INITIATE_DOWNLOAD_SEGMENTED = 0x21        # client request: size indicated
+SEGMENT_TOGGLE = 0x10
+SEGMENT_LAST = 0x01
+
+
+def upload_segment_request(toggle: int) -> bytes:
+    return bytes((0x60 | (SEGMENT_TOGGLE if toggle else 0),)) + b"\x00" * 7
+
+
+def segment(toggle: int, chunk: bytes, last: bool) -> bytes:
+    """An upload-segment reply / download-segment request carrying 0..7 bytes of ``chunk``."""
+    n = 7 - len(chunk)
+    return bytes(((SEGMENT_TOGGLE if toggle else 0) | (n << 1) | (SEGMENT_LAST if last else 0),)) \
+        + bytes(chunk) + b"\x00" * n
+
+
+def segment_payload(data: bytes) -> tuple[int, bytes, bool]:
+    """(toggle, data bytes, last) of a segment frame."""
+    cs = data[0]
+    return (cs >> 4) & 1, bytes(data[1:8 - ((cs >> 1) & 7)]), bool(cs & SEGMENT_LAST)
 
 
 class SdoAbort(Exception):
