@@ -110,8 +110,7 @@ def scan_nodes(drv, timeout_s: float = 0.5) -> list[dict]:
 
 
 def _read_raw(drv, i, index, sub):
-    from flightsw.drivers.epos4 import sdo
-    payload = drv._sdo(i, sdo.upload_request(index, sub), index, sub, "read")
+    payload = drv.sdo_read_bytes(i, index, sub)        # expedited or segmented (0x1008 "EPOS4")
     return bytes(payload).rstrip(b"\0").decode("ascii", "replace")
 
 

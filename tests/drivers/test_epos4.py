@@ -251,6 +251,21 @@ def test_bringup_error_names_node_object_and_abort(rig):
     assert "node 1" in msg and "0x3001:02" in msg and "0x06090031" in msg and "too high" in msg
 
 
+def test_bringup_checks_the_part_0x1008_and_0x6502(rig):
+    clk, emu, drv, _ = rig("velocity")
+    emu.node(2).od[(od.SUPPORTED_DRIVE_MODES, 0)] = 0x0004        # a drive with PV only, no CSV
+    with pytest.raises(BringUpError) as e:
+        drv.bring_up()
+    msg = str(e.value)
+    assert "node 2" in msg and "0x6502" in msg and "0x00000004" in msg and "mode of operation 9" in msg
+    clk, emu, drv, _ = rig("velocity")
+    real = emu.node(3).sdo_read
+    emu.node(3).sdo_read = lambda o: b"EPOS2" if o.index == od.DEVICE_NAME else real(o)   # another part
+    with pytest.raises(BringUpError, match=r"node 3: 0x1008:00 \(Manufacturer device name\) = b'EPOS2': not an EPOS4"):
+        drv.bring_up()
+    assert drv.sdo_read_bytes(0, od.DEVICE_NAME, 0) == b"EPOS4"     # segmented upload, node 1
+
+
 def test_bringup_silent_node_times_out(rig):
     clk, emu, drv, _ = rig("velocity", bringup_timeout_s=0.2)
     emu.set_silent(1)

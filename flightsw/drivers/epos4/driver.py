@@ -1,7 +1,9 @@
 """EPOS4 CANopen master on python-can: bring-up outside the cycle, allocation-lean cyclic path.
 
 Bring-up (``bring_up()``, blocking but bounded, before the scheduler starts), per node:
-NMT reset communication and wait for the boot-up frame; SDO configuration (motor data,
+NMT reset communication and wait for the boot-up frame; the part check (0x1008 device name
+read by segmented upload starts with "EPOS4", 0x6502 supported drive modes has the bit of the
+mode of operation; a failure says which object held what); SDO configuration (motor data,
 current limit, max speed, rated torque, quick-stop deceleration, mode of operation,
 interpolation period, producer heartbeat, consumer heartbeat on the master's id); PDO remap
 (RxPDO1 = controlword + target velocity (CSV/PV) or target torque (CST); TxPDO1 = statusword +
@@ -447,7 +449,8 @@ class Epos4Driver:
             if self.pump is not None:
                 time.sleep(0.0005)
 
-    def _sdo(self, i: int, request: bytes, index: int, sub: int, what: str):
+    def _sdo_exchange(self, i: int, request: bytes, index: int, sub: int, what: str) -> bytes:
+        """Send one SDO request frame, return the reply frame (bounded wait)."""
         nid = self.node_ids[i]
         self._sdo_wait = (i, index, sub)
         self._sdo_reply = None
@@ -457,6 +460,11 @@ class Epos4Driver:
         if not ok:
             raise BringUpError(f"node {nid}: SDO {what} {od.describe(index, sub)}: no reply within "
                                f"{self.sdo_timeout_s:g} s (0x05040000 {sdo.abort_name(0x05040000)})")
+        return self._sdo_reply
+
+    def _sdo(self, i: int, request: bytes, index: int, sub: int, what: str):
+        nid = self.node_ids[i]
+        self._sdo_exchange(i, request, index, sub, what)
         kind, ri, rs, val = sdo.parse_reply(self._sdo_reply)
         if kind == "abort":
             raise BringUpError(f"node {nid}: SDO {what} {od.describe(index, sub)} aborted: "
@@ -473,6 +481,49 @@ class Epos4Driver:
         o = od.lookup(index, sub)
         payload = self._sdo(i, sdo.upload_request(index, sub), index, sub, "read")
         return o.decode(payload[:o.size].ljust(o.size, b"\0"))
+
+    def sdo_read_bytes(self, i: int, index: int, sub: int, max_bytes: int = 256) -> bytes:
+        """Upload any object (expedited or segmented, CiA 301), e.g. the 0x1008 device name."""
+        nid = self.node_ids[i]
+        where = f"node {nid}: SDO read {od.describe(index, sub)}"
+        reply = self._sdo_exchange(i, sdo.upload_request(index, sub), index, sub, "read")
+        if reply[0] != sdo.INITIATE_UPLOAD_SEGMENTED:
+            kind, ri, rs, val = sdo.parse_reply(reply)
+            if kind == "abort":
+                raise BringUpError(f"{where} aborted: 0x{val:08X} {sdo.abort_name(val)}")
+            if kind != "upload" or (ri, rs) != (index, sub):
+                raise BringUpError(f"{where}: unexpected reply {reply.hex()}")
+            return val                                  # expedited: 1..4 bytes
+        size = struct.unpack_from("<I", reply, 4)[0]
+        if size > max_bytes:
+            raise BringUpError(f"{where}: {size} bytes, more than the {max_bytes} expected")
+        data = bytearray()
+        toggle = 0
+        while True:
+            reply = self._sdo_exchange(i, sdo.upload_segment_request(toggle), index, sub, "read")
+            if reply[0] == sdo.CS_ABORT:
+                code = struct.unpack_from("<I", reply, 4)[0]
+                raise BringUpError(f"{where} aborted: 0x{code:08X} {sdo.abort_name(code)}")
+            t, chunk, last = sdo.segment_payload(reply)
+            if reply[0] >> 5 != 0 or t != toggle:
+                raise BringUpError(f"{where}: unexpected segment {reply.hex()}")
+            data += chunk
+            if last or len(data) >= size:
+                return bytes(data[:size])
+            toggle ^= 1
+
+    def check_part(self, i: int) -> None:
+        """An EPOS4 that runs our mode of operation: 0x1008 names an EPOS4, 0x6502 has the mode."""
+        nid = self.node_ids[i]
+        name = self.sdo_read_bytes(i, od.DEVICE_NAME, 0)
+        if not name.startswith(od.DEVICE_NAME_EPOS4):
+            raise BringUpError(f"node {nid}: {od.describe(od.DEVICE_NAME, 0)} = {name!r}: not an EPOS4 "
+                               f"(the driver speaks the EPOS4 object dictionary)")
+        modes = self.sdo_read(i, od.SUPPORTED_DRIVE_MODES, 0)
+        bit = od.DRIVE_MODE_BITS[self.op_mode]
+        if not modes & bit:
+            raise BringUpError(f"node {nid}: {od.describe(od.SUPPORTED_DRIVE_MODES, 0)} = 0x{modes:08X}: "
+                               f"mode of operation {self.op_mode} ({self.mode}, bit 0x{bit:X}) not supported")
 
     def nmt(self, cs: int, node_id: int) -> None:
         self._send(can.Message(arbitration_id=nmt.NMT_COB_ID, data=nmt.command(cs, node_id), is_extended_id=False))
@@ -495,6 +546,7 @@ class Epos4Driver:
             raise BringUpError(f"node {nid}: no boot-up message (0x{0x700 + nid:03X}) within "
                                f"{self.bringup_timeout_s:g} s after NMT reset communication")
         self.nmt(nmt.CS_PRE_OPERATIONAL, nid)
+        self.check_part(i)
         w = self.sdo_write
         w(i, od.MOTOR_DATA, 2, int(round(self.max_current_A * 1000)))
         w(i, od.MOTOR_DATA, 5, int(round(self.kt * 1e6)))

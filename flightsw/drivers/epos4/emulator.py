@@ -513,6 +513,10 @@ class _Node:
             off += o.size
             if o.index == od.CONTROLWORD:
                 cw = v
+            elif o.index == od.MODES_OF_OPERATION:
+                if v in od.VALID_MODES:              # as by SDO: the display follows
+                    self.od[(o.index, o.sub)] = v
+                    self.od[(od.MODES_DISPLAY, 0)] = v
             else:
                 self.od[(o.index, o.sub)] = v
         if cw is not None:
@@ -609,10 +613,12 @@ def _clip_i32(v: int) -> int:
 
 
 _HISTORY_LEN = max(s for i, s in od.BY_KEY if i == od.ERROR_HISTORY)      # entries of 0x1003
-# what 0x1010 "save" keeps: parameters (rw, not process data), not the history or the commands
+# what 0x1010 "save" keeps: every writable parameter, not the commands (controlword, targets)
+# nor the error history
 _STORABLE = tuple(k for k, o in od.BY_KEY.items()
-                  if o.access == "rw" and not o.pdo
-                  and o.index not in (od.ERROR_HISTORY, od.STORE_PARAMETERS, od.RESTORE_DEFAULTS))
+                  if o.access == "rw"
+                  and o.index not in (od.ERROR_HISTORY, od.STORE_PARAMETERS, od.RESTORE_DEFAULTS,
+                                      od.CONTROLWORD, od.TARGET_VELOCITY, od.TARGET_TORQUE))
 
 
 def _ramp(ref: float, target: float, accel: float, decel: float, h: float) -> float:
