@@ -449,3 +449,68 @@ def test_pv_ramp_manual_clock_matches_0x6083_and_halt_uses_0x6084():
         assert abs(v[-1]) < 20
     finally:
         eb.shutdown(); mb.shutdown()
+
+
+def test_sdo_segment_protocol_errors_and_cob_ids_of_sync_and_emcy():
+    ch = "t-" + uuid.uuid4().hex
+    eb, mb = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    clk = ManualClock(0.0)
+    emu = Epos4Emulator.builtin(eb, [NODE], clk)
+    seen = []
+    try:
+        emu.poll()
+        req = lambda *b: _raw_sdo(mb, emu, bytes(b).ljust(8, b"\0"), seen)    # noqa: E731
+        code = lambda r: (r[0], struct.unpack_from("<I", r, 4)[0])             # noqa: E731
+        # upload 0x1009 (15 bytes): initiate says the size, segments toggle 0, 1, 0
+        r = req(0x40, 0x09, 0x10, 0x00)
+        assert r[0] == 0x41 and struct.unpack_from("<I", r, 4)[0] == 15
+        r0, r1 = req(0x60), req(0x70)
+        assert r0[0] == 0x00 and r1[0] == 0x10                  # 7 bytes each, not the last
+        assert code(req(0x70)) == (0x80, 0x05030000)             # the toggle did not alternate
+        assert code(req(0x60)) == (0x80, 0x05040001)             # no transfer any more
+        # download: a segment without an initiate; a client abort ends a transfer
+        assert code(req(0x00, 1, 2, 3)) == (0x80, 0x05040001)
+        assert req(0x21, 0x17, 0x10, 0x00, 2, 0, 0, 0)[0] == 0x60       # 0x1017, 2 bytes announced
+        assert code(req(0x10, 0x2C, 0x01)) == (0x80, 0x05030000)         # first segment must be t = 0
+        assert req(0x21, 0x17, 0x10, 0x00, 2, 0, 0, 0)[0] == 0x60
+        assert req(0x0B, 0x2C, 0x01)[0] == 0x20                          # n = 5, last: 300 ms
+        assert emu.node(NODE).od[(0x1017, 0)] == 300
+        assert req(0x21, 0x17, 0x10, 0x00, 2, 0, 0, 0)[0] == 0x60
+        mb.send(can.Message(arbitration_id=0x600 + NODE, data=b"\x80" + bytes(7),
+                            is_extended_id=False))                       # client abort: no reply
+        emu.poll()
+        assert code(req(0x0B, 0x2C, 0x01)) == (0x80, 0x05040001)
+        assert code(req(0xC6, 0x17, 0x10, 0x00, 2, 0, 0, 0)) == (0x80, 0x05040001)   # block download
+        assert code(req(0xA4, 0x08, 0x10, 0x00, 127, 0, 0, 0)) == (0x80, 0x05040001)  # block upload
+        # 0x1005: the node takes SYNC on the COB-ID it holds
+        assert code(req(0x23, 0x00, 0x18, 0x02, 1, 0, 0, 0)) == (0x80, 0x06070012)   # 4 bytes to a u8
+        assert code(req(0x2B, 0x00, 0x18, 0x01, 0, 0)) == (0x80, 0x06070013)         # 2 bytes to a u32
+        assert req(0x2F, 0x00, 0x18, 0x02, 1)[0] == 0x60                 # TxPDO1 every SYNC
+        mb.send(can.Message(arbitration_id=0, data=[1, NODE], is_extended_id=False))
+        emu.poll()
+        assert req(0x23, 0x05, 0x10, 0x00, 0x90, 0, 0, 0)[0] == 0x60
+        seen.clear()
+
+        def tpdo1_after_sync(cob):
+            mb.send(can.Message(arbitration_id=cob, data=b"", is_extended_id=False))
+            emu.poll()
+            while (m := mb.recv(timeout=0)) is not None:
+                seen.append(m)
+            n = sum(m.arbitration_id == 0x180 + NODE for m in seen)
+            seen.clear()
+            return n
+
+        assert tpdo1_after_sync(0x080) == 0 and tpdo1_after_sync(0x090) == 1
+        # 0x1014: EMCY on the COB-ID it holds; not while bit 31 is set; no change while valid
+        assert code(req(0x23, 0x14, 0x10, 0x00, 0x95, 0, 0, 0)) == (0x80, 0x06090030)
+        assert req(0x23, 0x14, 0x10, 0x00, 0x95, 0, 0, 0x80)[0] == 0x60
+        emu.send_emcy(NODE, 0x1000)
+        assert req(0x23, 0x14, 0x10, 0x00, 0x95, 0, 0, 0)[0] == 0x60
+        emu.send_emcy(NODE, 0x1000)
+        while (m := mb.recv(timeout=0)) is not None:
+            seen.append(m)
+        emcys = [m.arbitration_id for m in seen if len(m.data) == 8 and m.data[:2] == b"\x00\x10"]
+        assert emcys == [0x95]
+        assert req(0x40, 0x03, 0x10, 0x00)[4] == 2                       # both EMCYs in the history
+    finally:
+        eb.shutdown(); mb.shutdown()

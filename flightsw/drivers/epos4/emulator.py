@@ -743,11 +743,13 @@ class Epos4Emulator:
             return
         if self._sync_dirty:
             self._sync_dirty = False
-            self._sync_cobs = frozenset(n.od[(od.COB_ID_SYNC, 0)] & 0x7FF for n in self.nodes.values())
+            for n in self.nodes.values():
+                n.sync_cob = n.od[(od.COB_ID_SYNC, 0)] & 0x7FF
+            self._sync_cobs = frozenset(n.sync_cob for n in self.nodes.values())
         if cob in self._sync_cobs:
             if len(data) == 0:
                 for n in self.nodes.values():
-                    if n.on_bus and n.od[(od.COB_ID_SYNC, 0)] & 0x7FF == cob:
+                    if n.on_bus and n.sync_cob == cob:
                         n.on_sync()
             else:
                 self.counters["ignored"] += 1
