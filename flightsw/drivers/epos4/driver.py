@@ -508,8 +508,12 @@ class Epos4Driver:
             if reply[0] >> 5 != 0 or t != toggle:
                 raise BringUpError(f"{where}: unexpected segment {reply.hex()}")
             data += chunk
-            if last or len(data) >= size:
-                return bytes(data[:size])
+            if last:
+                if len(data) != size:
+                    raise BringUpError(f"{where}: {len(data)} bytes received, {size} announced")
+                return bytes(data)
+            if len(data) >= size:
+                raise BringUpError(f"{where}: more than the {size} bytes announced")
             toggle ^= 1
 
     def check_part(self, i: int) -> None:

@@ -9,7 +9,8 @@ block transfer answered 0x05040001; aborts for a missing object 0x06020000, a mi
 "load": the saved parameters are what reset node and reset communication come back to),
 COB-ID SYNC 0x1005 and EMCY 0x1014, position actual 0x6064 (integrated from the rotor speed in
 Hall increments), the profile velocity ramp (mode 3: 0x6083 up, 0x6084 down and on halt,
-controlword bit 8), TxPDO inhibit times (0x180n:03), an NMT slave (boot-up, heartbeat producer 0x1017, start/stop/pre-op/resets), the
+controlword bit 8), TxPDO inhibit times (0x180n:03), an NMT slave (boot-up, heartbeat
+producer 0x1017, start/stop/pre-op/resets), the
 CiA 402 state machine (:mod:`cia402`) including fault reaction, fault and fault reset, RxPDOs
 buffered and applied on SYNC (transmission type 0..240; 254/255 applied at once), TxPDOs sent
 on SYNC, EMCY on faults, and a heartbeat consumer (0x1016): when the configured master's
@@ -657,14 +658,14 @@ class Epos4Emulator:
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self._rx = {}
-        self._sync_dirty = True           # recompute the SYNC COB-IDs (0x1005) before the next frame
-        self._sync_cobs: frozenset = frozenset((0x080,))
         self.events: list = []            # FaultEventConfig, sorted by time, consumed as due
         self.events_applied: list = []
         for nid in node_ids:
             self._rx[sdo.SDO_RX_BASE + nid] = (nid, "sdo", 0)
             for n in range(4):
                 self._rx[0x200 + 0x100 * n + nid] = (nid, "rpdo", n)
+        self._sync_dirty = True           # recompute the SYNC COB-IDs (0x1005) before the next frame
+        self._sync_cobs: frozenset = frozenset((0x080,))
 
     @classmethod
     def builtin(cls, bus, node_ids, clock, **kw) -> "Epos4Emulator":
