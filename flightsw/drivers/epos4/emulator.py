@@ -259,6 +259,11 @@ class _Node:
             self._integrate_position(w0, step)
             left -= step
 
+    def update_position(self):
+        """0x6064 from the integrated increments (wraps like the drive's i32 counter). Computed
+        only when read or sent: its integer arithmetic is the emulator's largest per-SYNC cost."""
+        self.od[(od.POSITION_ACTUAL, 0)] = ((math.floor(self.position_inc) + 2 ** 31) % 2 ** 32) - 2 ** 31
+
     def update_readouts(self):
         p = self.physics
         self.od[(od.VELOCITY_ACTUAL_AVG, 1)] = _clip_i32(round(p.measured_speed_rad_s * RPM_PER_RAD_S))
@@ -269,7 +274,6 @@ class _Node:
         rated = self.od[(od.MOTOR_RATED_TORQUE, 0)] * 1e-6
         kt = self.od[(od.MOTOR_DATA, 5)] * 1e-6
         self.od[(od.TORQUE_ACTUAL, 0)] = max(-32768, min(32767, round(i_mA * 1e-3 * kt / rated * 1000.0)))
-        self.od[(od.POSITION_ACTUAL, 0)] = ((math.floor(self.position_inc) + 2 ** 31) % 2 ** 32) - 2 ** 31
 
     # -- CiA 402
     def _update_statusword(self):
@@ -403,6 +407,8 @@ class _Node:
 
     def sdo_read(self, o: od.Obj):
         self.update_readouts()
+        if o.index == od.POSITION_ACTUAL:
+            self.update_position()
         return self.od[(o.index, o.sub)]
 
     def sdo_write(self, o: od.Obj, value) -> int:
@@ -568,6 +574,8 @@ class _Node:
         for k in range(1, self.od[(mi, 0)] + 1):
             e = self.od[(mi, k)]
             o = od.BY_KEY[(e >> 16, (e >> 8) & 0xFF)]
+            if o.index == od.POSITION_ACTUAL:
+                self.update_position()
             out += o.encode(self.od[(o.index, o.sub)])
         self.send(cob & 0x7FF, bytes(out))
 
