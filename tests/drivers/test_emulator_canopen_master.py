@@ -330,7 +330,7 @@ def test_pdo_read_save_every_pdo_then_402_enable_pv_ramp_and_back(master):
     assert s_down == pytest.approx(-decel_rpm_s, rel=0.05)
     inc_per_s = target / 60.0 * 6 * pp
     print(f"position: {(p1 - p0) / (t1 - t0):.0f} inc/s, expected {inc_per_s:.0f}")
-    assert (p1 - p0) / (t1 - t0) == pytest.approx(inc_per_s, rel=0.05)
+    assert (p1 - p0) / (t1 - t0) == pytest.approx(inc_per_s, rel=0.02)   # SDO read timing ~ms
 
     # and back, again with BaseNode402's helpers
     node.state = "SWITCHED ON"

@@ -7,8 +7,9 @@ CiA 301 basic types; ``fmt`` is the little-endian struct code of the value on th
 longer than 4 bytes.
 
 Every entry names the source of its value and range (``source``): CiA 301 (communication
-profile), CiA 402 (drive profile), the EPOS4 Firmware Specification (maxon) as we know it, the
-motor data sheet (EC 60 flat, DESIGN section 4), or "emulator" where the value is this
+profile), CiA 402 (drive profile), the EPOS4 Firmware Specification (maxon) as we know it
+(not checked against the document itself here; DESIGN section 4 is the project's reference),
+the motor data sheet (EC 60 flat, DESIGN section 4), or "emulator" where the value is this
 emulator's own choice (a real drive answers its own value there). Defaults marked
 ``plus_node_id`` are base + node id (CiA 301 pre-defined connection set).
 """
