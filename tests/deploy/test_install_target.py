@@ -286,3 +286,19 @@ def test_uv_route_runs_to_the_download_and_says_how_to_mirror_it(tmp_path):
     assert f"uv-managed Pythons in {tmp_path / 'prefix' / 'python'}" in r.stdout
     assert "uv python install 3.12 failed" in r.stderr and "UV_PYTHON_INSTALL_MIRROR=file://DIR" in r.stderr
     assert not (tmp_path / "prefix" / ".venv").exists()
+
+
+def test_second_install_keeps_config_key_and_cache(installed):
+    """Re-running the installer (an update) keeps the lab's config and key, re-installs the code,
+    and finds the numba cache still valid: nothing compiled when no source changed."""
+    cfg = installed["etc"] / "flightsw.yaml"
+    cfg.write_text(cfg.read_text() + "# edited by the lab\n")
+    key_before = (installed["etc"] / "link.key").read_bytes()
+    r = subprocess.run(["bash", str(INSTALL), str(installed["prefix"]), "--etc", str(installed["etc"]),
+                        "--cache-dir", str(installed["cache"]), "--state-dir", str(installed["state"]),
+                        "--user", "nosuchuser-rwhil"], capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert r.returncode in (0, 3), r.stderr[-3000:]
+    assert f"config: {cfg} exists, kept" in r.stdout and cfg.read_text().endswith("# edited by the lab\n")
+    assert (installed["etc"] / "link.key").read_bytes() == key_before
+    m = re.search(r"numba cache: compiled (\d+) kernel\(s\).*compiled (\d+) \(", r.stdout)
+    assert m and m.groups() == ("0", "0"), r.stdout
