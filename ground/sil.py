@@ -105,7 +105,9 @@ def flight_config(sc, work: Path, flight_port: int, ground_port: int, key_path: 
     # lockstep runs ~50-100x faster than real time while recorders flush once per wall second:
     # room for a few seconds of rows
     d["logging"].update({"dir": str(work / "logs"), "record_capacity": 16384})
-    d["can"].update({"interface": "virtual", "channel": f"rwhil-sil-{os.getpid()}",
+    # the emulated drives in-process: python-can's interface plugin rwhil_inproc (the virtual
+    # bus's contract without its per-receiver deepcopy; flightsw/drivers/epos4/inproc_bus.py)
+    d["can"].update({"interface": "rwhil_inproc", "channel": f"rwhil-sil-{os.getpid()}",
                      "emulator": emulator})
     return d
 
