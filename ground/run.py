@@ -51,7 +51,8 @@ def run_sil_mode(sc, args) -> dict:
                       estimator=args.estimator, flight=args.flight, key_file=args.key_file, seed=args.seed,
                       duration_s=args.duration, quiet=args.quiet, pacing=args.pacing,
                       emulator=None if args.emulator == "none" else args.emulator, live=args.live,
-                      live_rate_hz=args.live_rate, listen=args.listen)
+                      live_rate_hz=args.live_rate, listen=args.listen,
+                      emulator_process=args.emulator_process)
     try:
         res = run_sil(sc, args.out, opts)
     except SilError as e:
@@ -95,6 +96,9 @@ def main(argv: list[str]) -> int:
                         "realtime: both on the wall clock")
     g.add_argument("--emulator", default="builtin",
                    help="the emulated drives' truth: builtin or an emulator truth YAML (effects, faults)")
+    g.add_argument("--emulator-process", action="store_true",
+                   help="the emulated drives in a process of their own, on a CAN bus hub on loopback "
+                        "(python-can-remote): the flight process holds only the flight software")
     g.add_argument("--live", default=None, metavar="HOST:PORT",
                    help="send JSON telemetry datagrams (PlotJuggler UDP source) to HOST:PORT")
     g.add_argument("--live-rate", type=float, default=10.0, help="live datagrams per simulated second")

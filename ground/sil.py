@@ -81,7 +81,8 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
 # --------------------------------------------------------------------------------------------
 
 def flight_config(sc, work: Path, flight_port: int, ground_port: int, key_path: Path,
-                  telemetry_port: int = 0, emulator: str | None = "builtin", pacing: str = "lockstep") -> dict:
+                  telemetry_port: int = 0, emulator: str | None = "builtin", pacing: str = "lockstep",
+                  can_url: str | None = None) -> dict:
     """The flightsw YAML for this scenario: the scenario's flight config, link on, the clock
     ``lockstep`` (simulation time from the packets) or ``wall`` (real time)."""
     d = to_dict(sc.flight)
@@ -109,7 +110,77 @@ def flight_config(sc, work: Path, flight_port: int, ground_port: int, key_path: 
     # bus's contract without its per-receiver deepcopy; flightsw/drivers/epos4/inproc_bus.py)
     d["can"].update({"interface": "rwhil_inproc", "channel": f"rwhil-sil-{os.getpid()}",
                      "emulator": emulator})
+    if can_url is not None:           # the drives in their own process, on a bus hub (DrivesProcess)
+        d["can"].update({"interface": "remote", "channel": can_url, "emulator": None})
     return d
+
+
+def wheel_period_s(sc) -> float:
+    """The wheel task's period (the SYNC period) in flight_config's schedule."""
+    return sc.file.control_period_s / 2.0
+
+
+class DrivesProcess:
+    """The emulated drives in a process of their own (``--emulator-process``).
+
+    Two children: the bus hub (:mod:`flightsw.drivers.epos4.bushub`, the cable: python-can-remote
+    on 127.0.0.1) and ``python -m flightsw.drivers.epos4.emulator --interface remote`` on it
+    (``--clock sync`` under lockstep pacing: the drives' time is the flight's SYNCs; ``wall``
+    under real time). The flight service connects to the hub with ``can.interface: remote``,
+    so its process holds only what the embedded computer runs. ``drives.pid`` in ``work`` names
+    the emulator process (tests kill it to cut the drives off)."""
+
+    def __init__(self, sc, work: Path, emulator: str | None, pacing: str, start_timeout_s: float = 120.0):
+        self.work = work
+        env = dict(os.environ)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        self._hub_err = open(work / "bushub.stderr.txt", "wb")
+        self.hub = subprocess.Popen([sys.executable, "-m", "flightsw.drivers.epos4.bushub", "--host", "127.0.0.1"],
+                                    stdout=subprocess.PIPE, stderr=self._hub_err, stdin=subprocess.DEVNULL, env=env)
+        self.emu = None
+        try:
+            line = self.hub.stdout.readline().decode().strip()
+            if not line.startswith("ws://"):
+                raise SilError(f"the CAN bus hub did not start (code {self.hub.poll()}): "
+                               f"{(work / 'bushub.stderr.txt').read_text(errors='replace')[-500:]}")
+            self.url = line
+            cmd = [sys.executable, "-m", "flightsw.drivers.epos4.emulator", "--interface", "remote",
+                   "--channel", self.url, "--nodes", *map(str, sc.flight.wheels.node_ids),
+                   "--clock", "sync" if pacing == "lockstep" else "wall",
+                   "--sync-period-s", repr(wheel_period_s(sc))]
+            if emulator not in (None, "builtin"):
+                cmd += ["--truth", str(emulator)]
+            self.stderr_path = work / "emulator.stderr.txt"
+            self._emu_err = open(self.stderr_path, "wb")
+            self.emu = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self._emu_err,
+                                        stdin=subprocess.DEVNULL, env=env)
+            (work / "drives.pid").write_text(f"{self.emu.pid}\n")
+            deadline = time.monotonic() + start_timeout_s
+            while "emulating EPOS4" not in self.stderr_path.read_text(errors="replace"):
+                if self.emu.poll() is not None:
+                    raise SilError(f"the emulated drives exited with code {self.emu.returncode}: "
+                                   f"{self.stderr_path.read_text(errors='replace')[-800:]}")
+                if time.monotonic() > deadline:
+                    raise SilError(f"the emulated drives did not start within {start_timeout_s:.0f} s")
+                time.sleep(0.05)
+        except BaseException:
+            self.stop()
+            raise
+
+    def stop(self) -> None:
+        for p in (self.emu, self.hub):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(5.0)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        for f in (getattr(self, "_emu_err", None), self._hub_err):
+            if f is not None:
+                f.close()
+        if self.hub.stdout is not None:
+            self.hub.stdout.close()
 
 
 class FlightProcess:
@@ -294,6 +365,7 @@ class SilOptions:
     live_rate_hz: float = 10.0
     listen: str | None = None           # HOST:PORT where telemetry arrives (the service's link.ground_port);
                                         # default: a free loopback port (SIL), 127.0.0.1:47201 (--flight)
+    emulator_process: bool = False      # the drives in a process of their own (DrivesProcess)
 
 
 def run_sil(sc, out_dir: str | Path, opts: SilOptions | None = None) -> SimpleNamespace:
@@ -323,6 +395,11 @@ def run_sil(sc, out_dir: str | Path, opts: SilOptions | None = None) -> SimpleNa
     if ground_port is None:
         ground_port = free_udp_port()
     proc = None
+    drives = None
+    if opts.emulator_process and opts.flight is not None:
+        raise ValueError("--emulator-process is for SIL (the service started here), not with --flight")
+    if opts.emulator_process:
+        drives = DrivesProcess(sc, work, opts.emulator, opts.pacing)
     if opts.flight is None:
         key_path = work / "link.key"
         if key_path.exists():
@@ -332,7 +409,7 @@ def run_sil(sc, out_dir: str | Path, opts: SilOptions | None = None) -> SimpleNa
         cfg_path = work / "flightsw.yaml"
         cfg_path.write_text("# generated by groundsim run --mode sil\n" + yaml.safe_dump(
             flight_config(sc, work, flight_port, ground_port, key_path, emulator=opts.emulator,
-                          pacing=opts.pacing),
+                          pacing=opts.pacing, can_url=None if drives is None else drives.url),
             sort_keys=False))
         host = "127.0.0.1"
     else:
@@ -344,6 +421,8 @@ def run_sil(sc, out_dir: str | Path, opts: SilOptions | None = None) -> SimpleNa
     try:
         link = FlightLink(host, flight_port, key_path, bind_host=listen_host, bind_port=ground_port)
     except OSError as e:
+        if drives is not None:
+            drives.stop()
         raise SilError(f"cannot listen for telemetry on {listen_host}:{ground_port}: {e.strerror}") from None
     try:
         if opts.flight is None:
@@ -353,6 +432,8 @@ def run_sil(sc, out_dir: str | Path, opts: SilOptions | None = None) -> SimpleNa
         link.close()
         if proc is not None and proc.proc.poll() is None:
             proc.kill()
+        if drives is not None:
+            drives.stop()
 
 
 def _loop(sc, opts, out, link, proc, n, dt, steps, duration):

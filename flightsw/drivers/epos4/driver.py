@@ -262,6 +262,16 @@ class Epos4Driver:
         self.max_fault_resets = max_fault_resets
         self.fault_reset_interval_s = fault_reset_interval_s
         self.pump = pump
+        # Lockstep with drives in another process (no pump: nothing of ours serves the bus):
+        # simulation time jumps as fast as the ground allows, so the drives' answers to the
+        # previous SYNC may still be on their way when the next cycle starts. The cycle then
+        # waits for them (TxPDO 1 and 2 of every node not lost), at most answer_wait_s of wall
+        # time. In real time the answers come within a millisecond of a 50 ms cycle, and with
+        # the in-process emulator they are always there: no wait.
+        self.await_answers = pump is None and getattr(clock, "kind", None) == "lockstep"
+        self.answer_wait_s = 0.1
+        self.answer_waits = 0             # cycles that had to wait (reported, not per cycle)
+        self.answer_timeouts = 0          # cycles whose wait ran out
 
         # commands (SI, before spin sign), written by the wheel task (np.copyto)
         self.cmd = np.zeros(n)
@@ -430,6 +440,32 @@ class Epos4Driver:
             if m is None:
                 return
             self._dispatch(m, t)
+
+    def _answered(self) -> bool:
+        ts = self.t_last_sync
+        for i in range(self.n):
+            if not self.lost[i] and (self.t_sample_s[i] < ts or self.t_current_s[i] < ts):
+                return False
+        return True
+
+    def _await_sync_answers(self, t: float) -> None:
+        """Lockstep with drives in another process: the answers to the last SYNC (bounded)."""
+        if self._answered():
+            return
+        self.answer_waits += 1
+        deadline = time.monotonic() + self.answer_wait_s
+        bus = self.bus
+        while True:
+            rem = deadline - time.monotonic()
+            if rem <= 0.0:
+                self.answer_timeouts += 1
+                return
+            m = bus.recv(rem)
+            if m is not None:
+                self._dispatch(m, t)
+                self._drain(t)
+                if self._answered():
+                    return
 
     # ------------------------------------------------------------------ bring-up (outside the cycle)
     def _wait(self, until: Callable[[], bool], timeout_s: float) -> bool:
@@ -628,6 +664,8 @@ class Epos4Driver:
         RxPDO encoding are one numba kernel over preallocated arrays reached by address.
         """
         self._drain(t)
+        if self.await_answers and self.t_last_sync > -math.inf:
+            self._await_sync_answers(t)
         sending = t >= self.t_resume
         flags = _cycle_kernel(self._p_tab, self.n, t, self._hb_limit_s, self.fault_reset_interval_s,
                               self.max_fault_resets, self.safe_stopping, sending, self._mode_code,

@@ -66,6 +66,26 @@ class WallClock:
         return time.monotonic()
 
 
+class SyncClock:
+    """The drives' time in a process of their own under a lockstep flight: the SYNC period
+    times the SYNCs seen (the first SYNC is t = 0). Simulation time moves as fast as the
+    flight's lockstep ticks, and stops when the master stops sending SYNC (as the flight's
+    lockstep clock does): every timer of the drives (heartbeats, consumer timeouts,
+    scheduled faults) runs on the same time base as the in-process emulator's."""
+
+    kind = "sync"
+
+    def __init__(self, period_s: float):
+        self.period_s = float(period_s)
+        self.syncs = 0
+
+    def now(self) -> float:
+        return (self.syncs - 1) * self.period_s if self.syncs else 0.0
+
+    def on_sync(self) -> None:
+        self.syncs += 1
+
+
 # ---- truth file --------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -672,6 +692,7 @@ class Epos4Emulator:
             self._rx[sdo.SDO_RX_BASE + nid] = (nid, "sdo", 0)
             for n in range(4):
                 self._rx[0x200 + 0x100 * n + nid] = (nid, "rpdo", n)
+        self._sync_clock = clock if isinstance(clock, SyncClock) else None
         self._sync_dirty = True           # recompute the SYNC COB-IDs (0x1005) before the next frame
         self._sync_cobs: frozenset = frozenset((0x080,))
 
@@ -735,6 +756,34 @@ class Epos4Emulator:
     def step(self, t_s: float) -> None:
         self.poll()
 
+    def _advance(self, now: float) -> None:
+        """Physics and scheduled faults to ``now`` (SYNC-driven time: before the SYNC's
+        readouts are sampled, as poll() does before it handles the tick's frames)."""
+        if not self._started:
+            self._started = True
+            for n in self.nodes.values():
+                n.t_phys = now
+                n.boot()
+        for n in self.nodes.values():
+            n.advance_to(now)
+        if self.events:
+            self._apply_due_events(now)
+
+    def run_on_sync(self) -> None:
+        """Serve the bus until :meth:`stop` on a :class:`SyncClock`: time moves at each SYNC,
+        every other frame is handled at once at the current time; timers run after each frame."""
+        clock = self.clock
+        self._advance(clock.now())
+        bus = self.bus
+        while not self._stop.is_set():
+            msg = bus.recv(timeout=0.2)
+            if msg is None:
+                continue
+            self.handle(msg, clock.now())
+            now = clock.now()
+            for n in self.nodes.values():
+                n.timers(now)
+
     def handle(self, msg: can.Message, now: float) -> None:
         self.counters["frames"] += 1
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
@@ -757,6 +806,9 @@ class Epos4Emulator:
             self._sync_cobs = frozenset(n.sync_cob for n in self.nodes.values())
         if cob in self._sync_cobs:
             if len(data) == 0:
+                if self._sync_clock is not None:       # SYNC-driven time (own process, lockstep)
+                    self._sync_clock.on_sync()
+                    self._advance(self._sync_clock.now())
                 for n in self.nodes.values():
                     if n.on_bus and n.sync_cob == cob:
                         n.on_sync()
@@ -857,8 +909,11 @@ def main(argv=None) -> int:
     """``python -m flightsw.drivers.epos4.emulator --interface socketcan --channel vcan0``.
 
     Serves emulated EPOS4 drives on a bus shared between processes (SocketCAN/vcan, a USB
-    adapter in loopback, python-can's ``udp_multicast``), on the wall clock, until SIGINT /
-    SIGTERM. The flight service then runs with ``can.emulator: null`` and the same interface.
+    adapter in loopback, python-can-remote's ``remote`` interface to a
+    :mod:`flightsw.drivers.epos4.bushub` on loopback: ``--interface remote --channel
+    ws://127.0.0.1:PORT/``), until SIGINT / SIGTERM; on the wall clock, or with ``--clock sync``
+    on the master's SYNCs (a lockstep flight service). The flight service then runs with
+    ``can.emulator: null`` and the same interface.
     """
     import argparse
     import signal
@@ -870,7 +925,15 @@ def main(argv=None) -> int:
     ap.add_argument("--bitrate", type=int, default=None)
     ap.add_argument("--nodes", type=int, nargs="+", default=[1, 2, 3, 4])
     ap.add_argument("--truth", default=None, help="emulator truth YAML (default: EC 60 flat, builtin effects)")
+    ap.add_argument("--clock", default="wall", choices=["wall", "sync"],
+                    help="wall: real time; sync: time moves one --sync-period-s per SYNC (a lockstep "
+                         "flight service: the drives follow its simulation time)")
+    ap.add_argument("--sync-period-s", type=float, default=0.05,
+                    help="with --clock sync: the master's SYNC period (the wheel task's period)")
     args = ap.parse_args(argv)
+    if args.sync_period_s <= 0:
+        print(f"error: --sync-period-s: must be > 0, got {args.sync_period_s}", file=sys.stderr)
+        return 2
     kw = {"channel": args.channel}
     if args.bitrate:
         kw["bitrate"] = args.bitrate
@@ -879,7 +942,7 @@ def main(argv=None) -> int:
     except Exception as exc:          # noqa: BLE001 - any backend error: say which bus failed
         print(f"error: cannot open CAN bus {args.interface}:{args.channel}: {exc}", file=sys.stderr)
         return 2
-    clock = _MonotonicClock()
+    clock = _MonotonicClock() if args.clock == "wall" else SyncClock(args.sync_period_s)
     try:
         emu = (Epos4Emulator.from_file(bus, args.nodes, clock, args.truth) if args.truth
                else Epos4Emulator.builtin(bus, args.nodes, clock))
@@ -890,9 +953,13 @@ def main(argv=None) -> int:
     stop = lambda *_: emu._stop.set()   # noqa: E731
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    print(f"emulating EPOS4 nodes {args.nodes} on {args.interface}:{args.channel}", file=sys.stderr)
+    print(f"emulating EPOS4 nodes {args.nodes} on {args.interface}:{args.channel} ({args.clock} clock)",
+          file=sys.stderr, flush=True)
     try:
-        emu.run_forever()
+        if args.clock == "sync":
+            emu.run_on_sync()
+        else:
+            emu.run_forever()
     finally:
         bus.shutdown()
     return 0
