@@ -55,13 +55,22 @@ M_SIZE = 8
 
 
 MAX_ALLOW = 16
+MAX_OTHER_PER_POLL = 64  # bound on the datagrams read from the catch-all socket in one poll()
+
+# lock (int64) slots: the one ground the flight takes estimates from (see FlightEndpoint)
+L_LOCKED = 0       # 1 once a ground is locked onto
+L_IP = 1           # its IPv4 address (network order packed into an int)
+L_PORT = 2         # its UDP source port
+L_CHANGES = 3      # times the lock was taken (first ground, or a takeover after its silence)
+L_OTHER = 4        # authenticated packets rejected as another ground's (== counts[R_OTHER_GROUND])
+L_SIZE = 8
 
 # The endpoint's arena (one uint8 array, 8-byte aligned regions; byte offsets):
 A_RX = 0                              # receive buffer u8[MAX_DATAGRAM]
 A_ADDR = A_RX + wire.MAX_DATAGRAM     # struct sockaddr_in u8[16]
 A_ALEN = A_ADDR + 16                  # socklen_t (u32) + pad
-A_PFD = A_ALEN + 8                    # struct pollfd {int fd; short events, revents}
-A_KEYS = A_PFD + 8                    # int64[3]: current id, previous id, previous accepted
+A_PFD = A_ALEN + 8                    # struct pollfd[2] {int fd; short events, revents}
+A_KEYS = A_PFD + 16                   # int64[3]: current id, previous id, previous accepted
 A_MID = A_KEYS + 32                   # int64[2, 16] key midstates
 A_REPLAY = A_MID + 256                # int64[1] highest accepted sequence
 A_MAC = A_REPLAY + 8                  # MAC scratch (wire.MAC_SIZE)
@@ -72,7 +81,9 @@ A_STAGING = A_COUNTS + 8 * 16         # float64[N_STAGING] newest estimate
 A_META = A_STAGING + 8 * N_STAGING    # int64[M_SIZE]
 A_ALLOW_IP = A_META + 8 * M_SIZE      # u8[MAX_ALLOW, 4]
 A_ALLOW_PORT = A_ALLOW_IP + 4 * MAX_ALLOW     # int64[MAX_ALLOW] (0: any port)
-A_TX = A_ALLOW_PORT + 8 * MAX_ALLOW   # outgoing telemetry u8[TELEMETRY_SIZE]
+A_LOCK = A_ALLOW_PORT + 8 * MAX_ALLOW  # int64[L_SIZE] the ground locked onto
+A_LOCKF = A_LOCK + 8 * 8              # float64[2]: wall time of its last valid packet, release after
+A_TX = A_LOCKF + 16                   # outgoing telemetry u8[TELEMETRY_SIZE]
 A_SLOTS = A_TX + wire.TELEMETRY_SIZE  # int64[replay_window]
 
 
@@ -91,6 +102,8 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n):
     counters = carray(wire.p_i64(p + A_COUNTS), wire.N_REASONS)
     staging = carray(wire.p_f64(p + A_STAGING), N_STAGING)
     meta = carray(wire.p_i64(p + A_META), M_SIZE)
+    lock = carray(wire.p_i64(p + A_LOCK), L_SIZE)
+    lockf = carray(wire.p_f64(p + A_LOCKF), 2)
     st, w, blk, dig, tag, k = wire._mac_views(p + A_MAC)
     got = 0
     for _ in range(max_n):
@@ -99,9 +112,11 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n):
                         p + A_ADDR, p + A_ALEN)
         if n < 0:
             break
+        port = (np.int64(addr[2]) << 8) | np.int64(addr[3])
+        ip = ((np.int64(addr[4]) << 24) | (np.int64(addr[5]) << 16) |
+              (np.int64(addr[6]) << 8) | np.int64(addr[7]))
         if n_allow > 0:
             ok = False
-            port = (np.int64(addr[2]) << 8) | np.int64(addr[3])
             for j in range(n_allow):
                 if (addr[4] == allow_ip[j, 0] and addr[5] == allow_ip[j, 1] and
                         addr[6] == allow_ip[j, 2] and addr[7] == allow_ip[j, 3] and
@@ -111,11 +126,38 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n):
             if not ok:
                 counters[wire.R_SOURCE] += 1
                 continue
-        r = wire.check_estimate(rx, rxf, n, keys, mid, replay, slots, now_s, max_age_s,
-                                st, w, blk, dig, tag, k)
-        counters[r] += 1
+        r = wire.check_estimate_body(rx, rxf, n, keys, mid, now_s, max_age_s,
+                                     st, w, blk, dig, tag, k)
         if r != wire.OK:
+            counters[r] += 1
             continue
+        # authenticated and valid: the one ground we are locked onto, or (after that ground was
+        # silent for lockf[1] s of wall time, or before any) a new lock with a fresh window
+        if lock[L_LOCKED] == 0 or lock[L_IP] != ip or lock[L_PORT] != port:
+            if lock[L_LOCKED] != 0 and now_s - lockf[0] <= lockf[1]:
+                counters[wire.R_OTHER_GROUND] += 1
+                lock[L_OTHER] += 1
+                continue
+            r = wire.check_sequence(wire._rd_u64(rx, 16), replay, slots, now_s, max_age_s)
+            if r == wire.R_OLD or r == wire.R_REPLAY:
+                replay[0] = -1              # a new ground: its own replay window
+                for i in range(nslots):
+                    slots[i] = -1
+                r = wire.check_sequence(wire._rd_u64(rx, 16), replay, slots, now_s, max_age_s)
+            if r != wire.OK:
+                counters[r] += 1
+                continue
+            lock[L_LOCKED] = 1
+            lock[L_IP] = ip
+            lock[L_PORT] = port
+            lock[L_CHANGES] += 1
+        else:
+            r = wire.check_sequence(wire._rd_u64(rx, 16), replay, slots, now_s, max_age_s)
+            if r != wire.OK:
+                counters[r] += 1
+                continue
+        counters[wire.OK] += 1
+        lockf[0] = now_s
         got += 1
         meta[M_VALID] += 1
         t_sim = rxf[wire.E_T_SIM]
@@ -134,7 +176,7 @@ def _wait_readable(p, timeout_s):
     ms = int(timeout_s * 1000.0) + 1
     if ms < 0:
         ms = 0
-    return _c_poll(p + A_PFD, 1, ms)
+    return _c_poll(p + A_PFD, 2, ms)
 
 
 @njit(cache=True)
@@ -155,6 +197,12 @@ def _seal_send(fd, pbuf, n, ptype, key_id, flags, ts, pmid, pmac, pmeta):
 def getf(p, i):
     """float64 at address p, index i (a Python float: no allocation)."""
     return carray(wire.p_f64(p), i + 1)[i]
+
+
+@njit(cache=True)
+def getif(p, i):
+    """int64 at address p, index i, as a float (no allocation, whatever its size)."""
+    return float(carray(wire.p_i64(p), i + 1)[i])
 
 
 @njit(cache=True)
@@ -191,17 +239,28 @@ class FlightEndpoint:
             raise ValueError(f"allow_sources: at most {MAX_ALLOW} entries")
         ips, ports = _parse_sources(link_cfg.allow_sources)
         self.rx_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.ground_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.tx_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.log = None              # a structlog logger for the lock events (set by the link task)
+        self.ground_address = ""     # "host:port" of the ground locked onto ("" before any)
         try:
-            # room for bursts (fuzzing, a ground catching up): ~1000 datagrams; capped by rmem_max
-            self.rx_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            for s in (self.rx_sock, self.ground_sock):
+                # room for bursts (fuzzing, a ground catching up): ~1000 datagrams; capped by rmem_max
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             self.rx_sock.bind((link_cfg.bind_host, link_cfg.bind_port))
+            self.port = self.rx_sock.getsockname()[1]
+            self.ground_sock.bind((link_cfg.bind_host, self.port))
+            # the kernel hands this socket only the expected ground's datagrams (its own queue):
+            # a flood from anywhere else fills the catch-all socket's queue, never this one
+            self._ground_peer = (socket.gethostbyname(link_cfg.ground_host), int(link_cfg.ground_port))
+            self.ground_sock.connect(self._ground_peer)
             self.tx_sock.connect((link_cfg.ground_host, link_cfg.ground_port))
         except OSError:
             self.close()
             raise
-        self.port = self.rx_sock.getsockname()[1]
         self._fd = self.rx_sock.fileno()
+        self._ground_fd = self.ground_sock.fileno()
         self._tx_fd = self.tx_sock.fileno()
         W = int(link_cfg.replay_window)
         self._nslots = W
@@ -237,13 +296,22 @@ class FlightEndpoint:
         self._p_tx = self._p + A_TX
         self._p_staging = self._p + A_STAGING
         self.counts = view(A_COUNTS, 8 * wire.N_REASONS, np.int64)
+        self.lock = view(A_LOCK, 8 * L_SIZE, np.int64)
+        self._lockf = view(A_LOCKF, 16, np.float64)
+        # a ground silent this long (wall s) may be replaced by another; the link task sets it to
+        # its staleness time (an estimate that old sends the flight to safe mode anyway)
+        self._lockf[1] = 0.3
+        self._lock_changes = 0.0       # L_CHANGES handled (a float: comparing never allocates)
+        self._p_lock = self._p + A_LOCK
         # t_sim, omega, sigma, sigma_R, omega_R, domega_R, r_hat_N, mean_motion (wire E_* - 4)
         self.staging = view(A_STAGING, 8 * N_STAGING, np.float64)
         self.meta = view(A_META, 8 * M_SIZE, np.int64)
         self.meta[M_TX_SEQ] = time.time_ns() // 1000
-        pfd = view(A_PFD, 8)
-        pfd[:4] = np.frombuffer(np.int32(self._fd).tobytes(), np.uint8)
+        pfd = view(A_PFD, 16)
+        pfd[:4] = np.frombuffer(np.int32(self._ground_fd).tobytes(), np.uint8)
         pfd[4] = POLLIN
+        pfd[8:12] = np.frombuffer(np.int32(self._fd).tobytes(), np.uint8)
+        pfd[12] = POLLIN
         self._tx = view(A_TX, wire.TELEMETRY_SIZE)
         self._txf = self._tx.view(np.float64)
         self._key_id = keys.current.key_id
@@ -263,7 +331,13 @@ class FlightEndpoint:
         now = self._wall()
         if now >= self._prev_until:
             self._keys[2] = 0
-        got = _drain(self._fd, self._p, self._nslots, self._n_allow, now, self.max_age_s, MAX_PER_POLL)
+        # the expected ground's own socket first, then a bounded number from everywhere else:
+        # the work per poll is bounded (MAX_PER_POLL + MAX_OTHER_PER_POLL datagrams) and a flood
+        # on the catch-all socket cannot delay the ground's packets
+        got = _drain(self._ground_fd, self._p, self._nslots, self._n_allow, now, self.max_age_s, MAX_PER_POLL)
+        got += _drain(self._fd, self._p, self._nslots, self._n_allow, now, self.max_age_s, MAX_OTHER_PER_POLL)
+        if getif(self._p_lock, L_CHANGES) != self._lock_changes:      # rare: a ground (re)locked
+            self._on_lock_change()
         if got:
             self.has_estimate = True
             # estimates not yet handed to link_in: in lockstep the clock's wait_for_time drains
@@ -275,6 +349,28 @@ class FlightEndpoint:
             if geti(self._p_meta, M_FLAGS) & wire.FLAG_SHUTDOWN:
                 self.shutdown_requested = True
         return got
+
+    def set_release_after(self, seconds: float) -> None:
+        """Wall time a locked ground must be silent before another may take its place."""
+        self._lockf[1] = float(seconds)
+
+    def _on_lock_change(self) -> None:
+        """Rare event (outside the steady cycle): connect the ground socket to the new ground."""
+        lk = self.lock
+        self._lock_changes = float(lk[L_CHANGES])
+        ip = socket.inet_ntoa(int(lk[L_IP]).to_bytes(4, "big"))
+        peer = (ip, int(lk[L_PORT]))
+        previous = self.ground_address
+        self.ground_address = f"{ip}:{peer[1]}"
+        if peer != self._ground_peer:
+            try:
+                self.ground_sock.connect(peer)
+                self._ground_peer = peer
+            except OSError:
+                pass
+        if self.log is not None:
+            self.log.warning("ground_locked", ground=self.ground_address, previous=previous or None,
+                             locks=int(lk[L_CHANGES]))
 
     def take_fresh(self) -> float:
         """Valid estimates received (by poll or wait_for_time) since the last call."""
@@ -293,6 +389,11 @@ class FlightEndpoint:
             if rem <= 0.0:
                 return self.sim_time_s
             _wait_readable(self._p, rem)
+
+    @property
+    def sockets(self) -> tuple:
+        """The receiving sockets (the ground's, the catch-all), e.g. for select() in tests."""
+        return (self.ground_sock, self.rx_sock)
 
     # -- send ---------------------------------------------------------------------------
     @property
@@ -314,6 +415,7 @@ class FlightEndpoint:
     def counters(self) -> dict:
         d = {name: int(self.counts[i]) for i, name in enumerate(wire.REASON_NAMES)}
         d["rejected_total"] = int(self.counts[1:].sum())
+        d["ground"] = self.ground_address
         d["tx_sent"] = int(self.meta[M_TX_SENT])
         d["tx_errors"] = int(self.meta[M_TX_ERRORS])
         return d
@@ -325,7 +427,9 @@ class FlightEndpoint:
         if getattr(self, "_closed", False):
             return
         self._closed = True
-        for s in (self.rx_sock, self.tx_sock):
+        for s in (self.rx_sock, getattr(self, "ground_sock", None), self.tx_sock):
+            if s is None:
+                continue
             try:
                 s.close()
             except OSError:

@@ -99,9 +99,12 @@ R_NON_FINITE = 9
 R_OUT_OF_RANGE = 10
 R_STALE = 11
 R_SOURCE = 12
-N_REASONS = 13
+R_OTHER_GROUND = 13     # authenticated and valid, but from a ground other than the one locked onto
+R_AHEAD = 14            # sequence number ahead of the receiver's clock (start-time microseconds)
+N_REASONS = 15
 REASON_NAMES = ("accepted", "wrong_size", "bad_magic", "bad_version", "bad_type", "unknown_key",
-                "bad_mac", "replay", "old", "non_finite", "out_of_range", "stale", "source")
+                "bad_mac", "replay", "old", "non_finite", "out_of_range", "stale", "source",
+                "other_ground", "ahead")
 
 _HEADER_FMT = "<IHHIIQd"
 _EST_FMT = struct.Struct(_HEADER_FMT + "d3d3d3d3d3d3ddII")
@@ -389,6 +392,16 @@ def check_estimate(b, f, n, keys, mid, replay, slots, now_s, max_age_s,
     accepted in each window slot (seq % W). Replay state changes only for packets that pass
     every other check. Returns OK or a reason code.
     """
+    r = check_estimate_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, tag, k)
+    if r != OK:
+        return r
+    return check_sequence(_rd_u64(b, 16), replay, slots, now_s, max_age_s)
+
+
+@njit(cache=True)
+def check_estimate_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, tag, k):
+    """Every check of :func:`check_estimate` that needs no per-sender state: size, header, key,
+    MAC, NaN/Inf, ranges, timestamp age. Returns OK or a reason code."""
     if n != 232:
         return R_WRONG_SIZE
     if _rd_u32(b, 0) != MAGIC:
@@ -440,9 +453,23 @@ def check_estimate(b, f, n, keys, mid, replay, slots, now_s, max_age_s,
         return R_OUT_OF_RANGE
     if abs(now_s - ts) > max_age_s:
         return R_STALE
-    seq = _rd_u64(b, 16)
+    if _rd_u64(b, 16) < 0:
+        return R_OUT_OF_RANGE
+    return OK
+
+
+@njit(cache=True)
+def check_sequence(seq, replay, slots, now_s, max_age_s):
+    """The replay window of one sender: OK (and the window updated), R_AHEAD, R_OLD or R_REPLAY.
+
+    Senders start their sequence at their start time in microseconds and add one per packet,
+    so a sequence above the receiver's clock (+ max_age_s, the allowed clock offset) in
+    microseconds is no sender's: R_AHEAD, and it does not move the window (one such packet
+    would otherwise make every later packet of the real sender "old")."""
     if seq < 0:
         return R_OUT_OF_RANGE
+    if float(seq) > (now_s + max_age_s) * 1e6:
+        return R_AHEAD
     W = slots.shape[0]
     hi = replay[0]
     if seq > hi:

@@ -53,6 +53,10 @@ def endpoint(cfg, ctx) -> FlightEndpoint:
                           f"cannot open {lc.bind_host}:{lc.bind_port}: {e.strerror}") from None
     ctx.link = ep
     log = getattr(ctx, "log", None)
+    ep.log = log
+    # a locked ground silent for the staleness time may be replaced (a restarted ground gets back
+    # in); before that, another authenticated sender is rejected as "other_ground"
+    ep.set_release_after(lc.stale_after_periods * control_period_s(cfg, "link_in"))
 
     def close():
         if log is not None:
@@ -238,6 +242,7 @@ class LinkOutTask:
         self.timing = TimingSummary()
         self._ctrl = None          # PerfCounter "controller: cycle" once attached
         self._reported_rejects = 0
+        self._reported_other = 0
         self._sched = None
         self.n = ports.wheel_state.n
         if self.n > wire.N_MAX:
@@ -292,7 +297,12 @@ class LinkOutTask:
             self._reported_rejects = rej
             log = getattr(self.ctx, "log", None) if self.ctx is not None else None
             if log is not None:
-                log.warning("link_rejected", **self.ep.counters())
+                c = self.ep.counters()
+                log.warning("link_rejected", **c)
+                if c["other_ground"] != self._reported_other:     # a second ground with our key
+                    self._reported_other = c["other_ground"]
+                    log.warning("other_ground_rejected", locked_ground=c["ground"],
+                                other_ground=c["other_ground"])
 
     def step(self, t_s: float) -> None:
         p = self.ports

@@ -42,7 +42,7 @@ def rig(keyring):
 
     def send(t):
         gl.send_estimate(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        assert select.select([ctx.link.rx_sock], [], [], 2.0)[0]
+        assert select.select(ctx.link.sockets, [], [], 2.0)[0]
     yield cfg, ports, li, send, log
     ctx.close_all()
     gl.close()
@@ -116,7 +116,7 @@ def test_invalid_packets_do_not_keep_the_link_alive(rig, keyring):
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     for j in range(10):
         s.sendto(forge(os.urandom(32), seq=j + 1), ("127.0.0.1", ep.port))
-        select.select([ep.rx_sock], [], [], 2.0)
+        select.select(ep.sockets, [], [], 2.0)
         li.step(j * T)
     s.close()
     assert ports.system.safe_mode
@@ -151,7 +151,7 @@ def test_rejections_reported_by_flush_and_counters_at_close(keyring):
         s.sendto(forge(os.urandom(32), seq=j + 1), ("127.0.0.1", ctx.link.port))
     s.close()
     for j in range(50):
-        select.select([ctx.link.rx_sock], [], [], 0.2)
+        select.select(ctx.link.sockets, [], [], 0.2)
         li.step(0.1 * j)
         if ctx.link.rejected_total() == 3:
             break
