@@ -243,6 +243,11 @@ class ControllerConfig:
     null_space_gain: float = field(default=0.0, metadata=rng(ge=0))
     bias_speeds_rad_s: tuple[float, ...] = (100.0, -100.0, -100.0, 100.0)
     effects: tuple[EffectConfig, ...] = ()
+    # plausibility gate of the controller task (flightsw/tasks/controller.py): estimates whose
+    # rate / attitude changed more than margin x what the wheels can do are rejected (0: off)
+    plausibility_margin: float = field(default=10.0, metadata=rng(ge=0))
+    plausibility_rate_floor_rad_s: float = field(default=0.01, metadata=rng(ge=0))
+    plausibility_attitude_floor_rad: float = field(default=0.05, metadata=rng(ge=0))
 
     def validate(self):
         n = len(self.spin_axes)
