@@ -23,6 +23,13 @@ Order of events:
 An exception inside a task does not end the service: the scheduler puts the system in
 safe mode (see :mod:`flightsw.scheduler`). Anything escaping the loop itself is logged and
 exits 1 (systemd's Restart=on-failure), after the same safe shutdown.
+
+``--parent-pid PID`` (what a ground's SIL run passes, :class:`ground.sil.FlightProcess`): the
+service is that process's child and must not outlive it. The kernel sends it SIGTERM when the
+parent dies (``prctl(PR_SET_PDEATHSIG)``), and housekeeping also checks ``getppid()`` (a
+parent-pid watch, in case the signal is lost): either way the same orderly stop as SIGTERM
+(wheels safe, logs flushed), with ``stopped.signal`` "parent exited". Without the option the
+service outlives whatever started it (systemd, a shell).
 """
 from __future__ import annotations
 
@@ -43,8 +50,10 @@ from flightsw.sdnotify import Notifier
 
 
 class Service:
-    def __init__(self, cfg, clock, topo, log, notifier: Notifier, duration_s: float | None = None):
+    def __init__(self, cfg, clock, topo, log, notifier: Notifier, duration_s: float | None = None,
+                 parent_pid: int | None = None):
         self.cfg = cfg
+        self.parent_pid = parent_pid
         self.clock = clock
         self.topo = topo
         self.log = log
@@ -98,8 +107,16 @@ class Service:
         return (f"mode={s.mode} ticks={int(s.ticks)} missed={int(s.missed_ticks)} "
                 f"exceptions={int(s.system.task_exceptions)}")
 
+    def _parent_gone(self) -> bool:
+        return self.parent_pid is not None and os.getppid() != self.parent_pid
+
     def _housekeeping(self, now: float) -> None:
         self._next_hk = now + self._hk_step
+        if self._parent_gone() and self.stop_signal != "parent exited":
+            self.stop_signal = "parent exited"          # orphaned: stop as on SIGTERM
+            if self._link is not None:
+                self._link.stop_waiting = True
+            self.sched.request_stop()
         if self._wd_interval is not None and now >= self._next_wd:
             progressing = self.sched.ticks > self._wd_ticks or (self.sched.waiting and self.clock.kind == "lockstep")
             if progressing:
@@ -131,7 +148,9 @@ class Service:
 
     # ---- signals ------------------------------------------------------------------------
     def _on_signal(self, signum, frame) -> None:
-        self.stop_signal = signal.Signals(signum).name
+        self.stop_signal = "parent exited" if self._parent_gone() else signal.Signals(signum).name
+        if self._link is not None:
+            self._link.stop_waiting = True      # a lockstep wait on the ground returns now
         self.sched.request_stop()
 
     # ---- run ----------------------------------------------------------------------------
@@ -198,12 +217,30 @@ class Service:
         sys.stderr.flush()
 
 
+def _die_with_parent(parent_pid: int) -> None:
+    """SIGTERM from the kernel when the parent exits (Linux); exit now if it already has."""
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass                           # not Linux: the parent-pid watch in housekeeping remains
+    if os.getppid() != parent_pid:
+        print(f"flightsw run: parent {parent_pid} already exited; not starting", file=sys.stderr)
+        sys.exit(1)
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="flightsw run", description="run the flight service")
     ap.add_argument("--config", required=True, help="the service's YAML file")
     ap.add_argument("--duration", type=float, default=None, help="stop after S seconds of clock time")
     ap.add_argument("--lockstep", action="store_true", help="clock: simulation time from the ground link")
+    ap.add_argument("--parent-pid", type=int, default=None,
+                    help="stop (orderly, as on SIGTERM) when this process, our parent, exits")
     args = ap.parse_args(argv)
+    if args.parent_pid is not None:
+        _die_with_parent(args.parent_pid)
     if args.duration is not None and not args.duration > 0:
         print(f"error: --duration: must be > 0, got {args.duration}", file=sys.stderr)
         return 2
@@ -256,7 +293,7 @@ def main(argv: list[str]) -> int:
 
     notifier = Notifier()
     try:
-        svc = Service(cfg, clock, topo, log, notifier, duration_s=args.duration)
+        svc = Service(cfg, clock, topo, log, notifier, duration_s=args.duration, parent_pid=args.parent_pid)
         rt = setup_realtime(cfg.scheduler, log, cfg.source)
         rt.update(warm)
     except (ConfigError, ValueError, TypeError) as e:

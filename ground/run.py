@@ -56,12 +56,45 @@ def run_sil_mode(sc, args) -> dict:
         res = run_sil(sc, args.out, opts)
     except SilError as e:
         raise RuntimeError(str(e)) from None
+    status = getattr(res, "status", "completed")
+    if status == "flight_exited":
+        return _report_flight_exited(sc, args, res, write_report, write_sil_report)
     dur = float(res.ts.col("time_s")[-1])
     import dataclasses
     sc_run = dataclasses.replace(sc, file=dataclasses.replace(sc.file, duration_s=dur))
     m = write_report(args.out, sc_run, res.ts, res.wall_time_s, res.realtime_ratio, res.switch_times_s,
                      baseline=None, make_plots=not args.no_plots)
+    m["status"] = status
     return write_sil_report(args.out, sc_run, res, m, make_plots=not args.no_plots)
+
+
+def _report_flight_exited(sc, args, res, write_report, write_sil_report):
+    """The flight service died mid-run: the report of the periods it answered, marked
+    ``"status": "flight_exited"`` with its exit code, then an error (exit 1)."""
+    import dataclasses
+    import json
+    out = Path(args.out)
+    rows = res.ts.rows
+    t_end = float(res.ts.col("time_s")[-1]) if rows else 0.0
+    mark = {"status": "flight_exited", "flight_exit_code": res.flight_exit_code, "periods_answered": rows,
+            "time_reached_s": t_end}
+    try:
+        if rows < 2:
+            raise ValueError("fewer than two periods answered")
+        sc_run = dataclasses.replace(sc, file=dataclasses.replace(sc.file, duration_s=t_end))
+        m = write_report(out, sc_run, res.ts, res.wall_time_s, res.realtime_ratio, res.switch_times_s,
+                         baseline=None, make_plots=not args.no_plots)
+        m.update(mark)
+        write_sil_report(out, sc_run, res, m, make_plots=not args.no_plots)
+    except (ValueError, IndexError, ZeroDivisionError) as e:
+        out.mkdir(parents=True, exist_ok=True)
+        if rows:
+            res.ts.write_csv(out / "timeseries.csv")
+        (out / "metrics.json").write_text(json.dumps({**mark, "scenario": sc.file.name, "note": str(e)},
+                                                     indent=2) + "\n")
+    raise RuntimeError(f"the flight service exited with code {res.flight_exit_code} at t = {t_end:.1f} s "
+                       f"(its stderr: {res.flight_stderr or 'empty'}); wrote the report of the {rows} periods "
+                       f"it answered to {out / 'metrics.json'} (status flight_exited)")
 
 
 RUNNERS = {"mil": run_mil_mode, "sil": run_sil_mode, "hil": run_sil_mode}

@@ -68,6 +68,9 @@ class SilError(RuntimeError):
     """The run cannot go on (flight service did not start, stopped answering, ...)."""
 
 
+FLIGHT_POLL_S = 0.2     # while waiting for telemetry, how often the ground checks the flight is alive
+
+
 def free_udp_port(host: str = "127.0.0.1") -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind((host, 0))
@@ -132,7 +135,10 @@ class FlightProcess:
         env.setdefault("PYTHONUNBUFFERED", "1")
         self._out = open(self.stdout_path, "wb")
         self._err = open(self.stderr_path, "wb")
-        self.proc = subprocess.Popen([sys.executable, "-m", "flightsw.cli", "run", "--config", str(config_path)],
+        # --parent-pid: the service stops (orderly) when we die, even by SIGKILL (PR_SET_PDEATHSIG
+        # is tied to the thread that forks: create FlightProcess in a thread that outlives it)
+        self.proc = subprocess.Popen([sys.executable, "-m", "flightsw.cli", "run", "--config", str(config_path),
+                                      "--parent-pid", str(os.getpid())],
                                      stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL, env=env,
                                      cwd=None if cwd is None else str(cwd))
         self.pid = self.proc.pid
@@ -177,7 +183,8 @@ class FlightProcess:
         return self.proc.poll() is None
 
     def stderr_tail(self, n: int = 12) -> str:
-        self._err.flush()
+        if not self._err.closed:
+            self._err.flush()
         try:
             return " | ".join(self.stderr_path.read_text(errors="replace").strip().splitlines()[-n:])
         except OSError:
@@ -346,14 +353,14 @@ def run_sil(sc, out_dir: str | Path, opts: SilOptions | None = None) -> SimpleNa
     try:
         if opts.flight is None:
             proc = FlightProcess(cfg_path, work)
-        return _loop(sc, opts, out, link, proc, n, dt, steps, duration)
+        return _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, ground_port)
     finally:
         link.close()
         if proc is not None and proc.proc.poll() is None:
             proc.kill()
 
 
-def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
+def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, ground_port):
     sat = sc.satellite
     cfg = sc.flight
     jrw = sat.wheels.inertia_kg_m2
@@ -400,7 +407,11 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
     realtime = opts.pacing == "realtime"
     t_wall0 = time.monotonic()
     live = LiveView(opts.live, opts.live_rate_hz, n) if opts.live else None
+    flight_rc = None                      # the service's exit code if it died under us
     for k in range(steps + 1):
+        if proc is not None and proc.proc.poll() is not None:
+            flight_rc = proc.proc.returncode
+            break
         t = k * dt
         orbit_rv(t, el, r_N, v_N)
         guid.update(t, r_N, v_N)
@@ -422,8 +433,10 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
             # its own clock; at least one packet answers each period unless it is in trouble)
             until = t_wall0 + t + 0.9 * dt
             while True:
-                p = link.receive(max(until - time.monotonic(), 0.0))
+                p = link.receive(min(max(until - time.monotonic(), 0.0), FLIGHT_POLL_S))
                 if p is None:
+                    if time.monotonic() < until and (proc is None or proc.alive()):
+                        continue
                     break
                 seqs_rx.append(p.header.seq)
                 tlm = p
@@ -438,7 +451,12 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
         deadline = time.monotonic() + opts.answer_timeout_s
         while tlm is None and not realtime:
             rem = deadline - time.monotonic()
-            p = link.receive(max(rem, 0.0)) if rem > 0 else None
+            p = link.receive(min(rem, FLIGHT_POLL_S)) if rem > 0 else None
+            if p is None and proc is not None and proc.proc.poll() is not None:
+                flight_rc = proc.proc.returncode     # the flight died: report what we have
+                break
+            if p is None and rem > FLIGHT_POLL_S:
+                continue
             if p is None:
                 rc = proc.proc.poll() if proc is not None else None
                 msg = (f"flight service did not answer the estimate at t = {t:.2f} s within "
@@ -455,6 +473,8 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
                 tlm = p
             else:
                 prev_tlm = p
+        if flight_rc is not None:
+            break
         if realtime and continue_without:
             prop.step(dt)
             continue
@@ -557,20 +577,25 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
     prog.done()
     if live is not None:
         live.close()
-    if ts.rows == 0:
+    if ts.rows == 0 and flight_rc is None:
         raise SilError(f"no telemetry from the flight service at {host}:{flight_port}; it sends to its "
                        f"link.ground_port, which must be this run's --listen port ({ground_port})")
     # orderly stop of the service; its final records and counters
     rc = None
     events = []
     if proc is not None:
-        rc = proc.stop()
+        rc = proc.stop()                  # (already exited: its code)
         events = proc.events()
+    status = "completed" if flight_rc is None else "flight_exited"
+    if flight_rc is not None and not opts.quiet:
+        print(f"flight service exited with code {flight_rc} at t = {ts.rows * dt - dt if ts.rows else 0.0:.1f} s "
+              f"of {duration:.0f} s; stderr: {proc.stderr_tail(4)}", file=sys.stderr)
     return SimpleNamespace(ts=ts, extra=extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
                            realtime_ratio=duration / wall, switch_times_s=guid.switch_times_s,
                            link_counters=link.counters(), last_tlm=last, telemetry_seqs=seqs_rx, flight_exit_code=rc,
                            flight_events=events, est_seqs=est_seqs, answer_latency_s=np.array(answer_lat),
-                           work=out / "flight", estimator=estimator.name, opts=opts)
+                           work=out / "flight", estimator=estimator.name, opts=opts, status=status,
+                           flight_stderr=proc.stderr_tail(6) if proc is not None and flight_rc is not None else "")
 
 
 class LiveView:

@@ -319,6 +319,7 @@ class FlightEndpoint:
         self.has_estimate = False
         self.fresh = 0.0             # valid estimates since take_fresh() (a float: counting never allocates)
         self.shutdown_requested = False
+        self.stop_waiting = False        # set by the service on a stop signal: wait_for_time returns
         self.max_age_s = float(link_cfg.max_age_s)
         self.tx_flags = 0
         self._closed = False
@@ -383,7 +384,7 @@ class FlightEndpoint:
         deadline = time.monotonic() + timeout_s
         while True:
             self.poll()
-            if self.sim_time_s >= t_s or self.shutdown_requested:
+            if self.sim_time_s >= t_s or self.shutdown_requested or self.stop_waiting:
                 return self.sim_time_s
             rem = deadline - time.monotonic()
             if rem <= 0.0:
