@@ -19,20 +19,66 @@ SUBCOMMANDS = {
 
 
 def check_config_main(argv: list[str]) -> int:
-    from flightsw.config import ConfigError, load_flight_config
+    """Validate a config as the service would take it (exit 0 good, 2 bad); warnings on stderr.
+
+    Beyond the schema: an empty file and an unstated hardware choice are errors; the link's key
+    file must exist, parse and be closed to group/others; ``allow_sources`` must resolve. The
+    hardware is announced (EMULATED when a virtual bus or the emulator runs). A loop CPU
+    outside this process's allowed set (``os.sched_getaffinity``) is a warning: the service
+    refuses to start with it in the same environment (a systemd unit's ``CPUAffinity=`` must
+    include it).
+    """
+    from flightsw.config import ConfigError, emulated_hardware, load_flight_config, runs_wheels
 
     ap = argparse.ArgumentParser(prog="flightsw check-config")
     ap.add_argument("file")
     args = ap.parse_args(argv)
     try:
-        cfg = load_flight_config(args.file)
+        cfg = load_flight_config(args.file, require_hardware=True)
+        _check_link(cfg, args.file)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    import os
+    aff = cfg.scheduler.cpu_affinity
+    if aff and hasattr(os, "sched_getaffinity"):
+        allowed = os.sched_getaffinity(0)
+        outside = sorted(set(aff) - allowed)
+        if outside:
+            print(f"warning: {args.file}: scheduler.cpu_affinity: CPU {outside} is outside this process's "
+                  f"allowed set {sorted(allowed)}; the service refuses to start with it there "
+                  f"(a systemd unit's CPUAffinity= must include it)", file=sys.stderr)
     n = len(cfg.controller.spin_axes)
     print(f"{args.file}: ok ({n} wheels, base period {cfg.scheduler.base_period_s * 1e3:g} ms, "
           f"{len(cfg.scheduler.rate_groups)} rate groups, clock {cfg.scheduler.clock})")
+    emu = emulated_hardware(cfg)
+    if emu is not None:
+        print(f"hardware: EMULATED: {emu}")
+    elif runs_wheels(cfg):
+        print(f"hardware: real drives on {cfg.can.interface}:{cfg.can.channel}")
+    else:
+        print("hardware: none (no wheels task)")
     return 0
+
+
+def _check_link(cfg, file) -> None:
+    """Key file and allow-list of a config whose rate groups run the link (ConfigError)."""
+    from flightsw.config import ConfigError
+    link_tasks = {"link_in", "link_out"}
+    if not (cfg.link.enabled or any(link_tasks & set(g.tasks) for g in cfg.scheduler.rate_groups)):
+        return
+    if not cfg.link.key_file:
+        raise ConfigError(file, "link.key_file", "required when link tasks are configured")
+    from flightsw.link.auth import load_key_file
+    try:
+        load_key_file(cfg.link.key_file)          # exists, closed to group/others, parses
+    except ConfigError as e:
+        raise ConfigError(file, "link.key_file", f"{cfg.link.key_file}: {e.reason}") from None
+    from flightsw.link.udp import _parse_sources
+    try:
+        _parse_sources(cfg.link.allow_sources)
+    except ValueError as e:
+        raise ConfigError(file, "link.allow_sources", str(e)) from None
 
 
 def dispatch(prog: str, table: dict, argv: list[str] | None) -> int:

@@ -38,7 +38,8 @@ class SchedulerConfig:
     """Flight core: the fixed-rate scheduler and its real-time set-up."""
     base_period_s: float = field(default=0.05, metadata=rng(gt=0, le=10.0))
     clock: Literal["wall", "lockstep"] = "wall"
-    cpu_affinity: tuple[int, ...] = ()          # empty: leave as inherited
+    cpu_affinity: tuple[int, ...] = ()          # empty: leave as inherited (outside the allowed set:
+                                                # check-config warns, the service refuses to start)
     policy: Literal["fifo", "other"] = "fifo"
     priority: int = field(default=80, metadata=rng(ge=1, le=99))
     mlockall: bool = True
@@ -60,9 +61,6 @@ class SchedulerConfig:
         for i, c in enumerate(self.cpu_affinity):
             if c < 0 or c >= ncpu:
                 raise ValueError(f"cpu_affinity[{i}]: CPU {c} does not exist (this machine has 0..{ncpu - 1})")
-            if hasattr(os, "sched_getaffinity") and c not in os.sched_getaffinity(0):
-                raise ValueError(f"cpu_affinity[{i}]: CPU {c} is not available to this process "
-                                 f"(allowed: {sorted(os.sched_getaffinity(0))})")
         if len(set(self.cpu_affinity)) != len(self.cpu_affinity):
             raise ValueError("cpu_affinity: duplicate CPU")
         from flightsw.topology import known_task_names   # lazy: topology imports no config
@@ -321,13 +319,46 @@ class FlightConfig:
                 raise ValueError(f"fault_injection[{i}]: wheel {p.wheel} does not exist (1..{n})")
 
 
-def load_flight_config(path: str | Path) -> FlightConfig:
-    """Read and validate the service's YAML file. Raises ConfigError."""
+HARDWARE_KEYS = ("interface", "emulator")      # can.*: what drives the wheels, stated in the file
+
+
+def load_flight_config(path: str | Path, require_hardware: bool = False) -> FlightConfig:
+    """Read and validate the service's YAML file. Raises ConfigError.
+
+    An empty file is an error. ``require_hardware`` (the service and ``check-config``): when
+    the rate groups run the ``wheels`` task, ``can.interface`` and ``can.emulator`` must be
+    stated in the file (no silent default between real drives and emulated ones)."""
     data = read_yaml(path)
+    if data is None or data == {}:
+        raise ConfigError(path, "", "empty config file (nothing to run: see config/flightsw.yaml)")
     if isinstance(data, dict) and "source" in data:
         raise ConfigError(path, "source", "reserved key")
     cfg = build(FlightConfig, data, path)
+    if require_hardware and runs_wheels(cfg):
+        can = data.get("can") if isinstance(data, dict) else None
+        for key in HARDWARE_KEYS:
+            if not isinstance(can, dict) or key not in can:
+                raise ConfigError(path, f"can.{key}", "required (the hardware choice has no default): "
+                                  "interface socketcan/... with emulator null for real drives, or "
+                                  "interface virtual with emulator builtin or a truth YAML")
     return FlightConfig(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__}, "source": str(path)})
 
 
-__all__ = ["ConfigError", "FlightConfig", "load_flight_config", "build", "load"]
+def runs_wheels(cfg: FlightConfig) -> bool:
+    return any("wheels" in g.tasks for g in cfg.scheduler.rate_groups)
+
+
+def emulated_hardware(cfg: FlightConfig) -> str | None:
+    """None for real drives on a real bus; else what is emulated, in words (for announcements)."""
+    if not runs_wheels(cfg):
+        return None
+    c = cfg.can
+    parts = []
+    if c.interface == "virtual":
+        parts.append(f"virtual CAN bus {c.channel!r}")
+    if c.emulator is not None:
+        parts.append(f"emulated drives ({c.emulator})")
+    return ", ".join(parts) if parts else None
+
+
+__all__ = ["ConfigError", "FlightConfig", "load_flight_config", "build", "load", "emulated_hardware"]

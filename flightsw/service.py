@@ -43,7 +43,7 @@ import traceback
 from flightsw import log as flog
 from flightsw import telemetry as ftlm
 from flightsw.clock import LockstepClock, WallClock
-from flightsw.config import ConfigError, load_flight_config
+from flightsw.config import ConfigError, emulated_hardware, load_flight_config
 from flightsw.ports import SystemStatePayload
 from flightsw.scheduler import build_scheduler, setup_realtime
 from flightsw.sdnotify import Notifier
@@ -54,6 +54,7 @@ class Service:
                  parent_pid: int | None = None):
         self.cfg = cfg
         self.parent_pid = parent_pid
+        self.emulated = emulated_hardware(cfg)     # None: real drives (announced when not)
         self.clock = clock
         self.topo = topo
         self.log = log
@@ -104,8 +105,9 @@ class Service:
 
     def status_text(self) -> str:
         s = self.sched
-        return (f"mode={s.mode} ticks={int(s.ticks)} missed={int(s.missed_ticks)} "
+        text = (f"mode={s.mode} ticks={int(s.ticks)} missed={int(s.missed_ticks)} "
                 f"exceptions={int(s.system.task_exceptions)}")
+        return text if self.emulated is None else text + " hardware=EMULATED"
 
     def _parent_gone(self) -> bool:
         return self.parent_pid is not None and os.getppid() != self.parent_pid
@@ -163,7 +165,8 @@ class Service:
                           rate_groups=[{"name": g.name, "divisor": int(g.divisor), "offset": int(g.offset),
                                         "tasks": [t.name for t in g.tasks]} for g in self.sched.groups],
                           telemetry=f"{self.telemetry.host}:{self.telemetry.port}" if self.telemetry.port else "off",
-                          sd_notify=self.notifier.enabled, watchdog_interval_s=self._wd_interval, **rt_applied)
+                          sd_notify=self.notifier.enabled, watchdog_interval_s=self._wd_interval,
+                          hardware="real" if self.emulated is None else f"EMULATED: {self.emulated}", **rt_applied)
             flog.flush()
             self.notifier.ready(self.status_text())
             try:
@@ -245,7 +248,7 @@ def main(argv: list[str]) -> int:
         print(f"error: --duration: must be > 0, got {args.duration}", file=sys.stderr)
         return 2
     try:
-        cfg = load_flight_config(args.config)
+        cfg = load_flight_config(args.config, require_hardware=True)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

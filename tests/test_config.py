@@ -30,10 +30,99 @@ def _set(path, value):
     return m
 
 
-@pytest.mark.parametrize("good", ["config/test-empty.yaml", "config/flightsw.yaml"])
-def test_shipped_configs_are_valid(good, capsys):
-    assert check_config_main([str(ROOT / good)]) == 0
-    assert "ok" in capsys.readouterr().out
+def _shipped_with_key(tmp_path, mode=0o600, **link):
+    """config/flightsw.yaml with its key file (an /etc path on the flight computer) in tmp_path."""
+    from flightsw.link.auth import write_key_file
+    key = tmp_path / "link.key"
+    if not key.exists():
+        write_key_file(key)
+    key.chmod(mode)
+    d = yaml.safe_load((ROOT / "config" / "flightsw.yaml").read_text())
+    d["link"].update(key_file=str(key), **link)
+    p = tmp_path / "flightsw.yaml"
+    p.write_text(yaml.safe_dump(d, sort_keys=False))
+    return p
+
+
+def test_shipped_configs_are_valid(tmp_path, capsys):
+    assert check_config_main([str(ROOT / "config/test-empty.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert "ok" in out and "hardware: none" in out
+    assert check_config_main([str(_shipped_with_key(tmp_path))]) == 0
+    out = capsys.readouterr().out
+    assert "ok" in out and "hardware: real drives on socketcan:can0" in out and "EMULATED" not in out
+
+
+def test_shipped_config_without_its_key_file_is_an_error(capsys):
+    # on a machine without /etc/flightsw/link.key the shipped config cannot start the link
+    if Path("/etc/flightsw/link.key").exists():
+        pytest.skip("this machine has the key file")
+    assert check_config_main([str(ROOT / "config/flightsw.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "link.key_file" in err and "key file not found" in err
+
+
+def test_key_file_readable_by_others_is_an_error(tmp_path, capsys):
+    p = _shipped_with_key(tmp_path, mode=0o644)
+    assert check_config_main([str(p)]) == 2
+    err = capsys.readouterr().err
+    assert str(p) in err and "link.key_file" in err and "group/others" in err
+
+
+def test_unresolvable_allow_source_is_an_error(tmp_path, capsys):
+    p = _shipped_with_key(tmp_path, allow_sources=["no-such-host.invalid:47201"])
+    assert check_config_main([str(p)]) == 2
+    err = capsys.readouterr().err
+    assert "link.allow_sources" in err and "cannot resolve" in err
+
+
+@pytest.mark.parametrize("text", ["", "# only a comment\n", "{}\n"])
+def test_empty_file_is_an_error(tmp_path, capsys, text):
+    p = tmp_path / "empty.yaml"
+    p.write_text(text)
+    assert check_config_main([str(p)]) == 2
+    assert "empty config file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text, key", [("link:\n", "can.interface"),
+                                       ("can: {channel: x}\n", "can.interface"),
+                                       ("can: {interface: virtual}\n", "can.emulator")])
+def test_hardware_choice_has_no_silent_default(tmp_path, capsys, text, key):
+    p = tmp_path / "partial.yaml"
+    p.write_text(text)
+    assert check_config_main([str(p)]) == 2
+    err = capsys.readouterr().err
+    assert str(p) in err and key in err and "hardware choice" in err
+    r = subprocess.run([sys.executable, "-m", "flightsw.cli", "run", "--config", str(p), "--duration", "1"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and key in r.stderr and r.stdout == ""
+
+
+def test_emulated_hardware_is_announced(tmp_path, capsys):
+    p = _shipped_with_key(tmp_path)
+    d = yaml.safe_load(p.read_text())
+    d["can"].update(interface="virtual", channel="cc-test", emulator="builtin")
+    p.write_text(yaml.safe_dump(d))
+    assert check_config_main([str(p)]) == 0
+    out = capsys.readouterr().out
+    assert "hardware: EMULATED: virtual CAN bus 'cc-test', emulated drives (builtin)" in out
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two allowed CPUs")
+def test_cpu_outside_the_allowed_set_is_a_warning(tmp_path):
+    cpus = sorted(os.sched_getaffinity(0))
+    d = yaml.safe_load(BASE)
+    d["scheduler"]["cpu_affinity"] = [cpus[1]]
+    p = tmp_path / "aff.yaml"
+    p.write_text(yaml.safe_dump(d))
+    r = subprocess.run([sys.executable, "-m", "flightsw.cli", "check-config", str(p)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60,
+                       preexec_fn=lambda: os.sched_setaffinity(0, {cpus[0]}))
+    assert r.returncode == 0, r.stderr
+    assert f"warning: {p}: scheduler.cpu_affinity: CPU [{cpus[1]}] is outside" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "flightsw.cli", "check-config", str(p)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "warning" not in r.stderr
 
 
 CASES = {
