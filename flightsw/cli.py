@@ -36,6 +36,9 @@ def check_config_main(argv: list[str]) -> int:
     try:
         cfg = load_flight_config(args.file, require_hardware=True)
         _check_link(cfg, args.file)
+        if runs_wheels(cfg) and cfg.can.emulator not in (None, "builtin"):
+            from flightsw.drivers.epos4.emulator import load_truth
+            load_truth(cfg.can.emulator, cfg.wheels.node_ids)       # the truth file's own errors
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

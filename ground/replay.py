@@ -9,13 +9,17 @@ first row is the satellite file's initial state at the first input time.
 
 "Exact": fixed-step RK4 with every interval cut into equal sub-steps no longer than
 ``--max-step`` (default 0.01 s), so each held-torque interval is integrated without
-crossing a discontinuity. The whole input is validated before anything is written (missing
-columns, a non-number or NaN/inf, non-increasing time: an error naming the file and line).
+crossing a discontinuity. The whole input is validated before anything is written (not
+UTF-8 text, missing columns, a non-number or NaN/inf, non-increasing time: an error naming
+the file and line), and so is the result: torques finite but so large that the state leaves
+the floating-point range (1e300 N m) are an error naming the row that did it, exit 2, and
+no output file.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import io
 import math
 import os
 import sys
@@ -27,6 +31,7 @@ import numpy as np
 from flightsw.configschema import ConfigError
 from ground.dynamics import propagate
 from ground.satellite import SatelliteConfig, load_satellite
+from ground.timeseries import output_file_mode
 
 
 class InputError(ValueError):
@@ -36,14 +41,22 @@ class InputError(ValueError):
         super().__init__(f"{where}: {reason}")
 
 
-def read_torques(path: str | Path, n_wheels: int) -> tuple[np.ndarray, np.ndarray]:
-    """Validate and read IN.csv -> (t (K,), u (K, N)). Raises InputError."""
+def read_torques(path: str | Path, n_wheels: int, lines_out: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Validate and read IN.csv -> (t (K,), u (K, N)). Raises InputError.
+
+    ``lines_out`` (a list), if given, receives the file line number of each row."""
     p = Path(path)
     try:
-        fh = open(p, newline="")
+        raw = p.read_bytes()
     except OSError as e:
         raise InputError(p, None, f"cannot read: {e.strerror}") from None
-    with fh:
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise InputError(p, line, f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); "
+                                  f"expected a CSV with the header time_s,u1_Nm,...") from None
+    with io.StringIO(text, newline="") as fh:
         rd = csv.reader(fh)
         try:
             header = next(rd)
@@ -80,6 +93,8 @@ def read_torques(path: str | Path, n_wheels: int) -> tuple[np.ndarray, np.ndarra
                 raise InputError(p, line, f"time_s must increase strictly ({vals[0]!r} after {prev_t!r})")
             prev_t = vals[0]
             rows.append(vals)
+            if lines_out is not None:
+                lines_out.append(line)
     if not rows:
         raise InputError(p, 2, "no data rows")
     a = np.array(rows, dtype=float)
@@ -115,6 +130,7 @@ def write_states(path: str | Path, t: np.ndarray, x: np.ndarray) -> None:
     n = x.shape[1] - 6
     fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=str(p.parent or "."))
     try:
+        os.fchmod(fd, output_file_mode())
         with os.fdopen(fd, "w", newline="") as fh:
             fh.write(",".join(output_header(n)) + "\n")
             np.savetxt(fh, np.column_stack([t, x]), delimiter=",", fmt="%.17g")
@@ -137,9 +153,10 @@ def main(argv: list[str]) -> int:
     if not args.max_step > 0:
         print("error: --max-step must be > 0", file=sys.stderr)
         return 2
+    lines: list[int] = []
     try:
         sat = load_satellite(args.satellite)
-        t, u = read_torques(args.torques, sat.n_wheels)
+        t, u = read_torques(args.torques, sat.n_wheels, lines)
     except (ConfigError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -148,6 +165,12 @@ def main(argv: list[str]) -> int:
         print(f"error: {args.out}: directory {out_parent} does not exist", file=sys.stderr)
         return 2
     x = replay(sat, t, u, args.max_step)
+    bad = np.flatnonzero(~np.all(np.isfinite(x), axis=1))
+    if bad.size:
+        k = int(bad[0])          # the state at row k came from the torques of row k - 1
+        print(f"error: {InputError(args.torques, lines[k - 1], f'the torques of this row (held from t = {t[k - 1]:g} to {t[k]:g} s, max |u| = {float(np.max(np.abs(u[k - 1]))):.3g} N m) drive the state out of the floating-point range: not a recorded torque')}",
+              file=sys.stderr)
+        return 2
     write_states(args.out, t, x)
     print(f"{args.out}: {t.shape[0]} rows, {sat.n_wheels} wheels, t = {t[0]:g} .. {t[-1]:g} s")
     return 0

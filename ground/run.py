@@ -28,6 +28,10 @@ def run_mil_mode(sc, args) -> dict:
     from ground.report import write_report
     from ground.scenario import with_controller
 
+    if args.duration is not None:                 # --duration shortens the scenario in every mode
+        import dataclasses
+        sc = dataclasses.replace(sc, file=dataclasses.replace(
+            sc.file, duration_s=min(args.duration, sc.file.duration_s)))
     res = run_mil(sc, quiet=args.quiet)
     base = None
     if sc.file.baseline and not args.no_baseline:
@@ -47,6 +51,10 @@ def run_sil_mode(sc, args) -> dict:
 
     if args.mode == "hil" and not args.flight:
         raise NotImplementedError("--mode hil needs --flight HOST:PORT and --key-file (a running flightsw)")
+    if args.emulator not in ("builtin", "none") and not args.flight:
+        # a bad truth file is found here, before any folder, key or process exists
+        from flightsw.drivers.epos4.emulator import load_truth
+        load_truth(args.emulator, sc.flight.wheels.node_ids)
     opts = SilOptions(hil_step=args.hil_step, wheel_feedback=args.wheel_feedback, takeover_s=args.takeover_s,
                       estimator=args.estimator, flight=args.flight, key_file=args.key_file, seed=args.seed,
                       duration_s=args.duration, quiet=args.quiet, pacing=args.pacing,
@@ -135,6 +143,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--no-baseline", action="store_true", help="skip the non-adaptive comparison run")
     ap.add_argument("--no-plots", action="store_true")
     args = ap.parse_args(argv)
+    import math
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        print(f"error: --duration: must be a number of seconds > 0, got {args.duration:g}", file=sys.stderr)
+        return 2
     from ground.scenario import load_scenario
     try:
         sc = load_scenario(args.scenario)
@@ -145,6 +157,9 @@ def main(argv: list[str]) -> int:
         m = RUNNERS[args.mode](sc, args)
     except NotImplementedError as e:
         print(f"groundsim run: {e}", file=sys.stderr)
+        return 2
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
         return 2
     except RuntimeError as e:
         print(f"groundsim run: error: {e}", file=sys.stderr)

@@ -17,6 +17,18 @@ import numpy as np
 from numba import njit
 
 
+# One policy for every output file (reports, CSVs, logs, plots): 0644 masked by the umask,
+# as open() and flightsw's recorders create them; only key files are 0600 (flightsw.link.auth).
+OUTPUT_FILE_MODE = 0o644
+
+
+def output_file_mode() -> int:
+    """OUTPUT_FILE_MODE with the process umask applied (for files made by mkstemp, which is 0600)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return OUTPUT_FILE_MODE & ~mask
+
+
 def columns(n: int) -> list[str]:
     c = ["time_s", "mode", "sigma_BN1", "sigma_BN2", "sigma_BN3",
          "omega_BN_B_x", "omega_BN_B_y", "omega_BN_B_z",
@@ -77,6 +89,7 @@ class TimeSeries:
         p = Path(path)
         fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=str(p.parent))
         try:
+            os.fchmod(fd, output_file_mode())        # mkstemp makes 0600: outputs share one mode
             with os.fdopen(fd, "w") as fh:
                 fh.write(",".join(self.names) + "\n")
                 np.savetxt(fh, self.table(), delimiter=",", fmt="%.10g")

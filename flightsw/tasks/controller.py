@@ -197,7 +197,10 @@ def build(cfg, ports, ctx) -> ControllerTask:
                           rate_floor_rad_s=c.plausibility_rate_floor_rad_s,
                           attitude_floor_rad=c.plausibility_attitude_floor_rad, log=log)
     if ctx is not None and log is not None and hasattr(ctx, "closers"):
-        ctx.closers.append(lambda: log.info("controller_counters", **task.counters()))
+        def report():
+            if task.implausible_rate or task.implausible_attitude:
+                log.warning("controller_counters", **task.counters())
+        ctx.closers.append(report)
     return task
 
 

@@ -144,6 +144,9 @@ def build(cfg, ports, ctx):
     kwargs = {"channel": c.channel}
     if c.interface != "virtual":
         kwargs["bitrate"] = c.bitrate
+    if c.emulator not in (None, "builtin"):     # a bad truth file: ConfigError before any bus opens
+        from flightsw.drivers.epos4.emulator import load_truth
+        load_truth(c.emulator, w.node_ids)
     bus = can.Bus(interface=c.interface, **kwargs)
     emulator = None
     if c.emulator is not None:
