@@ -49,6 +49,7 @@ link:                          # ground link (flightsw/link/, flightsw/tasks/lin
   stale_after_periods: 3       # no valid estimate for this many control periods -> safe mode
   recover_after_packets: 3     # valid packets needed to leave safe mode
   max_age_s: 1.0               # packets whose sender timestamp is older are stale (hosts NTP-synced)
+  poll_budget_s: 0.002         # time one poll may spend reading datagrams (a flood costs at most this per cycle)
 
 can:                           # the CAN interface, python-can names
   interface: socketcan         # socketcan on the Jetson (can0), or a USB adapter's python-can backend

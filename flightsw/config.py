@@ -116,6 +116,7 @@ class LinkConfig:
     stale_after_periods: control periods without a valid estimate before safe mode.
     recover_after_packets: valid estimates needed to leave that safe mode.
     max_age_s: |receiver wall clock - packet timestamp| above this is "stale" (hosts synced).
+    poll_budget_s: the time one poll may spend reading datagrams (bounded work per cycle).
     """
     enabled: bool = False
     bind_host: str = "127.0.0.1"
@@ -128,6 +129,9 @@ class LinkConfig:
     stale_after_periods: float = field(default=3.0, metadata=rng(gt=0))
     recover_after_packets: int = field(default=3, metadata=rng(ge=1))
     max_age_s: float = field(default=1.0, metadata=rng(gt=0))
+    # time one link_in poll may spend reading datagrams (per socket: the ground's, then at most
+    # 64 from anywhere else); a flood of packets spoofing the ground's address costs this per poll
+    poll_budget_s: float = field(default=0.002, metadata=rng(gt=0, le=0.1))
 
     def validate(self):
         if self.enabled and not self.key_file:

@@ -36,11 +36,14 @@ _c_recvfrom = types.ExternalFunction(
     "recvfrom", types.intp(types.int32, types.uintp, types.uintp, types.int32, types.uintp, types.uintp))
 _c_poll = types.ExternalFunction("poll", types.int32(types.uintp, types.uintp, types.int32))
 _c_send = types.ExternalFunction("send", types.intp(types.int32, types.uintp, types.uintp, types.int32))
+_c_clock_gettime = types.ExternalFunction("clock_gettime", types.int32(types.int32, types.uintp))
+CLOCK_MONOTONIC = 1
 
 MSG_DONTWAIT = 0x40
 MSG_TRUNC = 0x20
 POLLIN = 0x1
-MAX_PER_POLL = 64        # bound on the datagrams handled in one poll() (bounded cycle time)
+MAX_PER_POLL = 4096      # bound on the datagrams read from the ground's socket in one poll() ...
+TIME_CHECK_EVERY = 16    # ... which also stops once link.poll_budget_s is spent (checked this often)
 
 # meta (int64) slots of the newest valid estimate and link state
 M_SEQ = 0          # wire sequence number of the newest estimate
@@ -83,12 +86,21 @@ A_ALLOW_IP = A_META + 8 * M_SIZE      # u8[MAX_ALLOW, 4]
 A_ALLOW_PORT = A_ALLOW_IP + 4 * MAX_ALLOW     # int64[MAX_ALLOW] (0: any port)
 A_LOCK = A_ALLOW_PORT + 8 * MAX_ALLOW  # int64[L_SIZE] the ground locked onto
 A_LOCKF = A_LOCK + 8 * 8              # float64[2]: wall time of its last valid packet, release after
-A_TX = A_LOCKF + 16                   # outgoing telemetry u8[TELEMETRY_SIZE]
+A_TS = A_LOCKF + 16                   # struct timespec (the per-poll time budget)
+A_TX = A_TS + 16                      # outgoing telemetry u8[TELEMETRY_SIZE]
 A_SLOTS = A_TX + wire.TELEMETRY_SIZE  # int64[replay_window]
 
 
 @njit(cache=True)
-def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n):
+def _mono_ns(p):
+    ts = carray(wire.p_i64(p + A_TS), 2)
+    _c_clock_gettime(CLOCK_MONOTONIC, p + A_TS)
+    return ts[0] * 1000000000 + ts[1]
+
+
+@njit(cache=True)
+def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n, budget_ns):
+    """Read at most max_n datagrams from fd, and (budget_ns > 0) for at most about budget_ns."""
     rx = carray(wire.p_u8(p + A_RX), wire.MAX_DATAGRAM)
     rxf = carray(wire.p_f64(p + A_RX), wire.MAX_DATAGRAM // 8)
     addr = carray(wire.p_u8(p + A_ADDR), 16)
@@ -106,7 +118,10 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n):
     lockf = carray(wire.p_f64(p + A_LOCKF), 2)
     st, w, blk, dig, tag, k = wire._mac_views(p + A_MAC)
     got = 0
-    for _ in range(max_n):
+    t_end = _mono_ns(p) + budget_ns if budget_ns > 0 else 0
+    for i_read in range(max_n):
+        if budget_ns > 0 and i_read % TIME_CHECK_EVERY == TIME_CHECK_EVERY - 1 and _mono_ns(p) >= t_end:
+            break
         alen[0] = 16
         n = _c_recvfrom(fd, p + A_RX, wire.MAX_DATAGRAM, MSG_DONTWAIT | MSG_TRUNC,
                         p + A_ADDR, p + A_ALEN)
@@ -321,6 +336,7 @@ class FlightEndpoint:
         self.shutdown_requested = False
         self.stop_waiting = False        # set by the service on a stop signal: wait_for_time returns
         self.max_age_s = float(link_cfg.max_age_s)
+        self._budget_ns = int(getattr(link_cfg, "poll_budget_s", 0.002) * 1e9)
         self.tx_flags = 0
         self._closed = False
         # compile / warm the kernels now, outside any cycle
@@ -335,8 +351,10 @@ class FlightEndpoint:
         # the expected ground's own socket first, then a bounded number from everywhere else:
         # the work per poll is bounded (MAX_PER_POLL + MAX_OTHER_PER_POLL datagrams) and a flood
         # on the catch-all socket cannot delay the ground's packets
-        got = _drain(self._ground_fd, self._p, self._nslots, self._n_allow, now, self.max_age_s, MAX_PER_POLL)
-        got += _drain(self._fd, self._p, self._nslots, self._n_allow, now, self.max_age_s, MAX_OTHER_PER_POLL)
+        got = _drain(self._ground_fd, self._p, self._nslots, self._n_allow, now, self.max_age_s, MAX_PER_POLL,
+                     self._budget_ns)
+        got += _drain(self._fd, self._p, self._nslots, self._n_allow, now, self.max_age_s, MAX_OTHER_PER_POLL,
+                      self._budget_ns)
         if getif(self._p_lock, L_CHANGES) != self._lock_changes:      # rare: a ground (re)locked
             self._on_lock_change()
         if got:
