@@ -587,9 +587,9 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, 
         rc = proc.stop()                  # (already exited: its code)
         events = proc.events()
     status = "completed" if flight_rc is None else "flight_exited"
-    if flight_rc is not None and not opts.quiet:
-        print(f"flight service exited with code {flight_rc} at t = {ts.rows * dt - dt if ts.rows else 0.0:.1f} s "
-              f"of {duration:.0f} s; stderr: {proc.stderr_tail(4)}", file=sys.stderr)
+    if flight_rc is not None:             # an error, not progress: said even with --quiet
+        print(f"groundsim: flight service exited with code {flight_rc} at t = {ts.rows * dt - dt if ts.rows else 0.0:.1f} s "
+              f"of {duration:.0f} s; stderr: {proc.stderr_tail(4)}", file=sys.stderr, flush=True)
     return SimpleNamespace(ts=ts, extra=extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
                            realtime_ratio=duration / wall, switch_times_s=guid.switch_times_s,
                            link_counters=link.counters(), last_tlm=last, telemetry_seqs=seqs_rx, flight_exit_code=rc,

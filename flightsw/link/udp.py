@@ -1,7 +1,24 @@
 """The flight side UDP endpoint: allocation-free receive, validate, store; seal and send.
 
-Two sockets: ``rx`` bound to ``link.bind_host:bind_port`` (estimates from the ground), ``tx``
-connected to ``link.ground_host:ground_port`` (telemetry to the ground). The socket calls are
+Three sockets. Two receive estimates on ``link.bind_host:bind_port`` (``SO_REUSEPORT``):
+``ground_sock`` is connected to the ground the flight is locked onto (at start the
+configured ``link.ground_host:ground_port``, where the ground's link client sends from), so
+the kernel hands it that ground's datagrams only, in a queue of its own; ``rx_sock`` (the
+catch-all) gets everything else. ``tx`` is connected to ``link.ground_host:ground_port``
+(telemetry to the ground). Each poll reads the ground's socket first (at most MAX_PER_POLL
+datagrams and ``link.poll_budget_s`` of time), then at most MAX_OTHER_PER_POLL from the
+catch-all: a flood from any other source fills the catch-all's queue (the kernel drops the
+excess) and costs a bounded time per poll; it cannot delay the ground's packets. A flood
+spoofing the ground's own address and port lands in the ground's queue; the time budget
+bounds its cost, and the README's reliability table gives the degradation measured.
+
+One ground at a time: the first authenticated, valid estimate locks the endpoint onto its
+source address and port (``ground_locked`` event, ``ground_sock`` connected to it). While
+that ground is live, valid estimates from anywhere else are rejected as ``other_ground``
+(before the replay window, which they cannot move); once it has been silent for the link's
+staleness time (wall clock), the next valid sender takes the lock with a fresh replay
+window (a restarted ground gets back in; the event names the previous one). Sequence
+numbers ahead of the receiver's clock in microseconds are rejected as ``ahead``. The socket calls are
 the C library's ``recvfrom`` (``MSG_DONTWAIT | MSG_TRUNC``, so an oversized datagram reports its
 real length), ``poll`` and ``send``, called from numba kernels through ctypes with preallocated
 buffers: Python's ``recvfrom_into`` would build an address tuple and strings per datagram,
@@ -12,7 +29,8 @@ buffers: Python's ``recvfrom_into`` would build an address tuple and strings per
 Rejections are counted by reason (``counters()`` -> dict, read outside the cycle). The
 source allow-list (``link.allow_sources``: ``"host"`` or ``"host:port"``, IPv4 literals or names
 resolved once at start) is checked first; then size, magic, version, type, key id, MAC, NaN/Inf,
-ranges, timestamp age, and the replay window (see :func:`flightsw.link.wire.check_estimate`).
+ranges, timestamp age (:func:`flightsw.link.wire.check_estimate_body`), the ground lock, and
+the sequence: ahead, replay window (:func:`flightsw.link.wire.check_sequence`).
 
 ``wait_for_time(t_s, timeout_s)`` is the lockstep clock's time source: it blocks in ``poll``
 until a valid estimate with simulation time >= t_s has arrived (or the timeout) and returns

@@ -19,6 +19,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -114,6 +115,13 @@ def test_ground_reports_a_dead_flight(tmp_path):
     g = _groundsim(out)
     try:
         child = _wait_running(g, out)
+        lines = []                                   # (time.monotonic(), stderr line)
+
+        def read():
+            for raw in g.stderr:
+                lines.append((time.monotonic(), raw.decode(errors="replace")))
+        th = threading.Thread(target=read, daemon=True)
+        th.start()
         child.send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
         try:
@@ -121,10 +129,14 @@ def test_ground_reports_a_dead_flight(tmp_path):
         except subprocess.TimeoutExpired:
             raise AssertionError(f"groundsim did not exit within {WAIT_S} s of its flight's death") from None
         t_exit = time.monotonic() - t_kill
-        err = g.stderr.read().decode(errors="replace")
+        th.join(5.0)
+        err = "".join(ln for _, ln in lines)
     finally:
         g.kill()
-    print(f"dead flight: groundsim exited {t_exit:.2f} s after the flight's SIGKILL (report written), rc {rc}")
+    noticed = [t for t, ln in lines if "flight service exited with code" in ln]
+    assert noticed, err[-2000:]
+    print(f"dead flight: groundsim noticed {noticed[0] - t_kill:.2f} s after the flight's SIGKILL, exited "
+          f"{t_exit:.2f} s after it (report written), rc {rc}")
     assert rc == 1
     assert "exited with code -9" in err and "flight_exited" in err, err[-2000:]
     m = json.loads((out / "metrics.json").read_text())
