@@ -366,7 +366,10 @@ class Fuzzer:
 
 
 def _run_fuzz(n_bad, flight_config, service, key_file, ports, tmp_path):
-    cfg = flight_config(control_divisor=1, base_period_s=FUZZ_BASE_PERIOD_S)
+    # staleness after 1 s, not 0.15 s: this test counts rejections; whether this process (the good
+    # stream's sender) is descheduled for 150 ms depends on the machine's load (staleness
+    # timing is checked in test_ground_killed_safe_mode_and_recovery, floods in test_flood.py)
+    cfg = flight_config(control_divisor=1, base_period_s=FUZZ_BASE_PERIOD_S, link={"stale_after_periods": 20})
     addr = ("127.0.0.1", ports["flight"])
     gl = FlightLink("127.0.0.1", ports["flight"], key_file, bind_port=ports["ground"])
     fz = Fuzzer(gl)
