@@ -45,6 +45,7 @@ link:                          # ground link (flightsw/link/, flightsw/tasks/lin
   ground_host: 127.0.0.1       # where TELEMETRY goes: set to the laptop running groundsim
   ground_port: 47201
   allow_sources: []            # optional allow-list "host" or "host:port"; [] = any authenticated source
+                               # (either way the flight locks onto one ground: see flightsw/link/udp.py)
   replay_window: 64            # sequence numbers accepted out of order within this window
   stale_after_periods: 3       # no valid estimate for this many control periods -> safe mode
   recover_after_packets: 3     # valid packets needed to leave safe mode
@@ -94,6 +95,9 @@ controller:                    # the adaptive ICL law (DESIGN section 2); the se
   null_space_gain: 0.0         # > 0: hold the wheels at their bias speeds through the null space
   bias_speeds_rad_s: [100, -100, -100, 100]
   effects: []                  # identified model effects, e.g. {name: coulomb_friction, wheel: 2, parameters: {torque_Nm: 2.0e-4}}
+  plausibility_margin: 10.0    # reject estimates whose rate/attitude moved more than the wheels can do (0: off)
+  plausibility_rate_floor_rad_s: 0.01    # added to the rate allowance (estimation noise)
+  plausibility_attitude_floor_rad: 0.05  # added to the attitude allowance
 
 fault_injection: []            # per-wheel health profiles, e.g. {wheel: 3, kind: constant, value: 0.5}
                                # kinds: constant step ramp log_decay intermittent stuck disabled

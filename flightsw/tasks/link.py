@@ -14,6 +14,11 @@ ports and sends it. The timing summary fields come from the scheduler's perf cou
 scheduler; until then they are zero); the slow parts (p99) are refreshed once per second by
 a recorder, outside the cycle.
 
+The endpoint locks onto one ground (see :mod:`flightsw.link.udp`); the builder sets the
+lock's release to the staleness time and hands it the log (``ground_locked`` events);
+``link_out``'s flush reports ``other_ground_rejected`` (a second ground with our key) at most
+once per flush, with the locked ground's address.
+
 Both builders share one endpoint: whichever runs first creates it and stores it in
 ``ctx.link`` (the topology hands it to the lockstep clock), and registers its close.
 
