@@ -123,7 +123,10 @@ def _flood(flight_config, service, ground, ports, src, spoof_port=0):
            "age_median_periods": float(np.median(ages) / CONTROL_PERIOD_S) if ages.size else None,
            "age_max_periods": float(ages.max() / CONTROL_PERIOD_S) if ages.size else None,
            "rows_age_ge_2_periods": int(np.sum(ages >= 2 * CONTROL_PERIOD_S)),
-           "final_safe": bool(column(head, rows, "safe_mode")[-1])}
+           "final_safe": bool(column(head, rows, "safe_mode")[-1]),
+           # the per-poll work (reported, not asserted: timing): link_in's execution time
+           "link_in_exec_us": {k: fin["counters"].get("link_in: cycle", {}).get(k)
+                               for k in ("mean_us", "p99_us", "max_us")}}
     print("flood:", json.dumps(res))
     return res
 
