@@ -38,7 +38,8 @@ class SchedulerConfig:
     """Flight core: the fixed-rate scheduler and its real-time set-up."""
     base_period_s: float = field(default=0.05, metadata=rng(gt=0, le=10.0))
     clock: Literal["wall", "lockstep"] = "wall"
-    cpu_affinity: tuple[int, ...] = ()          # empty: leave as inherited
+    cpu_affinity: tuple[int, ...] = ()          # empty: leave as inherited (outside the allowed set:
+                                                # check-config warns, the service refuses to start)
     policy: Literal["fifo", "other"] = "fifo"
     priority: int = field(default=80, metadata=rng(ge=1, le=99))
     mlockall: bool = True
@@ -60,9 +61,6 @@ class SchedulerConfig:
         for i, c in enumerate(self.cpu_affinity):
             if c < 0 or c >= ncpu:
                 raise ValueError(f"cpu_affinity[{i}]: CPU {c} does not exist (this machine has 0..{ncpu - 1})")
-            if hasattr(os, "sched_getaffinity") and c not in os.sched_getaffinity(0):
-                raise ValueError(f"cpu_affinity[{i}]: CPU {c} is not available to this process "
-                                 f"(allowed: {sorted(os.sched_getaffinity(0))})")
         if len(set(self.cpu_affinity)) != len(self.cpu_affinity):
             raise ValueError("cpu_affinity: duplicate CPU")
         from flightsw.topology import known_task_names   # lazy: topology imports no config
@@ -118,6 +116,7 @@ class LinkConfig:
     stale_after_periods: control periods without a valid estimate before safe mode.
     recover_after_packets: valid estimates needed to leave that safe mode.
     max_age_s: |receiver wall clock - packet timestamp| above this is "stale" (hosts synced).
+    poll_budget_s: the time one poll may spend reading datagrams (bounded work per cycle).
     """
     enabled: bool = False
     bind_host: str = "127.0.0.1"
@@ -130,6 +129,9 @@ class LinkConfig:
     stale_after_periods: float = field(default=3.0, metadata=rng(gt=0))
     recover_after_packets: int = field(default=3, metadata=rng(ge=1))
     max_age_s: float = field(default=1.0, metadata=rng(gt=0))
+    # time one link_in poll may spend reading datagrams (per socket: the ground's, then at most
+    # 64 from anywhere else); a flood of packets spoofing the ground's address costs this per poll
+    poll_budget_s: float = field(default=0.002, metadata=rng(gt=0, le=0.1))
 
     def validate(self):
         if self.enabled and not self.key_file:
@@ -243,6 +245,11 @@ class ControllerConfig:
     null_space_gain: float = field(default=0.0, metadata=rng(ge=0))
     bias_speeds_rad_s: tuple[float, ...] = (100.0, -100.0, -100.0, 100.0)
     effects: tuple[EffectConfig, ...] = ()
+    # plausibility gate of the controller task (flightsw/tasks/controller.py): estimates whose
+    # rate / attitude changed more than margin x what the wheels can do are rejected (0: off)
+    plausibility_margin: float = field(default=10.0, metadata=rng(ge=0))
+    plausibility_rate_floor_rad_s: float = field(default=0.01, metadata=rng(ge=0))
+    plausibility_attitude_floor_rad: float = field(default=0.05, metadata=rng(ge=0))
 
     def validate(self):
         n = len(self.spin_axes)
@@ -316,13 +323,46 @@ class FlightConfig:
                 raise ValueError(f"fault_injection[{i}]: wheel {p.wheel} does not exist (1..{n})")
 
 
-def load_flight_config(path: str | Path) -> FlightConfig:
-    """Read and validate the service's YAML file. Raises ConfigError."""
+HARDWARE_KEYS = ("interface", "emulator")      # can.*: what drives the wheels, stated in the file
+
+
+def load_flight_config(path: str | Path, require_hardware: bool = False) -> FlightConfig:
+    """Read and validate the service's YAML file. Raises ConfigError.
+
+    An empty file is an error. ``require_hardware`` (the service and ``check-config``): when
+    the rate groups run the ``wheels`` task, ``can.interface`` and ``can.emulator`` must be
+    stated in the file (no silent default between real drives and emulated ones)."""
     data = read_yaml(path)
+    if data is None or data == {}:
+        raise ConfigError(path, "", "empty config file (nothing to run: see config/flightsw.yaml)")
     if isinstance(data, dict) and "source" in data:
         raise ConfigError(path, "source", "reserved key")
     cfg = build(FlightConfig, data, path)
+    if require_hardware and runs_wheels(cfg):
+        can = data.get("can") if isinstance(data, dict) else None
+        for key in HARDWARE_KEYS:
+            if not isinstance(can, dict) or key not in can:
+                raise ConfigError(path, f"can.{key}", "required (the hardware choice has no default): "
+                                  "interface socketcan/... with emulator null for real drives, or "
+                                  "interface virtual with emulator builtin or a truth YAML")
     return FlightConfig(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__}, "source": str(path)})
 
 
-__all__ = ["ConfigError", "FlightConfig", "load_flight_config", "build", "load"]
+def runs_wheels(cfg: FlightConfig) -> bool:
+    return any("wheels" in g.tasks for g in cfg.scheduler.rate_groups)
+
+
+def emulated_hardware(cfg: FlightConfig) -> str | None:
+    """None for real drives on a real bus; else what is emulated, in words (for announcements)."""
+    if not runs_wheels(cfg):
+        return None
+    c = cfg.can
+    parts = []
+    if c.interface == "virtual":
+        parts.append(f"virtual CAN bus {c.channel!r}")
+    if c.emulator is not None:
+        parts.append(f"emulated drives ({c.emulator})")
+    return ", ".join(parts) if parts else None
+
+
+__all__ = ["ConfigError", "FlightConfig", "load_flight_config", "build", "load", "emulated_hardware"]
