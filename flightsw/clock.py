@@ -14,7 +14,11 @@ heap objects, floats come from the free list, so waiting allocates nothing.
 - :class:`LockstepClock`: ``now()`` is the simulated instant the flight software is at: the
   due time of the tick the clock last let through (so tasks, the emulated drives and the
   lateness check all see tick times, and nothing is "late" in lockstep), while
-  ``sim_time()`` is the newest simulation time the source has announced. Simulation time
+  ``sim_time()`` is the newest simulation time the source has announced; a tick due at most
+  ``lead_s`` past it runs without waiting (SIL sets one wheel period: the wheel tick between
+  two estimates depends on nothing the ground sends, so it runs while the ground integrates
+  the period; a tick with ``link_in`` still waits for its estimate: the configuration
+  refuses a lead as long as its period). Simulation time
   comes from an external ``source`` with
   ``wait_for_time(t_s, timeout_s) -> float`` (blocks until the simulation reaches ``t_s`` or
   the timeout, returns the newest known simulation time). The link's UDP endpoint implements
@@ -74,9 +78,10 @@ class LockstepClock:
 
     kind = "lockstep"
 
-    def __init__(self, source=None, timeout_s: float = 0.1, t0_s: float = 0.0):
+    def __init__(self, source=None, timeout_s: float = 0.1, t0_s: float = 0.0, lead_s: float = 0.0):
         self._source = source
         self.timeout_s = float(timeout_s)
+        self.lead_s = float(lead_s)  # a tick due at most this far past sim_time() needs no wait
         self._t = float(t0_s)        # newest simulation time announced by the source
         self._now = float(t0_s)      # the tick time reached (what now() returns)
         self._stop = False
@@ -127,7 +132,7 @@ class LockstepClock:
     def wait_until(self, t_s: float) -> bool:
         if self._stop:
             return False
-        t_need = t_s - self.EPS_S
+        t_need = t_s - self.lead_s - self.EPS_S
         if self._t < t_need:
             t = self._source.wait_for_time(t_need, self.timeout_s)
             if t > self._t:

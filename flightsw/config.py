@@ -46,6 +46,9 @@ class SchedulerConfig:
     gc_gen0_in_slack: bool = False
     warm_up: bool = True        # compile every flight kernel before READY=1 (flightsw.bench.cycle.warm_up)
     lockstep_timeout_s: float = field(default=0.1, metadata=rng(gt=0, le=60.0))  # one wait on the sim clock
+    # lockstep: a tick due at most this far past the simulation time runs without waiting (the
+    # wheel ticks between two estimates run while the ground integrates; flightsw/clock.py)
+    lockstep_lead_s: float = field(default=0.0, metadata=rng(ge=0, le=60.0))
     # parameters of the test/bench tasks of flightsw.tasks.testing (sleep_s, raise_at_s, ...)
     testing: dict[str, float] = field(default_factory=dict)
     rate_groups: tuple[RateGroupConfig, ...] = (
@@ -80,6 +83,11 @@ class SchedulerConfig:
         tasks = [t for g in self.rate_groups for t in g.tasks]
         if len(set(tasks)) != len(tasks):
             raise ValueError("rate_groups: a task is listed in more than one rate group")
+        for i, g in enumerate(self.rate_groups):
+            if "link_in" in g.tasks and self.lockstep_lead_s >= self.base_period_s * g.divisor - 1e-9:
+                raise ValueError(f"lockstep_lead_s: {self.lockstep_lead_s:g} s must be shorter than the period "
+                                 f"of rate_groups[{i}] ({g.name!r}, with link_in: "
+                                 f"{self.base_period_s * g.divisor:g} s), or it would run before its estimate")
 
 
 @dataclass(frozen=True)

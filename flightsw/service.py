@@ -261,7 +261,8 @@ def main(argv: list[str]) -> int:
     import faulthandler
     faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
     lockstep = args.lockstep or cfg.scheduler.clock == "lockstep"
-    clock = LockstepClock(timeout_s=cfg.scheduler.lockstep_timeout_s) if lockstep else WallClock()
+    clock = LockstepClock(timeout_s=cfg.scheduler.lockstep_timeout_s,
+                          lead_s=cfg.scheduler.lockstep_lead_s) if lockstep else WallClock()
 
     warm = {}
     if cfg.scheduler.warm_up:

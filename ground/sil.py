@@ -95,6 +95,9 @@ def flight_config(sc, work: Path, flight_port: int, ground_port: int, key_path: 
         "base_period_s": dt / 2.0, "clock": "lockstep" if pacing == "lockstep" else "wall",
         "cpu_affinity": [], "policy": "other",
         "mlockall": False, "lockstep_timeout_s": 0.5,
+        # the wheel tick between two estimates runs without waiting for the next one (it needs
+        # nothing from the ground): the flight's half period overlaps the ground's integration
+        "lockstep_lead_s": dt / 2.0,
         "rate_groups": [
             {"name": "control", "divisor": 2, "offset": 0,
              "tasks": ["link_in", "controller", "fault_injection", "command_conversion", "flight_log"],
@@ -138,7 +141,8 @@ class DrivesProcess:
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
         self._hub_err = open(work / "bushub.stderr.txt", "wb")
-        self.hub = subprocess.Popen([sys.executable, "-m", "flightsw.drivers.epos4.bushub", "--host", "127.0.0.1"],
+        self.hub = subprocess.Popen([sys.executable, "-m", "flightsw.drivers.epos4.bushub", "--host", "127.0.0.1",
+                                     "--parent-pid", str(os.getpid())],
                                     stdout=subprocess.PIPE, stderr=self._hub_err, stdin=subprocess.DEVNULL, env=env)
         self.emu = None
         try:
@@ -150,7 +154,7 @@ class DrivesProcess:
             cmd = [sys.executable, "-m", "flightsw.drivers.epos4.emulator", "--interface", "remote",
                    "--channel", self.url, "--nodes", *map(str, sc.flight.wheels.node_ids),
                    "--clock", "sync" if pacing == "lockstep" else "wall",
-                   "--sync-period-s", repr(wheel_period_s(sc))]
+                   "--sync-period-s", repr(wheel_period_s(sc)), "--parent-pid", str(os.getpid())]
             if emulator not in (None, "builtin"):
                 cmd += ["--truth", str(emulator)]
             self.stderr_path = work / "emulator.stderr.txt"

@@ -31,6 +31,8 @@ def main(argv=None) -> int:
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--port", type=int, default=0, help="TCP port (0: a free one, printed)")
     ap.add_argument("--channel", default=f"rwhil-hub-{os.getpid()}", help="the in-process channel behind it")
+    ap.add_argument("--parent-pid", type=int, default=None,
+                    help="stop when this process is gone (the SIL runner that started us)")
     args = ap.parse_args(argv)
     try:
         server = RemoteServer(args.host, args.port, interface="rwhil_inproc", channel=args.channel)
@@ -42,6 +44,9 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     t = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.2}, daemon=True)
     t.start()
+    if args.parent_pid is not None:
+        from flightsw.drivers.epos4.emulator import _stop_with_parent
+        _stop_with_parent(args.parent_pid, stop)
     print(f"ws://{args.host}:{server.server_port}/", flush=True)
     stop.wait()
     server.shutdown()

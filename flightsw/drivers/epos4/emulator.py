@@ -905,6 +905,17 @@ class _MonotonicClock:
         return time.monotonic()
 
 
+def _stop_with_parent(parent_pid: int, stop: threading.Event, period_s: float = 0.5) -> None:
+    """Set ``stop`` once ``parent_pid`` is no longer our parent (it died; we were re-parented)."""
+    import os
+
+    def watch():
+        while not stop.wait(period_s):
+            if os.getppid() != parent_pid:
+                stop.set()
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def main(argv=None) -> int:
     """``python -m flightsw.drivers.epos4.emulator --interface socketcan --channel vcan0``.
 
@@ -930,6 +941,8 @@ def main(argv=None) -> int:
                          "flight service: the drives follow its simulation time)")
     ap.add_argument("--sync-period-s", type=float, default=0.05,
                     help="with --clock sync: the master's SYNC period (the wheel task's period)")
+    ap.add_argument("--parent-pid", type=int, default=None,
+                    help="stop when this process is gone (the SIL runner that started us)")
     args = ap.parse_args(argv)
     if args.sync_period_s <= 0:
         print(f"error: --sync-period-s: must be > 0, got {args.sync_period_s}", file=sys.stderr)
@@ -953,6 +966,8 @@ def main(argv=None) -> int:
     stop = lambda *_: emu._stop.set()   # noqa: E731
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    if args.parent_pid is not None:
+        _stop_with_parent(args.parent_pid, emu._stop)
     print(f"emulating EPOS4 nodes {args.nodes} on {args.interface}:{args.channel} ({args.clock} clock)",
           file=sys.stderr, flush=True)
     try:
