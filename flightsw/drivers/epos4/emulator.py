@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -223,6 +224,7 @@ class _Node:
         self.next_hb: Optional[float] = None
         self.sdo_server.reset()
         self.emu._sync_dirty = True
+        self._pdo_maps = {}                        # compiled PDO mappings (see _compiled_map)
 
     @property
     def on_bus(self) -> bool:
@@ -415,6 +417,7 @@ class _Node:
             self.emu.counters["sdo_bad_length"] += 1
             return
         reply = self.sdo_server.request(data)
+        self._pdo_maps = {}                        # an SDO may have changed a mapping
         if reply is not None:
             self.send(sdo.SDO_TX_BASE + self.id, reply)
 
@@ -516,7 +519,8 @@ class _Node:
     def on_rpdo(self, n: int, data: bytes):
         if self.nmt != nmt.OPERATIONAL:
             return
-        need = self._map_length(od.RPDO_MAP + n)
+        c = self._compiled_map(od.RPDO_MAP + n)
+        need = c[2] if c is not None else self._map_length(od.RPDO_MAP + n)
         if len(data) < need:
             self.emu.counters["rpdo_short"] += 1
             return
@@ -529,7 +533,48 @@ class _Node:
     def _map_length(self, map_index: int) -> int:
         return sum((self.od[(map_index, k)] & 0xFF) // 8 for k in range(1, self.od[(map_index, 0)] + 1))
 
+    def _compiled_map(self, map_index: int):
+        """(keys, struct.Struct, length, maps 0x6064) of a PDO mapping, or None where a mapped
+        object is a string. Compiled once per mapping: the cache is dropped by every SDO request
+        and by reset communication / reset node (the only ways a mapping changes)."""
+        c = self._pdo_maps.get(map_index)
+        if c is None:
+            keys, fmt, ok, pos = [], "<", True, False
+            for k in range(1, self.od[(map_index, 0)] + 1):
+                e = self.od[(map_index, k)]
+                o = od.BY_KEY[(e >> 16, (e >> 8) & 0xFF)]
+                if o.is_string:
+                    ok = False
+                keys.append((o.index, o.sub))
+                fmt += o.fmt.lstrip("<")
+                pos = pos or o.index == od.POSITION_ACTUAL
+            st = struct.Struct(fmt) if ok else None
+            c = (tuple(keys), st, self._map_length(map_index), pos) if ok else False
+            self._pdo_maps[map_index] = c
+        return c or None
+
     def _apply_rpdo(self, n: int, data: bytes):
+        c = self._compiled_map(od.RPDO_MAP + n)
+        if c is not None:
+            keys, st, length, _ = c
+            cw = None
+            odict = self.od
+            for key, v in zip(keys, st.unpack_from(data)):
+                i = key[0]
+                if i == od.CONTROLWORD:
+                    cw = v
+                elif i == od.MODES_OF_OPERATION:
+                    if v in od.VALID_MODES:
+                        odict[key] = v
+                        odict[(od.MODES_DISPLAY, 0)] = v
+                else:
+                    odict[key] = v
+            if cw is not None:
+                odict[(od.CONTROLWORD, 0)] = cw
+                self.controlword(cw)
+            else:
+                self.apply_drive()
+            return
         off = 0
         mi = od.RPDO_MAP + n
         cw = None
@@ -590,6 +635,14 @@ class _Node:
 
     def _send_tpdo(self, n: int, cob: int):
         mi = od.TPDO_MAP + n
+        c = self._compiled_map(mi)
+        if c is not None:
+            keys, st, _, pos = c
+            if pos:
+                self.update_position()
+            odict = self.od
+            self.send(cob & 0x7FF, st.pack(*[odict[k] for k in keys]))
+            return
         out = bytearray()
         for k in range(1, self.od[(mi, 0)] + 1):
             e = self.od[(mi, k)]
