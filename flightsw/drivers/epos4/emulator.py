@@ -288,14 +288,16 @@ class _Node:
 
     def update_readouts(self):
         p = self.physics
-        self.od[(od.VELOCITY_ACTUAL_AVG, 1)] = _clip_i32(round(p.measured_speed_rad_s * RPM_PER_RAD_S))
-        self.od[(od.VELOCITY_ACTUAL, 0)] = _clip_i32(round(p.hall_speed_rad_s * RPM_PER_RAD_S))
-        i_mA = _clip_i32(round(p.current_A * 1000.0))
-        self.od[(od.CURRENT_ACTUAL, 1)] = i_mA
-        self.od[(od.CURRENT_ACTUAL, 2)] = i_mA
-        rated = self.od[(od.MOTOR_RATED_TORQUE, 0)] * 1e-6
-        kt = self.od[(od.MOTOR_DATA, 5)] * 1e-6
-        self.od[(od.TORQUE_ACTUAL, 0)] = max(-32768, min(32767, round(i_mA * 1e-3 * kt / rated * 1000.0)))
+        o = self.od
+        # float() first: round() of a numpy scalar is several times slower than of a float
+        o[_K_VEL_AVG] = _clip_i32(round(float(p.measured_speed_rad_s) * RPM_PER_RAD_S))
+        o[_K_VEL] = _clip_i32(round(float(p.hall_speed_rad_s) * RPM_PER_RAD_S))
+        i_mA = _clip_i32(round(float(p.current_A) * 1000.0))
+        o[_K_CUR_AVG] = i_mA
+        o[_K_CUR] = i_mA
+        rated = o[_K_RATED] * 1e-6
+        kt = o[_K_KT] * 1e-6
+        o[_K_TORQUE] = max(-32768, min(32767, round(i_mA * 1e-3 * kt / rated * 1000.0)))
 
     # -- CiA 402
     def _update_statusword(self):
@@ -688,6 +690,11 @@ class _Node:
             self.master_hb_last = None      # report once; re-armed by the next heartbeat
             if self.state not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
                 self.fault(0x8130)
+
+
+_K_VEL_AVG, _K_VEL = (od.VELOCITY_ACTUAL_AVG, 1), (od.VELOCITY_ACTUAL, 0)
+_K_CUR_AVG, _K_CUR = (od.CURRENT_ACTUAL, 1), (od.CURRENT_ACTUAL, 2)
+_K_RATED, _K_KT, _K_TORQUE = (od.MOTOR_RATED_TORQUE, 0), (od.MOTOR_DATA, 5), (od.TORQUE_ACTUAL, 0)
 
 
 def _clip_i32(v: int) -> int:

@@ -41,6 +41,7 @@ class InProcessBus(can.BusABC):
         self.preserve_timestamps = preserve_timestamps
         self._queue: collections.deque = collections.deque()
         self._ready = threading.Event()
+        self._waiting = False
         self._open = True
         with _LOCK:
             peers = _CHANNELS.setdefault(channel, [])
@@ -75,7 +76,8 @@ class InProcessBus(can.BusABC):
             m.bitrate_switch = msg.bitrate_switch
             m.error_state_indicator = msg.error_state_indicator
             bus._queue.append(m)
-            bus._ready.set()
+            if bus._waiting:              # a receiver blocked in recv(timeout > 0)
+                bus._ready.set()
 
     def _recv_internal(self, timeout: Optional[float]):
         q = self._queue
@@ -84,16 +86,20 @@ class InProcessBus(can.BusABC):
         if timeout == 0:
             return None, False
         deadline = None if timeout is None else _monotonic() + timeout
-        while True:
-            self._ready.clear()
-            if q:
-                return q.popleft(), False
-            rem = None if deadline is None else deadline - _monotonic()
-            if rem is not None and rem <= 0:
-                return None, False
-            self._ready.wait(rem)
-            if q:
-                return q.popleft(), False
+        self._waiting = True
+        try:
+            while True:
+                self._ready.clear()
+                if q:                     # (checked after clear: an append before it is seen here)
+                    return q.popleft(), False
+                rem = None if deadline is None else deadline - _monotonic()
+                if rem is not None and rem <= 0:
+                    return None, False
+                self._ready.wait(rem)
+                if q:
+                    return q.popleft(), False
+        finally:
+            self._waiting = False
 
     def shutdown(self) -> None:
         if not self._open:
