@@ -151,6 +151,10 @@ def main(argv: list[str]) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         print(f"error: --duration: must be a number of seconds > 0, got {args.duration:g}", file=sys.stderr)
         return 2
+    if args.emulator_process and (args.flight is not None or args.mode != "sil"):
+        print("error: --emulator-process: only with --mode sil (the service and its drives started here), "
+              "not with --flight", file=sys.stderr)
+        return 2
     from ground.scenario import load_scenario
     try:
         sc = load_scenario(args.scenario)
