@@ -129,8 +129,11 @@ def test_default_run_converges_with_a_clean_link_and_complete_logs(tmp_path):
     wl = read_csv(one_file(logs, "wheels-*.csv"), ["time_s"])["time_s"]
     assert wl[0] == pytest.approx(0.0, abs=1e-9)
     assert np.allclose(np.diff(wl), dt_w, atol=1e-6)
-    # each row is the previous SYNC's sample: the last row is at duration - dt_w
-    assert wl[-1] == pytest.approx(duration - dt_w, abs=1e-6)
+    # each row is the previous SYNC's sample: the last row is at duration - dt_w, plus the wheel
+    # ticks the lockstep lead lets run past the last estimate (scheduler.lockstep_lead_s: one
+    # wheel period in SIL, so the tick at duration + dt_w logs the SYNC at duration)
+    lead_ticks = math.floor(cfg["scheduler"].get("lockstep_lead_s", 0.0) / dt_w + 1e-9)
+    assert wl[-1] == pytest.approx(duration - dt_w + lead_ticks * dt_w, abs=1e-6)
 
 
 # --------------------------------------------------------------------------------------------
