@@ -1003,6 +1003,10 @@ def main(argv=None) -> int:
                     help="with --clock sync: the master's SYNC period (the wheel task's period)")
     ap.add_argument("--parent-pid", type=int, default=None,
                     help="stop when this process is gone (the SIL runner that started us)")
+    ap.add_argument("--serve", default=None, metavar="HOST:PORT",
+                    help="be the bus too: a python-can-remote server on HOST:PORT (port 0: a free one) in "
+                         "front of an in-process channel the drives sit on; the flight service then uses "
+                         "can.interface: remote, can.channel: ws://HOST:PORT/ (printed on stdout)")
     args = ap.parse_args(argv)
     if args.sync_period_s <= 0:
         print(f"error: --sync-period-s: must be > 0, got {args.sync_period_s}", file=sys.stderr)
@@ -1010,6 +1014,24 @@ def main(argv=None) -> int:
     kw = {"channel": args.channel}
     if args.bitrate:
         kw["bitrate"] = args.bitrate
+    server = None
+    if args.serve is not None:
+        from can_remote.server import RemoteServer
+        host, _, port = args.serve.rpartition(":")
+        try:
+            port_n = int(port)
+        except ValueError:
+            print(f"error: --serve: expected HOST:PORT, got {args.serve!r}", file=sys.stderr)
+            return 2
+        local = f"rwhil-emulator-{id(ap)}"
+        try:
+            server = RemoteServer(host or "127.0.0.1", port_n, interface="rwhil_inproc", channel=local)
+        except OSError as e:
+            print(f"error: --serve {args.serve}: {e.strerror}", file=sys.stderr)
+            return 2
+        threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.2}, daemon=True).start()
+        args.interface, kw = "rwhil_inproc", {"channel": local}
+        print(f"ws://{host or '127.0.0.1'}:{server.server_port}/", flush=True)
     try:
         bus = can.Bus(interface=args.interface, **kw)
     except Exception as exc:          # noqa: BLE001 - any backend error: say which bus failed
@@ -1037,6 +1059,9 @@ def main(argv=None) -> int:
             emu.run_forever()
     finally:
         bus.shutdown()
+        if server is not None:
+            server.shutdown()
+            server.server_close()
     return 0
 
 
