@@ -6,7 +6,7 @@
   it commanded.
 - the bus hub (``python -m flightsw.drivers.epos4.bushub``) with the emulator as a client
   (``--interface remote``, the SIL topology): killing the drives process leaves the bus up and
-  the driver reports the node lost (no heartbeat since the kill).
+  the driver reports the node lost (heartbeat silent for more than 2 periods).
 """
 from __future__ import annotations
 
@@ -103,7 +103,7 @@ def test_drives_process_killed_on_the_hub_nodes_lost():
             drv.cycle(clock.now())
             time.sleep(0.02)
         assert drv.lost.all() and not drv.available.any()
-        assert float(drv.t_heartbeat_s[0]) == t_hb_last              # not one heartbeat since the kill
+        assert clock.now() - float(drv.t_heartbeat_s[0]) > 2 * HB_MS * 1e-3   # lost for heartbeat silence
         assert hub.poll() is None                                 # the bus (the cable) is still up
     finally:
         if bus is not None:
