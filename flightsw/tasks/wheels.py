@@ -179,6 +179,10 @@ def build(cfg, ports, ctx):
                      w.torque_constant_Nm_per_A, calibration=w.calibration)
 
     def _close():
+        if driver.await_answers:          # lockstep with the drives in another process (issue 14)
+            import structlog
+            structlog.get_logger().info("lockstep_drive_answers", cycles=driver.cycles,
+                                        cycles_waited=driver.answer_waits, timeouts=driver.answer_timeouts)
         driver.safe_stop(timeout_s=2.0, step=emulator.step if emulator is not None else None)
         rec.close()
         bus.shutdown()
