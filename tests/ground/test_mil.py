@@ -38,14 +38,24 @@ def test_case1_lambda_switch_near_720_s(case1):
     assert m["lambda_cross_time_s"] is not None and abs(m["lambda_cross_time_s"] - 720.0) <= 150.0
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: with the current ICL law theta_hat_3 < 0.05 only from ~2060 s "
-                   "(lambda ~1.15e-6 after the switch gives Gamma K1 lambda ~ 1e-3/s); DESIGN's plain "
-                   "implementation reached it at ~1370 s")
 def test_case1_identifies_failed_wheel_by_1600_s(case1):
     _, r, _ = case1
     t = r.ts.col("time_s")
     th3 = r.ts.col("theta_hat3")
     assert th3[t >= 1600.0].max() < 0.05
+
+
+def test_case1_table3_metrics_beat_the_journal():
+    """The journal's table 3 for case 1 (DESIGN section 3): degraded 1.38 %, max torque on the
+    degraded wheel 6.46 % of the non-adaptive controller's; with theta_hat bounded to [0, 1]."""
+    sc = load_scenario("journal-case1")
+    from ground.scenario import with_controller
+    r = run_mil(sc, quiet=True)
+    base = run_mil(with_controller(sc, gamma=0.0, k_icl=0.0), quiet=True)
+    m = compute_metrics(r.ts, sc.controller.lambda_bar, sc.file.metrics.settle_s, r.switch_times_s,
+                        sc.file.duration_s, baseline=base.ts, max_torque_Nm=sc.satellite.wheels.max_torque_Nm)
+    assert m["mean_error_degraded_pct"] < 1.38
+    assert m["max_torque_degraded_pct"] < 6.46
 
 
 def test_case1_attitude_back_within_300_s_of_each_switch(case1):
