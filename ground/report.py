@@ -109,6 +109,31 @@ def compute_metrics(ts: TimeSeries, lambda_bar: float, settle_s: float, switch_t
     return m
 
 
+def not_applicable(m: dict, mode: str = "mil") -> dict:
+    """For each metric that is null, the reason it does not apply to this run (shown instead
+    of a bare None/dash by the CLI and summary.md)."""
+    out = {}
+    deg = bool(m.get("degraded_wheels"))
+    if m.get("max_torque_degraded_pct") is None:
+        if not deg:
+            out["max_torque_degraded_pct"] = "no degraded wheel"
+        elif mode != "mil":
+            out["max_torque_degraded_pct"] = ("no non-adaptive baseline run in SIL/HIL (the ratio needs the "
+                                              "same scenario with theta_hat held; run --mode mil)")
+        else:
+            out["max_torque_degraded_pct"] = "no non-adaptive baseline run (--no-baseline or scenario baseline: false)"
+    for k in ("mean_error_degraded_pct", "degraded_within_0p05_time_s"):
+        if m.get(k) is None and not deg:
+            out[k] = "no degraded wheel"
+    if m.get("mean_error_healthy_pct") is None and m.get("mean_error_per_wheel_pct") is not None:
+        out["mean_error_healthy_pct"] = "no healthy wheel"
+    if m.get("lambda_cross_time_s") is None:
+        out["lambda_cross_time_s"] = "lambda_min(S_YY) never reached lambda_bar (the ICL term never switched on)"
+    if m.get("safe_mode_entries") is None and mode == "mil":
+        out["safe_mode_entries"] = "MIL runs the control tasks only; safe mode is the flight service's (SIL/HIL)"
+    return out
+
+
 def _fmt(v, f="{:.3g}"):
     if v is None:
         return "—"
@@ -119,34 +144,55 @@ def _fmt(v, f="{:.3g}"):
     return str(v)
 
 
-def summary_markdown(name: str, description: str, metrics: dict, reference: dict, effects: str) -> str:
+def summary_markdown(name: str, description: str, metrics: dict, reference: dict, effects: str,
+                     mode: str = "mil") -> str:
     ref = dict(reference or {})
+    na = metrics.get("not_applicable") or {}
     rows = [("λ crosses λ̄ (s)", "lambda_cross_time_s"),
             ("mean estimation error, degraded (%)", "mean_error_degraded_pct"),
             ("mean estimation error, healthy (%)", "mean_error_healthy_pct"),
             ("max torque degraded wheel vs non-adaptive (%)", "max_torque_degraded_pct")]
+    has_paper = any(ref.get(k) is not None for _, k in rows)
+
+    def ours(key):
+        v = metrics.get(key)
+        return f"not applicable ({na[key]})" if v is None and key in na else _fmt(v)
+
     out = [f"# {name}", "", description, "", f"Truth effects: {effects}", "",
            "## Journal table 3 metrics (definitions: `ground/report.py` docstring)", "",
-           "| metric | this run | paper |", "|---|---|---|"]
-    for label, key in rows:
-        out.append(f"| {label} | {_fmt(metrics.get(key))} | {_fmt(ref.get(key))} |")
+           f"Metric window: from {_fmt(metrics.get('window_start_s'))} s to the end of the run.", ""]
+    if has_paper:
+        out += ["| metric | this run | paper |", "|---|---|---|"]
+        for label, key in rows:
+            pv = ref.get(key)
+            out.append(f"| {label} | {ours(key)} | {_fmt(pv) if pv is not None else 'not reported'} |")
+    else:
+        out += ["| metric | this run |", "|---|---|"]
+        for label, key in rows:
+            out.append(f"| {label} | {ours(key)} |")
+        out += ["", "The paper reports none of these numbers for this scenario, so there is no paper column."]
     if ref.get("source"):
-        out += ["", f"Paper numbers: {ref['source']}."]
+        out += ["", f"Paper reference: {ref['source']}."]
     out += ["", "## Other results", "",
             f"- θ̂ final: {_fmt(metrics['theta_hat_final'], '{:.4f}')} (truth φ {_fmt(metrics['phi_final'], '{:.3g}')})",
-            f"- degraded wheels within 0.05 of the truth from: {_fmt(metrics['degraded_within_0p05_time_s'])} s",
+            f"- degraded wheels within 0.05 of the truth from: {ours('degraded_within_0p05_time_s')} s",
             f"- error-MRP peaks after the switches {_fmt(metrics['switch_times_s'])} s: "
             f"{_fmt(metrics['peak_error_after_switch'])}; back under {ATT_TOL} after "
             f"{_fmt(metrics['settle_after_switch_s'])} s",
             f"- final |σ_BR|: {_fmt(metrics['attitude_error_final'])}",
             f"- λ at the end: {_fmt(metrics['lambda_final'])}",
             f"- max |u| commanded: {_fmt(metrics['max_abs_torque_Nm'])} N·m (limit {_fmt(metrics['torque_limit_Nm'])})",
-            f"- MIL wall time {_fmt(metrics.get('wall_time_s'))} s, real-time ratio {_fmt(metrics.get('realtime_ratio'), '{:.0f}')}×",
+            f"- {mode.upper()} wall time {_fmt(metrics.get('wall_time_s'))} s, real-time ratio "
+            f"{_fmt(metrics.get('realtime_ratio'), '{:.0f}')}×",
             ""]
     return "\n".join(out)
 
 
-def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries | None = None) -> list[str]:
+def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries | None = None,
+          title: str = "") -> list[str]:
+    """The journal's figures for one run, each titled ``title: what``: error MRP (log scale,
+    with the 0.01 settling line), body rates, wheel speeds, lambda with lambda_bar, theta_hat
+    with the truth, torques (and the non-adaptive baseline's)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -154,8 +200,10 @@ def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries
     t = ts.col("time_s")
     n = ts.n
     files = []
+    pre = f"{title}: " if title else ""
 
-    def save(fig, name):
+    def save(fig, ax, name, what):
+        ax.set_title(pre + what, fontsize=10)
         fig.tight_layout()
         p = out_dir / name
         fig.savefig(p, dpi=110)
@@ -163,32 +211,36 @@ def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries
         files.append(name)
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    for j in (1, 2, 3):
-        ax.plot(t, ts.col(f"sigma_BR{j}"), label=f"σ_BR,{j}")
-    ax.set_xlabel("t (s)"); ax.set_ylabel("error MRP"); ax.legend(); ax.grid(alpha=.3)
-    save(fig, "error_mrp.png")
+    s_br = np.column_stack([ts.col(f"sigma_BR{j}") for j in (1, 2, 3)])
+    for j in range(3):
+        ax.semilogy(t, np.maximum(np.abs(s_br[:, j]), 1e-12), lw=0.8, label=f"|σ_BR,{j + 1}|")
+    ax.semilogy(t, np.maximum(np.linalg.norm(s_br, axis=1), 1e-12), color="k", lw=1.0, label="|σ_BR|")
+    ax.axhline(ATT_TOL, color="r", ls="--", lw=1, label=f"{ATT_TOL} (settled)")
+    ax.set_ylim(1e-9, 2.0)
+    ax.set_xlabel("t (s)"); ax.set_ylabel("error MRP"); ax.legend(fontsize=7, ncol=5); ax.grid(alpha=.3, which="both")
+    save(fig, ax, "error_mrp.png", "attitude error MRP σ_BR (log scale)")
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for c in "xyz":
         ax.plot(t, ts.col(f"omega_BN_B_{c}"), label=f"ω_{c}")
     ax.set_xlabel("t (s)"); ax.set_ylabel("body rate (rad/s)"); ax.legend(); ax.grid(alpha=.3)
-    save(fig, "body_rates.png")
+    save(fig, ax, "body_rates.png", "body rates ω_BN (body frame)")
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for i in range(n):
         ax.plot(t, ts.col(f"Omega{i + 1}_rad_s"), label=f"Ω_{i + 1}")
     ax.set_xlabel("t (s)"); ax.set_ylabel("wheel speed (rad/s)"); ax.legend(); ax.grid(alpha=.3)
-    save(fig, "wheel_speeds.png")
+    save(fig, ax, "wheel_speeds.png", "wheel speeds")
     fig, ax = plt.subplots(figsize=(7, 3.5))
     lam = ts.col("lambda_min")
     ax.semilogy(t, np.maximum(lam, 1e-16), label="λ_min(S_YY)")
     ax.axhline(lambda_bar, color="k", ls="--", label="λ̄")
     ax.set_xlabel("t (s)"); ax.set_ylabel("λ"); ax.legend(); ax.grid(alpha=.3)
-    save(fig, "lambda.png")
+    save(fig, ax, "lambda.png", "finite excitation λ_min(S_YY) and the threshold λ̄")
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for i in range(n):
         l, = ax.plot(t, ts.col(f"theta_hat{i + 1}"), label=f"θ̂_{i + 1}")
         ax.plot(t, ts.col(f"phi{i + 1}"), ls="--", color=l.get_color(), lw=1)
     ax.set_xlabel("t (s)"); ax.set_ylabel("health (θ̂ solid, truth dashed)"); ax.legend(); ax.grid(alpha=.3)
-    save(fig, "theta_hat.png")
+    save(fig, ax, "theta_hat.png", "health estimates θ̂ and the truth φ")
     fig, axs = plt.subplots(2 if baseline is not None else 1, 1, figsize=(7, 6 if baseline is not None else 3.5),
                             sharex=True, squeeze=False)
     for i in range(n):
@@ -200,12 +252,14 @@ def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries
             axs[1, 0].plot(tb, 1e3 * baseline.col(f"u_cmd{i + 1}_Nm"), label=f"u_{i + 1}")
         axs[1, 0].set_ylabel("u, non-adaptive (mN·m)"); axs[1, 0].grid(alpha=.3)
     axs[-1, 0].set_xlabel("t (s)")
-    save(fig, "torques.png")
+    save(fig, axs[0, 0], "torques.png", "commanded wheel torques" + (" (top: adaptive, bottom: non-adaptive)"
+                                                                    if baseline is not None else ""))
     return files
 
 
 def write_report(out_dir: str | Path, sc, ts: TimeSeries, wall_time_s: float, realtime_ratio: float,
-                 switch_times_s, baseline: TimeSeries | None = None, make_plots: bool = True) -> dict:
+                 switch_times_s, baseline: TimeSeries | None = None, make_plots: bool = True,
+                 mode: str = "mil") -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     m = compute_metrics(ts, sc.controller.lambda_bar, sc.file.metrics.settle_s, switch_times_s,
@@ -219,9 +273,13 @@ def write_report(out_dir: str | Path, sc, ts: TimeSeries, wall_time_s: float, re
     from ground.effects import TruthEffects
     eff = TruthEffects(sc.file.truth_effects, sc.n_wheels).describe()
     m["truth_effects"] = eff
-    m["plots"] = plots(ts, out, sc.controller.lambda_bar, baseline) if make_plots else []
+    m["mode"] = mode
+    m["not_applicable"] = not_applicable(m, mode)
+    m["plots"] = (plots(ts, out, sc.controller.lambda_bar, baseline, title=f"{sc.file.name} ({mode.upper()})")
+                  if make_plots else [])
     (out / "metrics.json").write_text(json.dumps(m, indent=2, allow_nan=False, default=_json_default) + "\n")
-    (out / "summary.md").write_text(summary_markdown(sc.file.name, sc.file.description, m, sc.file.reference, eff))
+    (out / "summary.md").write_text(summary_markdown(sc.file.name, sc.file.description, m, sc.file.reference, eff,
+                                                         mode=mode))
     return m
 
 

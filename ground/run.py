@@ -60,7 +60,7 @@ def run_sil_mode(sc, args) -> dict:
     import dataclasses
     sc_run = dataclasses.replace(sc, file=dataclasses.replace(sc.file, duration_s=dur))
     m = write_report(args.out, sc_run, res.ts, res.wall_time_s, res.realtime_ratio, res.switch_times_s,
-                     baseline=None, make_plots=not args.no_plots)
+                     baseline=None, make_plots=not args.no_plots, mode=args.mode)
     return write_sil_report(args.out, sc_run, res, m, make_plots=not args.no_plots)
 
 
@@ -99,9 +99,17 @@ def main(argv: list[str]) -> int:
                    help="send JSON telemetry datagrams (PlotJuggler UDP source) to HOST:PORT")
     g.add_argument("--live-rate", type=float, default=10.0, help="live datagrams per simulated second")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
+    ap.add_argument("--progress-every", type=float, default=None, metavar="S",
+                    help="when stdout is not a terminal: one progress line every S wall seconds (default 10)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the non-adaptive comparison run")
     ap.add_argument("--no-plots", action="store_true")
     args = ap.parse_args(argv)
+    if args.progress_every is not None:
+        if not args.progress_every >= 0:
+            print(f"error: --progress-every: must be >= 0, got {args.progress_every}", file=sys.stderr)
+            return 2
+        from ground.mil import Progress
+        Progress.LINE_PERIOD_S = args.progress_every
     from ground.scenario import load_scenario
     try:
         sc = load_scenario(args.scenario)
@@ -117,11 +125,14 @@ def main(argv: list[str]) -> int:
         print(f"groundsim run: error: {e}", file=sys.stderr)
         return 1
     print(f"{sc.file.name}: wrote {Path(args.out) / 'metrics.json'}")
+    na = m.get("not_applicable") or {}
     for k in ("lambda_cross_time_s", "theta_hat_final", "mean_error_degraded_pct", "mean_error_healthy_pct",
               "max_torque_degraded_pct", "attitude_error_final", "wall_time_s", "realtime_ratio",
               "safe_mode_entries"):
         v = m.get(k)
-        if isinstance(v, float):
+        if v is None:
+            v = f"not applicable ({na[k]})" if k in na else "not available"
+        elif isinstance(v, float):
             v = f"{v:.4g}"
         elif isinstance(v, list):
             v = "[" + ", ".join(f"{x:.4f}" for x in v) + "]"

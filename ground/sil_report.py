@@ -121,7 +121,7 @@ def sil_plots(res, sc, out: Path) -> list[str]:
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].legend(loc="best", fontsize=8)
     np.atleast_1d(axes)[-1].set_xlabel("time [s]")
-    fig.suptitle("Wheel speeds: commanded, simulated, measured")
+    fig.suptitle(f"{sc.file.name}: wheel speeds, commanded, simulated, measured")
     fig.tight_layout()
     p = out / "wheel_speeds_sil.png"
     fig.savefig(p, dpi=110)
@@ -136,7 +136,7 @@ def sil_plots(res, sc, out: Path) -> list[str]:
     a2.set_xlabel("time [s]")
     for a in (a1, a2):
         a.grid(alpha=0.3, which="both")
-    fig.suptitle(f"Estimation error ({res.estimator})")
+    fig.suptitle(f"{sc.file.name}: estimation error ({res.estimator})")
     fig.tight_layout()
     p = out / "estimation_error.png"
     fig.savefig(p, dpi=110)
@@ -158,6 +158,7 @@ def sil_plots(res, sc, out: Path) -> list[str]:
     a2.set_title(f"median {np.median(lat):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms")
     for a in (a1, a2):
         a.grid(alpha=0.3)
+    fig.suptitle(f"{sc.file.name}: controller execution time and link round trip")
     fig.tight_layout()
     p = out / "timing_histogram.png"
     fig.savefig(p, dpi=110)
@@ -171,6 +172,8 @@ def write_sil_report(out_dir, sc, res, base_metrics: dict, make_plots: bool = Tr
     m = dict(base_metrics)
     m.update(sil_metrics(res, sc))
     m["wall_time_s"] = float(res.wall_time_s)
+    from ground.report import not_applicable
+    m["not_applicable"] = not_applicable(m, m["mode"])
     if make_plots:
         m["plots"] = list(m.get("plots", [])) + sil_plots(res, sc, out)
     names = ["time_s"] + res.extra_names
@@ -192,6 +195,14 @@ def _default(o):
     raise TypeError(type(o))
 
 
+def _na(m: dict, key: str):
+    v = m.get(key)
+    if v is None:
+        why = (m.get("not_applicable") or {}).get(key)
+        return f"not applicable ({why})" if why else "not available (no telemetry received)"
+    return v
+
+
 def _markdown(m: dict) -> str:
     e = m["estimation_error"]
     seq = m["sequence"]
@@ -202,7 +213,7 @@ def _markdown(m: dict) -> str:
         "| quantity | value |",
         "|---|---|",
         f"| real-time ratio (simulated s per wall s) | {m['realtime_ratio']:.1f} |",
-        f"| safe-mode entries (flight) | {m['safe_mode_entries']} |",
+        f"| safe-mode entries (flight) | {_na(m, 'safe_mode_entries')} |",
         f"| packets rejected: flight / ground | {m['rejected_packets']['flight']} / {m['rejected_packets']['ground']} |",
         f"| sequence ground→flight contiguous | {seq['ground_to_flight']['contiguous']} ({seq['ground_to_flight']['count']} packets) |",
         f"| sequence flight→ground contiguous | {seq['flight_to_ground']['contiguous']} ({seq['flight_to_ground']['count']} packets) |",
