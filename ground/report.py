@@ -19,13 +19,16 @@ Metric definitions (all computed from ``timeseries.csv``; t_end = scenario durat
 - ``max_torque_degraded_pct``: max over W and over degraded wheels of |u_cmd,i| in this run,
   divided by the same maximum for the non-adaptive controller (theta_hat held at its initial
   value: Gamma = 0, K_ICL = 0; the ``baseline`` run), times 100. Journal: 6.46 %.
-  null when no baseline was run.
+  null when no baseline was run. ``max_torque_degraded_pct_per_wheel``: the same ratio for
+  each degraded wheel on its own (in the order of ``degraded_wheels``): a wheel that has
+  failed completely gets no command once theta_hat_i = 0, so with two degraded wheels the
+  combined number is the partly degraded one's.
 - ``attitude_error_final``: |sigma_BR| at t_end. ``peak_error_after_switch`` and
   ``settle_after_switch_s``: for each guidance switch, the peak |sigma_BR| until the next
   switch, and the time after the switch from which |sigma_BR| stays below 0.01 until the next
   switch (null if it never does).
-- ``degraded_within_0p05_time_s``: first time from which |theta_hat_i - phi_i| < 0.05 for
-  every degraded wheel until t_end.
+- ``degraded_within_0p05_time_s`` (``_0p01_``): first time from which |theta_hat_i - phi_i|
+  < 0.05 (0.01) for every degraded wheel until t_end.
 - ``max_abs_torque_Nm`` (commanded, all wheels, whole run) next to the wheel limit.
 - ``wall_time_s``, ``realtime_ratio`` (simulated s per wall s) of the MIL loop.
 """
@@ -80,12 +83,19 @@ def compute_metrics(ts: TimeSeries, lambda_bar: float, settle_s: float, switch_t
         m["mean_error_degraded_pct"] = m["mean_error_healthy_pct"] = None
         m["mean_error_per_wheel_pct"] = None
     m["max_torque_degraded_pct"] = None
+    m["max_torque_degraded_pct_per_wheel"] = None
     if baseline is not None and deg.any() and w.any():
         ub = baseline.cols("u_cmd", "_Nm")
         wb = baseline.col("time_s") >= m["window_start_s"]
         denom = float(np.abs(ub[wb][:, deg]).max()) if wb.any() else 0.0
         if denom > 0:
             m["max_torque_degraded_pct"] = 100.0 * float(np.abs(u[w][:, deg]).max()) / denom
+        if wb.any():
+            per = []
+            for i in np.nonzero(deg)[0]:
+                d_i = float(np.abs(ub[wb][:, i]).max())
+                per.append(100.0 * float(np.abs(u[w][:, i]).max()) / d_i if d_i > 0 else None)
+            m["max_torque_degraded_pct_per_wheel"] = per
     m["attitude_error_final"] = float(s_br[-1])
     peaks, settles = [], []
     edges = list(switch_times_s) + [duration_s + 1e-9]
@@ -102,8 +112,10 @@ def compute_metrics(ts: TimeSeries, lambda_bar: float, settle_s: float, switch_t
     if deg.any():
         ok = np.all(np.abs(th[:, deg] - phi[:, deg]) < 0.05, axis=1)
         m["degraded_within_0p05_time_s"] = _first_persistent(t, ok)
+        ok = np.all(np.abs(th[:, deg] - phi[:, deg]) < 0.01, axis=1)
+        m["degraded_within_0p01_time_s"] = _first_persistent(t, ok)
     else:
-        m["degraded_within_0p05_time_s"] = None
+        m["degraded_within_0p05_time_s"] = m["degraded_within_0p01_time_s"] = None
     m["max_abs_torque_Nm"] = float(np.abs(u).max())
     m["torque_limit_Nm"] = max_torque_Nm
     return m

@@ -8,7 +8,7 @@ controller:
   gamma: 100.0
   lambda_bar: 1.0e-7
   theta_min: 0.0
-  theta_max: 1.0
+  theta_max: 1.0     # health is an effectiveness: a wheel delivers at most its full torque (DESIGN section 2)
   theta_init: 1.0
   k_icl: 10.0
   # Null-space term on the estimated array G diag(theta_hat) (flightsw/control/icl.py). Needed:
@@ -31,3 +31,4 @@ control_period_s: 0.1
 max_step_s: 0.05
 reference:
   source: "journal case 3 (6 wheels): both degraded wheels identified"
+  fault_values: "ours: the journal's exact fault values were not available to this project"

@@ -1,0 +1,86 @@
+"""`groundsim report journal` in CI size (every case shortened to 800 s): the table's shape,
+the journal's numbers taken from the scenario files (not invented: null with a reason where the
+journal's value is not available), the per-wheel torque metric, and every figure written."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+CASES = [f"journal-case{i}" for i in range(1, 6)]
+FIGURES = ["error_mrp.png", "body_rates.png", "wheel_speeds.png", "lambda.png", "theta_hat.png", "torques.png"]
+TABLE3 = ["lambda_cross_time_s", "mean_error_degraded_pct", "mean_error_healthy_pct"]
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("journal")
+    r = subprocess.run([sys.executable, "-m", "ground.cli", "report", "journal", "--out", str(out),
+                        "--duration", "800"], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr + r.stdout
+    return out, json.loads((out / "table.json").read_text())
+
+
+def test_table_shape_and_journal_numbers_from_the_scenarios(report):
+    out, table = report
+    assert list(table) == CASES
+    for case in CASES:
+        ref = yaml.safe_load((ROOT / f"ground/scenarios/{case}.yaml").read_text()).get("reference", {})
+        t = table[case]
+        for k in TABLE3 + ["peak_error_after_switch", "settle_after_switch_s", "theta_hat_final"]:
+            assert k in t, (case, k)
+        for k, e in t.items():
+            assert {"ours", "journal", "window_s"} <= set(e), (case, k)
+            if e["window_s"] is None:                # the metric window starts after the run's end
+                assert e["ours"] is None, (case, k)
+            else:
+                a, b = e["window_s"]
+                assert 0.0 <= a <= b <= 800.0 + 1e-9
+            if e["journal"] is None:
+                assert e["note"], (case, k)          # why the journal's value is missing
+                assert e["within_tolerance"] is None
+        for k in TABLE3:
+            assert t[k]["journal"] == ref.get(k)     # the journal's number is the scenario's reference
+    assert table["journal-case1"]["mean_error_degraded_pct"]["journal"] == 1.38
+    assert table["journal-case1"]["max_torque_degraded_pct_wheel3"]["journal"] == 6.46
+    assert table["journal-case1"]["lambda_cross_time_s"]["ours"] == pytest.approx(720.0, abs=150.0)
+    # 800 s: the window (lambda crossing + 730 s) is past the end, so there is no error number
+    assert table["journal-case1"]["mean_error_degraded_pct"]["ours"] is None
+
+
+def test_torque_metric_per_degraded_wheel(report):
+    _, table = report
+    per = {c: sorted(k for k in table[c] if k.startswith("max_torque_degraded_pct_wheel")) for c in CASES}
+    assert per["journal-case1"] == ["max_torque_degraded_pct_wheel3"]
+    assert per["journal-case3"] == ["max_torque_degraded_pct_wheel2", "max_torque_degraded_pct_wheel5"]
+    assert per["journal-case4"] == ["max_torque_degraded_pct_wheel1", "max_torque_degraded_pct_wheel4"]
+    assert "failed" in table["journal-case3"]["max_torque_degraded_pct_wheel2"]["note"]
+    assert "partly degraded" in table["journal-case3"]["max_torque_degraded_pct_wheel5"]["note"]
+
+
+def test_every_figure_is_written_and_not_blank(report):
+    import matplotlib.image as mpimg
+    out, _ = report
+    for case in CASES:
+        for f in FIGURES:
+            p = out / case / f
+            assert p.stat().st_size > 0, p
+            img = mpimg.imread(p)
+            assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+            assert float(np.std(img[..., :3])) > 0.01, p     # something is drawn
+
+
+def test_markdown_states_window_faults_and_case2(report):
+    out, _ = report
+    md = (out / "table.md").read_text()
+    for case in CASES:
+        assert f"## {case}" in md
+    assert md.count("Metric window:") == 5
+    assert md.count("journal's exact fault values were not available") == 3      # cases 3, 4, 5
+    assert "does not converge" in md and "proportional to the tracking error r" in md
