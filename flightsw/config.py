@@ -243,6 +243,10 @@ class ControllerConfig:
     null_space_gain: float = field(default=0.0, metadata=rng(ge=0))
     bias_speeds_rad_s: tuple[float, ...] = (100.0, -100.0, -100.0, 100.0)
     effects: tuple[EffectConfig, ...] = ()
+    # issue 17, journal case 5 (flightsw/control/icl.py): off by default
+    icl_forgetting_s: float = field(default=0.0, metadata=rng(ge=0))        # 0: no forgetting
+    null_excitation_rad_s: float = field(default=0.0, metadata=rng(ge=0))   # 0: no null-motion excitation
+    null_excitation_period_s: float = field(default=60.0, metadata=rng(gt=0))
 
     def validate(self):
         n = len(self.spin_axes)

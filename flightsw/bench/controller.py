@@ -87,6 +87,14 @@ def factory_controller_full():
     return _stepper(ICLController(_make(6, full=True), 0.1), 6)
 
 
+def factory_controller_forget_excite():
+    """Issue 17's options on (forgetting memory, latched switch, null-motion excitation), 4 wheels."""
+    import dataclasses
+    p = dataclasses.replace(_make(4), icl_forgetting_s=30.0, null_excitation_rad_s=20.0,
+                            null_excitation_period_s=20.0)
+    return _stepper(ICLController(p, 0.1), 4)
+
+
 def _time(step, seconds, min_n=200):
     out = []
     t_end = time.perf_counter() + seconds

@@ -47,6 +47,23 @@ One step at time t_k (inputs sampled at t_k):
    implemented as clipping each component to [theta_min, theta_max] after the update
    (the discrete form of zeroing the outward component of theta_hat_dot on the boundary).
 
+Time-varying health (issue 17, journal case 5; both off by default):
+- ``icl_forgetting_s`` = tau > 0: exponential forgetting of the ICL memory instead of a hard
+  reset: S_YY <- exp(-ds/tau) S_YY + Y_i^T Y_i, S_YU <- exp(-ds/tau) S_YU + Y_i^T b_i (a sample
+  of age a weighs exp(-a/tau)). With forgetting, the ICL term stays on once lambda_min has
+  reached lambda_bar (it is latched): forgetting lets lambda_min fall back in directions the
+  recent data do not excite, and there the term S_YU - S_YY theta_hat is small, not wrong.
+- ``null_excitation_rad_s`` = A > 0, ``null_excitation_period_s`` = T: null-motion excitation
+  (Weiss, Leve, Kolmanovsky, Jah, "Reaction wheel parameter identification and control through
+  receding horizon-based null motion excitation"): u += P^ x(t), x(t) = -J_RW A w cos(w t) v,
+  w = 2 pi / T, v = P_G e_k / |P_G e_k| (k: the wheel with the largest diagonal of P_G, the
+  first on ties), P^ the projector on the null space of the ESTIMATED array G diag(theta_hat)
+  (as for the null-space term). With theta_hat = theta it moves the wheels (speed amplitude about
+  A along v) and not the body; with a wrong theta_hat it moves the body by G (Theta - Theta^) P^ x,
+  which is what the ICL regression measures. It cannot see theta~ parallel to theta_hat (a
+  null motion of G diag(theta_hat) is one of G diag(c theta_hat) for every c): that direction
+  comes from the attitude torques.
+
 Kernels are ``@njit(cache=True, _nrt=False)``: with numba's reference-counted runtime on, the
 dispatcher mallocs one MemInfo per array argument per call (measured with
 flightsw/bench/alloc.py: 1 allocation per array); without it, a call allocates nothing. The
@@ -108,6 +125,9 @@ class ICLParams:
     viscous_Nm_s_per_rad: np.ndarray = None  # (N,) known viscous friction per wheel
     gravity_gradient_scale: float = 0.0      # 0: not modelled
     constant_torque_Nm: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    icl_forgetting_s: float = 0.0            # issue 17: 0 = off
+    null_excitation_rad_s: float = 0.0       # issue 17: 0 = off
+    null_excitation_period_s: float = 60.0
 
     @property
     def n(self) -> int:
@@ -151,7 +171,20 @@ class ICLParams:
             null_space_gain=float(c.null_space_gain),
             bias_speeds_rad_s=np.array(c.bias_speeds_rad_s, dtype=np.float64),
             coulomb_Nm=coul, viscous_Nm_s_per_rad=visc, gravity_gradient_scale=gg,
-            constant_torque_Nm=tc)
+            constant_torque_Nm=tc,
+            icl_forgetting_s=float(getattr(c, "icl_forgetting_s", 0.0)),
+            null_excitation_rad_s=float(getattr(c, "null_excitation_rad_s", 0.0)),
+            null_excitation_period_s=float(getattr(c, "null_excitation_period_s", 60.0)))
+
+
+def null_excitation_vector(G: np.ndarray) -> np.ndarray:
+    """v = P_G e_k / |P_G e_k|, k the wheel with the largest diagonal of P_G (first on ties);
+    zeros when G has no null space."""
+    P = null_space_projector(G)
+    k = int(np.argmax(np.diag(P)))
+    c = P[:, k]
+    nrm = float(np.linalg.norm(c))
+    return c / nrm if nrm > 1e-12 else np.zeros(P.shape[0])
 
 
 def null_space_projector(G: np.ndarray) -> np.ndarray:
@@ -177,6 +210,8 @@ def _layout(n: int):
                  ("SYY", n * n), ("SYU", n), ("lam", 1), ("omp", 3), ("fp", 3), ("dp", 3),
                  ("up", n), ("tp", 1), ("havep", 1), ("tres", 1), ("frozen", 1),
                  ("scr", 3 * 16), ("jac", n * n), ("tmpn", 4 * n)]
+    sizes_par += [("tforget", 1), ("nexa", 1), ("nexw", 1), ("nexv", n)]        # issue 17
+    sizes_buf += [("latch", 1)]                                                    # issue 17
     out = {}
     for prefix, sizes in (("P_", sizes_par), ("B_", sizes_buf)):
         off = 0
@@ -198,6 +233,9 @@ _KEYS = ["P_J", "P_Jinv", "P_G", "P_Jrw", "P_umax", "P_K", "P_alpha", "P_beta", 
  B_om, B_sig, B_Om, B_sRN, B_wRN, B_dwRN, B_rhat, B_u, B_ud, B_th, B_res, B_sBR, B_SYY, B_SYU,
  B_lam, B_omp, B_fp, B_dp, B_up, B_tp, B_havep, B_tres, B_frozen, B_scr, B_jac,
  B_tmpn) = range(len(_KEYS))
+# issue 17 (forgetting, null-motion excitation, the latched ICL switch)
+_KEYS += ["P_tforget", "P_nexa", "P_nexw", "P_nexv", "B_latch"]
+P_tforget, P_nexa, P_nexw, P_nexv, B_latch = range(len(_KEYS) - 5, len(_KEYS))
 
 
 # ---- kernels ------------------------------------------------------------------------------------
@@ -452,6 +490,13 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
                     acc -= G[i * n + j] * up[j] * ds * th[j]
                 res[i] = acc / ds
             if buf[L[B_frozen]] == 0.0:
+                tforget = par[L[P_tforget]]
+                if tforget > 0.0:                   # issue 17: exponential forgetting
+                    fac = math.exp(-ds / tforget)
+                    for i in range(n * n):
+                        SYY[i] *= fac
+                    for i in range(n):
+                        SYU[i] *= fac
                 for j in range(n):
                     yj0 = G[j] * up[j] * ds
                     yj1 = G[n + j] * up[j] * ds
@@ -464,6 +509,11 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
                         SYY[j * n + k] += yj0 * yk0 + yj1 * yk1 + yj2 * yk2
     lam = sym_eig_min(SYY, n, jac)
     active = lam >= lbar
+    if par[L[P_tforget]] > 0.0:                     # issue 17: latched once switched on
+        if active:
+            buf[L[B_latch]] = 1.0
+        elif buf[L[B_latch]] != 0.0:
+            active = True
     if active and trunc:
         buf[L[B_frozen]] = 1.0
     buf[L[B_lam]] = lam
@@ -499,6 +549,20 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
         alloc_pinv_apply(G, th, n, v, ths)
         for i in range(n):
             u[i] += kns * Jrw * (unull[i] - ths[i])
+    nexa = par[L[P_nexa]]
+    if nexa != 0.0:                                 # issue 17: null-motion excitation P^ x(t)
+        nexv = par[L[P_nexv]:L[P_nexv] + n]
+        c = -nexa * math.cos(par[L[P_nexw]] * t_s)
+        for i in range(n):
+            unull[i] = c * nexv[i]
+        for i in range(3):
+            acc = 0.0
+            for j in range(n):
+                acc += G[i * n + j] * th[j] * unull[j]
+            v[i] = acc
+        alloc_pinv_apply(G, th, n, v, ths)
+        for i in range(n):
+            u[i] += unull[i] - ths[i]
     for i in range(n):
         if u[i] > umax:
             u[i] = umax
@@ -613,6 +677,11 @@ class ICLController:
         put("P_gg", p.gravity_gradient_scale)
         put("P_tc", p.constant_torque_Nm)
         put("P_dt", dt_s)
+        w_ex = 2.0 * math.pi / p.null_excitation_period_s if p.null_excitation_period_s > 0 else 0.0
+        put("P_tforget", p.icl_forgetting_s)
+        put("P_nexa", p.wheel_inertia_kg_m2 * p.null_excitation_rad_s * w_ex)
+        put("P_nexw", w_ex)
+        put("P_nexv", null_excitation_vector(G) if p.null_excitation_rad_s > 0 else np.zeros(n))
         self._par = par
         self._buf = np.zeros(lay["B_size"])
         self._W = np.zeros((4, 3, 3))
@@ -639,6 +708,7 @@ class ICLController:
         self._i_tres = L["B_tres"]
         self._i_frozen = L["B_frozen"]
         self._lambda_bar = float(p.lambda_bar)
+        self._latching = p.icl_forgetting_s > 0.0
         self.mean_motion = 0.0
         self.reset()
 
@@ -649,6 +719,7 @@ class ICLController:
         self.theta_hat[:] = self.params.theta_init
         self.lambda_min = 0.0
         self.icl_active = False
+        self._latched = False
         self.steps = 0.0     # a float: counting with an int would allocate past 256
 
     def skip(self) -> None:
@@ -661,4 +732,9 @@ class ICLController:
         lam = icl_step_kernel(self._buf, self._par, self._L, self._W, self.n, t_s, self.mean_motion)
         self.lambda_min = lam
         self.icl_active = lam >= self._lambda_bar
+        if self._latching:                     # the kernel's latch (issue 17), mirrored
+            if self.icl_active:
+                self._latched = True
+            elif self._latched:
+                self.icl_active = True
         self.steps += 1.0

@@ -80,6 +80,12 @@ class ReferenceICLController:
         self._prev = None
         self._frozen = False
         self._t_reset = None
+        self._latched = False
+
+    def excitation_vector(self):
+        """Issue 17: v = P_G e_k / |P_G e_k|, k = argmax diag(P_G) (numpy.argmax: first on ties)."""
+        k = int(np.argmax(np.diag(self.Pns)))
+        return self.Pns[:, k] / np.linalg.norm(self.Pns[:, k])
 
     def skip(self):
         self._prev = None
@@ -129,10 +135,14 @@ class ReferenceICLController:
                 bi = J @ (w - wp) + 0.5 * ds * (fp + f) - 0.5 * ds * (dp + dk)
                 self.residual_Nm = (bi - Yi @ self.theta_hat) / ds
                 if not self._frozen:
-                    self.S_YY = self.S_YY + Yi.T @ Yi
-                    self.S_YU = self.S_YU + Yi.T @ bi
+                    keep = np.exp(-ds / p.icl_forgetting_s) if p.icl_forgetting_s > 0 else 1.0
+                    self.S_YY = keep * self.S_YY + Yi.T @ Yi
+                    self.S_YU = keep * self.S_YU + Yi.T @ bi
         lam = float(np.linalg.eigvalsh(self.S_YY)[0])
         active = lam >= p.lambda_bar
+        if p.icl_forgetting_s > 0:          # issue 17: on for good once switched on
+            self._latched = self._latched or active
+            active = self._latched
         if active and p.icl_mode == "truncate":
             self._frozen = True
         inner = -0.25 * Bd @ wt - p.alpha * sed - p.K * r - p.beta * se
@@ -143,6 +153,11 @@ class ReferenceICLController:
             bias = np.zeros(self.n) if p.bias_speeds_rad_s is None else p.bias_speeds_rad_s
             Phat = np.eye(self.n) - np.linalg.pinv(A) @ A     # null space of G diag(theta_hat)
             u = u + p.null_space_gain * p.wheel_inertia_kg_m2 * Phat @ (W - bias)
+        if p.null_excitation_rad_s > 0:     # issue 17: null-motion excitation
+            w_ex = 2.0 * np.pi / p.null_excitation_period_s
+            x = -p.wheel_inertia_kg_m2 * p.null_excitation_rad_s * w_ex * np.cos(w_ex * t_s) * self.excitation_vector()
+            Phat = np.eye(self.n) - np.linalg.pinv(A) @ A
+            u = u + Phat @ x
         u = np.clip(u, -p.max_torque_Nm, p.max_torque_Nm)
         Y = G @ np.diag(u)
         grad = 0.25 * p.gamma * Y.T @ np.linalg.inv(J).T @ B.T @ r

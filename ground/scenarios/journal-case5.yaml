@@ -1,5 +1,5 @@
 name: journal-case5
-description: "Journal case 5 (as reproduced here): 4 wheels, wheel 3 health decays logarithmically from 500 s and drops to 0.2; ICL sums truncated at the switch and reset every 1000 s so the estimate can follow the time-varying health."
+description: "Journal case 5 (as reproduced here): 4 wheels, wheel 3 health decays logarithmically from 500 s and drops to 0.2. The journal truncates the ICL sums and resets them periodically; here the memory forgets exponentially (300 s) and a null-motion excitation of the wheels keeps information coming in the nadir hold, where the attitude profile carries almost none (issue 17)."
 satellite: satellite-journal.yaml
 controller:
   K: 0.5
@@ -11,8 +11,12 @@ controller:
   theta_max: 1.0     # health is an effectiveness: a wheel delivers at most its full torque (DESIGN section 2)
   theta_init: 1.0
   k_icl: 10.0
-  icl_mode: truncate
-  reset_period_s: 1000.0
+  # Issue 17. The journal's variant (icl_mode: truncate, reset_period_s: 1000) ends at theta_hat_3 = 0.54
+  # against 0.2: after the last reset the nadir hold excites almost nothing and the ICL term stays off.
+  icl_mode: accumulate
+  icl_forgetting_s: 300.0          # exponential forgetting of S_YY, S_YU (a sample 300 s old weighs 1/e)
+  null_excitation_rad_s: 50.0      # null-motion excitation: about +-50 rad/s of wheel speed along null(G diag(theta_hat))
+  null_excitation_period_s: 20.0   # torque amplitude J_RW * 50 * 2 pi / 20 = 0.9 mN m (4.5 % of the 20 mN m limit)
 fault_injection:
   - {wheel: 3, kind: log_decay, value: 0.2, start_s: 500, duration_s: 1500}
 command: {mode: current}
@@ -26,5 +30,5 @@ duration_s: 4000
 control_period_s: 0.1
 max_step_s: 0.05
 reference:
-  source: "journal case 5: time-varying health, ICL with truncation and periodic reset"
+  source: "journal case 5: time-varying health (the journal: ICL with truncation and periodic reset; here: forgetting and null-motion excitation)"
   fault_values: "ours: the journal's exact fault values were not available to this project"

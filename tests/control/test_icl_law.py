@@ -27,6 +27,12 @@ CONFIGS = {
     "4w-truncate-reset": ControllerConfig(icl_mode="truncate", reset_period_s=1.0, lambda_bar=1e-9,
                                            max_torque_Nm=1.0),
     "6w": cfg6(max_torque_Nm=1.0, lambda_bar=1e-9),
+    # issue 17: forgetting memory (latched switch) and null-motion excitation
+    "4w-forget-excite": ControllerConfig(icl_forgetting_s=5.0, null_excitation_rad_s=50.0,
+                                         null_excitation_period_s=3.0, lambda_bar=1e-9, max_torque_Nm=1.0,
+                                         theta_init=0.9, theta_max=1.0),
+    "6w-forget-excite": cfg6(max_torque_Nm=1.0, lambda_bar=1e-9, icl_forgetting_s=2.0,
+                             null_excitation_rad_s=30.0, null_excitation_period_s=5.0),
 }
 
 
@@ -199,7 +205,8 @@ def test_known_friction_removes_bias_from_regression():
 def test_zero_allocations_per_step():
     from flightsw.bench.alloc import allocations_per_cycle
     for target in ("flightsw.bench.controller:factory_controller",
-                   "flightsw.bench.controller:factory_controller_full"):
+                   "flightsw.bench.controller:factory_controller_full",
+                   "flightsw.bench.controller:factory_controller_forget_excite"):
         r = allocations_per_cycle(target, n1=1000, n2=3000, warm=200)
         assert r["allocations_per_cycle"] == 0, r
 
@@ -224,3 +231,68 @@ def test_effects_config_validation_names_the_key(tmp_path):
         with pytest.raises(ConfigError) as e:
             load_flight_config(bad)
         assert str(bad) in str(e.value) and key in e.value.key
+
+
+def _excitation_only(th_hat, t_s, period_s=20.0, amp=50.0):
+    """The torque the null-motion excitation adds: the law's u with it minus u without."""
+    outs = []
+    for a in (amp, 0.0):
+        c = ControllerConfig(null_excitation_rad_s=a, null_excitation_period_s=period_s, max_torque_Nm=1.0)
+        ctl = ICLController(ICLParams.from_config(c), 0.1)
+        ctl.theta_hat[:] = th_hat
+        ctl.sigma_BN[:] = [0.01, -0.02, 0.03]
+        ctl.omega_BN_B[:] = [1e-3, 0.0, -2e-3]
+        ctl.Omega_rad_s[:] = [100.0, -100.0, -100.0, 100.0]
+        ctl.step(t_s)
+        outs.append((ctl.u_Nm.copy(), ctl.params))
+    return outs[0][0] - outs[1][0], outs[0][1]
+
+
+def test_null_motion_excitation_moves_no_body_with_the_right_health_and_does_with_a_wrong_one():
+    """Issue 17: the excitation lies in the null space of G diag(theta_hat): with theta_hat = phi the
+    body torque G diag(phi) du is zero; with theta_hat != phi it is G diag(phi - theta_hat) du != 0,
+    the information the ICL regression measures. Amplitude: J_RW A 2 pi / T (numpy, from the formula)."""
+    phi = np.array([1.0, 1.0, 0.2, 1.0])
+    du, p = _excitation_only(phi, 0.0)
+    G = p.G
+    amp = p.wheel_inertia_kg_m2 * 50.0 * 2 * np.pi / 20.0
+    assert np.linalg.norm(du) > 0.3 * amp                        # cos(0) = 1: at its peak
+    assert np.linalg.norm(G @ (phi * du)) < 1e-12 * amp
+    du2, _ = _excitation_only(np.ones(4), 0.0)                   # theta_hat = 1, truth phi_3 = 0.2
+    body = G @ (phi * du2)
+    np.testing.assert_allclose(body, G @ ((phi - 1.0) * du2), atol=1e-18)
+    assert np.linalg.norm(body) > 0.05 * amp
+    # theta_hat = 1: du is along n = [1, -1, -1, 1] / 2 (the null space of G), of size amp
+    n = np.array([1.0, -1.0, -1.0, 1.0]) / 2.0
+    np.testing.assert_allclose(np.abs(du2 @ n), amp, rtol=1e-9)
+    # a quarter period later the cosine is 0
+    du3, _ = _excitation_only(phi, 5.0)
+    assert np.linalg.norm(du3) < 1e-12 * amp
+
+
+def test_forgetting_weights_old_samples_and_latches_the_switch():
+    """S_YY with forgetting is the sum of exp(-(t_k - t_i) / tau) Y_i^T Y_i (numpy, sample by
+    sample), and the ICL term stays on after lambda_min falls below lambda_bar."""
+    tau = 4.0
+    c = ControllerConfig(icl_forgetting_s=tau, lambda_bar=1e-9, max_torque_Nm=1.0)
+    p = ICLParams.from_config(c)
+    a = ICLController(p, 0.1)
+    rng = np.random.default_rng(5)
+    S = np.zeros((4, 4))
+    u_prev = None
+    seen_on = False
+    for k in range(500):
+        drive_inputs(a, rng, k, 4)
+        if k >= 100:                                  # then nothing excites: u -> 0
+            a.omega_BN_B[:] = 0.0; a.sigma_BN[:] = 0.0; a.sigma_RN[:] = 0.0
+            a.omega_RN_R[:] = 0.0; a.domega_RN_R[:] = 0.0; a.Omega_rad_s[:] = 0.0
+        a.step(0.1 * k)
+        if u_prev is not None:
+            Y = p.G @ np.diag(u_prev) * 0.1
+            S = np.exp(-0.1 / tau) * S + Y.T @ Y
+        u_prev = a.u_Nm.copy()
+        np.testing.assert_allclose(a.S_YY, S, rtol=1e-9, atol=1e-22)
+        seen_on = seen_on or a.icl_active
+        if seen_on:
+            assert a.icl_active
+    assert seen_on and a.lambda_min < 0.1 * c.lambda_bar      # forgotten below lambda_bar, still on
