@@ -205,7 +205,7 @@ def _fmtl(v):
     return "[" + ", ".join(f"{x:.3f}" for x in v) + "]"
 
 
-def case_notes(name: str, sc, res, m, table: dict) -> list[str]:
+def case_notes(name: str, sc, res, m, table: dict, case1_ts=None) -> list[str]:
     notes = []
     ref = sc.file.reference or {}
     if ref.get("fault_values"):
@@ -231,29 +231,117 @@ def case_notes(name: str, sc, res, m, table: dict) -> list[str]:
                      "allocation never excites (G diag(d) Gᵀ = 0); the scenario's null-space term "
                      "(null_space_gain 0.1) provides it.")
     if name == "journal-case5":
-        notes += _case5_notes(sc, res, m)
+        notes += _case5_notes(sc, res, m, case1_ts)
     return notes
 
 
-def _case5_notes(sc, res, m) -> list[str]:
+def _sigma_norm(ts):
+    return np.linalg.norm(np.column_stack([ts.col(f"sigma_BR{j}") for j in (1, 2, 3)]), axis=1)
+
+
+def excitation_cost(ts, ts_ref, period_s: float) -> dict:
+    """Wheel speed and power the excitation costs: the last 1000 s of a run against a run without it.
+
+    Wheel-speed swing: max |Omega_i - its moving mean over one excitation period|; power: the
+    mean mechanical shaft power sum_i |u_body,i Omega_i| (W)."""
+    out = {}
+    for tag, x in (("with", ts), ("without", ts_ref)):
+        t = x.col("time_s")
+        last = t >= t[-1] - 1000.0
+        om = x.cols("Omega", "_rad_s")
+        u = x.cols("u_body", "_Nm")
+        k = max(int(round(period_s / (t[1] - t[0]))), 1)
+        ker = np.ones(k) / k
+        swing = max(float(np.max(np.abs(om[last, i] - np.convolve(om[last, i], ker, mode="same"))[k:-k]))
+                    for i in range(om.shape[1]))
+        out[tag] = {"wheel_speed_swing_rad_s": swing, "max_abs_wheel_speed_rad_s": float(np.abs(om).max()),
+                    "mean_shaft_power_W": float(np.mean(np.sum(np.abs(u[last] * om[last]), axis=1)))}
+    return out
+
+
+def case5_summary(sc, res, case1_ts=None) -> dict:
+    """Issue 17's goal for case 5, measured: tracking of phi_3(t) over the last 1000 s, the attitude
+    error against case 1's over the same windows, the journal's variant (truncate + reset) and the
+    excitation's cost (a run of the same case without excitation and forgetting)."""
+    from ground.mil import run_mil
+    from ground.scenario import with_controller
     ts = res.ts
     t = ts.col("time_s")
     th = ts.cols("theta_hat")
     phi = ts.cols("phi")
-    deg = [w - 1 for w in m["degraded_wheels"]]
+    deg = int(np.argmin(phi[-1]))
     last = t >= t[-1] - 1000.0
-    out = []
-    if deg:
-        i = deg[0]
-        err = np.abs(th[last, i] - phi[last, i])
-        out.append(f"Time-varying health of wheel {i + 1}: max |θ̂ − φ(t)| over the last 1000 s {_f(float(err.max()))} "
-                   f"(goal 0.05), θ̂ at the end {th[-1, i]:.3f} against φ = {phi[-1, i]:.3f}.")
+    s = _sigma_norm(ts)
+    out = {"wheel": deg + 1, "max_abs_error_last_1000_s": float(np.max(np.abs(th[last, deg] - phi[last, deg]))),
+           "theta_hat_end": float(th[-1, deg]), "phi_end": float(phi[-1, deg]),
+           "attitude_error_last_1000_s": {"max": float(s[last].max()), "mean": float(s[last].mean())}}
+    whole = t >= 0.0
+    out["attitude_error_whole_run"] = {"max": float(s[whole].max()), "mean": float(s[whole].mean())}
+    if case1_ts is not None:
+        s1 = _sigma_norm(case1_ts)
+        t1 = case1_ts.col("time_s")
+        l1 = t1 >= t1[-1] - 1000.0
+        out["case1_attitude_error_last_1000_s"] = {"max": float(s1[l1].max()), "mean": float(s1[l1].mean())}
+        out["case1_attitude_error_whole_run"] = {"max": float(s1.max()), "mean": float(s1.mean())}
     c = sc.controller
-    out.append(f"ICL memory: icl_mode {c.icl_mode}, reset_period_s {c.reset_period_s:g}"
-               + (f", forgetting time {getattr(c, 'icl_forgetting_s', 0.0):g} s" if getattr(c, "icl_forgetting_s", 0.0)
-                  else "")
-               + (f", null-motion excitation {getattr(c, 'null_excitation_rad_s', 0.0):g} rad/s"
-                  if getattr(c, "null_excitation_rad_s", 0.0) else "") + ".")
+    journal_variant = with_controller(sc, icl_mode="truncate", reset_period_s=1000.0, icl_forgetting_s=0.0,
+                                      null_excitation_rad_s=0.0)
+    rj = run_mil(journal_variant, quiet=True).ts
+    tj = rj.col("time_s")
+    lj = tj >= tj[-1] - 1000.0
+    thj, phj = rj.cols("theta_hat"), rj.cols("phi")
+    out["journal_variant"] = {"icl": "truncate, reset every 1000 s, no excitation",
+                              "max_abs_error_last_1000_s": float(np.max(np.abs(thj[lj, deg] - phj[lj, deg]))),
+                              "theta_hat_end": float(thj[-1, deg])}
+    if c.null_excitation_rad_s > 0:
+        no_ex = with_controller(sc, null_excitation_rad_s=0.0)
+        rn = run_mil(no_ex, quiet=True).ts
+        tn = rn.col("time_s")
+        ln = tn >= tn[-1] - 1000.0
+        out["forgetting_without_excitation"] = {
+            "max_abs_error_last_1000_s": float(np.max(np.abs(rn.cols("theta_hat")[ln, deg] - rn.cols("phi")[ln, deg])))}
+        out["cost"] = excitation_cost(ts, rn, c.null_excitation_period_s)
+        out["excitation_torque_amplitude_Nm"] = (sc.satellite.wheels.inertia_kg_m2 * c.null_excitation_rad_s
+                                                 * 2 * math.pi / c.null_excitation_period_s)
+    return out
+
+
+def _case5_notes(sc, res, m, case1_ts=None) -> list[str]:
+    s5 = case5_summary(sc, res, case1_ts)
+    m["case5"] = s5
+    c = sc.controller
+    out = [f"Goal (issue 17): θ̂_{s5['wheel']} within 0.05 of φ_{s5['wheel']}(t) over the last 1000 s: max error "
+           f"{s5['max_abs_error_last_1000_s']:.4f} ({'met' if s5['max_abs_error_last_1000_s'] < 0.05 else 'NOT met'}); "
+           f"θ̂ at the end {s5['theta_hat_end']:.4f} against φ = {s5['phi_end']:.3f}.",
+           f"ICL memory: exponential forgetting, {c.icl_forgetting_s:g} s, instead of the journal's truncation and "
+           f"reset; null-motion excitation ±{c.null_excitation_rad_s:g} rad/s, period {c.null_excitation_period_s:g} s "
+           f"(flightsw/control/icl.py). The journal's variant on the same case (truncate, reset every 1000 s): max "
+           f"error {s5['journal_variant']['max_abs_error_last_1000_s']:.3f}, θ̂ at the end "
+           f"{s5['journal_variant']['theta_hat_end']:.3f}: after the last reset the nadir hold carries almost no "
+           "information and the ICL term stays off."]
+    if "forgetting_without_excitation" in s5:
+        out.append(f"Forgetting alone (no excitation): max error {s5['forgetting_without_excitation']['max_abs_error_last_1000_s']:.3f}: "
+                   "the nadir hold does not refresh the forgotten data; the excitation does.")
+    a5, w5 = s5["attitude_error_last_1000_s"], s5["attitude_error_whole_run"]
+    line = (f"Attitude error |σ_BR|: last 1000 s max {a5['max']:.2e}, mean {a5['mean']:.2e}; whole run mean "
+            f"{w5['mean']:.3g}, peaks after the switches {_fv(m['peak_error_after_switch'])}")
+    if "case1_attitude_error_last_1000_s" in s5:
+        a1, w1 = s5["case1_attitude_error_last_1000_s"], s5["case1_attitude_error_whole_run"]
+        line += (f". Case 1: last 1000 s max {a1['max']:.2e}, mean {a1['mean']:.2e}; whole run mean {w1['mean']:.3g}. "
+                 f"Whole run (slews included): case 5 / case 1 = {w5['mean'] / w1['mean']:.4f}; final nadir hold: "
+                 f"case 5 is {'below' if a5['max'] <= a1['max'] else 'ABOVE'} case 1's level "
+                 f"({a5['max'] / a1['max']:.3g}×): the excitation moves the body by G (Φ − Θ̂) P̂ x while θ̂ is not "
+                 "exact, still far under the 0.01 settling line")
+    out.append(line + ".")
+    if "cost" in s5:
+        cw, cn = s5["cost"]["with"], s5["cost"]["without"]
+        out.append(f"Cost of the excitation (last 1000 s, against the same case without it): wheel-speed swing "
+                   f"{cw['wheel_speed_swing_rad_s']:.1f} rad/s (without: {cn['wheel_speed_swing_rad_s']:.2f}), max |Ω| over "
+                   f"the run {cw['max_abs_wheel_speed_rad_s']:.0f} rad/s (without: {cn['max_abs_wheel_speed_rad_s']:.0f}); mean "
+                   f"shaft power Σ|u Ω| {1e3 * cw['mean_shaft_power_W']:.2f} mW (without: {1e3 * cn['mean_shaft_power_W']:.3f} mW); "
+                   f"torque amplitude {1e3 * s5['excitation_torque_amplitude_Nm']:.2f} mN·m.")
+    out.append("The torque metric of case 5 includes the excitation torque (in the baseline too), so it is not "
+               "the journal's kind of number.")
     return out
 
 
@@ -317,10 +405,15 @@ def journal_main(argv: list[str]) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tables, notes, windows, figures = {}, {}, {}, {}
+    case1_ts = None
     for case in cases:
         sc, res, m = run_case(case, out, args.duration, make_plots=not args.no_plots)
+        if case == "journal-case1":
+            case1_ts = res.ts
         tables[case] = case_table(sc, m)
-        notes[case] = case_notes(case, sc, res, m, tables[case])
+        notes[case] = case_notes(case, sc, res, m, tables[case], case1_ts)
+        if "case5" in m:
+            (out / case / "case5.json").write_text(json.dumps(m["case5"], indent=2) + "\n")
         windows[case] = ("" if m["window_start_s"] <= sc.file.duration_s else "EMPTY (the run is shorter): ") + (
                          f"errors and torques from {m['window_start_s']:g} s (λ crossing + "
                          f"{sc.file.metrics.settle_s:g} s) to {sc.file.duration_s:g} s; λ, switches and "

@@ -82,6 +82,31 @@ def test_case1_truth_momentum_consistent_with_delivered_torques(case1):
 
 
 @pytest.mark.slow
+def test_case5_tracks_the_changing_health_with_forgetting_and_null_motion_excitation(case1):
+    """Issue 17: wheel 3's health decays from 1 (500 s) to 0.2 (2000 s). Goal: theta_hat_3 within
+    0.05 of phi_3(t) over the last 1000 s, the attitude no worse than case 1 after the switches,
+    and the journal's variant (truncate + reset every 1000 s) on the same case does not track."""
+    from ground.scenario import with_controller
+    sc, r, m = _metrics("journal-case5")
+    assert sc.controller.icl_forgetting_s > 0 and sc.controller.null_excitation_rad_s > 0
+    t = r.ts.col("time_s")
+    last = t >= t[-1] - 1000.0
+    th3, phi3 = r.ts.col("theta_hat3"), r.ts.col("phi3")
+    assert phi3[-1] == pytest.approx(0.2, abs=1e-6) and phi3[t <= 500.0].min() == 1.0    # the health did change
+    assert np.max(np.abs(th3[last] - phi3[last])) < 0.05
+    _, _, m1 = case1
+    assert m["settle_after_switch_s"] and all(s is not None and s < 300.0 for s in m["settle_after_switch_s"])
+    for p5, p1 in zip(m["peak_error_after_switch"], m1["peak_error_after_switch"]):
+        assert p5 <= 1.01 * p1
+    s_br = np.linalg.norm(np.column_stack([r.ts.col(f"sigma_BR{j}") for j in (1, 2, 3)]), axis=1)
+    assert s_br[last].max() < 0.01                      # the excitation keeps the final hold settled
+    jv = with_controller(sc, icl_mode="truncate", reset_period_s=1000.0, icl_forgetting_s=0.0,
+                         null_excitation_rad_s=0.0)
+    rj = run_mil(jv, quiet=True)
+    assert np.max(np.abs(rj.ts.col("theta_hat3")[last] - rj.ts.col("phi3")[last])) > 0.05
+
+
+@pytest.mark.slow
 def test_case2_without_icl_does_not_converge():
     _, _, m = _metrics("journal-case2")
     assert abs(m["theta_hat_final"][2] - 0.0) > 0.1
