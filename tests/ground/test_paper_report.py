@@ -84,3 +84,36 @@ def test_markdown_states_window_faults_and_case2(report):
     assert md.count("Metric window:") == 5
     assert md.count("journal's exact fault values were not available") == 3      # cases 3, 4, 5
     assert "does not converge" in md and "proportional to the tracking error r" in md
+
+
+def test_seed_report_short(tmp_path):
+    """`groundsim report seed` in CI size: 30 s lockstep runs, a 4 s real-time profiled run. The
+    timing table comes from flightsw-profile against the running service: the controller count is
+    the real-time run's control steps (4 s at 10 Hz), CPU rows are this machine's cores."""
+    import psutil
+    out = tmp_path / "seed"
+    r = subprocess.run([sys.executable, "-m", "ground.cli", "report", "seed", "--out", str(out), "--duration", "30",
+                        "--profile-seconds", "4", "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr + r.stdout
+    t2 = json.loads((out / "table2.json").read_text())
+    ours, seed = t2["ours"], t2["seed"]
+    assert seed["controller_execution_time_ms"] == {"mean": 3.86, "max": 6.62, "std": 0.20}
+    c = ours["controller_execution_time_ms"]
+    assert abs(c["count"] - 40) <= 2, c                       # 4 s of real time at the 10 Hz control rate
+    assert 0.0 < c["mean"] <= c["max"] and c["std"] >= 0.0
+    assert len(ours["cpu_percent"]) == psutil.cpu_count()
+    assert all(0.0 <= v["mean"] <= 100.0 for v in ours["cpu_percent"].values())
+    # (idle <= running is not asserted: on a shared machine other processes move system memory)
+    for k in ("idle", "running"):
+        assert 0.0 < ours["memory_percent"][k]["mean"] <= ours["memory_percent"][k]["max"] <= 100.0
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"paper-hil", "paper-hil-seed-gains", "hil-a", "hil-b-commanded", "hil-b-measured-speed",
+                            "hil-b-measured-current", "current-mode-hil-a"}
+    assert all(s["status"] in ("ok", "failed") for s in summary.values())
+    assert summary["paper-hil"]["status"] == "ok" and summary["paper-hil"]["duration_s"] == pytest.approx(30.0)
+    import matplotlib.image as mpimg
+    for f in ("health.png", "lambda.png", "hil_a_wheel_speeds.png", "hil_b_methods.png", "deadband.png"):
+        img = mpimg.imread(out / f)
+        assert img.shape[0] > 100 and float(np.std(img[..., :3])) > 0.01, f
+    md = (out / "seed.md").read_text()
+    assert "3.86" in md and "controller execution time" in md
