@@ -1,0 +1,37 @@
+"""What the report says when a metric does not apply (issue 17): the reason, never None or a dash."""
+from ground.report import not_applicable, summary_markdown
+
+BASE = {"theta_hat_final": [1.0, 1.0, 0.5, 1.0], "phi_final": [1.0, 1.0, 0.5, 1.0], "degraded_wheels": [3],
+        "degraded_within_0p05_time_s": 900.0, "switch_times_s": [720.0], "peak_error_after_switch": [0.7],
+        "settle_after_switch_s": [100.0], "attitude_error_final": 1e-5, "lambda_final": 1e-6,
+        "max_abs_torque_Nm": 0.01, "torque_limit_Nm": 0.05, "wall_time_s": 50.0, "realtime_ratio": 80.0,
+        "lambda_cross_time_s": 745.0, "mean_error_degraded_pct": 1.0, "mean_error_healthy_pct": 2.0,
+        "mean_error_per_wheel_pct": [2.0, 2.0, 1.0, 2.0], "max_torque_degraded_pct": None, "window_start_s": 1475.0}
+
+
+def test_sil_summary_says_sil_and_has_no_dash_paper_column():
+    m = dict(BASE, safe_mode_entries=0)
+    m["not_applicable"] = not_applicable(m, "sil")
+    assert "SIL/HIL" in m["not_applicable"]["max_torque_degraded_pct"]
+    assert "safe_mode_entries" not in m["not_applicable"]           # SIL has a safe mode: 0 is a number
+    md = summary_markdown("paper-hil", "d", m, {"source": "seed"}, "none", mode="sil")
+    assert "SIL wall time" in md and "MIL wall time" not in md
+    assert "| — |" not in md and "| paper |" not in md
+    assert "not applicable (no non-adaptive baseline run in SIL/HIL" in md
+
+
+def test_mil_says_why_safe_mode_does_not_apply_and_keeps_the_paper_column():
+    m = dict(BASE, max_torque_degraded_pct=1.5)
+    m["not_applicable"] = not_applicable(m, "mil")
+    assert "safe mode is the flight service's" in m["not_applicable"]["safe_mode_entries"]
+    md = summary_markdown("journal-case1", "d", m, {"mean_error_degraded_pct": 1.38}, "none", mode="mil")
+    assert "| this run | paper |" in md and "| 1.38 |" in md and "not reported" in md
+    assert "MIL wall time" in md
+
+
+def test_no_degraded_wheel_and_no_lambda_crossing_are_stated():
+    m = dict(BASE, degraded_wheels=[], mean_error_degraded_pct=None, degraded_within_0p05_time_s=None,
+             lambda_cross_time_s=None)
+    na = not_applicable(m, "mil")
+    assert na["max_torque_degraded_pct"] == "no degraded wheel" == na["mean_error_degraded_pct"]
+    assert "never" in na["lambda_cross_time_s"]
