@@ -75,7 +75,7 @@ def _stat(d):
     return None if not d else {"mean": d.get("mean"), "max": d.get("max"), "std": d.get("std")}
 
 
-def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0) -> dict:
+def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0, quiet: bool = False) -> dict:
     """flightsw-profile against the SIL service during a real-time HIL-a run of ``seconds``."""
     from ground.sil import free_udp_port
     port = free_udp_port()
@@ -91,7 +91,8 @@ def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0) -> d
             if not line or "waiting up to" in line:
                 break
         res, err = _sil(dataclasses.replace(sc, file=dataclasses.replace(sc.file, duration_s=float(seconds))),
-                        out, "profiled-hil-a-realtime", hil_step="a", pacing="realtime", telemetry_port=port)
+                        out, "profiled-hil-a-realtime", hil_step="a", pacing="realtime", telemetry_port=port,
+                        quiet=quiet)
         pout, perr = prof.communicate(timeout=120)
     finally:
         if prof.poll() is None:
@@ -320,7 +321,7 @@ def seed_main(argv: list[str]) -> int:
         u = db.ts.cols("u_cmd", "_Nm")
         frac = float(np.mean(np.abs(u / db.kt) < DEADBAND_A))
         summary["current-mode-hil-a"]["fraction_of_current_commands_inside_deadband"] = frac
-    t2 = profile_service(_sc("paper-hil"), out, args.profile_seconds)
+    t2 = profile_service(_sc("paper-hil"), out, args.profile_seconds, quiet=q)
     files = figures(out, runs, db, hil_a)
     (out / "table2.json").write_text(json.dumps({"ours": {k: v for k, v in t2.items() if k != "profiler_table"},
                                                  "seed": SEED_TABLE2}, indent=2) + "\n")
