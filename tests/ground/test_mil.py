@@ -38,14 +38,24 @@ def test_case1_lambda_switch_near_720_s(case1):
     assert m["lambda_cross_time_s"] is not None and abs(m["lambda_cross_time_s"] - 720.0) <= 150.0
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: with the current ICL law theta_hat_3 < 0.05 only from ~2060 s "
-                   "(lambda ~1.15e-6 after the switch gives Gamma K1 lambda ~ 1e-3/s); DESIGN's plain "
-                   "implementation reached it at ~1370 s")
 def test_case1_identifies_failed_wheel_by_1600_s(case1):
     _, r, _ = case1
     t = r.ts.col("time_s")
     th3 = r.ts.col("theta_hat3")
     assert th3[t >= 1600.0].max() < 0.05
+
+
+def test_case1_table3_metrics_beat_the_journal():
+    """The journal's table 3 for case 1 (DESIGN section 3): degraded 1.38 %, max torque on the
+    degraded wheel 6.46 % of the non-adaptive controller's; with theta_hat bounded to [0, 1]."""
+    sc = load_scenario("journal-case1")
+    from ground.scenario import with_controller
+    r = run_mil(sc, quiet=True)
+    base = run_mil(with_controller(sc, gamma=0.0, k_icl=0.0), quiet=True)
+    m = compute_metrics(r.ts, sc.controller.lambda_bar, sc.file.metrics.settle_s, r.switch_times_s,
+                        sc.file.duration_s, baseline=base.ts, max_torque_Nm=sc.satellite.wheels.max_torque_Nm)
+    assert m["mean_error_degraded_pct"] < 1.38
+    assert m["max_torque_degraded_pct"] < 6.46
 
 
 def test_case1_attitude_back_within_300_s_of_each_switch(case1):
@@ -69,6 +79,31 @@ def test_case1_truth_momentum_consistent_with_delivered_torques(case1):
                     sc.satellite.initial_state())
     H0 = p0.momentum_N()
     assert np.linalg.norm(r.prop.momentum_N() - H0) / np.linalg.norm(H0) < 1e-9
+
+
+@pytest.mark.slow
+def test_case5_tracks_the_changing_health_with_forgetting_and_null_motion_excitation(case1):
+    """Issue 17: wheel 3's health decays from 1 (500 s) to 0.2 (2000 s). Goal: theta_hat_3 within
+    0.05 of phi_3(t) over the last 1000 s, the attitude no worse than case 1 after the switches,
+    and the journal's variant (truncate + reset every 1000 s) on the same case does not track."""
+    from ground.scenario import with_controller
+    sc, r, m = _metrics("journal-case5")
+    assert sc.controller.icl_forgetting_s > 0 and sc.controller.null_excitation_rad_s > 0
+    t = r.ts.col("time_s")
+    last = t >= t[-1] - 1000.0
+    th3, phi3 = r.ts.col("theta_hat3"), r.ts.col("phi3")
+    assert phi3[-1] == pytest.approx(0.2, abs=1e-6) and phi3[t <= 500.0].min() == 1.0    # the health did change
+    assert np.max(np.abs(th3[last] - phi3[last])) < 0.05
+    _, _, m1 = case1
+    assert m["settle_after_switch_s"] and all(s is not None and s < 300.0 for s in m["settle_after_switch_s"])
+    for p5, p1 in zip(m["peak_error_after_switch"], m1["peak_error_after_switch"]):
+        assert p5 <= 1.01 * p1
+    s_br = np.linalg.norm(np.column_stack([r.ts.col(f"sigma_BR{j}") for j in (1, 2, 3)]), axis=1)
+    assert s_br[last].max() < 0.01                      # the excitation keeps the final hold settled
+    jv = with_controller(sc, icl_mode="truncate", reset_period_s=1000.0, icl_forgetting_s=0.0,
+                         null_excitation_rad_s=0.0)
+    rj = run_mil(jv, quiet=True)
+    assert np.max(np.abs(rj.ts.col("theta_hat3")[last] - rj.ts.col("phi3")[last])) > 0.05
 
 
 @pytest.mark.slow
