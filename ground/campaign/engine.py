@@ -1,0 +1,273 @@
+"""Engines that execute the runs: a local process pool (default) or a Dask cluster.
+
+The driver (:func:`execute`) is the same for both: it submits the runs that have no file in
+``OUT/runs/``, writes each record the moment its result arrives (:class:`RunStore`, atomic),
+shows progress, and stops cleanly on SIGTERM/SIGINT (in-flight runs are dropped and rerun by
+the next start). A dead worker:
+
+- local pool: the pool breaks (``BrokenProcessPool``); the driver starts a new pool and
+  resubmits the runs that were in flight; a run in flight at ``MAX_POOL_BREAKS`` breaks is
+  recorded as failed ("worker died") so one crashing run cannot stall the campaign;
+- Dask: the scheduler reschedules the dead worker's tasks on the others by itself; a run
+  that killed ``distributed.scheduler.allowed-failures`` workers comes back as
+  ``KilledWorker`` and is recorded as failed.
+
+Dask and dask-jobqueue are imported only here and only when asked for (``pip install
+'rwhil[campaign]'``); the flight software never imports them.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+import signal
+import sys
+import time
+
+MAX_POOL_BREAKS = 3
+
+
+class Stopped(Exception):
+    """SIGTERM / SIGINT: stop submitting, drop in-flight runs, keep what is on disk."""
+
+
+class Progress:
+    """runs done / total, failures, ETA: a live line on a terminal, log lines every
+    ``log_every_s`` otherwise (and a final line either way)."""
+
+    def __init__(self, total: int, already: int, stream=None, log_every_s: float = 30.0, enabled: bool = True):
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self.total = total
+        self.already = already
+        self.done = already
+        self.failed = 0
+        self.enabled = enabled
+        self.t0 = time.monotonic()
+        self.next = 0.0
+        self.every = 0.25 if self.tty else log_every_s
+
+    def line(self, running: int) -> str:
+        new = self.done - self.already
+        el = time.monotonic() - self.t0
+        left = self.total - self.done
+        eta = f"{left * el / new:.0f} s" if new > 0 else "?"
+        return (f"campaign: {self.done}/{self.total} runs done, {self.failed} failed, {running} running, "
+                f"elapsed {el:.0f} s, ETA {eta}")
+
+    def update(self, running: int, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if not force and now < self.next:
+            return
+        self.next = now + self.every
+        if self.tty:
+            self.stream.write("\r" + self.line(running) + "   ")
+        else:
+            self.stream.write(self.line(running) + "\n")
+        self.stream.flush()
+
+    def finish(self) -> None:
+        if not self.enabled:
+            return
+        if self.tty:
+            self.stream.write("\r" + self.line(0) + "\n")
+        else:
+            self.stream.write(self.line(0) + "\n")
+        self.stream.flush()
+
+
+def _install_stop_handlers():
+    def handler(signum, frame):
+        raise Stopped(signal.Signals(signum).name)
+    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    return old
+
+
+def _restore(old):
+    for s, h in old.items():
+        signal.signal(s, h)
+
+
+def _warm_up():
+    """Pool initializer: import and JIT-compile (from numba's cache) before the first run."""
+    import ground.mil  # noqa: F401
+    import ground.report  # noqa: F401
+
+
+class LocalEngine:
+    name = "local"
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self.pool = None
+
+    def start(self):
+        import multiprocessing as mp
+        self.pool = cf.ProcessPoolExecutor(self.workers, mp_context=mp.get_context("fork"), initializer=_warm_up)
+
+    def submit(self, fn, *args):
+        return self.pool.submit(fn, *args)
+
+    def wait(self, futs, timeout):
+        done, _ = cf.wait(futs, timeout=timeout, return_when=cf.FIRST_COMPLETED)
+        return done
+
+    @staticmethod
+    def result(fut):
+        try:
+            return fut.result(), None
+        except cf.process.BrokenProcessPool:
+            return None, "broken"
+
+    def broken(self) -> bool:
+        return self.pool is not None and bool(getattr(self.pool, "_broken", False))
+
+    def restart(self):
+        self.stop()
+        self.start()
+
+    def stop(self):
+        if self.pool is None:
+            return
+        procs = list(getattr(self.pool, "_processes", {}).values())
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:                 # our own children, by pid: runs in flight are dropped
+            if p.is_alive():
+                p.kill()
+        for p in procs:
+            p.join(5)
+        self.pool = None
+
+    def describe(self) -> str:
+        return f"local process pool, {self.workers} worker(s)"
+
+
+class DaskEngine:
+    name = "dask"
+
+    def __init__(self, address=None, cluster=None):
+        self.address = address
+        self.cluster = cluster
+        self.client = None
+
+    def start(self):
+        distributed = import_dask()
+        self.client = distributed.Client(self.cluster if self.cluster is not None else self.address, timeout=30)
+
+    def submit(self, fn, *args):
+        return self.client.submit(fn, *args, pure=False, key=f"campaign-run-{args[1]}-{os.getpid()}-{time.time_ns()}")
+
+    def wait(self, futs, timeout):
+        from distributed import wait as dwait
+        try:
+            res = dwait(list(futs), timeout=timeout, return_when="FIRST_COMPLETED")
+        except Exception:        # distributed raises TimeoutError when nothing finished in time
+            return set()
+        return set(res.done)
+
+    @staticmethod
+    def result(fut):
+        try:
+            return fut.result(), None
+        except Exception as e:   # KilledWorker, CancelledError: the run itself did not report
+            return None, f"{type(e).__name__}: {e}"
+
+    def broken(self) -> bool:
+        return False
+
+    def restart(self):
+        pass
+
+    def stop(self):
+        if self.client is not None:
+            try:
+                self.client.close(timeout=10)
+            except Exception:
+                pass
+            self.client = None
+        if self.cluster is not None:
+            self.cluster.close()
+
+    def describe(self) -> str:
+        if self.cluster is not None:
+            return f"dask-jobqueue {type(self.cluster).__name__}"
+        n = len(self.client.scheduler_info().get("workers", {})) if self.client else 0
+        return f"Dask cluster {self.address} ({n} worker(s))"
+
+
+def import_dask():
+    try:
+        import distributed
+    except ImportError:
+        raise RuntimeError("--scheduler needs Dask: pip install 'rwhil[campaign]' "
+                           "(dask[distributed], dask-jobqueue)") from None
+    return distributed
+
+
+def jobqueue_cluster(cc):
+    """A dask-jobqueue cluster from the SPEC's ``cluster:`` section (not yet scaled)."""
+    try:
+        import dask_jobqueue
+    except ImportError:
+        raise RuntimeError("cluster.kind needs dask-jobqueue: pip install 'rwhil[campaign]'") from None
+    cls = {"slurm": dask_jobqueue.SLURMCluster, "pbs": dask_jobqueue.PBSCluster}[cc.kind]
+    kw = dict(cores=cc.cores, processes=cc.processes, memory=cc.memory, walltime=cc.walltime,
+              job_extra_directives=list(cc.job_extra_directives), job_script_prologue=list(cc.job_script_prologue))
+    if cc.queue:
+        kw["queue"] = cc.queue
+    if cc.account:
+        kw["account"] = cc.account
+    return cls(**kw)
+
+
+def execute(camp, store, engine, todo: list[int], progress: Progress, on_record=None) -> dict:
+    """Run ``todo`` on ``engine``; each record is written to ``store`` as it arrives.
+    Returns counts {"done", "failed", "stopped"}; raises nothing for a run's own failure."""
+    from ground.campaign.runner import run_one
+
+    out_dir = str(store.out.resolve())
+    old = _install_stop_handlers()
+    pending = list(todo)
+    inflight: dict = {}
+    breaks: dict[int, int] = {}
+    counts = {"done": 0, "failed": 0, "stopped": False}
+    window = max(4, 4 * getattr(engine, "workers", 8))     # bounded submission (memory, fast stop)
+    try:
+        engine.start()
+        while pending or inflight:
+            while pending and len(inflight) < window and not engine.broken():
+                k = pending.pop(0)
+                inflight[engine.submit(run_one, camp, k, out_dir)] = k
+            for fut in engine.wait(set(inflight), timeout=0.5):
+                k = inflight.pop(fut)
+                rec, err = engine.result(fut)
+                if err == "broken":
+                    breaks[k] = breaks.get(k, 0) + 1
+                    if breaks[k] < MAX_POOL_BREAKS:
+                        pending.insert(0, k)
+                        continue
+                    err = f"worker died {breaks[k]} times while running it"
+                if rec is None:
+                    rec = {"row": {"run": k, "status": "failed", "error": err, "wall_s": None, "worker": None,
+                                   "metrics": None,
+                                   "criteria": {c.name: False for c in camp.criteria}}, "trace": None}
+                store.write(rec)
+                counts["done"] += 1
+                progress.done += 1
+                if rec["row"]["status"] != "ok":
+                    counts["failed"] += 1
+                    progress.failed += 1
+                if on_record:
+                    on_record(rec)
+            if engine.broken():
+                if not inflight:          # every future of the broken pool has reported
+                    engine.restart()
+                continue
+            progress.update(len(inflight))
+    except Stopped as e:
+        counts["stopped"] = str(e)
+    finally:
+        _restore(old)
+        engine.stop()
+    return counts
