@@ -174,7 +174,8 @@ def make_plots(out: Path, camp, records) -> list[str]:
                     w = wilson(met, len(g))
                     lo.append(w[0]); hi.append(w[1])
                 rate = np.array(rate)
-                ax.errorbar(xlab, 100 * rate, yerr=[100 * (rate - np.array(lo)), 100 * (np.array(hi) - rate)],
+                yerr = np.nan_to_num(np.clip([100 * (rate - np.array(lo)), 100 * (np.array(hi) - rate)], 0, None))
+                ax.errorbar(xlab, 100 * rate, yerr=yerr,
                             marker="o", capsize=3, label=c.name)
             ax.set_xlabel(pk, fontsize=9); ax.set_ylabel("success (%)"); ax.set_ylim(-5, 105); ax.grid(alpha=.3)
             ax.legend(fontsize=8)
