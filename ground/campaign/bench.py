@@ -14,8 +14,12 @@ Keys:
 - ``overhead_pct`` (local, 2 workers; ``overhead_pct_local_1``, ``overhead_pct_dask_2`` too):
   the share of the workers' wall time not spent inside runs, ``100 (1 - sum(run wall_s) /
   (workers * campaign wall))``;
+  ``drain_pct``: the part of it at the end, when fewer runs than workers are left (idle by
+  construction in a finite campaign), ``overhead_pct_without_drain`` the rest;
 - ``scaling_efficiency_2``: ``runs_per_min_local_2 / (2 runs_per_min_local_1)``; on a shared
-  2-core machine it also measures the other load (``loadavg_*`` says how much there was).
+  2-core machine it also measures the other load (``loadavg_*`` says how much there was;
+  ``run_slowdown_local_2``, the mean run time with 2 workers over that with 1, how much the
+  runs themselves slowed down for lack of a free core).
 """
 from __future__ import annotations
 
@@ -68,8 +72,14 @@ def _one(camp, engine, workers: int, tmp: Path, tag: str) -> dict:
         raise RuntimeError(f"{tag}: {counts['failed']} failed runs, {len(recs)} records: "
                            + "; ".join(str(r["row"]["error"]) for r in recs if r["row"]["status"] != "ok"))
     busy = sum(r["row"]["wall_s"] for r in recs)
+    # the drain: from the moment fewer runs than workers are left, workers fall idle by
+    # construction (a finite campaign), not because of the engine
+    ends = sorted(r["row"]["t_end_unix"] for r in recs)
+    drain = sum(ends[-1] - e for e in ends[-workers:])     # idle while the last run still runs
     return {"wall_s": wall, "runs_per_min": 60.0 * camp.file.runs / wall,
-            "overhead_pct": 100.0 * (1.0 - busy / (workers * wall)), "mean_run_s": busy / len(recs)}
+            "overhead_pct": 100.0 * (1.0 - busy / (workers * wall)),
+            "drain_pct": 100.0 * drain / (workers * wall),
+            "mean_run_s": busy / len(recs)}
 
 
 class _Cluster:
@@ -106,7 +116,7 @@ def _warm():
     _warm_up()
 
 
-def measure(runs: int = 8, duration_s: float = 1000.0, repeat: int = 3, dask: bool = True) -> dict:
+def measure(runs: int = 12, duration_s: float = 1000.0, repeat: int = 3, dask: bool = True) -> dict:
     from ground.campaign.engine import DaskEngine, LocalEngine
     from ground.campaign.spec import load_campaign
 
@@ -135,7 +145,11 @@ def measure(runs: int = 8, duration_s: float = 1000.0, repeat: int = 3, dask: bo
            "scaling_efficiency_2": med["local_2"]["runs_per_min"] / (2.0 * med["local_1"]["runs_per_min"]),
            "scaling_efficiency_dask_2": (med["dask_2"]["runs_per_min"] / (2.0 * med["local_1"]["runs_per_min"])
                                          if "dask_2" in med else None),
+           "overhead_pct_without_drain": med["local_2"]["overhead_pct"] - med["local_2"]["drain_pct"],
+           "drain_pct": {k: v["drain_pct"] for k, v in med.items()},
            "mean_run_s": {k: v["mean_run_s"] for k, v in med.items()},
+           # > 1: the runs themselves got slower with 2 workers (CPU shared with other load)
+           "run_slowdown_local_2": med["local_2"]["mean_run_s"] / med["local_1"]["mean_run_s"],
            "runs": runs, "duration_s": duration_s, "repeat": repeat, "cpu_count": os.cpu_count(),
            "loadavg_before": list(load0), "loadavg_after": list(os.getloadavg()),
            "all": res}
@@ -145,7 +159,7 @@ def measure(runs: int = 8, duration_s: float = 1000.0, repeat: int = 3, dask: bo
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="groundsim bench campaign")
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
-    ap.add_argument("--runs", type=int, default=8, help="runs per campaign (default 8)")
+    ap.add_argument("--runs", type=int, default=12, help="runs per campaign (default 12)")
     ap.add_argument("--duration-s", type=float, default=1000.0, help="simulated seconds per run (default 1000)")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved repetitions, medians reported (default 3)")
     ap.add_argument("--no-dask", action="store_true", help="skip the Dask cluster")

@@ -28,7 +28,7 @@ from pathlib import Path
 from flightsw.configschema import ConfigError
 
 # the row fields that must agree between two executions of one run (not wall time / worker)
-VOLATILE = {"wall_s", "worker", "started_utc", "traceback", "wall_time_s", "realtime_ratio"}
+VOLATILE = {"wall_s", "worker", "started_utc", "traceback", "wall_time_s", "realtime_ratio", "t_start_unix", "t_end_unix"}
 
 
 def comparable(rec: dict) -> dict:

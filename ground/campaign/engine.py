@@ -51,7 +51,7 @@ class Progress:
         el = time.monotonic() - self.t0
         left = self.total - self.done
         eta = f"{left * el / new:.0f} s" if new > 0 else "?"
-        return (f"campaign: {self.done}/{self.total} runs done, {self.failed} failed, {running} running, "
+        return (f"campaign: {self.done}/{self.total} runs done, {self.failed} failed, {running} in flight, "
                 f"elapsed {el:.0f} s, ETA {eta}")
 
     def update(self, running: int, force: bool = False) -> None:

@@ -125,6 +125,7 @@ def run_one(camp, k: int, out_dir: str | None = None) -> dict:
     from ground.report import compute_metrics
 
     _note_attempt(out_dir, k)
+    t_start = time.time()
     t0 = time.perf_counter()
     row = {"run": int(k), "status": "failed", "error": None, "wall_s": None, "worker": worker_name(),
            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
@@ -154,6 +155,7 @@ def run_one(camp, k: int, out_dir: str | None = None) -> dict:
         metrics = None
     wall = time.perf_counter() - t0
     row["wall_s"] = wall
+    row["t_start_unix"], row["t_end_unix"] = t_start, t_start + wall
     if metrics is not None:
         metrics["wall_time_s"] = wall
         metrics["realtime_ratio"] = float(scen["duration_s"]) / wall if wall > 0 else None

@@ -7,7 +7,8 @@ stays inside [0, 1] and does not collapse to zero width at p = 0 or 1.
 
 Plots (``plots/``): histograms of the key metrics, success rate of each criterion against each
 varied parameter (binned: quantile bins for continuous draws, one bin per value for a choice),
-and the envelope (median, 5-95 %) over runs of theta_hat per wheel, of the estimation error
+and the envelope (median, 5-95 %) over runs of theta_hat - phi per wheel (runs where that wheel
+is healthy and where it is degraded, apart), of the estimation error
 |theta_hat - phi| of the degraded wheels, and of the attitude error |sigma_BR| over time.
 """
 from __future__ import annotations
@@ -199,10 +200,17 @@ def make_plots(out: Path, camp, records) -> list[str]:
             ax.fill_between(t, lo, hi, alpha=0.25, color=l.get_color(), label=f"{label} 5–95 %")
         fig, axs = plt.subplots(n_w, 1, figsize=(8, 1.9 * n_w + 0.6), sharex=True, squeeze=False)
         for i in range(n_w):
-            band(axs[i, 0], th[:, i, :], f"θ̂_{i + 1}")
-            axs[i, 0].set_ylabel(f"θ̂_{i + 1}"); axs[i, 0].grid(alpha=.3); axs[i, 0].legend(fontsize=7, loc="right")
+            # theta_hat_i against its truth: the band over runs where wheel i is degraded and
+            # over runs where it is healthy (the raw theta_hat band mixes the drawn healths)
+            d_i = deg[:, i]
+            if (~d_i).any():
+                band(axs[i, 0], th[~d_i, i, :] - phi[~d_i, i, :], f"healthy ({int((~d_i).sum())} runs)")
+            if d_i.any():
+                band(axs[i, 0], th[d_i, i, :] - phi[d_i, i, :], f"degraded ({int(d_i.sum())} runs)")
+            axs[i, 0].set_ylabel(f"θ̂_{i + 1} − φ_{i + 1}"); axs[i, 0].grid(alpha=.3)
+            axs[i, 0].legend(fontsize=7, loc="upper right")
         axs[-1, 0].set_xlabel("t (s)")
-        fig.suptitle(f"θ̂ envelope over {len(same)} runs", fontsize=10)
+        fig.suptitle(f"θ̂ − φ envelope (median, 5–95 %) over {len(same)} runs", fontsize=10)
         save(fig, "envelope_theta_hat.png")
         fig, axs = plt.subplots(2 if err_deg is not None else 1, 1, figsize=(8, 6 if err_deg is not None else 3.2),
                                 sharex=True, squeeze=False)

@@ -23,7 +23,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 GROUNDSIM = [sys.executable, "-m", "ground.cli"]
-VOLATILE = {"wall_s", "worker", "started_utc", "traceback", "wall_time_s", "realtime_ratio"}
+VOLATILE = {"wall_s", "worker", "started_utc", "traceback", "wall_time_s", "realtime_ratio", "t_start_unix", "t_end_unix"}
 
 
 def free_tcp_port() -> int:
