@@ -7,10 +7,11 @@ the next start). A dead worker:
 
 - local pool: the pool breaks (``BrokenProcessPool``); the driver starts a new pool and
   resubmits the runs that were in flight; a run in flight at ``MAX_POOL_BREAKS`` breaks is
-  recorded as failed ("worker died") so one crashing run cannot stall the campaign;
+  recorded as failed so one crashing run cannot stall the campaign;
 - Dask: the scheduler reschedules the dead worker's tasks on the others by itself; a run
   that killed ``distributed.scheduler.allowed-failures`` workers comes back as
-  ``KilledWorker`` and is recorded as failed.
+  ``KilledWorker`` and is recorded as failed; a task lost otherwise (cancelled, connection
+  lost) is resubmitted, up to ``MAX_POOL_BREAKS`` times.
 
 Dask and dask-jobqueue are imported only here and only when asked for (``pip install
 'rwhil[campaign]'``); the flight software never imports them.
@@ -170,8 +171,12 @@ class DaskEngine:
     def result(fut):
         try:
             return fut.result(), None
-        except Exception as e:   # KilledWorker, CancelledError: the run itself did not report
-            return None, f"{type(e).__name__}: {e}"
+        except Exception as e:
+            # KilledWorker: the run took down allowed-failures workers -> a failed run.
+            # Anything else (cancelled, connection lost) says nothing about the run: retry it.
+            if type(e).__name__ == "KilledWorker":
+                return None, f"KilledWorker: {e}"
+            return None, "broken"
 
     def broken(self) -> bool:
         return False
@@ -242,12 +247,12 @@ def execute(camp, store, engine, todo: list[int], progress: Progress, on_record=
             for fut in engine.wait(set(inflight), timeout=0.5):
                 k = inflight.pop(fut)
                 rec, err = engine.result(fut)
-                if err == "broken":
+                if err == "broken":              # the engine lost it (dead pool / lost task)
                     breaks[k] = breaks.get(k, 0) + 1
                     if breaks[k] < MAX_POOL_BREAKS:
                         pending.insert(0, k)
                         continue
-                    err = f"worker died {breaks[k]} times while running it"
+                    err = f"the engine lost it {breaks[k]} times (worker died / task lost)"
                 if rec is None:
                     rec = {"row": {"run": k, "status": "failed", "error": err, "wall_s": None, "worker": None,
                                    "metrics": None,

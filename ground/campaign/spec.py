@@ -303,7 +303,8 @@ def load_campaign(path: str | Path) -> Campaign:
             raise ConfigError(path, f"criteria.{name}", f"threshold {num!r} is not a number", line) from None
         crits.append(Criterion(name, metric, None if idx is None else int(idx), op, thr, text.strip()))
     # the fingerprint: what decides the runs (a resume with a changed SPEC would mix campaigns)
-    fp_src = json.dumps({"spec": to_dict(cf), "base": base, "emulator": emu}, sort_keys=True, default=str)
+    spec_d = {k: v for k, v in to_dict(cf).items() if k not in ("cluster", "description")}   # not the results
+    fp_src = json.dumps({"spec": spec_d, "base": base, "emulator": emu}, sort_keys=True, default=str)
     fp = hashlib.sha256(fp_src.encode()).hexdigest()[:16]
     return Campaign(file=cf, source=str(path), scenario_path=str(scen_path), base_scenario=base,
                     base_emulator=emu, criteria=tuple(crits), fingerprint=fp)
