@@ -21,7 +21,7 @@ naming the file, the key path and the line, raised before any run starts)::
       satellite.initial.omega_rad_s: {dist: normal, mean: 0.0, std: 0.005}   # one draw per axis
       satellite.inertia_kg_m2: {dist: uniform, low: 0.9, high: 1.1, apply: scale}
       controller.K: {dist: fixed, value: 0.4}
-      emulator.parameters.coulomb_Nm: {dist: uniform, low: 0, high: 1e-4}     # SIL only
+      emulator.parameters.coulomb_friction_Nm: {dist: uniform, low: 0, high: 1e-4}   # SIL only
     criteria:                        # name -> "METRIC OP NUMBER" over metrics.json keys
       degraded_converged: "degraded_within_0p05_time_s < 2000"
       healthy_error_below_2pct: "mean_error_healthy_pct < 2"

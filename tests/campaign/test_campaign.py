@@ -441,3 +441,20 @@ def test_flight_software_does_not_import_dask():
     out = subprocess.run(["grep", "-rlE", r"^\s*(import|from) (dask|distributed)", "flightsw"], cwd=ROOT,
                          capture_output=True, text=True)
     assert out.stdout == ""
+
+
+@pytest.mark.slow
+def test_sil_campaign_run_carries_its_draws_into_the_flight_service(tmp_path):
+    # one SIL run: flightsw as a subprocess, emulated drives with a drawn friction truth, the
+    # ground's sensors seeded per run; the drawn health must reach the flight's fault injection
+    spec = write_spec(tmp_path, name="sil", runs=1, duration_s=20, mode="sil", time_limit_s=240, parameters={
+        "emulator.parameters.coulomb_friction_Nm": {"dist": "uniform", "low": 0.0, "high": 1.0e-4}})
+    out = tmp_path / "out"
+    r = campaign(spec, "--out", out, "--workers", "1", timeout=400)
+    assert r.returncode == 0, r.stderr
+    row = records(out)[0]["row"]
+    assert row["status"] == "ok", row["error"]
+    w = row["params"]["fault_injection[0].wheel"]
+    assert abs(row["metrics"]["phi_final"][w - 1] - row["params"]["fault_injection[0].value"]) < 1e-9
+    assert 0.0 <= row["params"]["emulator.parameters.coulomb_friction_Nm"] <= 1.0e-4
+    assert isinstance(row["sensor_seed"], int)
