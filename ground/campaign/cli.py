@@ -52,26 +52,24 @@ def finish(out: Path, camp, store, engine_desc: str, wall_s: float | None, plots
 
 
 def run_only(camp, out: Path, k: int, no_plots: bool) -> int:
-    from ground.campaign.runner import run_one, simulate
-    from ground.campaign.spec import draw_run
+    from ground.campaign.runner import run_one
     from ground.campaign.store import RunStore
     from ground.report import write_report
-    from ground.scenario import build_scenario
 
     if not 0 <= k < camp.file.runs:
         print(f"error: --only {k}: the campaign has runs 0..{camp.file.runs - 1}", file=sys.stderr)
         return 2
-    rec = run_one(camp, k)
+    run_dir = out / f"run-{k:05d}"
+
+    def report(sc, ts, wall, sw, base):
+        write_report(run_dir, sc, ts, wall, sc.file.duration_s / wall, sw, baseline=base, make_plots=not no_plots)
+    rec = run_one(camp, k, on_result=report)
     store = RunStore(out)
     stored = store.read(k) if store.path(k).exists() else None
-    run_dir = out / f"run-{k:05d}"
     print(f"run {k}: {rec['row']['status']}" + (f" ({rec['row']['error']})" if rec["row"]["error"] else ""))
     for key, v in (rec["row"].get("params") or {}).items():
         print(f"  {key} = {v}")
     if rec["row"]["status"] == "ok":
-        scen, emu, seed, _ = draw_run(camp, k)
-        sc, ts, wall, sw, base = simulate(camp, k, scen, emu, seed)
-        write_report(run_dir, sc, ts, wall, sc.file.duration_s / wall, sw, baseline=base, make_plots=not no_plots)
         print(f"wrote {run_dir / 'metrics.json'}")
     for c, met in rec["row"]["criteria"].items():
         print(f"  {c}: {'met' if met else 'not met'}")

@@ -119,8 +119,10 @@ def simulate(camp, k: int, scen: dict, emu: dict | None, sensor_seed: int, workd
     return sc, res.ts, res.wall_time_s, res.switch_times_s, None
 
 
-def run_one(camp, k: int, out_dir: str | None = None) -> dict:
-    """Run k of the campaign; always returns a record (see the module docstring)."""
+def run_one(camp, k: int, out_dir: str | None = None, on_result=None) -> dict:
+    """Run k of the campaign; always returns a record (see the module docstring).
+    ``on_result(sc, ts, wall_s, switch_times, baseline)``, if given, sees the raw result of an
+    ok run (``groundsim campaign --only K`` writes the full report with it)."""
     from ground.campaign.spec import draw_run
     from ground.report import compute_metrics
 
@@ -143,6 +145,7 @@ def run_one(camp, k: int, out_dir: str | None = None) -> dict:
             metrics = compute_metrics(ts, sc.controller.lambda_bar, sc.file.metrics.settle_s, switch_times,
                                       sc.file.duration_s, base, sc.satellite.wheels.max_torque_Nm)
             trace = _trace(ts)
+            result = (sc, ts, _, switch_times, base)
         if not _finite(list(v for v in metrics.values() if isinstance(v, (float, list)))):
             raise FloatingPointError("non-finite metric: " + ", ".join(
                 kk for kk, v in metrics.items() if isinstance(v, (float, list)) and not _finite(v)))
@@ -161,4 +164,6 @@ def run_one(camp, k: int, out_dir: str | None = None) -> dict:
         metrics["realtime_ratio"] = float(scen["duration_s"]) / wall if wall > 0 else None
     row["metrics"] = metrics
     row["criteria"] = {c.name: (c.met(metrics) if row["status"] == "ok" else False) for c in camp.criteria}
+    if on_result is not None and row["status"] == "ok":
+        on_result(*result)
     return {"row": row, "trace": trace}

@@ -458,3 +458,33 @@ def test_sil_campaign_run_carries_its_draws_into_the_flight_service(tmp_path):
     assert abs(row["metrics"]["phi_final"][w - 1] - row["params"]["fault_injection[0].value"]) < 1e-9
     assert 0.0 <= row["params"]["emulator.parameters.coulomb_friction_Nm"] <= 1.0e-4
     assert isinstance(row["sensor_seed"], int)
+
+
+def test_a_dead_local_pool_worker_loses_nothing(tmp_path):
+    spec = write_spec(tmp_path, runs=8, duration_s=400)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(GROUNDSIM + ["campaign", str(spec), "--out", str(out), "--workers", "2", "--quiet"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    busy = []
+
+    def worker_busy():
+        log = out / "attempts.log"
+        lines = [l.split() for l in (log.read_text().splitlines() if log.exists() else [])]
+        done = records(out)
+        if len(done) >= 1 and lines and int(lines[-1][0]) not in done:
+            busy[:] = [int(lines[-1][0]), int(lines[-1][1])]
+            return True
+        return False
+    try:
+        wait_for(worker_busy, 120, "a run in progress in a pool worker")
+        os.kill(busy[1], signal.SIGKILL)             # one pool worker process dies mid-run
+        o, e = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, e
+    recs = records(out)
+    assert sorted(recs) == list(range(8))
+    assert all(r["row"]["status"] == "ok" for r in recs.values()), [r["row"]["error"] for r in recs.values()]
+    assert attempts(out)[busy[0]] >= 2                # the killed run was started again
+    assert recs[busy[0]]["row"]["worker"].split(":")[1] != str(busy[1])
