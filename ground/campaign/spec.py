@@ -40,7 +40,6 @@ value as given. A criterion whose metric is null (e.g. never converged) is not m
 from __future__ import annotations
 
 import copy
-import dataclasses
 import hashlib
 import json
 import math
