@@ -21,9 +21,7 @@ import argparse
 import csv
 import io
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +29,7 @@ import numpy as np
 from flightsw.configschema import ConfigError
 from ground.dynamics import propagate
 from ground.satellite import SatelliteConfig, load_satellite
-from ground.timeseries import output_file_mode
+from ground.timeseries import atomic_output
 
 
 class InputError(ValueError):
@@ -126,21 +124,10 @@ def output_header(n: int) -> list[str]:
 
 def write_states(path: str | Path, t: np.ndarray, x: np.ndarray) -> None:
     """Write atomically (temp file + rename): a failure leaves nothing behind."""
-    p = Path(path)
     n = x.shape[1] - 6
-    fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=str(p.parent or "."))
-    try:
-        os.fchmod(fd, output_file_mode())
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(",".join(output_header(n)) + "\n")
-            np.savetxt(fh, np.column_stack([t, x]), delimiter=",", fmt="%.17g")
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    with atomic_output(path, newline="") as fh:
+        fh.write(",".join(output_header(n)) + "\n")
+        np.savetxt(fh, np.column_stack([t, x]), delimiter=",", fmt="%.17g")
 
 
 def main(argv: list[str]) -> int:

@@ -13,6 +13,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from contextlib import contextmanager
+
 import numpy as np
 from numba import njit
 
@@ -27,6 +29,28 @@ def output_file_mode() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return OUTPUT_FILE_MODE & ~mask
+
+
+@contextmanager
+def atomic_output(path: str | Path, mode: str = "w", **open_kw):
+    """Write ``path`` all or nothing: a temp file beside it with the shared output mode, flushed
+    and fsynced, then renamed over it; on any error the temp file is removed and ``path`` is
+    untouched. The one way ground code writes an output file."""
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=str(p.parent or "."))
+    try:
+        os.fchmod(fd, output_file_mode())        # mkstemp makes 0600: outputs share one mode
+        with os.fdopen(fd, mode, **open_kw) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
 
 
 def columns(n: int) -> list[str]:
@@ -86,20 +110,9 @@ class TimeSeries:
         return np.column_stack([self.col(f"{prefix}{i + 1}{suffix}") for i in range(self.n)])
 
     def write_csv(self, path: str | Path) -> None:
-        p = Path(path)
-        fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=str(p.parent))
-        try:
-            os.fchmod(fd, output_file_mode())        # mkstemp makes 0600: outputs share one mode
-            with os.fdopen(fd, "w") as fh:
-                fh.write(",".join(self.names) + "\n")
-                np.savetxt(fh, self.table(), delimiter=",", fmt="%.10g")
-            os.replace(tmp, p)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        with atomic_output(path) as fh:
+            fh.write(",".join(self.names) + "\n")
+            np.savetxt(fh, self.table(), delimiter=",", fmt="%.10g")
 
     @classmethod
     def read_csv(cls, path: str | Path) -> "TimeSeries":

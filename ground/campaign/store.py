@@ -20,27 +20,15 @@ import fcntl
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 
 from flightsw.configschema import ConfigError
+from ground.timeseries import atomic_output
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_output(path) as f:
+        f.write(text)
 
 
 def _clean(o):
@@ -151,10 +139,8 @@ def write_tables(out_dir: Path, records: list[dict]) -> tuple[Path, Path]:
             arrays[c] = pa.array([None if v is None else json.dumps(v) for v in vals], type=pa.string())
     table = pa.table(arrays) if arrays else pa.table({"run": pa.array([], pa.int64())})
     pq_path, csv_path = out_dir / "results.parquet", out_dir / "results.csv"
-    fd, tmp = tempfile.mkstemp(prefix=".results.", suffix=".parquet", dir=out_dir)
-    os.close(fd)
-    pq.write_table(table, tmp)
-    os.replace(tmp, pq_path)
+    with atomic_output(pq_path, "wb") as fh:
+        pq.write_table(table, fh)
     # CSV: nested values as JSON text
     csv_arrays = {}
     for c in table.column_names:
@@ -164,8 +150,6 @@ def write_tables(out_dir: Path, records: list[dict]) -> tuple[Path, Path]:
                                      type=pa.string())
         else:
             csv_arrays[c] = col
-    fd, tmp = tempfile.mkstemp(prefix=".results.", suffix=".csv", dir=out_dir)
-    os.close(fd)
-    pcsv.write_csv(pa.table(csv_arrays), tmp)
-    os.replace(tmp, csv_path)
+    with atomic_output(csv_path, "wb") as fh:
+        pcsv.write_csv(pa.table(csv_arrays), fh)
     return pq_path, csv_path

@@ -396,6 +396,14 @@ def test_summary_rates_and_wilson_intervals_and_only_reproduces_a_run(tmp_path):
         assert f"{100 * ci.low:.1f} – {100 * ci.high:.1f} %" in line, (line, ci)
     for p in ("histograms.png", "success_vs_parameters.png", "envelope_theta_hat.png", "envelope_attitude_error.png"):
         assert (out / "plots" / p).stat().st_size > 5000
+    # outputs share the project's one file mode (0644 under the umask), like `groundsim run`'s
+    import stat
+    mask = os.umask(0o022)
+    os.umask(mask)
+    modes = {str(p.relative_to(out)): stat.S_IMODE(p.stat().st_mode) for p in out.rglob("*")
+             if p.is_file() and not p.name.startswith(".")}
+    assert {"results.parquet", "results.csv", "summary.md"} <= set(modes)
+    assert set(modes.values()) == {0o644 & ~mask}, {k: oct(v) for k, v in modes.items()}
     # the fault draw is what the run's truth saw: phi_final of the chosen wheel is its value
     for row in t:
         w = row["param:fault_injection[0].wheel"]
