@@ -90,6 +90,8 @@ def test_sender_far_ahead_in_sequence_does_not_lock_out_the_ground(rig):
 def test_second_ground_is_rejected_and_reported_then_takes_over_after_silence(rig):
     cfg, ports, li, ctx, g1, g2, log = rig
     ep, T = ctx.link, control_period_s(cfg)
+    # while both grounds send, a descheduled test thread must not look like g1's silence
+    ep.set_release_after(30.0)
     total = 0
     for k in range(10):
         g1.send_estimate(k * T, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -109,6 +111,7 @@ def test_second_ground_is_rejected_and_reported_then_takes_over_after_silence(ri
 
     # g1 falls silent for longer than the staleness time (wall clock): g2 may now take over
     release_s = cfg.link.stale_after_periods * T
+    ep.set_release_after(release_s)
     time.sleep(release_s + 0.1)
     for k in range(3):
         g2.send_estimate(200.0 + k * T, (0.1, 0.0, 0.0), (0.0, 0.0, 0.0))
