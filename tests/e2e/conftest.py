@@ -234,3 +234,18 @@ def wait_for(pred, timeout_s: float, step_s: float = 0.05, what: str = "conditio
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
         time.sleep(step_s)
+
+
+def udp_drops_by_socket(port: int) -> dict:
+    """Kernel drops (receive buffer full) of each UDP socket bound to 127.0.0.1:port, keyed
+    'connected' (the flight's per-ground socket) and 'catch_all' (everyone else's)."""
+    want = f"0100007F:{port:04X}"
+    out = {}
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        f = line.split()
+        if f[1] == want:
+            key = "catch_all" if f[2] == "00000000:0000" else "connected"
+            out[key] = out.get(key, 0) + int(f[-1])
+    if not out:
+        raise AssertionError(f"no UDP socket on 127.0.0.1:{port}")
+    return out

@@ -25,7 +25,7 @@ from flightsw.link import wire
 from flightsw.link.auth import load_key_file
 from ground.link_client import FlightLink
 
-from .conftest import wait_for
+from .conftest import udp_drops_by_socket, wait_for
 
 CONTROL_PERIOD_S = 0.1          # default config: base 0.05 s, control divisor 2
 STALE_AFTER_PERIODS = 3.0       # link.stale_after_periods default
@@ -242,16 +242,6 @@ BAD_PER_TICK = 50                  # bad datagrams per 50 ms; link_in drains at 
 RSS_GROWTH_BOUND_B = 4 << 20       # service RSS after vs before the flood
 
 
-def udp_drops(port: int) -> int:
-    """Kernel drops (receive buffer full) of the UDP sockets bound to 127.0.0.1:port (the
-    flight's per-ground socket and its catch-all one)."""
-    want = f"0100007F:{port:04X}"
-    found = [int(line.split()[-1]) for line in Path("/proc/net/udp").read_text().splitlines()[1:]
-             if line.split()[1] == want]
-    if not found:
-        raise AssertionError(f"no UDP socket on 127.0.0.1:{port}")
-    return sum(found)
-
 
 class Fuzzer:
     """Bad datagrams of predictable rejection reason (seeded), plus a good stream."""
@@ -392,7 +382,7 @@ def _run_fuzz(n_bad, flight_config, service, key_file, ports, tmp_path):
     good_before_ready = fz.good             # some of these reached no socket (not bound yet)
     fz.recent.clear()                       # so replays only repeat packets the service did take
     proc = psutil.Process(svc.pid)
-    drops0 = udp_drops(ports["flight"])
+    drops0 = udp_drops_by_socket(ports["flight"])
 
     def flood(n):
         k = 0
@@ -413,7 +403,8 @@ def _run_fuzz(n_bad, flight_config, service, key_file, ports, tmp_path):
         fz.send_good()
         time.sleep(FUZZ_BASE_PERIOD_S)
     rss1 = proc.memory_info().rss
-    drops = udp_drops(ports["flight"]) - drops0
+    drops1 = udp_drops_by_socket(ports["flight"])
+    drops = {k: drops1.get(k, 0) - drops0.get(k, 0) for k in drops1}
     assert svc.terminate() == 0
     gl.close()
     fz.sock.close()
@@ -424,11 +415,14 @@ def _run_fuzz(n_bad, flight_config, service, key_file, ports, tmp_path):
     for kind, n in fz.sent_by_kind.items():
         expected[Fuzzer.REASON[kind]] += n
     got = {k: link[k] for k in expected}
-    # every bad datagram is rejected for its reason or, on a loaded machine where link_in ran
-    # late, dropped by the kernel (queue full): counted either way, never accepted
+    # the ground's own queue (good packets and the kinds forged from the ground's address)
+    # never overflows; every bad datagram is rejected for its reason or, on a loaded machine
+    # where link_in ran late, dropped by the kernel in the catch-all queue: counted either way,
+    # never accepted
+    assert drops.get("connected", 0) == 0, drops
     assert all(got[k] <= expected[k] for k in expected), (got, expected)
-    assert link["rejected_total"] + drops == n_bad == sum(fz.sent_by_kind.values())
-    if drops == 0:
+    assert link["rejected_total"] + drops.get("catch_all", 0) == n_bad == sum(fz.sent_by_kind.values())
+    if drops.get("catch_all", 0) == 0:
         assert got == expected
     # every good packet sent after READY=1 taken (those sent while the service started may
     # have found no socket yet)

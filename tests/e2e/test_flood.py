@@ -23,12 +23,11 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from .conftest import REPO, wait_for
+from .conftest import REPO, udp_drops_by_socket
 from .test_faults import column, log_files, read_csv
 
 FLOOD_S = float(os.environ.get("RWHIL_FLOOD_S", "10"))
@@ -70,16 +69,6 @@ JUNK_SCRIPT = textwrap.dedent("""
 """)
 
 
-def udp_socket_drops(port: int) -> dict:
-    """Kernel drops of each UDP socket on 127.0.0.1:port, keyed 'connected' / 'catch_all'."""
-    want = f"0100007F:{port:04X}"
-    out = {}
-    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
-        f = line.split()
-        if f[1] == want:
-            out["catch_all" if f[2] == "00000000:0000" else "connected"] = int(f[-1])
-    return out
-
 
 def _flood(flight_config, service, ground, ports, src, spoof_port=0):
     g = ground(10.0)
@@ -87,7 +76,7 @@ def _flood(flight_config, service, ground, ports, src, spoof_port=0):
     svc = service(flight_config())
     t_ready = time.monotonic()
     g.wait_sent(len(g.sent()) + 10)                   # ~1 s nominal before the flood
-    drops0 = udp_socket_drops(ports["flight"])
+    drops0 = udp_drops_by_socket(ports["flight"])
     t_flood0 = time.monotonic()
     junk = subprocess.Popen([sys.executable, "-c", JUNK_SCRIPT, src, str(ports["flight"]), str(FLOOD_S),
                              str(spoof_port)], cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -99,7 +88,7 @@ def _flood(flight_config, service, ground, ports, src, spoof_port=0):
     t_flood1 = time.monotonic()
     assert junk.returncode == 0, err.decode(errors="replace")
     jr = json.loads(out)
-    drops1 = udp_socket_drops(ports["flight"])
+    drops1 = udp_drops_by_socket(ports["flight"])
     # after the flood: back to nominal within a few periods (if it ever left)
     time.sleep(1.5)
     t_stop = time.monotonic()
