@@ -20,7 +20,7 @@ from canopen.objectdictionary import ODRecord, ODVariable, ObjectDictionary  # n
 from canopen.profiles.p402 import BaseNode402  # noqa: E402
 
 from flightsw.drivers.epos4.cia402 import State  # noqa: E402
-from flightsw.drivers.epos4.emulator import Epos4Emulator, ManualClock, WallClock  # noqa: E402
+from flightsw.drivers.epos4.emulator import Epos4Emulator, ManualClock  # noqa: E402
 
 NODE = 3
 U8, U16, U32, I8, I16, I32, VS = 0x05, 0x06, 0x07, 0x02, 0x03, 0x04, 0x09
@@ -96,11 +96,35 @@ def master_od() -> ObjectDictionary:
     return d
 
 
+class SteerableClock:
+    """The wall clock (monotonic) until :meth:`freeze`; then only :meth:`advance` moves it, so a
+    test can measure rates against exact emulator time whatever the machine's load;
+    :meth:`release` goes back to wall time without a jump."""
+
+    def __init__(self):
+        self._offset = -time.monotonic()
+        self._frozen = None
+
+    def now(self) -> float:
+        f = self._frozen
+        return f if f is not None else time.monotonic() + self._offset
+
+    def freeze(self) -> None:
+        self._frozen = self.now()
+
+    def advance(self, dt_s: float) -> None:
+        self._frozen += dt_s
+
+    def release(self) -> None:
+        self._offset = self._frozen - time.monotonic()
+        self._frozen = None
+
+
 @pytest.fixture
 def master():
     ch = "t-" + uuid.uuid4().hex
     eb = can.Bus(interface="virtual", channel=ch)
-    emu = Epos4Emulator.builtin(eb, [NODE], WallClock())
+    emu = Epos4Emulator.builtin(eb, [NODE], SteerableClock())
     emu.poll()
     emu.start_thread()
     net = canopen.Network()
@@ -290,7 +314,7 @@ def test_pdo_read_save_every_pdo_then_402_enable_pv_ramp_and_back(master):
     node.setup_402_state_machine(read_pdos=False)
     node.nmt.state = "OPERATIONAL"
     samples = []
-    node.tpdo[1].add_callback(lambda m: samples.append((m.timestamp, m[0x606C].raw)))
+    node.tpdo[1].add_callback(lambda m: samples.append((emu.clock.now(), m[0x606C].raw)))
     net.sync.start(0.01)
     node.op_mode = "PROFILED VELOCITY"                      # checks 0x6502, writes 0x6060 by RPDO2
     assert node.op_mode == "PROFILED VELOCITY"
@@ -300,23 +324,44 @@ def test_pdo_read_save_every_pdo_then_402_enable_pv_ramp_and_back(master):
     node.state = "OPERATION ENABLED"
     assert node.state == "OPERATION ENABLED" and emu.state(NODE) == State.OPERATION_ENABLED
 
-    # PV: the velocity ramps at 0x6083 up and 0x6084 down (slopes of velocity actual, TPDO1)
+    # PV: the velocity ramps at 0x6083 up and 0x6084 down. Rates are measured against exact
+    # emulator time: the clock is frozen and advanced by this thread, which sends each SYNC and
+    # lets the emulator serve it (its own thread stopped), so load cannot stretch the time base.
+    clk = emu.clock
+    net.sync.stop()
+    emu.stop()
+    clk.freeze()
+    pos = []
+    node.tpdo[2].add_callback(lambda m: pos.append((clk.now(), m[0x6064].raw)))
+
+    def run_syncs(n, dt_s=0.01):
+        for _ in range(n):
+            clk.advance(dt_s)
+            k1, k2 = len(samples), len(pos)
+            net.sync.transmit()
+            emu.poll()
+            assert _wait(lambda: len(samples) > k1 and len(pos) > k2, 2.0), "no TPDO after SYNC"
+        return np.array(samples, dtype=float)
+
     target = 3000
     samples.clear()
     node.rpdo[1][0x60FF].raw = target
     node.rpdo[1].transmit()
-    assert _wait(lambda: samples and samples[-1][1] > target - 30, 5.0)
-    up = np.array(samples, dtype=float)
-    # position actual meanwhile: Hall increments, 6 x pole pairs per revolution
-    pp = node.sdo[0x3001][3].raw
-    p0, t0 = node.sdo[0x6064].raw, time.monotonic()
-    time.sleep(0.5)
-    p1, t1 = node.sdo[0x6064].raw, time.monotonic()
+    up = run_syncs(200)                                           # 2 s: the ramp takes 1.5 s
+    assert up[-1, 1] > target - 30
+    # position actual at constant speed: Hall increments, 6 x pole pairs per revolution
+    pp = emu.node(NODE).od[(0x3001, 3)]
+    pos.clear()
+    run_syncs(50)
+    (t0, p0), (t1, p1) = pos[0], pos[-1]
     samples.clear()
     node.rpdo[1][0x60FF].raw = 0
     node.rpdo[1].transmit()
-    assert _wait(lambda: samples and abs(samples[-1][1]) < 30, 5.0)
-    down = np.array(samples, dtype=float)
+    down = run_syncs(150)                                         # 1.5 s: the ramp takes 0.75 s
+    assert abs(down[-1, 1]) < 30
+    clk.release()
+    emu.start_thread()
+    net.sync.start(0.01)
 
     def slope(a, lo, hi):
         sel = (a[:, 1] > lo) & (a[:, 1] < hi)
@@ -330,7 +375,7 @@ def test_pdo_read_save_every_pdo_then_402_enable_pv_ramp_and_back(master):
     assert s_down == pytest.approx(-decel_rpm_s, rel=0.05)
     inc_per_s = target / 60.0 * 6 * pp
     print(f"position: {(p1 - p0) / (t1 - t0):.0f} inc/s, expected {inc_per_s:.0f}")
-    assert (p1 - p0) / (t1 - t0) == pytest.approx(inc_per_s, rel=0.02)   # SDO read timing ~ms
+    assert (p1 - p0) / (t1 - t0) == pytest.approx(inc_per_s, rel=0.02)
 
     # and back, again with BaseNode402's helpers
     node.state = "SWITCHED ON"
