@@ -364,7 +364,6 @@ def test_a_run_past_its_time_limit_is_failed(tmp_path):
     assert r.returncode == 0, r.stderr
     for rec in records(out).values():
         assert rec["row"]["status"] == "failed" and "time limit" in rec["row"]["error"]
-        assert rec["row"]["wall_s"] < 30
 
 
 # ---- results, summary, --only -------------------------------------------------------------

@@ -39,7 +39,7 @@ def installed(tmp_path_factory):
          "cache": base / "var" / "cache" / "flightsw", "state": base / "var" / "lib" / "flightsw"}
     t0 = time.monotonic()
     r = subprocess.run(["bash", str(INSTALL), str(d["prefix"]), "--etc", str(d["etc"]), "--cache-dir",
-                        str(d["cache"]), "--state-dir", str(d["state"]), "--user", "nosuchuser-rwhil"],
+                        str(d["cache"]), "--state-dir", str(d["state"]), "--user", ""],
                        capture_output=True, text=True, timeout=900, cwd=ROOT)
     d["seconds"] = time.monotonic() - t0
     d["rc"], d["out"], d["err"] = r.returncode, r.stdout, r.stderr
@@ -296,9 +296,20 @@ def test_second_install_keeps_config_key_and_cache(installed):
     key_before = (installed["etc"] / "link.key").read_bytes()
     r = subprocess.run(["bash", str(INSTALL), str(installed["prefix"]), "--etc", str(installed["etc"]),
                         "--cache-dir", str(installed["cache"]), "--state-dir", str(installed["state"]),
-                        "--user", "nosuchuser-rwhil"], capture_output=True, text=True, timeout=900, cwd=ROOT)
+                        "--user", ""], capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert r.returncode in (0, 3), r.stderr[-3000:]
     assert f"config: {cfg} exists, kept" in r.stdout and cfg.read_text().endswith("# edited by the lab\n")
     assert (installed["etc"] / "link.key").read_bytes() == key_before
     m = re.search(r"numba cache: compiled (\d+) kernel\(s\).*compiled (\d+) \(", r.stdout)
     assert m and m.groups() == ("0", "0"), r.stdout
+
+
+def test_a_named_service_user_that_does_not_exist_is_refused(tmp_path):
+    """A typo in --user must not silently leave the key, cache and state to root (the unit's
+    User= could then not read its key): exit 2 naming the option, before anything is made."""
+    prefix = tmp_path / "prefix"
+    r = subprocess.run(["bash", str(ROOT / "tools" / "install-target"), str(prefix), "--user", "nosuchuser-rwhil"],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "--user nosuchuser-rwhil: no such user" in r.stderr
+    assert not prefix.exists()
