@@ -107,6 +107,22 @@ def test_case5_tracks_the_changing_health_with_forgetting_and_null_motion_excita
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 17 goal not met: in case 5's final nadir hold the null-motion "
+                   "excitation moves the body while theta_hat lags the changing health; max |sigma_BR| over "
+                   "the last 1000 s is ~9.5e-6 against case 1's ~9.1e-9 (peaks after the switches and the "
+                   "run's mean match case 1 within 0.1 %)")
+def test_case5_final_hold_attitude_no_worse_than_case1(case1):
+    _, r5, _ = _metrics("journal-case5")
+    _, r1, _ = case1
+
+    def final_hold_max(r):
+        t = r.ts.col("time_s")
+        s_br = np.linalg.norm(np.column_stack([r.ts.col(f"sigma_BR{j}") for j in (1, 2, 3)]), axis=1)
+        return s_br[t >= t[-1] - 1000.0].max()
+    assert final_hold_max(r5) <= final_hold_max(r1)
+
+
+@pytest.mark.slow
 def test_case2_without_icl_does_not_converge():
     _, _, m = _metrics("journal-case2")
     assert abs(m["theta_hat_final"][2] - 0.0) > 0.1
