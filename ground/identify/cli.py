@@ -14,6 +14,7 @@ whole log, and the before/after errors are those of the whole log.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -25,47 +26,173 @@ from ground.identify.logs import LogError, read_spacecraft_log, read_wheel_log
 from ground.identify.model import check_wheel_numbers, dump_yaml, load_model, model_with_effects
 
 
+HOLDOUT_FRACTION = 0.25
+
+
+def _split(n: int) -> int:
+    """Number of leading samples the fit and the selection may use (the rest is held out)."""
+    n_fit = int(round(n * (1.0 - HOLDOUT_FRACTION)))
+    return n_fit if n_fit >= 10 and n - n_fit >= 5 else n
+
+
+def _held_out(t, n_fit) -> dict:
+    n = t.size
+    if n_fit >= n:
+        return {"from_s": None, "to_s": None, "fraction": 0.0,
+                "note": "log too short to hold a part out: errors are on the fitted data"}
+    return {"from_s": float(t[n_fit]), "to_s": float(t[-1]),
+            "fraction": float((n - n_fit) / n),
+            "note": f"error_before / error_after are measured on t >= {float(t[n_fit]):.6g} s, "
+                    "which the alignment fit, the selection and the parameter fit did not see"}
+
+
+def _golden(f, a, b, iters=14):
+    """Minimum of a unimodal f on [a, b] (golden-section search)."""
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(c), f(d)
+    for _ in range(iters):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = f(d)
+    return 0.5 * (a + b)
+
+
+def _fit_alignment(problems, dt, bic_threshold) -> dict:
+    """Signed sub-period shift of the command column against the measured columns, one per
+    log (DESIGN §7: logs from other tools may put in a row a measurement that already
+    reflects that row's command). Scanned on the baseline model of each wheel, refined by a
+    parabola; the log's shift is the median of the wheels' (with two wheels, the smaller in
+    magnitude: one wheel's own delay must not become the log's alignment). Kept only when
+    it lowers the summed objective by more than the BIC penalty."""
+    grid = np.linspace(-1.0, 1.0, 9) * dt
+    per_wheel, curves = [], []
+    for pr in problems:
+        Ls = []
+        for s in grid:
+            pr.align_s = float(s)
+            Ls.append(engine.fit(pr, [], max_iter=6).objective)
+        Ls = np.array(Ls)
+        j = int(np.argmin(Ls))
+
+        def L_of(s, pr=pr):
+            pr.align_s = float(s)
+            return engine.fit(pr, [], max_iter=6).objective
+        s_best = _golden(L_of, float(grid[max(j - 1, 0)]), float(grid[min(j + 1, grid.size - 1)]))
+        if L_of(s_best) > Ls[j]:
+            s_best = float(grid[j])
+        per_wheel.append(s_best)
+        curves.append(Ls)
+    if len(per_wheel) >= 3:
+        shift = float(np.median(per_wheel))
+    else:
+        shift = float(min(per_wheel, key=abs))
+    gain = 0.0
+    for pr in problems:
+        pr.align_s = 0.0
+        L0 = engine.fit(pr, [], max_iter=6).objective
+        pr.align_s = shift
+        L1 = engine.fit(pr, [], max_iter=6).objective
+        gain += L0 - L1
+    n_tot = sum(pr.t.size * 2 for pr in problems)
+    used = gain > bic_threshold + math.log(n_tot)
+    if not used:
+        shift = 0.0
+    for pr in problems:
+        pr.align_s = shift
+    return {"shift_s": shift, "shift_periods": shift / dt, "per_wheel_best_s": per_wheel,
+            "objective_gain": float(gain), "used": bool(used),
+            "meaning": "the command of row k acts from t_k + shift_s (0: a row's measurement "
+                       "reflects the previous row's command; -1 period: it already reflects "
+                       "its own row's command)"}
+
+
 def _wheel_level(model, log_path, screen_samples, opts):
+    from ground.identify import diagnose, noise
     from ground.identify.wheel import WheelProblem
     cfg = model.config
     log = read_wheel_log(log_path, cfg.command_mode)
     check_wheel_numbers(model, log.n_wheels)
-    effects, plots, tried = [], [], {}
+    n = log.t_s.size
+    n_fit = _split(n)
+    dt = float(np.median(np.diff(log.t_s)))
+    n_screen = min(screen_samples, n_fit)
+    screens = [WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_screen)
+               for w in range(1, log.n_wheels + 1)]
+    alignment = _fit_alignment(screens, dt, opts.get("bic_threshold", 10.0))
+    effects, plots, tried, unexplained, noise_out = [], [], {}, [], {}
     before = {"velocity_rad_s": [], "current_A": []}
     after = {"velocity_rad_s": [], "current_A": []}
     stops = []
+    hold = slice(n_fit, None) if n_fit < n else slice(None)
     for w in range(1, log.n_wheels + 1):
-        screen = WheelProblem(log, w, cfg, list(cfg.effects), n_max=screen_samples)
+        screen = screens[w - 1]
         sel = engine.select(screen, **opts)
+        train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit)
         full = WheelProblem(log, w, cfg, list(cfg.effects))
-        base_fit = engine.fit(full, [])
-        final = engine.fit(full, sel.final.terms, sel.final.values, sel.final.base) \
+        train.align_s = full.align_s = alignment["shift_s"]
+        base_fit = engine.fit(train, [])
+        final = engine.fit(train, sel.final.terms, sel.final.values, sel.final.base) \
             if sel.final.terms else base_fit
+        # held-out errors: the whole log simulated with the train-fitted parameters
+        res_b = [r[hold] for r in full.residuals(base_fit.base, [], [])]
+        res_a = [r[hold] for r in full.residuals(final.base, final.terms, final.values)]
+        rms_b = [float(np.sqrt(np.mean(r * r))) for r in res_b]
+        rms_a = [float(np.sqrt(np.mean(r * r))) for r in res_a]
         stops.append(f"wheel {w}: {sel.stop_reason}")
         tried[str(w)] = sel.last_tried
-        for ch, b, a in zip(full.channels, base_fit.rms(), final.rms()):
-            before[ch].append(float(b))
-            after[ch].append(float(a))
+        for ch, b, a in zip(full.channels, rms_b, rms_a):
+            before[ch].append(b)
+            after[ch].append(a)
+        js = train.judge(final)
+        noise_out[str(w)] = {"before": train.judge(base_fit), "after": js}
+        # what the residual left on the fitted part follows
+        structured = {j["channel"]: not j["consistent_with_noise"] for j in js}
+        groups = train.diagnostic_groups()
+        ent = []
+        for ch, r, j in zip(train.channels, final.residuals, js):
+            ent += diagnose.diagnose(ch, r, j["noise_floor"], groups, structured[ch], dt)
+        rv = final.residuals[0]
+        sig_rate = math.sqrt(2.0) * js[0]["noise_floor"] / dt
+        rate = np.concatenate([[0.0], np.diff(rv) / np.diff(train.t)])
+        ent += diagnose.diagnose("velocity_rate_rad_s2", rate, sig_rate, groups, False, dt)
+        for e in ent:
+            e["wheel"] = w
+        unexplained += ent
         for step in sel.steps:
-            # parameters and uncertainty from the whole-log fit
             j = final.terms.index(step.term)
             full_step = engine.Step(step.term, final, step.delta_bic, step.z, step.gain)
             full_step.fit = engine.Fit(final.terms[: j + 1], final.base, final.values[: j + 1],
                                        final.base_cov, final.cov[: j + 1], final.residuals,
                                        final.rss, final.n, final.objective, final.k)
             rec = report.effect_record(full_step, full)
-            rec["evidence"]["rms_before"] = dict(zip(full.channels, map(float, base_fit.rms())))
-            rec["evidence"]["rms_after"] = dict(zip(full.channels, map(float, final.rms())))
+            rec["evidence"]["rms_before"] = dict(zip(full.channels, rms_b))
+            rec["evidence"]["rms_after"] = dict(zip(full.channels, rms_a))
+            rec["evidence"]["rms_after_over_floor"] = {j_["channel"]: j_["rms_over_floor"]
+                                                       for j_ in js}
+            rec["explains_all"] = not ent
+            if ent:
+                rec["remainder"] = "a structured residual remains on this wheel: see unexplained"
             effects.append(rec)
-            ratio = final.rms() / np.maximum(base_fit.rms(), 1e-300)
+            ratio = np.array(rms_a) / np.maximum(np.array(rms_b), 1e-300)
             c = int(np.argmin(ratio))
             xl, x = full.regressor(step.term, final.base, final.terms, final.values)
+            rb_full = full.residuals(base_fit.base, [], [])[c]
+            ra_full = full.residuals(final.base, final.terms, final.values)[c]
             plots.append((f"residual_{step.term.effect}_wheel{w}.png",
                           (f"{step.term.label}: {full.channels[c]} residual", full.t,
-                           base_fit.residuals[c], final.residuals[c], xl, x, full.channels[c])))
+                           rb_full, ra_full, xl, x, full.channels[c])))
+
     def overall(d):
         return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in d.items()}
-    result = {"level": "wheel", "effects": effects,
+    result = {"level": "wheel", "effects": effects, "unexplained": unexplained,
+              "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
+              "noise": noise_out,
               "error_before": {"overall": overall(before), "per_wheel": before},
               "error_after": {"overall": overall(after), "per_wheel": after},
               "stop_reason": "; ".join(stops), "candidates_last_round": tried}

@@ -310,8 +310,28 @@ class Selection:
     last_tried: list = field(default_factory=list)
 
 
+def consistent_with_noise(problem, f: Fit) -> tuple[bool, list[dict]]:
+    """(all channels consistent with noise, per-channel judgements) — problem.judge if the
+    problem has one (both levels do), else the plain whiteness test."""
+    judge = getattr(problem, "judge", None)
+    if judge is None:
+        return is_white(f.residuals), []
+    js = judge(f)
+    return all(j["consistent_with_noise"] for j in js), js
+
+
+def _noise_cost(problem, f: Fit) -> float:
+    """Weighted cost the residual would have at its noise floors (current weights)."""
+    _, js = consistent_with_noise(problem, f)
+    if not js:
+        return 0.0
+    floors = np.array([j["noise_floor"] for j in js])
+    rss_floor = f.n * floors ** 2
+    return float(np.sum(f.n / np.maximum(f.rss, 1e-300) * np.minimum(rss_floor, f.rss)))
+
+
 def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
-           min_gain: float = 0.1, max_effects: int = 4) -> Selection:
+           min_gain: float = 0.05, max_effects: int = 4) -> Selection:
     """Greedy forward selection (see the module docstring)."""
     current = fit(problem, [])
     baseline = current
@@ -319,9 +339,17 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
     steps: list[Step] = []
     reason = ""
     while len(steps) < max_effects:
+        ok_noise, js = consistent_with_noise(problem, current)
+        if ok_noise:
+            reason = "residual consistent with noise on every channel (" + ", ".join(
+                f"{j['channel']} {j['rms_over_floor']:.3g}x floor" for j in js) + ")"
+            last_tried = []
+            break
         taken = {t.key for t in current.terms}
         w = current.n / np.maximum(current.rss, 1e-300)
         cost_cur = float(w @ current.rss)
+        # the gain is judged against the structured part (what is above the noise floor)
+        excess = max(cost_cur - _noise_cost(problem, current), 1e-12 * cost_cur)
         best: Step | None = None
         tried = []
         for cand in problem.candidates():
@@ -333,7 +361,7 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
             v, c = f.values[-1], f.cov[-1]
             off = getattr(cand, "off", np.zeros(cand.k))
             z = wald_z(v - off, c)
-            gain = 1.0 - float(w @ f.rss) / cost_cur
+            gain = (cost_cur - float(w @ f.rss)) / excess
             inside = bool(np.all(v > cand.lower) and np.all(v < cand.upper))
             floor = getattr(cand, "floor", None)
             resolved = floor is None or bool(np.all(np.abs(v - off) >= floor))
@@ -345,10 +373,9 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
             if ok and (best is None or dbic < best.delta_bic):
                 best = Step(cand, f, dbic, z, gain)
         if best is None:
-            reason = ("no candidate lowers BIC significantly; residual is white"
-                      if is_white(current.residuals) else
-                      "no candidate lowers BIC significantly; residual still coloured "
-                      "(an effect outside the library, or noise that is not white)")
+            reason = ("no candidate of the library explains the structured residual left ("
+                      + ", ".join(f"{j['channel']} {j['rms_over_floor']:.3g}x floor"
+                                  for j in js) + "): see unexplained")
             last_tried = tried
             break
         best.tried = tried

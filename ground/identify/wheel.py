@@ -249,13 +249,73 @@ class WheelProblem:
         self._r_vel = np.empty_like(self.t)
         self._r_cur = np.empty_like(self.t)
         self._cands = None
+        self._lat = None
+        self.align_s = 0.0
 
     def params(self, terms, values) -> np.ndarray:
         p = self.p0.copy()
         for t, v in zip(terms, values):
             for name, x in zip(t.names, v):
                 p[P_INDEX[(t.effect, name)]] = x
+        # the log's alignment (a signed shift of the command column against the measured
+        # ones, common to the log) comes on top of any transport delay
+        p[P_DELAY] += self.align_s
         return p
+
+    # ----- noise judgement and diagnostics -------------------------------------------------
+    def judge(self, f) -> list[dict]:
+        """Per-channel noise judgement (velocity, current): output-error residuals, white null."""
+        from ground.identify import noise
+        chosen = {t.effect for t in f.terms} | {e.name for e in self.declared}
+        out = []
+        for ch, r in zip(self.channels, f.residuals):
+            note = None
+            if ch == "velocity_rad_s" and "speed_quantization" not in chosen:
+                q = self._lattice()[0]
+                if q > 3.0 * noise.white_sigma(r):
+                    note = (f"reported speeds sit on a lattice of step {q:.4g} rad/s, above "
+                            "the noise")
+            out.append(noise.judge(ch, r, noise.white_sigma(r), differenced=False,
+                                   extra_structure=note))
+        return out
+
+    def _lattice(self):
+        if getattr(self, "_lat", None) is None:
+            self._lat = lattice_step(self.y_vel, 1e-4, 5.0)
+        return self._lat
+
+    def diagnostic_groups(self, rows=slice(None)):
+        """Generic signals a residual of this wheel may follow (``unexplained``)."""
+        from ground.identify.diagnose import Group
+        t, om, I, c = self.t[rows], self.y_vel[rows], self.y_cur[rows], self.cmd[rows]
+        n = t.size
+        w = self.wheel
+        one = np.ones((n, 1))
+        tt = ((t - t.mean()) / max(np.ptp(t), 1e-9))[:, None]
+        # rotor angle integrated from the logged speed (trapezoid)
+        th = np.concatenate([[0.0], np.cumsum(0.5 * (om[1:] + om[:-1]) * np.diff(t))])
+        dc = np.concatenate([[0.0], np.diff(c)])
+        acc = np.gradient(om, t)
+        g = [Group("a constant offset (a sensor offset, or a bias)", w, one, "constant"),
+             Group("a slow drift in time", w, np.hstack([tt, tt ** 2]), "drift"),
+             Group("the wheel speed Ω", w, om[:, None], "Omega"),
+             Group("sign(Ω) (a friction-like torque)", w, np.sign(om)[:, None], "sign_Omega"),
+             Group("Ω·|Ω| (a drag growing faster than linearly with speed)", w,
+                   (om * np.abs(om))[:, None], "Omega_absOmega"),
+             Group("|Ω|^0.5·sign(Ω) (a drag growing slower than linearly with speed)", w,
+                   (np.sqrt(np.abs(om)) * np.sign(om))[:, None], "sqrt_Omega"),
+             Group("the current times |Ω| (I·|Ω|)", w, (I * np.abs(om))[:, None], "I_absOmega"),
+             Group("the command", w, c[:, None], "command"),
+             Group("the command steps (a sample-alignment difference)", w,
+                   np.column_stack([dc, np.roll(dc, -1)]), "command_steps"),
+             Group("the wheel acceleration Ω̇", w, acc[:, None], "Omega_dot")]
+        for k in range(1, 7):
+            cs = np.column_stack([np.cos(k * th), np.sin(k * th)])
+            g.append(Group(f"rotor-angle harmonic {k} (cos/sin {k}·angle, a torque ripple "
+                           "or cogging)", w, cs, f"rotor_harmonic_{k}"))
+            g.append(Group(f"rotor-angle harmonic {k} × Ω² (an imbalance-like term)", w,
+                           cs * (om * om)[:, None], f"rotor_harmonic_{k}_Omega2"))
+        return g
 
     def residuals(self, base, terms, values):
         vel, cur = self.sim.run(self.params(terms, values), base[0])
@@ -290,7 +350,7 @@ class WheelProblem:
             c.append(Term("current_deadband", w, ("width_A",),
                           [one(x) for x in (0.02, 0.1, 0.2, 0.35, 0.5)], one(0.01), one(0.0),
                           one(5.0), regressor_name="command"))
-        q, coh = lattice_step(self.y_vel, 1e-4, 5.0)
+        q, coh = self._lattice()
         if q > 0:
             c.append(Term("speed_quantization", w, ("step_rad_s",), [one(q)], one(q), one(0.0),
                           one(np.inf), smooth=False, regressor_name="velocity_rad_s"))

@@ -1,0 +1,107 @@
+"""`unexplained`: what a structured residual follows, when no effect of the library explains it.
+
+The residual of one channel (scaled by its noise floor σ) is regressed, group by group, on a
+library of generic diagnostic signals (built by each level: rotor-angle harmonics, wheel
+torques along each body axis, ω̇, ω × (·) ω, Ω_i, sign(Ω_i), constant, drift, orbit-rate
+harmonics, command steps, ...). A group of m columns is *significant* when the drop in
+Σ r²/σ² it buys exceeds m·ln(n) + ``MARGIN`` (a BIC rule with a margin, so that clean data,
+tried on every group of the library, gives no entry) and the part it explains is at least
+``MIN_RMS_OVER_FLOOR`` of σ (smaller structure is "consistent with noise"). The best group is taken, its fit
+subtracted, and the search repeated (at most ``MAX_ENTRIES`` per channel). A channel judged
+structured (:mod:`ground.identify.noise`) on which no group is significant still gets an
+entry, "matches no diagnostic signal", with the dominant frequency of what is left: the list
+is never empty while structure remains.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ground.identify.noise import RATIO_MAX
+
+MARGIN = 30.0
+MAX_ENTRIES = 3
+# the part a group explains must be at least this fraction of the noise floor (RMS): the same
+# line as noise.RATIO_MAX (a structured part below √(1.1² − 1) = 0.46 σ is "consistent with noise")
+MIN_RMS_OVER_FLOOR = math.sqrt(RATIO_MAX ** 2 - 1.0)
+
+
+@dataclass
+class Group:
+    signature: str                 # what the residual follows, in words
+    wheel: int | None              # 1-based, or None
+    X: np.ndarray                  # (n, m) columns, aligned with the channel's residual
+    key: str = ""                  # short machine name
+
+
+def _lstsq_drop(r, X):
+    """(drop in Σ r², coefficients, fitted) of the least-squares fit of r on X."""
+    sc = np.sqrt(np.maximum((X * X).sum(axis=0), 1e-300))
+    keep = sc > 1e-150
+    if not keep.any():
+        return 0.0, np.zeros(X.shape[1]), np.zeros_like(r)
+    Xs = X[:, keep] / sc[keep]
+    c, *_ = np.linalg.lstsq(Xs, r, rcond=None)
+    fitted = Xs @ c
+    coef = np.zeros(X.shape[1])
+    coef[keep] = c / sc[keep]
+    return float(2.0 * r @ fitted - fitted @ fitted), coef, fitted
+
+
+def dominant_frequency(r: np.ndarray, dt: float) -> float:
+    x = r - r.mean()
+    p = np.abs(np.fft.rfft(x)) ** 2
+    if p.size < 3:
+        return 0.0
+    k = int(np.argmax(p[1:])) + 1
+    return float(k / (x.size * dt))
+
+
+def diagnose(channel: str, r: np.ndarray, sigma: float, groups: list[Group],
+             structured: bool, dt: float) -> list[dict]:
+    """Entries for one channel (see the module docstring)."""
+    r = np.asarray(r, dtype=float).copy()
+    n = r.size
+    if n < 20 or sigma <= 0:
+        return []
+    s2 = sigma * sigma
+    entries: list[dict] = []
+    used: set[int] = set()
+    total0 = float(r @ r)
+    excess0 = max(total0 - n * s2, 0.0)
+    for _ in range(MAX_ENTRIES):
+        best = None
+        for gi, g in enumerate(groups):
+            if gi in used:
+                continue
+            drop, coef, fitted = _lstsq_drop(r, g.X)
+            m = g.X.shape[1]
+            score = drop / s2 - m * math.log(n)
+            if score > MARGIN and drop >= MIN_RMS_OVER_FLOOR ** 2 * n * s2 and (best is None or score > best[0]):
+                best = (score, gi, drop, coef, fitted)
+        if best is None:
+            break
+        score, gi, drop, coef, fitted = best
+        g = groups[gi]
+        used.add(gi)
+        r -= fitted
+        entries.append({"signature": g.signature, "wheel": g.wheel, "channel": channel,
+                        "rms": math.sqrt(max(drop, 0.0) / n),
+                        "evidence": {"signal": g.key, "columns": int(g.X.shape[1]),
+                                     "delta_chi2": drop / s2, "bic_score": score,
+                                     "fraction_of_structured_part":
+                                         (drop / excess0 if excess0 > 0 else None),
+                                     "coefficients": [float(c) for c in coef[:12]],
+                                     "noise_floor": sigma}})
+    rest = float(r @ r)
+    if structured and (not entries or rest > n * s2 * 1.21):
+        f = dominant_frequency(r, dt)
+        entries.append({"signature": "structured residual that matches no diagnostic signal "
+                                     f"(dominant frequency {f:.4g} Hz)",
+                        "wheel": None, "channel": channel,
+                        "rms": math.sqrt(max(rest / n - s2, 0.0)),
+                        "evidence": {"signal": "none", "rms_over_floor": math.sqrt(rest / n) / sigma,
+                                     "dominant_frequency_Hz": f, "noise_floor": sigma}})
+    return entries

@@ -1,0 +1,99 @@
+"""Judging a residual against its noise floor (DESIGN §7).
+
+Two questions per channel, answered from the data alone:
+
+* **How big is the noise?** ``floor``: a robust estimate of the measurement noise. Output-error
+  channels (wheel level) carry the measurement noise itself, white: the floor is
+  1.4826·MAD(Δ²r)/√6 (the second difference removes whatever is smooth at the sample rate,
+  the median ignores sparse spikes such as command steps). Differenced channels (spacecraft
+  level: J Δω over a window) carry the difference of two samples of white rate noise; their
+  floor comes from the raw rate samples (Δ³, :func:`white_sigma_from_samples`) through J.
+* **Is what is left white, with the right null?** A one-step difference of white noise has
+  lag-1 autocorrelation −0.5 (DESIGN §7): a plain Ljung–Box test calls every clean
+  spacecraft log coloured. :func:`whiteness` tests the lags 2..L with Bartlett's variance
+  (1 + 2ρ₁²)/n, the variance of an MA(1) process's autocorrelations, and (for the white
+  null of an output-error residual) lag 1 as well; the statistic is χ² with (L−1) or L
+  degrees of freedom under the null.
+
+A channel is *consistent with noise* when its RMS is within ``RATIO_MAX`` of its floor and
+the whiteness statistic is below its 99.9 % quantile. The structured part's size is
+floor·√(ratio² − 1).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+MAD_TO_SIGMA = 1.4826
+RATIO_MAX = 1.1          # RMS within 10 % of the floor: the structured part is < 46 % of the noise
+LAGS = 20
+# 99.9 % quantiles of χ²(k), k = 19, 20
+_CHI2_999 = {19: 43.82, 20: 45.31}
+
+
+def white_sigma(r: np.ndarray) -> float:
+    """σ of white noise in ``r`` that also carries a signal smooth at the sample rate."""
+    r = np.asarray(r, dtype=float)
+    if r.size < 8:
+        return float(np.std(r))
+    d2 = r[2:] - 2.0 * r[1:-1] + r[:-2]
+    return MAD_TO_SIGMA * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
+
+
+def white_sigma_from_samples(x: np.ndarray) -> float:
+    """σ of white noise on raw samples (third difference: removes a smooth signal with kinks
+    at torque steps better than Δ²; Var Δ³n = 20 σ²)."""
+    x = np.asarray(x, dtype=float)
+    if x.size < 10:
+        return float(np.std(x))
+    d3 = x[3:] - 3.0 * x[2:-1] + 3.0 * x[1:-2] - x[:-3]
+    return MAD_TO_SIGMA * float(np.median(np.abs(d3 - np.median(d3)))) / math.sqrt(20.0)
+
+
+def autocorr(r: np.ndarray, lags: int = LAGS) -> np.ndarray:
+    x = np.asarray(r, dtype=float) - float(np.mean(r))
+    n = x.size
+    f = np.fft.rfft(x, 2 * n)
+    ac = np.fft.irfft(f * np.conj(f))[: lags + 1]
+    if ac[0] <= 0:
+        return np.zeros(lags)
+    return ac[1:] / ac[0]
+
+
+def whiteness(r: np.ndarray, differenced: bool, lags: int = LAGS) -> dict:
+    """Portmanteau statistic with the null of the channel (see the module docstring)."""
+    n = int(np.size(r))
+    if n <= lags + 2:
+        return {"statistic": 0.0, "dof": 0, "critical_999": 0.0, "lag1": 0.0, "white": True,
+                "null": "too short"}
+    rho = autocorr(r, lags)
+    k = np.arange(1, lags + 1)
+    if differenced:
+        var = (1.0 + 2.0 * rho[0] ** 2)
+        q = float(n * np.sum(rho[1:] ** 2) / var)
+        dof, null = lags - 1, ("one-step difference of white noise (MA(1), lag-1 -0.5 when "
+                               "purely differenced): lags 2..L with Bartlett variance (1+2ρ1²)/n")
+    else:
+        q = float(n * (n + 2) * np.sum(rho * rho / (n - k)))
+        dof, null = lags, "white (Ljung-Box, lags 1..L)"
+    crit = _CHI2_999[dof]
+    return {"statistic": q, "dof": dof, "critical_999": crit, "lag1": float(rho[0]),
+            "white": bool(q < crit), "null": null}
+
+
+def judge(name: str, r: np.ndarray, floor: float, differenced: bool,
+          extra_structure: str | None = None) -> dict:
+    """Per-channel judgement: RMS, floor, ratio, whiteness, consistent-with-noise."""
+    r = np.asarray(r, dtype=float)
+    rms = float(np.sqrt(np.mean(r * r))) if r.size else 0.0
+    floor = float(max(floor, 1e-300))
+    ratio = rms / floor
+    w = whiteness(r, differenced)
+    consistent = ratio <= RATIO_MAX and (w["white"] or ratio <= 1.02) and extra_structure is None
+    out = {"channel": name, "rms": rms, "noise_floor": floor, "rms_over_floor": ratio,
+           "structured_rms": floor * math.sqrt(max(ratio * ratio - 1.0, 0.0)),
+           "whiteness": w, "consistent_with_noise": bool(consistent)}
+    if extra_structure:
+        out["structure_note"] = extra_structure
+    return out
