@@ -73,7 +73,8 @@ def _one_wheel(mode, t_log, cmd, e, rng, tick=TICK_S):
     y = om
     vel = np.empty(n + 1)
     cur = np.empty(n + 1)
-    i_now = 0.0
+    c0 = float(cmd[0])
+    i_now = 0.0 if mode == "velocity" else (c0 - w_db if c0 > w_db else (c0 + w_db if c0 < -w_db else 0.0))
     kd = int(round(delay / h))
     total = (n + 1) * sub
     c_tick = np.repeat(np.append(cmd, cmd[-1]), sub)
