@@ -27,6 +27,10 @@ from ground.identify.model import check_wheel_numbers, dump_yaml, load_model, mo
 
 
 HOLDOUT_FRACTION = 0.25
+# an alignment is a convention of the whole log: its evidence is overwhelming when it is real
+# (an objective gain of 10^3..10^4 on our logs); a margin keeps an unmodelled effect from
+# being taken for one
+ALIGN_MARGIN = 15.0
 
 
 def _split(n: int) -> int:
@@ -100,7 +104,7 @@ def _fit_alignment(problems, dt, bic_threshold) -> dict:
         L1 = engine.fit(pr, [], max_iter=6).objective
         gain += L0 - L1
     n_tot = sum(pr.t.size * 2 for pr in problems)
-    used = gain > bic_threshold + math.log(n_tot)
+    used = gain > ALIGN_MARGIN + bic_threshold + math.log(n_tot)
     if not used:
         shift = 0.0
     for pr in problems:
@@ -199,14 +203,59 @@ def _wheel_level(model, log_path, screen_samples, opts):
     return result, plots
 
 
+def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
+    """Signed sub-period shift of the u columns against ω (see :func:`_fit_alignment`)."""
+    terms = list(terms)
+
+    def L_of(x):
+        prob.set_alignment(x)
+        return engine.fit(prob, terms).objective
+    grid = np.linspace(-1.0, 1.0, 9) * dt
+    Ls = np.array([L_of(x) for x in grid])
+    j = int(np.argmin(Ls))
+    s_best = _golden(L_of, float(grid[max(j - 1, 0)]), float(grid[min(j + 1, grid.size - 1)]))
+    L_best = L_of(s_best)
+    if L_best > Ls[j]:
+        s_best, L_best = float(grid[j]), float(Ls[j])
+    gain = L_of(0.0) - L_best
+    used = gain > ALIGN_MARGIN + bic_threshold + math.log(prob.b.size)
+    shift = s_best if used else 0.0
+    prob.set_alignment(shift)
+    return {"shift_s": float(shift), "shift_periods": float(shift / dt), "best_s": float(s_best),
+            "objective_gain": float(gain), "used": bool(used),
+            "meaning": "the u of row k acts over [t_k + shift_s, t_{k+1} + shift_s) (0: from its "
+                       "row on; -1 period: the row's state already reflects it)"}
+
+
 def _spacecraft_level(model, log_path, window_s, opts):
+    from ground.identify import diagnose
     from ground.identify.spacecraft import SpacecraftProblem
     cfg = model.config
     log = read_spacecraft_log(log_path, cfg.n_wheels)
     prob = SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s)
+    nw = prob.T.shape[0]
+    n_train = _split(nw)
+    prob.set_train(n_train if n_train < nw else None)
+    dt = float(np.median(np.diff(log.t_s)))
+    alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0))
     sel = engine.select(prob, **opts)
+    if sel.final.terms:
+        # the alignment again, with the chosen effects in the model (an unmodelled effect can
+        # pull the first scan); the selection is repeated if it moved
+        before_shift = alignment["shift_s"]
+        alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0), sel.final.terms)
+        if abs(alignment["shift_s"] - before_shift) > 0.05 * dt:
+            sel = engine.select(prob, **opts)
     base_fit, final = sel.baseline, sel.final
+    if alignment["used"]:
+        base_fit = engine.fit(prob, [])       # the baseline at the fitted alignment
     effects, plots = [], []
+    js = prob.judge(final)
+    structured = any(not j["consistent_with_noise"] for j in js)
+    groups = prob.diagnostic_groups(rows=slice(0, n_train))
+    fl = max(j["noise_floor"] for j in js)
+    ent = diagnose.diagnose("torque_residual_Nm", final.residuals[0], fl, groups, structured,
+                            float(np.median(prob.T)))
     for step in sel.steps:
         j = final.terms.index(step.term)
         st = engine.Step(step.term, engine.Fit(final.terms[: j + 1], final.base,
@@ -214,30 +263,45 @@ def _spacecraft_level(model, log_path, window_s, opts):
                                                final.cov[: j + 1], final.residuals, final.rss,
                                                final.n, final.objective, final.k),
                          step.delta_bic, step.z, step.gain)
-        effects.append(report.effect_record(st, prob))
-        rb, ra = base_fit.residuals[0].reshape(-1, 3), final.residuals[0].reshape(-1, 3)
+        rec = report.effect_record(st, prob)
+        rec["explains_all"] = not ent
+        if ent:
+            rec["remainder"] = "a structured residual remains: see unexplained"
+        effects.append(rec)
+        rb, ra = prob.residual_all(base_fit.base, [], []), \
+            prob.residual_all(final.base, final.terms, final.values)
         if step.term.wheel is not None:
-            s = prob.G[:, step.term.wheel - 1]
-            yb, ya, yl = rb @ s, ra @ s, f"residual along s_{step.term.wheel} (N·m)"
+            sv = prob.G[:, step.term.wheel - 1]
+            yb, ya, yl = rb @ sv, ra @ sv, f"residual along s_{step.term.wheel} (N·m)"
         else:
             yb, ya, yl = np.linalg.norm(rb, axis=1), np.linalg.norm(ra, axis=1), "|residual| (N·m)"
         xl, x = prob.regressor(step.term, final.base, final.terms, final.values)
         plots.append((f"residual_{step.term.effect}" +
                       (f"_wheel{step.term.wheel}" if step.term.wheel else "") + ".png",
                       (f"{step.term.label}: torque residual", prob.t_mid, yb, ya, xl, x, yl)))
+    hold = slice(n_train, None) if n_train < nw else slice(None)
 
     def errs(f):
-        r = f.residuals[0].reshape(-1, 3)
-        we = prob.omega_error(f.residuals[0])
+        r = prob.residual_all(f.base, f.terms, f.values)[hold]
+        we = prob.omega_error(r, hold)
         return {"overall": {"torque_residual_Nm": float(np.sqrt(np.mean(r * r))),
                             "omega_rad_s": float(np.sqrt(np.mean(we * we)))},
                 "per_axis": {"torque_residual_Nm": [float(x) for x in np.sqrt(np.mean(r * r, 0))],
                              "omega_rad_s": [float(x) for x in np.sqrt(np.mean(we * we, 0))]}}
-    hsd = np.sqrt(np.maximum(np.diag(final.base_cov), 0))
-    result = {"level": "spacecraft", "effects": effects,
+    ratio = max(j["rms_over_floor"] for j in js)
+    hsd = np.sqrt(np.maximum(np.diag(final.base_cov), 0)) * max(1.0, ratio)
+    t_w = log.t_s[prob.edges]
+    result = {"level": "spacecraft", "effects": effects, "unexplained": ent,
               "health": [float(x) for x in final.base],
               "health_uncertainty": [float(x) for x in hsd],
+              "health_reliable": not ent,
+              "health_note": ("a structured residual remains that could bias the health: see "
+                              "unexplained" if ent else
+                              "residual consistent with noise; uncertainty is the 1σ of the fit "
+                              "(scaled by the residual's RMS over its floor when above 1)"),
               "health_before": [float(x) for x in base_fit.base],
+              "alignment": alignment, "noise": {"before": prob.judge(base_fit), "after": js},
+              "held_out": _held_out(t_w, n_train),
               "error_before": errs(base_fit), "error_after": errs(final),
               "stop_reason": sel.stop_reason, "window_s": window_s,
               "candidates_last_round": sel.last_tried}

@@ -326,7 +326,10 @@ def _noise_cost(problem, f: Fit) -> float:
     if not js:
         return 0.0
     floors = np.array([j["noise_floor"] for j in js])
-    rss_floor = f.n * floors ** 2
+    if floors.size == f.n.size:
+        rss_floor = f.n * floors ** 2
+    else:   # several judged channels (e.g. body axes) inside one fitted channel
+        rss_floor = np.array([f.n.sum() / floors.size * float(np.sum(floors ** 2))])
     return float(np.sum(f.n / np.maximum(f.rss, 1e-300) * np.minimum(rss_floor, f.rss)))
 
 

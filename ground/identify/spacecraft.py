@@ -42,6 +42,21 @@ def _window_integral(t, f, edges):
     return c[edges[1:]] - c[edges[:-1]]
 
 
+def _window_sign(t, O, edges):
+    """∫ sign(Ω) dτ over each window with Ω linear between samples: an interval whose ends
+    have opposite signs contributes s_k·f + s_{k+1}·(1 − f) of its length, f the fraction
+    before the crossing (the trapezoid rule is off by up to half an interval per reversal)."""
+    s = np.sign(O)
+    dt = np.diff(t)[:, None]
+    a, b = O[:-1], O[1:]
+    cross = (a * b) < 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(cross, a / (a - b), 0.5)
+    seg = np.where(cross, s[:-1] * f + s[1:] * (1.0 - f), 0.5 * (s[:-1] + s[1:])) * dt
+    c = np.vstack([np.zeros((1, O.shape[1])), np.cumsum(seg, axis=0)])
+    return c[edges[1:]] - c[edges[:-1]]
+
+
 def _window_zoh(t, f, edges):
     dt = np.diff(t)[:, None]
     seg = f[:-1] * dt
@@ -78,10 +93,11 @@ class SpacecraftProblem:
         gyro = np.cross(w, H)
         self.omega_step = w[edges[1:]] - w[edges[:-1]]
         b = (self.omega_step @ self.J.T + _window_integral(t, gyro, edges)) / self.T
-        # 𝒴: columns ŝ_i u_i (zero-order hold of u)
-        Uw = _window_zoh(t, u, edges) / self.T            # (nw, N)
-        self.Y = np.einsum("ji,wi->wji", self.G, Uw)      # (nw, 3, N)
-        self.sgn = _window_integral(t, np.sign(O), edges) / self.T
+        # 𝒴: columns ŝ_i u_i (zero-order hold of u, shifted by the log's alignment)
+        self._t, self._u = t, u
+        self.align_s = 0.0
+        self.set_alignment(0.0)
+        self.sgn = _window_sign(t, O, edges) / self.T
         self.Om = _window_integral(t, O, edges) / self.T
         C = mrp_to_dcm(log.mrp)
         rB = np.einsum("nij,nj->ni", C, log.r_m)
@@ -93,6 +109,119 @@ class SpacecraftProblem:
             b = b - self._declared_torque(e)
         self._declared_keys = {(e.name, e.wheel) for e in declared}
         self.b = b
+
+    def set_alignment(self, shift_s: float) -> None:
+        """u of row k acts over [t_k + shift, t_{k+1} + shift) (0: from its own row's time on;
+        minus one period: over the interval that ends at its row, i.e. the row's state already
+        reflects it). Window means of the shifted zero-order hold, from its exact integral."""
+        t, u, edges = self._t, self._u, self.edges
+        self.align_s = float(shift_s)
+        cu = np.vstack([np.zeros((1, u.shape[1])), np.cumsum(u[:-1] * np.diff(t)[:, None], axis=0)])
+        ta, tb = t[edges[:-1]] - shift_s, t[edges[1:]] - shift_s
+
+        def C(x):
+            # cumulative ZOH integral at x (extended with the first/last value outside the log)
+            out = np.empty((x.size, u.shape[1]))
+            for i in range(u.shape[1]):
+                out[:, i] = np.interp(x, t, cu[:, i])
+            lo, hi = x < t[0], x > t[-1]
+            out[lo] = (x[lo] - t[0])[:, None] * u[0]
+            out[hi] = cu[-1] + (x[hi] - t[-1])[:, None] * u[-1]
+            return out
+        Uw = (C(tb) - C(ta)) / self.T
+        self.Uw = Uw
+        self.Y = np.einsum("ji,wi->wji", self.G, Uw)      # (nw, 3, N)
+
+    def set_train(self, n_train: int | None) -> None:
+        """Fit and select on the first ``n_train`` windows only (None: all)."""
+        self.n_train = n_train
+
+    # ----- noise judgement and diagnostics -------------------------------------------------
+    def noise_floor(self) -> np.ndarray:
+        """Per-axis floor of the window torque residual: the rate noise σ_j of the logged ω
+        (Δ³ of the raw samples), differenced over a window and multiplied by J:
+        √(Σ_j J_aj² 2σ_j²)/T; not below what the residual's own differences show (a log
+        whose rates are noise-free still has integration error)."""
+        if getattr(self, "_floor", None) is None:
+            from ground.identify import noise
+            w = self.log.omega_rad_s
+            sig = np.array([noise.white_sigma_from_samples(w[:, j]) for j in range(3)])
+            T = float(np.median(self.T))
+            self._floor_raw = np.sqrt((self.J ** 2) @ (2.0 * sig ** 2)) / T
+            self._sigma_omega = sig
+            self._floor = self._floor_raw
+        return self._floor
+
+    def judge(self, f) -> list[dict]:
+        from ground.identify import noise
+        r = f.residuals[0].reshape(-1, 3)
+        fl = self.noise_floor()
+        out = []
+        for a, ax in enumerate("xyz"):
+            ra = r[:, a]
+            d = np.diff(ra)
+            hp = noise.MAD_TO_SIGMA * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(3.0)
+            out.append(noise.judge(f"torque_residual_{ax}_Nm", ra, max(fl[a], hp),
+                                   differenced=True))
+        return out
+
+    def window_mean(self, f):
+        return _window_integral(self._t, f, self.edges) / self.T
+
+    def diagnostic_groups(self, rows=slice(None)):
+        from ground.identify.diagnose import Group
+        t = self._t
+        nw = self.T.shape[0]
+        E = np.eye(3)
+
+        def along_axes(x):                       # (nw, m) -> (nw*3, 3m): x_k e_a
+            x = x[rows]
+            return np.einsum("wk,ab->wakb", x, E).reshape(x.shape[0] * 3, -1)
+        w = self.log.omega_rad_s
+        tm = self.t_mid
+        tt = (tm - tm.mean()) / max(np.ptp(tm), 1e-9)
+        n_orb = np.sqrt(MU_EARTH / np.mean(np.linalg.norm(self.log.r_m, axis=1)) ** 3)
+        g = [Group("a constant body torque", None, along_axes(np.ones((nw, 1))), "constant"),
+             Group("a slow drift in time", None, along_axes(np.column_stack([tt, tt ** 2])), "drift"),
+             Group("orbit-rate harmonics (n, 2n) in body axes", None,
+                   along_axes(np.column_stack([np.cos(n_orb * tm), np.sin(n_orb * tm),
+                                               np.cos(2 * n_orb * tm), np.sin(2 * n_orb * tm)])),
+                   "orbit_harmonics"),
+             Group("ω̇ (each body rate's change, as an inertia error would give)", None,
+                   along_axes(self.omega_step / self.T), "omega_dot")]
+        # ω × (E_k ω) for the six symmetric basis matrices E_k
+        cols = []
+        for (i, j) in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+            Ek = np.zeros((3, 3))
+            Ek[i, j] = Ek[j, i] = 1.0
+            cols.append(self.window_mean(np.cross(w, w @ Ek.T)))
+        g.append(Group("ω × (ΔJ ω) (a gyroscopic torque of an inertia error)", None,
+                       np.stack(cols, axis=2)[rows].reshape(-1, 6), "omega_cross_dJ_omega"))
+        C = mrp_to_dcm(self.log.mrp)
+        g.append(Group("a torque fixed in the inertial frame (e.g. solar pressure over a short arc)",
+                       None, np.stack([self.window_mean(C[:, :, j]) for j in range(3)],
+                                      axis=2)[rows].reshape(-1, 3), "inertial_fixed"))
+        rB = np.einsum("nij,nj->ni", C, self.log.r_m / np.linalg.norm(self.log.r_m, axis=1)[:, None])
+        g.append(Group("the orbit position seen in body axes (r̂_B: a field-linked torque such as "
+                       "a residual magnetic dipole)", None, along_axes(self.window_mean(rB)),
+                       "position_body"))
+        O = self.log.Omega_rad_s
+        du = np.vstack([self._u[self.edges[1:]] - self._u[self.edges[:-1]]])
+        steps = np.einsum("ji,wi->wji", self.G, du / self.T)[rows].reshape(-1, self.N)
+        g.append(Group("the command steps (a sample-alignment difference)", None, steps,
+                       "command_steps"))
+        for i in range(self.N):
+            k = i + 1
+            g.append(Group(f"wheel {k}'s torque u_{k} along each body axis (a misaligned spin "
+                           "axis or a torque error)", k, along_axes(self.Uw[:, i:i + 1]), f"u{k}"))
+            g.append(Group(f"Ω_{k} along each body axis", k, along_axes(self.Om[:, i:i + 1]),
+                           f"Omega{k}"))
+            g.append(Group(f"sign(Ω_{k}) along each body axis (a friction-like torque)", k,
+                           along_axes(self.sgn[:, i:i + 1]), f"sign_Omega{k}"))
+            g.append(Group(f"u_{k}·|Ω_{k}| along each body axis", k,
+                           along_axes(self.window_mean((self._u[:, i] * np.abs(O[:, i]))[:, None])),
+                           f"u{k}_absOmega{k}"))
+        return g
 
     def _declared_torque(self, e):
         cols = self._column_set(e.name, e.wheel)        # (nw, 3, k)
@@ -134,18 +263,33 @@ class SpacecraftProblem:
     def design(self, terms):
         cols = [self.Y] + [self._column_set(t.effect, t.wheel) for t in terms]
         A3 = np.concatenate(cols, axis=2)                  # (nw, 3, k)
+        nt = getattr(self, "n_train", None)
+        A3b = self.b
+        if nt is not None:
+            A3, A3b = A3[:nt], A3b[:nt]
         A = A3.reshape(-1, A3.shape[2])
-        b = self.b.reshape(-1)
+        b = A3b.reshape(-1)
         slices, pos = [], self.N
         for t in terms:
             slices.append(slice(pos, pos + t.k))
             pos += t.k
         return A, b, slices
 
-    def omega_error(self, residual: np.ndarray) -> np.ndarray:
+    def residual_all(self, base, terms, values) -> np.ndarray:
+        """b − A x over every window (the held-out ones too), rows (nw, 3)."""
+        nt = getattr(self, "n_train", None)
+        self.n_train = None
+        try:
+            A, b, slices = self.design(terms)
+        finally:
+            self.n_train = nt
+        x = np.concatenate([np.asarray(base, float)] + [np.asarray(v, float) for v in values])
+        return (b - A @ x).reshape(-1, 3)
+
+    def omega_error(self, residual: np.ndarray, rows=slice(None)) -> np.ndarray:
         """Window-ahead body-rate prediction error (rad/s), rows (nw, 3)."""
         r = residual.reshape(-1, 3)
-        return (r * self.T) @ self.Jinv.T
+        return (r * self.T[rows]) @ self.Jinv.T
 
     def regressor(self, term, base, terms, values):
         if term.effect == "coulomb_friction" or term.effect == "viscous_friction":

@@ -220,7 +220,10 @@ def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), co
     X[0] = x
     for k in range(n):
         uk = u[k]
-        for j in range(sub):
+        # finer steps while a wheel is near a reversal (its friction torque switches sign)
+        ns = sub * 20 if np.min(np.abs(x[6:])) < 4.0 else sub
+        h = dt / ns
+        for j in range(ns):
             tt = t[k] + j * h
             k1 = deriv(tt, x, uk)
             k2 = deriv(tt + h / 2, x + h / 2 * k1, uk)
