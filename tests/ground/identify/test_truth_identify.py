@@ -1,0 +1,148 @@
+"""`groundsim identify` on logs of independent truth models (tests/ground/identify/truth_models.py:
+plain numpy, nothing imported from ground/): vocabulary effects, two effects on one wheel, the
+other logging alignment, effects in no list (each must give an `unexplained` entry naming what
+the residual follows, and no vocabulary effect offered as the whole answer), clean data."""
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import truth_models as tm  # noqa: E402
+
+from ground.identify.cli import identify  # noqa: E402
+
+
+def _wheel(tmp_path, mode, effects, alignment="previous_row", n_wheels=3, seed=3):
+    log, model = tmp_path / "log.csv", tmp_path / "model.yaml"
+    tm.wheel_log(log, mode, effects, n_wheels=n_wheels, duration_s=200.0, seed=seed,
+                 alignment=alignment)
+    tm.wheel_model(model, mode)
+    r = identify(log, model, tmp_path / "out")
+    assert json.loads((tmp_path / "out" / "identification.json").read_text())["level"] == "wheel"
+    return r
+
+
+def _held_out_ratio(r, wheel):
+    """Held-out RMS after / before on the channel the effect moves most."""
+    b = {c: v[wheel - 1] for c, v in r["error_before"]["per_wheel"].items()}
+    a = {c: v[wheel - 1] for c, v in r["error_after"]["per_wheel"].items()}
+    c = max(b, key=lambda k: b[k] / max(a[k], 1e-300))
+    return c, b[c], a[c]
+
+
+@pytest.mark.parametrize("mode,alignment", [("velocity", "previous_row"), ("velocity", "own_row"),
+                                            ("current", "previous_row"), ("current", "own_row")])
+def test_clean_wheel_log_nothing_found(tmp_path, mode, alignment):
+    r = _wheel(tmp_path, mode, {}, alignment)
+    assert r["effects"] == [] and r["unexplained"] == []
+    want = -0.05 if alignment == "own_row" else 0.0
+    assert abs(r["alignment"]["shift_s"] - want) < 0.005
+    for w in r["noise"].values():
+        assert all(j["consistent_with_noise"] for j in w["after"])
+
+
+# (mode, alignment, truth effects on one wheel, wheel, [(effect, key, truth)])
+VOCAB = [
+    ("velocity", "own_row", {"coulomb": 1e-3}, 2, [("coulomb_friction", "torque_Nm", 1e-3)]),
+    ("velocity", "previous_row", {"coulomb": 1e-3, "delay": 0.06}, 2,
+     [("coulomb_friction", "torque_Nm", 1e-3), ("transport_delay", "delay_s", 0.06)]),
+    ("current", "previous_row", {"scale": 0.85, "deadband": 0.3}, 1,
+     [("torque_scale", "scale", 0.85), ("current_deadband", "width_A", 0.3)]),
+    ("current", "own_row", {"coulomb": 1e-3}, 2, [("coulomb_friction", "torque_Nm", 1e-3)]),
+    ("velocity", "previous_row", {"filter": 0.03}, 3, [("speed_filter", "time_constant_s", 0.03)]),
+]
+
+
+@pytest.mark.parametrize("mode,alignment,truth,wheel,want", VOCAB)
+def test_vocabulary_effects_found(tmp_path, mode, alignment, truth, wheel, want, capsys):
+    r = _wheel(tmp_path, mode, {wheel: truth}, alignment)
+    found = {(e["name"], e["wheel"]): e for e in r["effects"]}
+    assert {w for _, w in found} == {wheel}
+    assert r["unexplained"] == []
+    for name, key, value in want:
+        est = found[(name, wheel)]["parameters"][key]
+        assert abs(est - value) <= 0.2 * value, (name, est)
+    ch, b, a = _held_out_ratio(r, wheel)
+    with capsys.disabled():
+        print(f"\n  truth {mode}/{alignment} {truth} wheel {wheel}: " + ", ".join(
+            f"{n} {found[(n, wheel)]['parameters'][k]:.4g} (truth {v:g})" for n, k, v in want)
+            + f"; held-out {ch} {b:.3g} -> {a:.3g} ({a / b:.3f})")
+    assert a <= 0.5 * b
+
+
+# effects in no list: (mode, truth, wheel, words the signature must contain)
+OUTSIDE_WHEEL = [
+    ("velocity", {"current_offset": 0.03}, 1, "constant offset"),
+    ("velocity", {"ripple": (1e-3, 2)}, 1, "rotor-angle harmonic 2"),
+    ("velocity", {"drag15": 1e-6}, 3, "Ω"),
+]
+
+
+@pytest.mark.parametrize("mode,truth,wheel,words", OUTSIDE_WHEEL,
+                         ids=["current_sensor_offset", "torque_ripple_2x", "bearing_drag_1.5"])
+def test_wheel_effects_outside_vocabulary(tmp_path, mode, truth, wheel, words, capsys):
+    r = _wheel(tmp_path, mode, {wheel: truth})
+    ent = [e for e in r["unexplained"] if e["wheel"] == wheel]
+    assert ent, "no unexplained entry"
+    assert any(words in e["signature"] for e in ent), [e["signature"] for e in ent]
+    assert all(e["wheel"] == wheel for e in r["unexplained"])
+    # no vocabulary effect offered as the whole answer
+    assert all(not e["explains_all"] for e in r["effects"])
+    with capsys.disabled():
+        print(f"\n  outside {truth} wheel {wheel}: effects "
+              f"{[(e['name'], e['parameters']) for e in r['effects']]}, unexplained "
+              f"{[(e['channel'], e['signature'][:40], round(e['rms'], 5)) for e in ent[:3]]}")
+
+
+def _sc(tmp_path, **kw):
+    log, model = tmp_path / "sc.csv", tmp_path / "model.yaml"
+    tm.spacecraft_log(log, duration_s=1000.0, seed=2, **kw)
+    tm.spacecraft_model(model)
+    return identify(log, model, tmp_path / "out")
+
+
+@pytest.mark.parametrize("alignment", ["previous_row", "own_row"])
+def test_clean_spacecraft_log_nothing_found(tmp_path, alignment):
+    r = _sc(tmp_path, alignment=alignment)
+    assert r["effects"] == [] and r["unexplained"] == []
+    assert r["health_reliable"] is True
+    np.testing.assert_allclose(r["health"], [1, 1, 0.5, 1], atol=0.01)
+    want = -0.1 if alignment == "own_row" else 0.0
+    assert abs(r["alignment"]["shift_s"] - want) < 0.01
+    for j in r["noise"]["after"]:
+        assert j["consistent_with_noise"]
+        assert -0.6 < j["whiteness"]["lag1"] < -0.4        # the differenced-noise null
+
+
+def test_spacecraft_viscous_friction_found(tmp_path, capsys):
+    r = _sc(tmp_path, viscous=[0, 1e-6, 0, 0])
+    assert [(e["name"], e["wheel"]) for e in r["effects"]] == [("viscous_friction", 2)]
+    est = r["effects"][0]["parameters"]["coefficient_Nm_s_per_rad"]
+    assert abs(est - 1e-6) < 0.2e-6 and r["unexplained"] == []
+    b = r["error_before"]["overall"]["torque_residual_Nm"]
+    a = r["error_after"]["overall"]["torque_residual_Nm"]
+    with capsys.disabled():
+        print(f"\n  spacecraft viscous wheel 2: {est:.4g} (truth 1e-6), held-out torque residual "
+              f"{b:.3g} -> {a:.3g} ({a / b:.3f})")
+    assert a <= 0.5 * b
+
+
+OUTSIDE_SC = [
+    ({"dipole": [0.5, 0.2, -0.3]}, "orbit position"),
+    ({"inertial": [2e-5, -1e-5, 1e-5]}, "fixed in the inertial frame"),
+]
+
+
+@pytest.mark.parametrize("kw,words", OUTSIDE_SC, ids=["magnetic_dipole", "inertial_fixed_torque"])
+def test_spacecraft_effects_outside_vocabulary(tmp_path, kw, words, capsys):
+    r = _sc(tmp_path, **kw)
+    assert r["unexplained"], "no unexplained entry"
+    assert words in r["unexplained"][0]["signature"], [e["signature"] for e in r["unexplained"]]
+    assert all(not e["explains_all"] for e in r["effects"])
+    assert r["health_reliable"] is False
+    with capsys.disabled():
+        print(f"\n  outside spacecraft {kw}: effects {[e['name'] for e in r['effects']]}, "
+              f"unexplained {[e['signature'][:45] for e in r['unexplained']]}")
