@@ -67,6 +67,37 @@ def _golden(f, a, b, iters=14):
     return 0.5 * (a + b)
 
 
+HOLDOUT_BLOCK_WINDOWS = 50
+
+
+def _interleaved_split(nw: int):
+    """Spacecraft level: every fourth block of ``HOLDOUT_BLOCK_WINDOWS`` windows is held out
+    (interleaved, so that the fit sees every kind of manoeuvre the log has: a wheel that
+    reverses only near the end of the log is still seen reversing)."""
+    idx = np.arange(nw)
+    held = (idx // HOLDOUT_BLOCK_WINDOWS) % 4 == 3
+    if held.sum() < 5 or (~held).sum() < 10:
+        return idx, np.zeros(0, dtype=int)
+    return idx[~held], idx[held]
+
+
+def _held_out_blocks(t_mid, T, hold) -> dict:
+    if isinstance(hold, slice):
+        return {"blocks_s": [], "fraction": 0.0,
+                "note": "log too short to hold a part out: errors are on the fitted data"}
+    blocks, start = [], None
+    for k, i in enumerate(hold):
+        if start is None:
+            start = i
+        if k + 1 == hold.size or hold[k + 1] != i + 1:
+            blocks.append([float(t_mid[start] - T[start] / 2), float(t_mid[i] + T[i] / 2)])
+            start = None
+    return {"blocks_s": blocks, "fraction": float(hold.size / t_mid.size),
+            "note": "error_before / error_after are measured on these time blocks (every fourth "
+                    f"block of {HOLDOUT_BLOCK_WINDOWS} windows), which the alignment fit, the "
+                    "selection and the parameter fit did not see"}
+
+
 def _fit_alignment(problems, dt, bic_threshold) -> dict:
     """Signed sub-period shift of the command column against the measured columns, one per
     log (DESIGN §7: logs from other tools may put in a row a measurement that already
@@ -234,8 +265,8 @@ def _spacecraft_level(model, log_path, window_s, opts):
     log = read_spacecraft_log(log_path, cfg.n_wheels)
     prob = SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s)
     nw = prob.T.shape[0]
-    n_train = _split(nw)
-    prob.set_train(n_train if n_train < nw else None)
+    train, hold = _interleaved_split(nw)
+    prob.set_train(train if hold.size else None)
     dt = float(np.median(np.diff(log.t_s)))
     alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0))
     sel = engine.select(prob, **opts)
@@ -252,7 +283,7 @@ def _spacecraft_level(model, log_path, window_s, opts):
     effects, plots = [], []
     js = prob.judge(final)
     structured = any(not j["consistent_with_noise"] for j in js)
-    groups = prob.diagnostic_groups(rows=slice(0, n_train))
+    groups = prob.diagnostic_groups(rows=train if hold.size else slice(None))
     fl = max(j["noise_floor"] for j in js)
     ent = diagnose.diagnose("torque_residual_Nm", final.residuals[0], fl, groups, structured,
                             float(np.median(prob.T)))
@@ -279,7 +310,8 @@ def _spacecraft_level(model, log_path, window_s, opts):
         plots.append((f"residual_{step.term.effect}" +
                       (f"_wheel{step.term.wheel}" if step.term.wheel else "") + ".png",
                       (f"{step.term.label}: torque residual", prob.t_mid, yb, ya, xl, x, yl)))
-    hold = slice(n_train, None) if n_train < nw else slice(None)
+    if not hold.size:
+        hold = slice(None)
 
     def errs(f):
         r = prob.residual_all(f.base, f.terms, f.values)[hold]
@@ -290,7 +322,6 @@ def _spacecraft_level(model, log_path, window_s, opts):
                              "omega_rad_s": [float(x) for x in np.sqrt(np.mean(we * we, 0))]}}
     ratio = max(j["rms_over_floor"] for j in js)
     hsd = np.sqrt(np.maximum(np.diag(final.base_cov), 0)) * max(1.0, ratio)
-    t_w = log.t_s[prob.edges]
     result = {"level": "spacecraft", "effects": effects, "unexplained": ent,
               "health": [float(x) for x in final.base],
               "health_uncertainty": [float(x) for x in hsd],
@@ -301,7 +332,7 @@ def _spacecraft_level(model, log_path, window_s, opts):
                               "(scaled by the residual's RMS over its floor when above 1)"),
               "health_before": [float(x) for x in base_fit.base],
               "alignment": alignment, "noise": {"before": prob.judge(base_fit), "after": js},
-              "held_out": _held_out(t_w, n_train),
+              "held_out": _held_out_blocks(prob.t_mid, prob.T[:, 0], hold),
               "error_before": errs(base_fit), "error_after": errs(final),
               "stop_reason": sel.stop_reason, "window_s": window_s,
               "candidates_last_round": sel.last_tried}

@@ -132,9 +132,9 @@ class SpacecraftProblem:
         self.Uw = Uw
         self.Y = np.einsum("ji,wi->wji", self.G, Uw)      # (nw, 3, N)
 
-    def set_train(self, n_train: int | None) -> None:
-        """Fit and select on the first ``n_train`` windows only (None: all)."""
-        self.n_train = n_train
+    def set_train(self, train_rows) -> None:
+        """Fit and select on these windows only (an index array; None: all)."""
+        self.n_train = train_rows
 
     # ----- noise judgement and diagnostics -------------------------------------------------
     def noise_floor(self) -> np.ndarray:
@@ -266,7 +266,7 @@ class SpacecraftProblem:
         nt = getattr(self, "n_train", None)
         A3b = self.b
         if nt is not None:
-            A3, A3b = A3[:nt], A3b[:nt]
+            A3, A3b = A3[nt], A3b[nt]
         A = A3.reshape(-1, A3.shape[2])
         b = A3b.reshape(-1)
         slices, pos = [], self.N
