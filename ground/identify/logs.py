@@ -10,6 +10,7 @@ Other columns are ignored (the flight service's wheel log carries more). Every p
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,33 +54,56 @@ class SpacecraftLog:
         return self.u_Nm.shape[1]
 
 
-def _read(path) -> tuple[list[str], np.ndarray]:
-    p = Path(path)
+def _decode_check(p: Path) -> None:
+    """A file that is not UTF-8 (a spreadsheet's export, a binary file): name the line."""
     try:
-        with p.open() as f:
-            header = f.readline()
+        raw = p.read_bytes()
     except FileNotFoundError:
         raise LogError(p, "file not found") from None
     except OSError as e:
         raise LogError(p, f"cannot read: {e.strerror}") from None
+    try:
+        raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        raise LogError(p, f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); "
+                          "save the log as UTF-8 CSV", line) from None
+
+
+def _read(path) -> tuple[list[str], np.ndarray]:
+    p = Path(path)
+    _decode_check(p)
+    with p.open(encoding="utf-8") as f:
+        header = f.readline()
+        rest = f.read()
     names = [h.strip() for h in header.strip().split(",")]
     if not header.strip() or not names or names[0] != "time_s":
         raise LogError(p, "the first line must be a CSV header starting with time_s", 1)
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         raise LogError(p, f"duplicate column {dup!r} in the header", 1)
+    if not rest.strip():
+        raise LogError(p, "no data rows (the file has only a header)", 2)
+    # rows with the wrong number of fields, named by their own line (1-based, header = 1)
+    for k, row in enumerate(rest.splitlines()):
+        if row.strip() and row.count(",") + 1 != len(names):
+            raise LogError(p, f"malformed row: {row.count(',') + 1} fields, the header has "
+                              f"{len(names)} (a truncated or joined row?)", k + 2)
     try:
-        data = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2, dtype=float)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2, dtype=float,
+                              encoding="utf-8")
     except ValueError as e:
         msg = str(e)
-        m = re.search(r"at row (\d+)", msg)
-        line = int(m.group(1)) + 2 if m else None
+        # numpy names the line 1-based counting the header ("... at line N") or the data row
+        # 0-based ("at row N")
         m2 = re.search(r"line (\d+)", msg)
-        if line is None and m2:
-            line = int(m2.group(1))
+        m = re.search(r"at row (\d+)", msg)
+        line = int(m2.group(1)) if m2 else (int(m.group(1)) + 2 if m else None)
         raise LogError(p, f"malformed row: {msg.splitlines()[0]}", line) from None
     if data.size == 0:
-        raise LogError(p, "no data rows")
+        raise LogError(p, "no data rows (the file has only a header)", 2)
     if data.shape[1] != len(names):
         raise LogError(p, f"rows have {data.shape[1]} fields, the header {len(names)}", 2)
     bad = ~np.isfinite(data)
@@ -128,15 +152,34 @@ def read_wheel_log(path, mode: str) -> WheelLog:
                     np.ascontiguousarray(np.array(cur)))
 
 
+# a `groundsim run` time series (ground/timeseries.py) read as a spacecraft log
+RUN_TIMESERIES_COLUMNS = {"wx_rad_s": "omega_BN_B_x", "wy_rad_s": "omega_BN_B_y",
+                          "wz_rad_s": "omega_BN_B_z", "mrp1": "sigma_BN1", "mrp2": "sigma_BN2",
+                          "mrp3": "sigma_BN3"}
+
+
 def read_spacecraft_log(path, n_wheels: int) -> SpacecraftLog:
+    """The identify format, or the ``timeseries.csv`` of a `groundsim run` (ω, σ_BN, Ω and
+    the controller's u_cmd; it has no position, so gravity_gradient is not tried)."""
     names, data = _read(path)
-    g = lambda c: _col(path, names, data, c)   # noqa: E731
+    run_ts = "omega_BN_B_x" in names and "wx_rad_s" not in names
+
+    def g(c):
+        if run_ts:
+            c = RUN_TIMESERIES_COLUMNS.get(c, c)
+            m = re.fullmatch(r"u(\d+)_Nm", c)
+            if m:
+                c = f"u_cmd{m.group(1)}_Nm"
+        return _col(path, names, data, c)
     w = np.column_stack([g("wx_rad_s"), g("wy_rad_s"), g("wz_rad_s")])
     s = np.column_stack([g("mrp1"), g("mrp2"), g("mrp3")])
     O = np.column_stack([g(f"Omega{i}_rad_s") for i in range(1, n_wheels + 1)])
     u = np.column_stack([g(f"u{i}_Nm") for i in range(1, n_wheels + 1)])
-    r = np.column_stack([g("r_x_m"), g("r_y_m"), g("r_z_m")])
-    extra = _count_wheels(names, r"u(\d+)_Nm")
+    if run_ts:
+        r = np.full((data.shape[0], 3), np.nan)
+    else:
+        r = np.column_stack([g("r_x_m"), g("r_y_m"), g("r_z_m")])
+    extra = _count_wheels(names, r"u_cmd(\d+)_Nm" if run_ts else r"u(\d+)_Nm")
     if extra > n_wheels:
         raise LogError(path, f"the log has {extra} wheels (u{extra}_Nm), the model {n_wheels}", 1)
     return SpacecraftLog(str(path), np.ascontiguousarray(data[:, 0]), w, s, O, u, r)
@@ -149,7 +192,7 @@ def sniff_level(path) -> str | None:
             names = [h.strip() for h in f.readline().strip().split(",")]
     except OSError:
         return None
-    if "wx_rad_s" in names or "u1_Nm" in names:
+    if "wx_rad_s" in names or "u1_Nm" in names or "omega_BN_B_x" in names:
         return "spacecraft"
     if any(re.fullmatch(r"rw\d+_.*", n) for n in names):
         return "wheel"

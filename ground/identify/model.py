@@ -16,6 +16,7 @@ parameter keys -> :class:`ConfigError` naming the file, the key path and the lin
 from __future__ import annotations
 
 import copy
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Optional
@@ -92,10 +93,39 @@ def _line(raw, *keys):
     return line
 
 
+# PyYAML follows YAML 1.1, where a float needs a dot: 8e-5 is read as the string "8e-5".
+# A person writing 8e-5 means the number.
+_YAML11_MISSED_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def _numbers_as_meant(node):
+    """Replace, in place, strings that are numbers in exponent form without a dot."""
+    if isinstance(node, dict):
+        for k in list(node):
+            v = node[k]
+            if isinstance(v, str) and _YAML11_MISSED_FLOAT.fullmatch(v.strip()):
+                node[k] = float(v)
+            else:
+                _numbers_as_meant(v)
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            if isinstance(v, str) and _YAML11_MISSED_FLOAT.fullmatch(v.strip()):
+                node[i] = float(v)
+            else:
+                _numbers_as_meant(v)
+    return node
+
+
 def load_model(path: str | Path, n_wheels: int | None = None) -> LoadedModel:
     """Read a wheel- or spacecraft-level model file. Raises ConfigError (file, key, line)."""
     path = str(path)
-    raw = read_yaml(path)
+    try:
+        Path(path).read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(path, "", f"not UTF-8 text (byte offset {e.start})") from None
+    except OSError:
+        pass                     # read_yaml names a missing file
+    raw = _numbers_as_meant(read_yaml(path))
     if not isinstance(raw, dict):
         raise ConfigError(path, "", "a model file must be a mapping (wheel: ... or a satellite file)")
     if "wheel" in raw:

@@ -100,9 +100,13 @@ class SpacecraftProblem:
         self.sgn = _window_sign(t, O, edges) / self.T
         self.Om = _window_integral(t, O, edges) / self.T
         C = mrp_to_dcm(log.mrp)
-        rB = np.einsum("nij,nj->ni", C, log.r_m)
-        rn = np.linalg.norm(log.r_m, axis=1)[:, None]
-        gg = 3 * MU_EARTH / rn ** 5 * np.cross(rB, rB @ self.J.T)
+        self.has_position = bool(np.all(np.isfinite(log.r_m)))
+        if self.has_position:
+            rB = np.einsum("nij,nj->ni", C, log.r_m)
+            rn = np.linalg.norm(log.r_m, axis=1)[:, None]
+            gg = 3 * MU_EARTH / rn ** 5 * np.cross(rB, rB @ self.J.T)
+        else:      # a run's time series: no position, so no gravity gradient to try
+            gg = np.zeros_like(w)
         self.gg = _window_integral(t, gg, edges) / self.T
         self.mean_speed = np.abs(O).mean(axis=0)
         for e in declared:
@@ -180,14 +184,22 @@ class SpacecraftProblem:
         w = self.log.omega_rad_s
         tm = self.t_mid
         tt = (tm - tm.mean()) / max(np.ptp(tm), 1e-9)
-        n_orb = np.sqrt(MU_EARTH / np.mean(np.linalg.norm(self.log.r_m, axis=1)) ** 3)
         g = [Group("a constant body torque", None, along_axes(np.ones((nw, 1))), "constant"),
-             Group("a slow drift in time", None, along_axes(np.column_stack([tt, tt ** 2])), "drift"),
-             Group("orbit-rate harmonics (n, 2n) in body axes", None,
-                   along_axes(np.column_stack([np.cos(n_orb * tm), np.sin(n_orb * tm),
-                                               np.cos(2 * n_orb * tm), np.sin(2 * n_orb * tm)])),
-                   "orbit_harmonics"),
-             Group("ω̇ (each body rate's change, as an inertia error would give)", None,
+             Group("a slow drift in time", None, along_axes(np.column_stack([tt, tt ** 2])), "drift")]
+        C = mrp_to_dcm(self.log.mrp)
+        if self.has_position:
+            n_orb = np.sqrt(MU_EARTH / np.mean(np.linalg.norm(self.log.r_m, axis=1)) ** 3)
+            g.append(Group("orbit-rate harmonics (n, 2n) in body axes", None,
+                           along_axes(np.column_stack([np.cos(n_orb * tm), np.sin(n_orb * tm),
+                                                       np.cos(2 * n_orb * tm),
+                                                       np.sin(2 * n_orb * tm)])),
+                           "orbit_harmonics"))
+            rB = np.einsum("nij,nj->ni", C,
+                           self.log.r_m / np.linalg.norm(self.log.r_m, axis=1)[:, None])
+            g.append(Group("the orbit position seen in body axes (r̂_B: a field-linked torque "
+                           "such as a residual magnetic dipole)", None,
+                           along_axes(self.window_mean(rB)), "position_body"))
+        g += [Group("ω̇ (each body rate's change, as an inertia error would give)", None,
                    along_axes(self.omega_step / self.T), "omega_dot")]
         # ω × (E_k ω) for the six symmetric basis matrices E_k
         cols = []
@@ -197,14 +209,9 @@ class SpacecraftProblem:
             cols.append(self.window_mean(np.cross(w, w @ Ek.T)))
         g.append(Group("ω × (ΔJ ω) (a gyroscopic torque of an inertia error)", None,
                        np.stack(cols, axis=2)[rows].reshape(-1, 6), "omega_cross_dJ_omega"))
-        C = mrp_to_dcm(self.log.mrp)
         g.append(Group("a torque fixed in the inertial frame (e.g. solar pressure over a short arc)",
                        None, np.stack([self.window_mean(C[:, :, j]) for j in range(3)],
                                       axis=2)[rows].reshape(-1, 3), "inertial_fixed"))
-        rB = np.einsum("nij,nj->ni", C, self.log.r_m / np.linalg.norm(self.log.r_m, axis=1)[:, None])
-        g.append(Group("the orbit position seen in body axes (r̂_B: a field-linked torque such as "
-                       "a residual magnetic dipole)", None, along_axes(self.window_mean(rB)),
-                       "position_body"))
         O = self.log.Omega_rad_s
         du = np.vstack([self._u[self.edges[1:]] - self._u[self.edges[:-1]]])
         steps = np.einsum("ji,wi->wji", self.G, du / self.T)[rows].reshape(-1, self.N)
@@ -250,8 +257,9 @@ class SpacecraftProblem:
                           one(1.0), regressor_name=f"sign(Omega{i})"))
             c.append(Term("viscous_friction", i, ("coefficient_Nm_s_per_rad",), [one(0)],
                           one(1e-7), one(0.0), one(1.0), regressor_name=f"Omega{i}"))
-        c.append(Term("gravity_gradient", None, ("scale",), [one(0)], one(1.0), one(0.0),
-                      one(100.0), regressor_name="gravity_gradient"))
+        if self.has_position:
+            c.append(Term("gravity_gradient", None, ("scale",), [one(0)], one(1.0), one(0.0),
+                          one(100.0), regressor_name="gravity_gradient"))
         c.append(Term("constant_torque", None, ("torque_Nm[0]", "torque_Nm[1]", "torque_Nm[2]"),
                       [np.zeros(3)], np.full(3, 1e-5), np.full(3, -1.0), np.full(3, 1.0),
                       regressor_name="time"))
