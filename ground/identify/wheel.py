@@ -271,12 +271,23 @@ class WheelProblem:
         for ch, r in zip(self.channels, f.residuals):
             note = None
             if ch == "velocity_rad_s" and "speed_quantization" not in chosen:
+                # a lattice found by the coherence scan (> 0.7) is structure the Δ² floor cannot
+                # see (a sub-step dither looks white and inflates that floor)
                 q = self._lattice()[0]
-                if q > 3.0 * noise.white_sigma(r):
+                if q > 0:
                     note = (f"reported speeds sit on a lattice of step {q:.4g} rad/s, above "
                             "the noise")
-            out.append(noise.judge(ch, r, noise.white_sigma(r), differenced=False,
-                                   extra_structure=note))
+            floor = noise.white_sigma(r)
+            # a quantised speed (found or declared) carries rounding noise of variance q²/12 on
+            # top of the measurement noise (issue 9, item 9); in velocity mode the drive's loop
+            # sees the same rounding, so the current carries it times the loop gain
+            q = float(self.params(f.terms, f.values)[P_QUANT])
+            if q > 0 and ch == "velocity_rad_s":
+                floor = math.sqrt(q * q / 12.0 + floor * floor)
+            elif q > 0 and self.mode == "velocity":
+                kq = self.sim.J / (self.sim.Kt * self.sim.tau_v) * q
+                floor = math.sqrt(kq * kq / 12.0 + floor * floor)
+            out.append(noise.judge(ch, r, floor, differenced=False, extra_structure=note))
         return out
 
     def _lattice(self):

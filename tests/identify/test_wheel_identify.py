@@ -13,13 +13,11 @@ CASES = [
     ("velocity", "viscous_friction", "coefficient_Nm_s_per_rad", 2e-5, 1),
     ("velocity", "transport_delay", "delay_s", 0.06, 3),
     ("velocity", "speed_filter", "time_constant_s", 0.03, 2),
-    pytest.param("velocity", "speed_quantization", "step_rad_s", 0.5, 1, marks=pytest.mark.xfail(
-        strict=True, reason="known limit: the step is found (within 1e-4), but in the emulator's "
-        "1 ms P loop on the quantised speed the wheel limit-cycles across a step boundary, so "
-        "each 20 Hz sample of the reported speed is a +-q/2 dither whose phase no model can "
-        "predict: replaying the same 1 ms loop reproduces the log to the noise (RMS 0.158 -> "
-        "0.010 rad/s) only with the exact float step; with the step off by 1e-9 relative it "
-        "gives 0.078, by 1e-8 0.171 (worse than no model). The rounding model: 0.158 -> 0.143")),
+    # the halving rule does not fit a quantisation: the rounding model cannot predict the
+    # sub-step dither of the emulator's 1 ms loop (RMS 0.158 -> 0.143). It counts as found when
+    # the step is within 5 % and the velocity residual after is within 1.5x the floor
+    # sqrt(q^2/12 + sigma^2) (issue 9, item 9); asserted below, strictly.
+    ("velocity", "speed_quantization", "step_rad_s", 0.5, 1),
     ("current", "torque_scale", "scale", 0.85, 2),
     ("current", "current_deadband", "width_A", 0.3, 1),
     ("current", "coulomb_friction", "torque_Nm", 1e-3, 1),
@@ -43,8 +41,18 @@ def test_one_undeclared_effect(tmp_path, mode, effect, key, truth, wheel, capsys
         print(f"\n  {mode} {effect} wheel {wheel}: truth {truth:g}, found {est:.4g} "
               f"({100 * (est - truth) / truth:+.1f} %), RMS {ch} {b:.3g} -> {a:.3g} "
               f"({a / b:.2f}); all found: {found}")
-    assert abs(est - truth) <= 0.2 * abs(truth)
-    assert a <= 0.5 * b
+    if effect == "speed_quantization":
+        from identify_gen import SPEED_NOISE_RAD_S
+        floor = np.sqrt(truth ** 2 / 12 + SPEED_NOISE_RAD_S ** 2)
+        a_vel = e["evidence"]["rms_after"]["velocity_rad_s"]
+        with capsys.disabled():
+            print(f"  quantization: step {est:.5g} (truth {truth}), velocity RMS after {a_vel:.4g}"
+                  f" = {a_vel / floor:.3f} x floor {floor:.4g}")
+        assert abs(est - truth) <= 0.05 * truth
+        assert a_vel <= 1.5 * floor
+    else:
+        assert abs(est - truth) <= 0.2 * abs(truth)
+        assert a <= 0.5 * b
     # nothing reported on the wheels without an effect
     assert all(w == wheel for _, w in found)
     out = json.loads((tmp_path / "out" / "identification.json").read_text())
