@@ -10,6 +10,7 @@ SUBCOMMANDS = {
     "replay": ("ground.replay:main", "open-loop propagation of recorded wheel torques"),
     "identify": ("ground.identify.cli:main", "find the effect the model lacks from a log"),
     "close-loop": ("ground.close_loop:main", "run, identify, add the effect, run again, compare"),
+    "bench": ("ground.bench:main", "benchmarks of the ground tools (bench identify, ...)"),
 }
 
 

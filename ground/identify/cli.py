@@ -31,6 +31,7 @@ HOLDOUT_FRACTION = 0.25
 # (an objective gain of 10^3..10^4 on our logs); a margin keeps an unmodelled effect from
 # being taken for one
 ALIGN_MARGIN = 15.0
+DIAGNOSE_SAMPLES = 16000
 
 
 def _split(n: int) -> int:
@@ -168,8 +169,9 @@ def _wheel_level(model, log_path, screen_samples, opts):
     for w in range(1, log.n_wheels + 1):
         screen = screens[w - 1]
         sel = engine.select(screen, **opts)
-        train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit)
-        full = WheelProblem(log, w, cfg, list(cfg.effects))
+        lat = screen._lattice()
+        train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat)
+        full = WheelProblem(log, w, cfg, list(cfg.effects), lattice=lat)
         train.align_s = full.align_s = alignment["shift_s"]
         base_fit = engine.fit(train, [])
         final = engine.fit(train, sel.final.terms, sel.final.values, sel.final.base) \
@@ -188,13 +190,15 @@ def _wheel_level(model, log_path, screen_samples, opts):
         noise_out[str(w)] = {"before": train.judge(base_fit), "after": js}
         # what the residual left on the fitted part follows
         structured = {j["channel"]: not j["consistent_with_noise"] for j in js}
-        groups = train.diagnostic_groups()
+        # (on the first DIAGNOSE_SAMPLES of the fitted part: plenty to name a signature)
+        nd = slice(0, min(DIAGNOSE_SAMPLES, n_fit))
+        groups = train.diagnostic_groups(nd)
         ent = []
         for ch, r, j in zip(train.channels, final.residuals, js):
-            ent += diagnose.diagnose(ch, r, j["noise_floor"], groups, structured[ch], dt)
-        rv = final.residuals[0]
+            ent += diagnose.diagnose(ch, r[nd], j["noise_floor"], groups, structured[ch], dt)
+        rv = final.residuals[0][nd]
         sig_rate = math.sqrt(2.0) * js[0]["noise_floor"] / dt
-        rate = np.concatenate([[0.0], np.diff(rv) / np.diff(train.t)])
+        rate = np.concatenate([[0.0], np.diff(rv) / np.diff(train.t[nd])])
         ent += diagnose.diagnose("velocity_rate_rad_s2", rate, sig_rate, groups, False, dt)
         for e in ent:
             e["wheel"] = w

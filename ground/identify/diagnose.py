@@ -37,17 +37,23 @@ class Group:
 
 
 def _lstsq_drop(r, X):
-    """(drop in Σ r², coefficients, fitted) of the least-squares fit of r on X."""
-    sc = np.sqrt(np.maximum((X * X).sum(axis=0), 1e-300))
-    keep = sc > 1e-150
-    if not keep.any():
-        return 0.0, np.zeros(X.shape[1]), np.zeros_like(r)
-    Xs = X[:, keep] / sc[keep]
-    c, *_ = np.linalg.lstsq(Xs, r, rcond=None)
-    fitted = Xs @ c
+    """(drop in Σ r², coefficients, fitted) of the least-squares fit of r on X (normal
+    equations on the column-scaled X, pseudo-inverse for rank deficiency: the groups are a
+    few columns wide)."""
+    # einsum, not BLAS: tall-skinny products are faster without BLAS threads on a busy machine
+    G = np.einsum("ij,ik->jk", X, X)
+    d = np.sqrt(np.maximum(np.diag(G), 0.0))
+    keep = d > 1e-150 * max(1.0, float(d.max(initial=0.0)))
     coef = np.zeros(X.shape[1])
-    coef[keep] = c / sc[keep]
-    return float(2.0 * r @ fitted - fitted @ fitted), coef, fitted
+    if not keep.any():
+        return 0.0, coef, np.zeros_like(r)
+    dk = d[keep]
+    Gs = G[np.ix_(keep, keep)] / np.outer(dk, dk)
+    g = np.einsum("ij,i->j", X[:, keep], r) / dk
+    c = np.linalg.pinv(Gs, rcond=1e-10) @ g
+    coef[keep] = c / dk
+    drop = float(c @ g)                      # Σr² − Σ(r − Xc)² at the least-squares c
+    return drop, coef, None
 
 
 def dominant_frequency(r: np.ndarray, dt: float) -> float:
@@ -69,7 +75,7 @@ def diagnose(channel: str, r: np.ndarray, sigma: float, groups: list[Group],
     s2 = sigma * sigma
     entries: list[dict] = []
     used: set[int] = set()
-    total0 = float(r @ r)
+    total0 = float(np.einsum("i,i->", r, r))
     excess0 = max(total0 - n * s2, 0.0)
     for _ in range(MAX_ENTRIES):
         best = None
@@ -83,10 +89,10 @@ def diagnose(channel: str, r: np.ndarray, sigma: float, groups: list[Group],
                 best = (score, gi, drop, coef, fitted)
         if best is None:
             break
-        score, gi, drop, coef, fitted = best
+        score, gi, drop, coef, _ = best
         g = groups[gi]
         used.add(gi)
-        r -= fitted
+        r -= np.einsum("ij,j->i", g.X, coef)
         entries.append({"signature": g.signature, "wheel": g.wheel, "channel": channel,
                         "rms": math.sqrt(max(drop, 0.0) / n),
                         "evidence": {"signal": g.key, "columns": int(g.X.shape[1]),
@@ -95,7 +101,7 @@ def diagnose(channel: str, r: np.ndarray, sigma: float, groups: list[Group],
                                          (drop / excess0 if excess0 > 0 else None),
                                      "coefficients": [float(c) for c in coef[:12]],
                                      "noise_floor": sigma}})
-    rest = float(r @ r)
+    rest = float(np.einsum("i,i->", r, r))
     if structured and (not entries or rest > n * s2 * 1.21):
         f = dominant_frequency(r, dt)
         entries.append({"signature": "structured residual that matches no diagnostic signal "

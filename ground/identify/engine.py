@@ -108,7 +108,7 @@ def _gram(A, B):
 
 def _objective(res: list[np.ndarray]) -> tuple[float, np.ndarray, np.ndarray]:
     n = np.array([r.size for r in res], dtype=float)
-    rss = np.array([float(np.dot(r, r)) for r in res])
+    rss = np.array([float(np.einsum("i,i->", r, r)) for r in res])
     rss_safe = np.maximum(rss, 1e-300)
     return float(np.sum(n * np.log(rss_safe / n))), rss, n
 

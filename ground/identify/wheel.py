@@ -31,6 +31,7 @@ from numba import njit
 from ground.identify.engine import Term
 
 SUBSTEPS = 4
+LATTICE_SAMPLES = 8000     # the lattice scan looks at the first samples only (plenty)
 # parameter vector layout of the kernel
 P_COULOMB, P_VISCOUS, P_DEADBAND, P_DELAY, P_FILTER, P_SCALE, P_QUANT = range(7)
 N_P = 7
@@ -186,7 +187,7 @@ def lattice_step(y: np.ndarray, q_min: float, q_max: float, n_max: int = 1500) -
 
     Uses differences y[k+L] − y[k] for a few lags L (multiples of q plus noise when the speed
     is quantised): coherence(q) = |mean exp(2πi Δy/q)| over the differences between half a
-    step and 30 steps (a difference below half a step says nothing about q, a large one makes
+    step and 10 steps (a difference below half a step says nothing about q, a large one makes
     the peak too narrow for the grid); at least 100 of them must qualify."""
     parts = []
     for lag in (1, 3, 10, 30):
@@ -199,16 +200,17 @@ def lattice_step(y: np.ndarray, q_min: float, q_max: float, n_max: int = 1500) -
     d = d[d > 0]
     if d.size < 100:
         return 0.0, 0.0
-    qs = np.geomspace(q_min, q_max, 1500)
+    qs = np.geomspace(q_min, q_max, 500)
     best_q, best_c = 0.0, 0.0
+    d = np.sort(d)
     for i in range(qs.size - 1, -1, -1):
         q = qs[i]
-        m = d[(d >= 0.5 * q) & (d <= 30.0 * q)]
+        m = d[np.searchsorted(d, 0.5 * q): np.searchsorted(d, 10.0 * q, side="right")]
         if m.size < 100:
             continue
         c = abs(np.exp(2j * np.pi * m / q).mean())
         if c > 0.7:
-            return _refine_lattice(y, qs[max(i - 2, 0)], qs[min(i + 2, qs.size - 1)]), float(c)
+            return _refine_lattice(y, qs[max(i - 5, 0)], qs[min(i + 5, qs.size - 1)]), float(c)
         best_c = max(best_c, c)
     return best_q, best_c
 
@@ -217,10 +219,17 @@ def _refine_lattice(y, qa, qb, n_max=3000):
     """Refine q on the absolute values: |mean exp(2πi y/q)| peaks sharply at the step."""
     ys = y[:: max(1, y.size // n_max)]
     span = float(np.max(np.abs(ys))) + qb
-    n = int(min(4000, max(50, 8 * span * (qb - qa) / qa ** 2)))
-    fine = np.linspace(qa, qb, n)
-    c = np.abs(np.exp(2j * np.pi * ys[None, :] / fine[:, None]).mean(axis=1))
-    return float(fine[int(np.argmax(c))])
+    # the peak is ~q²/span wide: sample it with 8 points, in passes of at most 400
+    for _ in range(4):
+        n = int(min(400, max(50, 8 * span * (qb - qa) / qa ** 2)))
+        fine = np.linspace(qa, qb, n)
+        c = np.abs(np.exp(2j * np.pi * ys[None, :] / fine[:, None]).mean(axis=1))
+        k = int(np.argmax(c))
+        h = fine[1] - fine[0]
+        if n < 400:
+            break
+        qa, qb = fine[k] - 2 * h, fine[k] + 2 * h
+    return float(fine[k])
 
 
 class WheelProblem:
@@ -229,7 +238,8 @@ class WheelProblem:
     n_base = 1
     linear = False
 
-    def __init__(self, log, wheel: int, model, declared: list, n_max: int | None = None):
+    def __init__(self, log, wheel: int, model, declared: list, n_max: int | None = None,
+                 lattice: tuple[float, float] | None = None):
         i = wheel - 1
         sl = slice(0, n_max)
         self.wheel = wheel
@@ -249,7 +259,7 @@ class WheelProblem:
         self._r_vel = np.empty_like(self.t)
         self._r_cur = np.empty_like(self.t)
         self._cands = None
-        self._lat = None
+        self._lat = lattice           # (step, coherence) of the reported speeds, if known
         self.align_s = 0.0
 
     def params(self, terms, values) -> np.ndarray:
@@ -292,7 +302,7 @@ class WheelProblem:
 
     def _lattice(self):
         if getattr(self, "_lat", None) is None:
-            self._lat = lattice_step(self.y_vel, 1e-4, 5.0)
+            self._lat = lattice_step(self.y_vel[:LATTICE_SAMPLES], 1e-4, 5.0)
         return self._lat
 
     def diagnostic_groups(self, rows=slice(None)):

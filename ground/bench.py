@@ -1,0 +1,23 @@
+"""`groundsim bench NAME`: benchmarks of the ground tools (each prints one JSON object).
+
+One line per benchmark in BENCHES (module:function, help); add yours below.
+"""
+from __future__ import annotations
+
+import sys
+
+from flightsw.cli import dispatch
+
+BENCHES = {
+    "identify": ("ground.identify.bench:main",
+                 "groundsim identify on a 4000 s 20 Hz 4-wheel wheel log and a 4000 s 10 Hz "
+                 "spacecraft log (medians of 3)"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    return dispatch("groundsim bench", BENCHES, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
