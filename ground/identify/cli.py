@@ -273,6 +273,7 @@ def _spacecraft_level(model, log_path, window_s, opts):
     prob.set_train(train if hold.size else None)
     dt = float(np.median(np.diff(log.t_s)))
     alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0))
+    prob.theta_ref = np.array(engine.fit(prob, []).base)    # for the misalignment columns
     sel = engine.select(prob, **opts)
     if sel.final.terms:
         # the alignment again, with the chosen effects in the model (an unmodelled effect can

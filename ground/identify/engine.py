@@ -246,17 +246,41 @@ def fit(problem: Problem, terms: Sequence[Term], start: Sequence[np.ndarray] | N
 
 
 def _fit_linear(problem, terms, values) -> Fit:
-    """Exact least squares: residual = b − A x with A, b from the problem."""
+    """Least squares: residual = b − A x with A, b from the problem. Rows may belong to
+    several channels (``problem.row_channel``): then the same likelihood as the nonlinear fit
+    (one unknown variance per channel) by iteratively reweighted least squares, starting from
+    the problem's noise floors (``problem.channel_floors()``)."""
     A, b, slices = problem.design(terms)
-    sc = np.sqrt(np.maximum((A * A).sum(axis=0), 1e-300))
-    As = A / sc
-    xs, *_ = np.linalg.lstsq(As, b, rcond=None)
-    x = xs / sc
-    r = b - A @ x
-    res = [r]
+    rc = getattr(problem, "row_channel", None)
+    nch = 1 if rc is None else int(rc.max()) + 1
+    if nch == 1:
+        rc = np.zeros(b.size, dtype=int)
+        sig = np.ones(1)
+    else:
+        sig = np.maximum(np.asarray(problem.channel_floors(), float), 1e-300)
+    for _ in range(6 if nch > 1 else 1):
+        wrow = 1.0 / sig[rc]
+        Aw, bw = A * wrow[:, None], b * wrow
+        sc = np.sqrt(np.maximum(np.einsum("ij,ij->j", Aw, Aw), 1e-300))
+        As = Aw / sc
+        xs, *_ = np.linalg.lstsq(As, bw, rcond=None)
+        x = xs / sc
+        r = b - A @ x
+        sig_new = np.array([max(math.sqrt(float(np.mean(r[rc == c] ** 2))), 1e-300)
+                            for c in range(nch)])
+        if np.allclose(sig_new, sig, rtol=1e-3):
+            sig = sig_new
+            break
+        sig = sig_new
+    res = [r[rc == c] for c in range(nch)]
     L, rss, n = _objective(res)
-    s2 = rss[0] / max(n[0] - x.size, 1)
-    cov = np.linalg.pinv(As.T @ As) * s2 / np.outer(sc, sc)
+    # covariance with the final per-channel variances (dof-corrected)
+    s2 = np.array([rss[c] / max(n[c] - x.size / nch, 1) for c in range(nch)])
+    wrow = 1.0 / np.sqrt(s2[rc])
+    Aw = A * wrow[:, None]
+    sc = np.sqrt(np.maximum(np.einsum("ij,ij->j", Aw, Aw), 1e-300))
+    As = Aw / sc
+    cov = np.linalg.pinv(_gram(As, As)) / np.outer(sc, sc)
     nb = problem.n_base
     vals = [x[s] for s in slices]
     covs = [cov[s, s] for s in slices]
@@ -329,7 +353,9 @@ def _noise_cost(problem, f: Fit) -> float:
     if floors.size == f.n.size:
         rss_floor = f.n * floors ** 2
     else:   # several judged channels (e.g. body axes) inside one fitted channel
-        rss_floor = np.array([f.n.sum() / floors.size * float(np.sum(floors ** 2))])
+        ch = np.array([j.get("fit_channel", 0) for j in js])
+        rss_floor = np.array([f.n[c] / max(int(np.sum(ch == c)), 1) *
+                              float(np.sum(floors[ch == c] ** 2)) for c in range(f.n.size)])
     return float(np.sum(f.n / np.maximum(f.rss, 1e-300) * np.minimum(rss_floor, f.rss)))
 
 
@@ -367,7 +393,8 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
             gain = (cost_cur - float(w @ f.rss)) / excess
             inside = bool(np.all(v > cand.lower) and np.all(v < cand.upper))
             floor = getattr(cand, "floor", None)
-            resolved = floor is None or bool(np.all(np.abs(v - off) >= floor))
+            # a vector effect (ΔJ, a tilt) is resolved when its largest part is
+            resolved = floor is None or bool(np.max(np.abs(v - off) / floor) >= 1.0)
             ok = dbic < -bic_threshold and z > z_min and gain > min_gain and inside and resolved
             tried.append({"effect": cand.effect, "wheel": cand.wheel,
                           "parameters": [float(x) for x in v], "delta_bic": float(dbic),

@@ -22,13 +22,35 @@ def effect_record(step, problem) -> dict:
     cov = step.fit.cov[-1]
     sd = [(_f(math.sqrt(c)) if c is not None and np.isfinite(c) and c >= 0 else None)
           for c in np.diag(cov)]
+    extra = {}
     if t.effect == "constant_torque":
         params = {"torque_Nm": [float(x) for x in v]}
         unc = {"torque_Nm": sd}
+    elif t.effect == "axis_misalignment":
+        from ground.identify.spacecraft import _perp_basis
+        s0 = problem.G[:, t.wheel - 1] / np.linalg.norm(problem.G[:, t.wheel - 1])
+        e1, e2 = _perp_basis(s0)
+        s1 = s0 + v[0] * e1 + v[1] * e2
+        s1 = s1 / np.linalg.norm(s1)
+        params = {"spin_axis_B": [float(x) for x in s1]}
+        tilt = math.degrees(math.atan(math.hypot(float(v[0]), float(v[1]))))
+        sdp = [x if x is not None else float("nan") for x in sd]
+        unc = {"spin_axis_B": [_f(math.hypot(sdp[0] * a, sdp[1] * b)) for a, b in zip(e1, e2)]}
+        extra = {"tilt_deg": tilt, "nominal_spin_axis_B": [float(x) for x in s0]}
+    elif t.effect == "inertia_error":
+        from ground.identify.spacecraft import sym_from_vector
+        params = {"delta_J_kg_m2": sym_from_vector(v)}
+        unc = {"delta_J_kg_m2": sym_from_vector([x if x is not None else float("nan") for x in sd])}
+        unc["delta_J_kg_m2"] = [[_f(x) for x in row] for row in unc["delta_J_kg_m2"]]
+        note = getattr(problem, "inertia_scale_note", None)
+        extra = note(v, cov) if note else {}
+        if extra.get("scale_removed") is not None:
+            params = {"delta_J_kg_m2": extra.pop("scale_removed")}
     else:
         params = {t.names[0]: float(v[0])}
         unc = {t.names[0]: sd[0]}
     return {"name": t.effect, "wheel": t.wheel, "parameters": params, "uncertainty": unc,
+            **extra,
             "evidence": {"delta_bic": float(step.delta_bic),
                          "wald_z": _f(step.z) if math.isfinite(step.z) else None,
                          "weighted_residual_explained": float(step.gain),

@@ -64,8 +64,45 @@ def _window_zoh(t, f, edges):
     return c[edges[1:]] - c[edges[:-1]]
 
 
+_SYM_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz")
+SCALE_SD_MAX = 0.02        # 1σ of the J scale above which it is called not separable
+_SYM_BASIS = []
+for _i, _j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+    _E = np.zeros((3, 3))
+    _E[_i, _j] = _E[_j, _i] = 1.0
+    _SYM_BASIS.append(_E)
+
+
+def _perp_basis(s):
+    """Two unit vectors perpendicular to s (and to each other)."""
+    s = s / np.linalg.norm(s)
+    a = np.eye(3)[int(np.argmin(np.abs(s)))]
+    e1 = np.cross(s, a)
+    e1 /= np.linalg.norm(e1)
+    return [e1, np.cross(s, e1)]
+
+
+def sym_from_vector(v) -> list[list[float]]:
+    M = np.zeros((3, 3))
+    for x, E in zip(v, _SYM_BASIS):
+        M += x * E
+    return M.tolist()
+
+
+def _effect_vector(name, params, prob, wheel):
+    """A declared effect's parameter vector in the column order of ``_columns``."""
+    if name == "axis_misalignment":
+        s_true = np.asarray(params["spin_axis_B"], float)
+        s_true = s_true / np.linalg.norm(s_true)
+        return np.array([e @ s_true for e in _perp_basis(prob.G[:, wheel - 1])])
+    if name == "inertia_error":
+        M = np.asarray(params["delta_J_kg_m2"], float)
+        return np.array([M[0, 0], M[1, 1], M[2, 2], M[0, 1], M[0, 2], M[1, 2]])
+    return np.atleast_1d(np.asarray(next(iter(params.values())), dtype=float))
+
+
 class SpacecraftProblem:
-    channels = ("torque_residual_Nm",)
+    channels = ("torque_residual_Nm", "wheel_torque_residual_Nm")
     linear = True
 
     def __init__(self, log, model, declared, window_s: float = 1.0):
@@ -109,10 +146,20 @@ class SpacecraftProblem:
             gg = np.zeros_like(w)
         self.gg = _window_integral(t, gg, edges) / self.T
         self.mean_speed = np.abs(O).mean(axis=0)
-        for e in declared:
-            b = b - self._declared_torque(e)
+        # wheel rows: J_RW Ω̇_i = −(φ_i u_i + f_i(Ω_i)), window means: the wheel speeds carry
+        # the health and the friction directly (also what the body cannot see: friction torques
+        # that cancel through G's null space, the scale of J against θ)
+        self.Omega_step = O[edges[1:]] - O[edges[:-1]]
+        bw = -self.J_RW * self.Omega_step / self.T               # (nw, N)
+        # the gyroscopic columns of a misaligned axis and of an inertia error need ω, Ω
+        self._w, self._O = w, O
+        self.theta_ref = np.ones(N)          # θ used in the misalignment columns (set by the caller)
+        self.declared = list(declared)
         self._declared_keys = {(e.name, e.wheel) for e in declared}
-        self.b = b
+        self.b, self.bw = b, bw
+        for e in declared:
+            tb, tw = self._declared_torque(e)
+            self.b, self.bw = self.b - tb, self.bw - tw
 
     def set_alignment(self, shift_s: float) -> None:
         """u of row k acts over [t_k + shift, t_{k+1} + shift) (0: from its own row's time on;
@@ -157,16 +204,28 @@ class SpacecraftProblem:
         return self._floor
 
     def judge(self, f) -> list[dict]:
+        """Body axes (x, y, z) and wheel rows (one per wheel): differenced channels."""
         from ground.identify import noise
+
+        def hp(x):
+            d = np.diff(x)
+            return noise.MAD_TO_SIGMA * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(3.0)
         r = f.residuals[0].reshape(-1, 3)
         fl = self.noise_floor()
         out = []
         for a, ax in enumerate("xyz"):
             ra = r[:, a]
-            d = np.diff(ra)
-            hp = noise.MAD_TO_SIGMA * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(3.0)
-            out.append(noise.judge(f"torque_residual_{ax}_Nm", ra, max(fl[a], hp),
-                                   differenced=True))
+            j = noise.judge(f"torque_residual_{ax}_Nm", ra, max(fl[a], hp(ra)), differenced=True)
+            j["fit_channel"] = 0
+            out.append(j)
+        if len(f.residuals) > 1:
+            rw = f.residuals[1].reshape(-1, self.N)
+            fw = self.wheel_noise_floor()
+            for i in range(self.N):
+                j = noise.judge(f"wheel{i + 1}_torque_residual_Nm", rw[:, i],
+                                max(fw[i], hp(rw[:, i])), differenced=True)
+                j["fit_channel"] = 1
+                out.append(j)
         return out
 
     def window_mean(self, f):
@@ -231,23 +290,75 @@ class SpacecraftProblem:
         return g
 
     def _declared_torque(self, e):
-        cols = self._column_set(e.name, e.wheel)        # (nw, 3, k)
-        v = np.atleast_1d(np.asarray(next(iter(e.parameters.values())), dtype=float))
-        return np.einsum("wjk,k->wj", cols, v)
+        A3, AW, names = self._columns(e.name, e.wheel)
+        v = _effect_vector(e.name, e.parameters, self, e.wheel)
+        return np.einsum("wjk,k->wj", A3, v), np.einsum("wjk,k->wj", AW, v)
+
+    def _columns(self, name, wheel):
+        """(body columns (nw, 3, k), wheel-row columns (nw, N, k), parameter names)."""
+        nw, N = self.T.shape[0], self.N
+        zW = lambda k: np.zeros((nw, N, k))   # noqa: E731
+        if name in ("coulomb_friction", "viscous_friction"):
+            i = wheel - 1
+            x = self.sgn[:, i] if name == "coulomb_friction" else self.Om[:, i]
+            AW = zW(1)
+            AW[:, i, 0] = x
+            key = "torque_Nm" if name == "coulomb_friction" else "coefficient_Nm_s_per_rad"
+            return (x[:, None] * self.G[:, i][None, :])[:, :, None], AW, (key,)
+        if name == "gravity_gradient":
+            return self.gg[:, :, None], zW(1), ("scale",)
+        if name == "constant_torque":
+            return (np.broadcast_to(np.eye(3)[None], (nw, 3, 3)).copy(), zW(3),
+                    ("torque_Nm[0]", "torque_Nm[1]", "torque_Nm[2]"))
+        if name == "axis_misalignment":
+            # the true axis ŝ_i + a e1 + b e2 (e1, e2 ⊥ ŝ_i): torque θ_i u_i Δŝ_i (θ̂ from the
+            # nominal fit: the product is what the body sees) and the gyroscopic part
+            # −ω × (J_RW Δŝ_i Ω_i)
+            i = wheel - 1
+            E = _perp_basis(self.G[:, i])
+            th = self.theta_ref[i]
+            cols = []
+            for e in E:
+                gy = self.window_mean(np.cross(self._w, self.J_RW * self._O[:, i:i + 1] * e[None, :]))
+                cols.append(th * self.Uw[:, i:i + 1] * e[None, :] - gy)
+            return np.stack(cols, axis=2), zW(2), ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]")
+        if name == "inertia_error":
+            # J_true = J + ΔJ: the residual is −(ΔJ Δω/T + ∫ ω × (ΔJ ω) dτ / T); six ΔJ terms
+            cols = []
+            for Ek in _SYM_BASIS:
+                gy = self.window_mean(np.cross(self._w, self._w @ Ek.T))
+                cols.append(-(self.omega_step @ Ek.T / self.T + gy))
+            return np.stack(cols, axis=2), zW(6), tuple(f"delta_J[{k}]" for k in _SYM_NAMES)
+        raise KeyError(name)
+
+    def inertia_scale_note(self, v, cov) -> dict:
+        """Can the data tell the scale of J from the health θ? (J → (1+ε)J with θ → θ/(1+ε)
+        leaves the body rows nearly unchanged; only the wheel-speed rows and the wheel-momentum
+        term tell them apart.) ε̂ = ⟨ΔJ, J⟩/⟨J, J⟩ (Frobenius) and its 1σ from the fit; above
+        ``SCALE_SD_MAX`` the scale component is removed from the reported ΔJ and said so."""
+        Jv = np.array([self.J[0, 0], self.J[1, 1], self.J[2, 2],
+                       2 * self.J[0, 1], 2 * self.J[0, 2], 2 * self.J[1, 2]])
+        JJ = float(np.sum(self.J * self.J))
+        eps = float(Jv @ v) / JJ
+        c = np.asarray(cov, float)
+        sd = float(np.sqrt(max(Jv @ c @ Jv, 0.0))) / JJ if np.all(np.isfinite(c)) else float("inf")
+        out = {"inertia_scale": {"epsilon": eps, "epsilon_sd": sd,
+                                 "meaning": "ΔJ's component along J: J_true ≈ (1 + ε) J + shape"}}
+        if not sd < SCALE_SD_MAX:
+            shape = np.asarray(sym_from_vector(v)) - eps * self.J
+            out["inertia_scale"]["separable"] = False
+            out["inertia_scale"]["note"] = (
+                "the data cannot separate the scale of J from the health θ (1σ of the scale "
+                f"{100 * sd:.3g} %): the reported ΔJ has no component along J; θ carries the scale")
+            out["scale_removed"] = shape.tolist()
+        else:
+            out["inertia_scale"]["separable"] = True
+            out["inertia_scale"]["note"] = ("the wheel-speed rows fix θ, so the scale of J is "
+                                            f"determined: ε = {eps:.4g} ± {sd:.2g}")
+        return out
 
     def _column_set(self, name, wheel):
-        nw = self.T.shape[0]
-        if name == "coulomb_friction":
-            i = wheel - 1
-            return (self.sgn[:, i, None] * self.G[:, i][None, :])[:, :, None]
-        if name == "viscous_friction":
-            i = wheel - 1
-            return (self.Om[:, i, None] * self.G[:, i][None, :])[:, :, None]
-        if name == "gravity_gradient":
-            return self.gg[:, :, None]
-        if name == "constant_torque":
-            return np.broadcast_to(np.eye(3)[None], (nw, 3, 3)).copy()
-        raise KeyError(name)
+        return self._columns(name, wheel)[0]
 
     def candidates(self) -> list[Term]:
         one = lambda x: np.array([float(x)])   # noqa: E731
@@ -263,36 +374,78 @@ class SpacecraftProblem:
         c.append(Term("constant_torque", None, ("torque_Nm[0]", "torque_Nm[1]", "torque_Nm[2]"),
                       [np.zeros(3)], np.full(3, 1e-5), np.full(3, -1.0), np.full(3, 1.0),
                       regressor_name="time"))
+        for i in range(1, self.N + 1):
+            c.append(Term("axis_misalignment", i, ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]"),
+                          [np.zeros(2)], np.full(2, 1e-2), np.full(2, -1.0), np.full(2, 1.0),
+                          regressor_name=f"u{i}"))
+        c.append(Term("inertia_error", None, tuple(f"delta_J[{k}]" for k in _SYM_NAMES),
+                      [np.zeros(6)], np.full(6, 1e-2), np.full(6, -10.0), np.full(6, 10.0),
+                      regressor_name="omega_dot"))
         for t in c:
             t.off = np.zeros(t.k)
+            # resolution floors: an inertia error below 0.5 % of the largest inertia, a tilt
+            # below 0.1° (1.7e-3 rad) are not told from the discretisation of the log
+            if t.effect == "inertia_error":
+                t.floor = np.full(t.k, 5e-3 * float(np.max(np.abs(self.J))))
+            elif t.effect == "axis_misalignment":
+                t.floor = np.full(t.k, 1.7e-3)
         declared = getattr(self, "_declared_keys", set())
         return [t for t in c if t.key not in declared]
 
     def design(self, terms):
-        cols = [self.Y] + [self._column_set(t.effect, t.wheel) for t in terms]
-        A3 = np.concatenate(cols, axis=2)                  # (nw, 3, k)
+        """A, b (body rows, then wheel rows), parameter slices; ``row_channel`` says which."""
+        parts = [self._columns(t.effect, t.wheel) for t in terms]
+        YW = np.einsum("ij,wj->wij", np.eye(self.N), self.Uw)          # (nw, N, N)
+        A3 = np.concatenate([self.Y] + [p[0] for p in parts], axis=2)    # (nw, 3, k)
+        AW = np.concatenate([YW] + [p[1] for p in parts], axis=2)        # (nw, N, k)
+        b3, bw = self.b, self.bw
         nt = getattr(self, "n_train", None)
-        A3b = self.b
         if nt is not None:
-            A3, A3b = A3[nt], A3b[nt]
-        A = A3.reshape(-1, A3.shape[2])
-        b = A3b.reshape(-1)
+            A3, AW, b3, bw = A3[nt], AW[nt], b3[nt], bw[nt]
+        k = A3.shape[2]
+        A = np.vstack([A3.reshape(-1, k), AW.reshape(-1, k)])
+        b = np.concatenate([b3.reshape(-1), bw.reshape(-1)])
+        self.row_channel = np.concatenate([np.zeros(b3.size, dtype=int),
+                                           np.ones(bw.size, dtype=int)])
         slices, pos = [], self.N
         for t in terms:
             slices.append(slice(pos, pos + t.k))
             pos += t.k
         return A, b, slices
 
-    def residual_all(self, base, terms, values) -> np.ndarray:
-        """b − A x over every window (the held-out ones too), rows (nw, 3)."""
+    def channel_floors(self) -> np.ndarray:
+        """Starting weights of the two row groups: their noise floors (N·m)."""
+        fb = float(np.sqrt(np.mean(self.noise_floor() ** 2)))
+        return np.array([fb, float(np.sqrt(np.mean(self.wheel_noise_floor() ** 2)))])
+
+    def wheel_noise_floor(self) -> np.ndarray:
+        """Per-wheel floor of the wheel rows: J_RW √2 σ_Ω / T (Δ³ of the raw speeds)."""
+        from ground.identify import noise
+        sig = np.array([noise.white_sigma_from_samples(self._O[:, i]) for i in range(self.N)])
+        return self.J_RW * np.sqrt(2.0) * sig / float(np.median(self.T))
+
+    def _all(self, terms):
         nt = getattr(self, "n_train", None)
         self.n_train = None
         try:
-            A, b, slices = self.design(terms)
+            return self.design(terms)
         finally:
             self.n_train = nt
+
+    def residual_all(self, base, terms, values) -> np.ndarray:
+        """Body rows of b − A x over every window (the held-out ones too), (nw, 3)."""
+        A, b, _ = self._all(terms)
         x = np.concatenate([np.asarray(base, float)] + [np.asarray(v, float) for v in values])
-        return (b - A @ x).reshape(-1, 3)
+        r = b - A @ x
+        nw = self.T.shape[0]
+        return r[: nw * 3].reshape(-1, 3)
+
+    def wheel_residual_all(self, base, terms, values) -> np.ndarray:
+        A, b, _ = self._all(terms)
+        x = np.concatenate([np.asarray(base, float)] + [np.asarray(v, float) for v in values])
+        r = b - A @ x
+        nw = self.T.shape[0]
+        return r[nw * 3:].reshape(-1, self.N)
 
     def omega_error(self, residual: np.ndarray, rows=slice(None)) -> np.ndarray:
         """Window-ahead body-rate prediction error (rad/s), rows (nw, 3)."""

@@ -179,7 +179,7 @@ def sc_commands(t, bias=(40.0, -40.0, -40.0, 40.0)):
 def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), coulomb=None,
                    viscous=None, constant=None, inertial=None, dipole=None, spin_axes=None,
                    J_true=None, alignment="previous_row", omega_noise=OMEGA_NOISE_RAD_S,
-                   bias=(40.0, -40.0, -40.0, 40.0)) -> None:
+                   bias=(40.0, -40.0, -40.0, 40.0), u_scale=1.0, hold_null_space=False) -> None:
     """Write a spacecraft log. coulomb/viscous: per-wheel arrays; constant: body torque;
     inertial: a torque fixed in ECI; dipole: residual dipole (A m²) in body; spin_axes: true
     3×N G; J_true: true inertia."""
@@ -188,7 +188,8 @@ def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), co
     h = dt / sub
     t = np.arange(0.0, duration_s, dt)
     n = t.size
-    u = sc_commands(t)
+    u = sc_commands(t) * u_scale
+    nvec = np.array([1.0, -1.0, -1.0, 1.0]) / 2.0          # null space of the nominal G
     G = G_SC if spin_axes is None else np.asarray(spin_axes, float)
     J = J_SC if J_true is None else np.asarray(J_true, float)
     Ji = np.linalg.inv(J)
@@ -219,9 +220,13 @@ def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), co
     X = np.empty((n + 1, 10))
     X[0] = x
     for k in range(n):
+        if hold_null_space:
+            # momentum management: a null-space command that holds the wheels at their bias
+            # speeds (a body torque only through a degraded wheel's φ)
+            u[k] = u[k] + J_RW_SC * 0.05 * nvec * float(nvec @ (x[6:] - np.asarray(bias, float)))
         uk = u[k]
         # finer steps while a wheel is near a reversal (its friction torque switches sign)
-        ns = sub * 20 if np.min(np.abs(x[6:])) < 4.0 else sub
+        ns = sub * 5 if np.min(np.abs(x[6:])) < 4.0 else sub
         h = dt / ns
         for j in range(ns):
             tt = t[k] + j * h
