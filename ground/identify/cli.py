@@ -262,6 +262,26 @@ def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
                        "row on; -1 period: the row's state already reflects it)"}
 
 
+def _group_records(step, prob, z_min) -> list[dict]:
+    """A group term (one friction kind in every wheel) as one record per wheel whose value is
+    significant (|z| > z_min) and physical (> 0)."""
+    t = step.term
+    v, cov = step.fit.values[-1], step.fit.cov[-1]
+    key = "torque_Nm" if t.effect == "coulomb_friction" else "coefficient_Nm_s_per_rad"
+    out = []
+    for i in range(t.k):
+        sd = float(np.sqrt(max(cov[i, i], 0.0))) if np.isfinite(cov[i, i]) else float("nan")
+        z = abs(float(v[i])) / sd if sd > 0 else 0.0
+        if v[i] > 0 and z > z_min:
+            out.append({"name": t.effect, "wheel": i + 1, "parameters": {key: float(v[i])},
+                        "uncertainty": {key: sd},
+                        "evidence": {"delta_bic": float(step.delta_bic), "wald_z": z,
+                                     "weighted_residual_explained": float(step.gain),
+                                     "note": f"found as {t.effect} in every wheel (a group "
+                                             "hypothesis); this wheel's value is significant"}})
+    return out
+
+
 def _spacecraft_level(model, log_path, window_s, opts):
     from ground.identify import diagnose
     from ground.identify.spacecraft import SpacecraftProblem
@@ -285,6 +305,12 @@ def _spacecraft_level(model, log_path, window_s, opts):
     base_fit, final = sel.baseline, sel.final
     if alignment["used"]:
         base_fit = engine.fit(prob, [])       # the baseline at the fitted alignment
+    if any(t.effect == "axis_misalignment" for t in final.terms):
+        # the misalignment columns carry θ: iterate θ_ref to the fitted health
+        for _ in range(3):
+            prob.theta_ref = np.array(final.base)
+            final = engine.fit(prob, final.terms)
+        sel.final = final
     effects, plots = [], []
     js = prob.judge(final)
     structured = any(not j["consistent_with_noise"] for j in js)
@@ -299,11 +325,13 @@ def _spacecraft_level(model, log_path, window_s, opts):
                                                final.cov[: j + 1], final.residuals, final.rss,
                                                final.n, final.objective, final.k),
                          step.delta_bic, step.z, step.gain)
-        rec = report.effect_record(st, prob)
-        rec["explains_all"] = not ent
-        if ent:
-            rec["remainder"] = "a structured residual remains: see unexplained"
-        effects.append(rec)
+        recs = _group_records(st, prob, opts.get("z_min", 4.0)) \
+            if getattr(step.term, "group", False) else [report.effect_record(st, prob)]
+        for rec in recs:
+            rec["explains_all"] = not ent
+            if ent:
+                rec["remainder"] = "a structured residual remains: see unexplained"
+            effects.append(rec)
         rb, ra = prob.residual_all(base_fit.base, [], []), \
             prob.residual_all(final.base, final.terms, final.values)
         if step.term.wheel is not None:

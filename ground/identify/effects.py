@@ -26,7 +26,12 @@ Sign conventions (SI throughout):
 * ``speed_quantization`` {step_rad_s}: the reported speed is rounded to a multiple of step.
 * ``gravity_gradient`` {scale}: scale · 3μ/|r|⁵ · r_B × (J r_B).
 * ``constant_torque`` {torque_Nm: [x, y, z]}: a constant body-frame disturbance torque.
-(An ``inertia_scale`` candidate is not implemented: a model file naming it is rejected.)
+* ``axis_misalignment`` {spin_axis_B: [x, y, z]} per wheel: the true spin axis (normalised);
+  fitted as a tilt perpendicular to the nominal axis (the part along it is the health's).
+* ``inertia_error`` {delta_J_kg_m2: 3×3 symmetric}: J_true = J + ΔJ. The scale of J against the
+  health θ is fixed only by the wheel-speed rows; when they cannot fix it the output says so
+  and reports ΔJ without its component along J.
+(``wheel_imbalance`` is not implemented: a model file naming it is rejected.)
 """
 from __future__ import annotations
 
@@ -73,7 +78,15 @@ SPACECRAFT_EFFECTS: dict[str, EffectDef] = {e.name: e for e in (
               doc="scale·3μ/|r|⁵·r_B×(J r_B)"),
     EffectDef("constant_torque", ("torque_Nm",), "spacecraft", False, "linear",
               vector_key="torque_Nm", unit="N·m", doc="constant body-frame torque"),
+    EffectDef("axis_misalignment", ("spin_axis_B",), "spacecraft", True, "linear",
+              vector_key="spin_axis_B", unit="",
+              doc="the wheel's true unit spin axis in the body frame (torque θu·ŝ', momentum "
+                  "J_RW·Ω·ŝ')"),
+    EffectDef("inertia_error", ("delta_J_kg_m2",), "spacecraft", False, "linear",
+              vector_key="delta_J_kg_m2", unit="kg·m²",
+              doc="J_true = J + ΔJ (3×3 symmetric): the residual follows ω̇ and ω × (ΔJ ω)"),
 )}
+MATRIX_KEYS = {"delta_J_kg_m2"}
 
 
 def library(level: str) -> dict[str, EffectDef]:
@@ -103,11 +116,21 @@ def check_effect(level: str, name: str, wheel: Any, parameters: Any, n_wheels: i
         if k not in parameters:
             return f"{where}.parameters.{k}: missing for {name}"
         v = parameters[k]
-        if d.vector_key == k:
+        num = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool)   # noqa: E731
+        if k in MATRIX_KEYS:
             ok = isinstance(v, (list, tuple)) and len(v) == 3 and all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+                isinstance(r, (list, tuple)) and len(r) == 3 and all(num(x) for x in r) for r in v)
+            if not ok:
+                return f"{where}.parameters.{k}: must be a 3×3 list of numbers, got {v!r}"
+            if any(abs(v[i][j] - v[j][i]) > 1e-12 * max(1.0, abs(v[i][j])) for i in range(3)
+                   for j in range(3)):
+                return f"{where}.parameters.{k}: must be symmetric"
+        elif d.vector_key == k:
+            ok = isinstance(v, (list, tuple)) and len(v) == 3 and all(num(x) for x in v)
             if not ok:
                 return f"{where}.parameters.{k}: must be a list of 3 numbers, got {v!r}"
+            if name == "axis_misalignment" and sum(x * x for x in v) < 1e-12:
+                return f"{where}.parameters.{k}: must be a nonzero direction"
         elif not isinstance(v, (int, float)) or isinstance(v, bool):
             return f"{where}.parameters.{k}: must be a number, got {v!r}"
     return None

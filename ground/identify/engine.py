@@ -381,8 +381,14 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
         excess = max(cost_cur - _noise_cost(problem, current), 1e-12 * cost_cur)
         best: Step | None = None
         tried = []
+        groups = {t.effect for t in current.terms if getattr(t, "group", False)}
+        singles = {t.effect for t in current.terms if not getattr(t, "group", False)}
         for cand in problem.candidates():
             if cand.key in taken:
+                continue
+            # a group term (one effect in every wheel) and its single-wheel terms exclude
+            # each other (the same columns)
+            if (cand.effect in groups) or (getattr(cand, "group", False) and cand.effect in singles):
                 continue
             s0 = _best_start(problem, current, cand)
             f = fit(problem, current.terms + [cand], current.values + [s0], current.base)

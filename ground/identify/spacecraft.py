@@ -298,6 +298,12 @@ class SpacecraftProblem:
         """(body columns (nw, 3, k), wheel-row columns (nw, N, k), parameter names)."""
         nw, N = self.T.shape[0], self.N
         zW = lambda k: np.zeros((nw, N, k))   # noqa: E731
+        if name in ("coulomb_friction", "viscous_friction") and wheel is None:
+            # the group hypothesis: the same kind of friction in every wheel (own values)
+            parts = [self._columns(name, i + 1) for i in range(N)]
+            return (np.concatenate([p[0] for p in parts], axis=2),
+                    np.concatenate([p[1] for p in parts], axis=2),
+                    tuple(f"{p[2][0]}[wheel {i + 1}]" for i, p in enumerate(parts)))
         if name in ("coulomb_friction", "viscous_friction"):
             i = wheel - 1
             x = self.sgn[:, i] if name == "coulomb_friction" else self.Om[:, i]
@@ -368,6 +374,20 @@ class SpacecraftProblem:
                           one(1.0), regressor_name=f"sign(Omega{i})"))
             c.append(Term("viscous_friction", i, ("coefficient_Nm_s_per_rad",), [one(0)],
                           one(1e-7), one(0.0), one(1.0), regressor_name=f"Omega{i}"))
+        # group hypotheses: friction of one kind in every wheel (its own value per wheel). A
+        # greedy search one wheel at a time can be led astray when every wheel has it (the
+        # unmodelled friction of all wheels biases θ, and an inertia or constant-torque term
+        # then fits the bias); the group is reported wheel by wheel
+        N = self.N
+        c.append(Term("coulomb_friction", None, tuple(f"torque_Nm[wheel {i}]" for i in range(1, N + 1)),
+                      [np.zeros(N)], np.full(N, 1e-4), np.full(N, -1.0), np.ones(N),
+                      regressor_name="sign(Omega)"))
+        c[-1].group = True
+        c.append(Term("viscous_friction", None,
+                      tuple(f"coefficient_Nm_s_per_rad[wheel {i}]" for i in range(1, N + 1)),
+                      [np.zeros(N)], np.full(N, 1e-7), np.full(N, -1.0), np.ones(N),
+                      regressor_name="Omega"))
+        c[-1].group = True
         if self.has_position:
             c.append(Term("gravity_gradient", None, ("scale",), [one(0)], one(1.0), one(0.0),
                           one(100.0), regressor_name="gravity_gradient"))
@@ -378,8 +398,11 @@ class SpacecraftProblem:
             c.append(Term("axis_misalignment", i, ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]"),
                           [np.zeros(2)], np.full(2, 1e-2), np.full(2, -1.0), np.full(2, 1.0),
                           regressor_name=f"u{i}"))
+        # an inertia error beyond 30 % of the largest inertia is not an error of the model but
+        # the θ–J scale trade (J → (1+ε)J, θ → θ/(1+ε)) running away: out of bounds
+        jmax = 0.3 * float(np.max(np.abs(self.J)))
         c.append(Term("inertia_error", None, tuple(f"delta_J[{k}]" for k in _SYM_NAMES),
-                      [np.zeros(6)], np.full(6, 1e-2), np.full(6, -10.0), np.full(6, 10.0),
+                      [np.zeros(6)], np.full(6, 1e-2), np.full(6, -jmax), np.full(6, jmax),
                       regressor_name="omega_dot"))
         for t in c:
             t.off = np.zeros(t.k)
@@ -453,8 +476,14 @@ class SpacecraftProblem:
         return (r * self.T[rows]) @ self.Jinv.T
 
     def regressor(self, term, base, terms, values):
+        if term.effect in ("coulomb_friction", "viscous_friction") and term.wheel is None:
+            return "window-mean |Omega| of all wheels (rad/s)", np.abs(self.Om).mean(axis=1)
         if term.effect == "coulomb_friction" or term.effect == "viscous_friction":
             return f"window-mean Omega{term.wheel} (rad/s)", self.Om[:, term.wheel - 1]
+        if term.effect == "axis_misalignment":
+            return f"window-mean u{term.wheel} (N·m)", self.Uw[:, term.wheel - 1]
+        if term.effect == "inertia_error":
+            return "|window-mean ω̇| (rad/s²)", np.linalg.norm(self.omega_step / self.T, axis=1)
         if term.effect == "gravity_gradient":
             return "gravity-gradient torque |.| (N·m)", np.linalg.norm(self.gg, axis=1)
         return "time (s)", self.t_mid

@@ -221,9 +221,9 @@ def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), co
     X[0] = x
     for k in range(n):
         if hold_null_space:
-            # momentum management: a null-space command that holds the wheels at their bias
-            # speeds (a body torque only through a degraded wheel's φ)
-            u[k] = u[k] + J_RW_SC * 0.05 * nvec * float(nvec @ (x[6:] - np.asarray(bias, float)))
+            # a speed hold: each wheel is commanded back to its bias speed (time constant 2 s),
+            # so the speeds never reverse and friction never changes sign
+            u[k] = u[k] + J_RW_SC * 0.5 * (x[6:] - np.asarray(bias, float))
         uk = u[k]
         # finer steps while a wheel is near a reversal (its friction torque switches sign)
         ns = sub * 5 if np.min(np.abs(x[6:])) < 4.0 else sub
