@@ -10,7 +10,9 @@ Closes the identification loop of issue 6 inside the system, in MIL:
    DIR/model_before.yaml); identify (spacecraft level, θ estimated jointly):
    DIR/identify/ (identification.json, model.yaml, report.md, plots).
 3. *after*: add the found effects to the controller's model (``ControllerConfig.effects``:
-   feed-forward plus the ICL regression) and run again: DIR/after/. The updated model file is
+   feed-forward plus the ICL regression; an ``axis_misalignment`` goes into the controller's
+   G (``spin_axes``), an ``inertia_error`` into its J (``inertia_kg_m2``)) and run again:
+   DIR/after/. The updated model file is
    DIR/model.yaml (= DIR/identify/model.yaml).
 4. identify again on the after-run's log with the updated model (DIR/identify_after/): the
    identification error once the loop is closed (nothing should be left).
@@ -41,9 +43,41 @@ from flightsw.configschema import ConfigError
 MATTERS_PCT = 0.5          # percentage points of healthy-wheel error
 
 
+# effects that change the controller's model itself (its G and J), not its effect list
+MODEL_EFFECTS = ("axis_misalignment", "inertia_error")
+
+
+def _controller_model(ctl, found) -> dict:
+    """``with_controller`` changes for the found model effects: a misaligned wheel's axis goes
+    into the controller's G (``spin_axes``), an inertia error into its J (``inertia_kg_m2``)."""
+    axes = [list(map(float, a)) for a in ctl.spin_axes]
+    J = np.array(ctl.inertia_kg_m2, dtype=float)
+    changed = {}
+    for e in found:
+        name = e["name"] if isinstance(e, dict) else e.name
+        wheel = e["wheel"] if isinstance(e, dict) else e.wheel
+        par = e["parameters"] if isinstance(e, dict) else e.parameters
+        if name == "axis_misalignment":
+            a = np.array(par["spin_axis_B"], dtype=float)
+            axes[wheel - 1] = (a / np.linalg.norm(a)).tolist()
+            changed["spin_axes"] = True
+        elif name == "inertia_error":
+            J = J + np.array(par["delta_J_kg_m2"], dtype=float)
+            changed["inertia_kg_m2"] = True
+    out = {}
+    if "spin_axes" in changed:
+        out["spin_axes"] = tuple(tuple(a) for a in axes)
+    if "inertia_kg_m2" in changed:
+        Js = 0.5 * (J + J.T)
+        out["inertia_kg_m2"] = tuple(tuple(float(x) for x in r) for r in Js)
+    return out
+
+
 def _controller_effects(found: list[dict]) -> tuple[EffectConfig, ...]:
     out = []
     for e in found:
+        if e["name"] in MODEL_EFFECTS:
+            continue
         p = {k: (tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v))
              for k, v in e["parameters"].items()}
         out.append(EffectConfig(name=e["name"], wheel=e["wheel"], parameters=p))
@@ -53,6 +87,8 @@ def _controller_effects(found: list[dict]) -> tuple[EffectConfig, ...]:
 def _truth_as_controller_effects(truth) -> tuple[EffectConfig, ...]:
     out = []
     for e in truth:
+        if e.name in MODEL_EFFECTS:
+            continue
         p = dict(e.parameters)
         if e.name == "gravity_gradient":
             p = {"scale": 1.0}
@@ -133,13 +169,15 @@ def close_loop(scenario: str, out, window_s: float = 1.0, make_plots: bool = Tru
     added = _controller_effects(ident["effects"])
     (out / "model.yaml").write_text((out / "identify" / "model.yaml").read_text())
 
-    sc_after = with_controller(sc, effects=tuple(sc.controller.effects) + added)
+    sc_after = with_controller(sc, effects=tuple(sc.controller.effects) + added,
+                               **_controller_model(sc.controller, ident["effects"]))
     m_after, ts_after = _run(sc_after, out / "after", make_plots)
     log_after = spacecraft_log_from_timeseries(ts_after, el, out / "after" / "spacecraft_log.csv")
     ident_after = identify(log_after, out / "model.yaml", out / "identify_after", window_s=window_s)
 
     sc_truth = with_controller(sc, effects=tuple(sc.controller.effects)
-                               + _truth_as_controller_effects(sc.file.truth_effects))
+                               + _truth_as_controller_effects(sc.file.truth_effects),
+                               **_controller_model(sc.controller, sc.file.truth_effects))
     m_truth, ts_truth = _run(sc_truth, out / "truth_model", False)
     m_clean, _ = _run(with_effects(sc, ()), out / "truth_without_effects", False)
 
@@ -152,6 +190,8 @@ def close_loop(scenario: str, out, window_s: float = 1.0, make_plots: bool = Tru
                           for e in sc.file.truth_effects],
         "effects": ident["effects"],
         "controller_effects_after": [_effect_dict(e) for e in sc_after.controller.effects],
+        "controller_spin_axes_after": [list(a) for a in sc_after.controller.spin_axes],
+        "controller_inertia_kg_m2_after": [list(r) for r in sc_after.controller.inertia_kg_m2],
         "mean_error_healthy_pct_before": m_before["mean_error_healthy_pct"],
         "mean_error_healthy_pct_after": m_after["mean_error_healthy_pct"],
         "mean_error_degraded_pct_before": m_before["mean_error_degraded_pct"],

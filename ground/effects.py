@@ -10,6 +10,11 @@ Names and parameter keys are shared with the identification issue::
       parameters: {torque_Nm: 2.0e-4}
     - name: viscous_friction
       parameters: {coefficient_Nm_s_per_rad: 1.0e-7}
+    - name: axis_misalignment                      # per wheel: the true spin axis in body
+      wheel: 1
+      parameters: {spin_axis_B: [0.6, 0.58, 0.55]}
+    - name: inertia_error                          # J_true = J (satellite file) + delta_J
+      parameters: {delta_J_kg_m2: [[0.0433, 0, 0], [0, 0, 0], [0, 0, 0]]}
 
 The torque a wheel delivers to the body is phi u plus its friction (friction opposes the
 wheel's spin relative to the body); a wheel that cannot overcome its Coulomb friction sticks
@@ -35,12 +40,16 @@ EFFECT_KEYS = {
     "constant_torque": {"torque_Nm": "vec3"},
     "coulomb_friction": {"torque_Nm": "nonneg"},
     "viscous_friction": {"coefficient_Nm_s_per_rad": "nonneg"},
+    "axis_misalignment": {"spin_axis_B": "vec3"},      # per wheel: the true spin axis (normalised)
+    "inertia_error": {"delta_J_kg_m2": "sym3"},        # J_true = J (satellite file) + ΔJ
 }
+PER_WHEEL_ONLY = ("axis_misalignment",)
 
 
 @dataclass(frozen=True)
 class TruthEffectConfig:
-    name: Literal["gravity_gradient", "constant_torque", "coulomb_friction", "viscous_friction"]
+    name: Literal["gravity_gradient", "constant_torque", "coulomb_friction", "viscous_friction",
+                  "axis_misalignment", "inertia_error"]
     wheel: Optional[int] = field(default=None, metadata=rng(ge=1))
     parameters: dict[str, Any] = field(default_factory=dict)
 
@@ -54,16 +63,28 @@ class TruthEffectConfig:
             if k not in self.parameters:
                 raise ValueError(f"parameters.{k}: missing required key for {self.name}")
             v = self.parameters[k]
-            if kind == "vec3":
-                if (not isinstance(v, (list, tuple)) or len(v) != 3
-                        or not all(isinstance(e, (int, float)) and not isinstance(e, bool)
-                                   and math.isfinite(e) for e in v)):
+            num = lambda e: (isinstance(e, (int, float)) and not isinstance(e, bool)   # noqa: E731
+                             and math.isfinite(e))
+            if kind == "sym3":
+                if (not isinstance(v, (list, tuple)) or len(v) != 3 or not all(
+                        isinstance(r, (list, tuple)) and len(r) == 3 and all(num(e) for e in r)
+                        for r in v)):
+                    raise ValueError(f"parameters.{k}: must be a 3x3 list of finite numbers, got {v!r}")
+                if any(abs(v[i][j] - v[j][i]) > 1e-12 for i in range(3) for j in range(3)):
+                    raise ValueError(f"parameters.{k}: must be symmetric")
+            elif kind == "vec3":
+                if (not isinstance(v, (list, tuple)) or len(v) != 3 or not all(num(e) for e in v)):
                     raise ValueError(f"parameters.{k}: must be a list of 3 finite numbers, got {v!r}")
+                if self.name == "axis_misalignment" and sum(e * e for e in v) < 1e-12:
+                    raise ValueError(f"parameters.{k}: must be a nonzero direction")
             else:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                     raise ValueError(f"parameters.{k}: must be a finite number >= 0, got {v!r}")
-        if self.wheel is not None and self.name in ("gravity_gradient", "constant_torque"):
+        if self.wheel is not None and self.name in ("gravity_gradient", "constant_torque",
+                                                    "inertia_error"):
             raise ValueError(f"wheel: {self.name} is a spacecraft-wide effect (no wheel)")
+        if self.wheel is None and self.name in PER_WHEEL_ONLY:
+            raise ValueError(f"wheel: {self.name} is per wheel: give the wheel (1-based)")
 
 
 @njit(cache=True)
@@ -84,6 +105,8 @@ class TruthEffects:
         self.viscous_Nm_s_per_rad = np.zeros(n_wheels)
         self.constant_Nm = np.zeros(3)
         self.gravity_gradient = False
+        self.spin_axes = {}                  # wheel index (0-based) -> true unit axis
+        self.delta_J = np.zeros((3, 3))
         for e in effects:
             if e.wheel is not None and e.wheel > n_wheels:
                 raise ValueError(f"{e.name}: wheel {e.wheel} does not exist (1..{n_wheels})")
@@ -96,6 +119,11 @@ class TruthEffects:
                 self.coulomb_Nm[idx] += float(e.parameters["torque_Nm"])
             elif e.name == "viscous_friction":
                 self.viscous_Nm_s_per_rad[idx] += float(e.parameters["coefficient_Nm_s_per_rad"])
+            elif e.name == "axis_misalignment":
+                a = np.array(e.parameters["spin_axis_B"], dtype=float)
+                self.spin_axes[e.wheel - 1] = a / np.linalg.norm(a)
+            elif e.name == "inertia_error":
+                self.delta_J += np.array(e.parameters["delta_J_kg_m2"], dtype=float)
 
     def install(self, prop) -> None:
         """Static parts: friction coefficients and the constant torque."""
@@ -103,6 +131,16 @@ class TruthEffects:
         prop.visc[:] = self.viscous_Nm_s_per_rad
         prop.dist_Nm[:] = self.constant_Nm
         prop.gg[0] = 0.0
+        # a misaligned wheel: the truth's spin axis differs from the satellite file's
+        for i, a in self.spin_axes.items():
+            prop.G[:, i] = a
+        # an inertia error: the truth's J differs from the satellite file's
+        if np.any(self.delta_J):
+            J = prop.J + self.delta_J
+            if np.any(np.linalg.eigvalsh(J) <= 0):
+                raise ValueError("inertia_error: J + delta_J_kg_m2 is not positive definite")
+            prop.J[:] = J
+            prop.Jinv[:] = np.linalg.inv(J)
 
     def update(self, prop, r_N) -> None:
         """Per period: the gravity-gradient coefficient and r_hat_N (no allocation)."""
@@ -119,4 +157,8 @@ class TruthEffects:
             parts.append(f"Coulomb friction {self.coulomb_Nm.tolist()} N·m")
         if np.any(self.viscous_Nm_s_per_rad):
             parts.append(f"viscous friction {self.viscous_Nm_s_per_rad.tolist()} N·m·s/rad")
+        for i, a in sorted(self.spin_axes.items()):
+            parts.append(f"wheel {i + 1} spin axis {np.round(a, 5).tolist()}")
+        if np.any(self.delta_J):
+            parts.append(f"inertia error ΔJ {np.round(self.delta_J, 6).tolist()} kg·m²")
         return ", ".join(parts) or "none"

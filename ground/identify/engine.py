@@ -266,7 +266,9 @@ def _fit_linear(problem, terms, values) -> Fit:
         xs, *_ = np.linalg.lstsq(As, bw, rcond=None)
         x = xs / sc
         r = b - A @ x
-        sig_new = np.array([max(math.sqrt(float(np.mean(r[rc == c] ** 2))), 1e-300)
+        mins = np.asarray(problem.channel_min_floors(), float) if hasattr(
+            problem, "channel_min_floors") else np.full(nch, 1e-300)
+        sig_new = np.array([max(math.sqrt(float(np.mean(r[rc == c] ** 2))), mins[c])
                             for c in range(nch)])
         if np.allclose(sig_new, sig, rtol=1e-3):
             sig = sig_new
@@ -274,6 +276,12 @@ def _fit_linear(problem, terms, values) -> Fit:
         sig = sig_new
     res = [r[rc == c] for c in range(nch)]
     L, rss, n = _objective(res)
+    if nch > 1 and hasattr(problem, "channel_min_floors"):
+        # the likelihood with each channel's variance bounded below by its floor (a
+        # noise-free channel must not dominate by ln(RSS) → −∞)
+        mins = np.asarray(problem.channel_min_floors(), float)
+        v = np.maximum(rss / n, mins ** 2)
+        L = float(np.sum(n * np.log(v) + rss / v - n))
     # covariance with the final per-channel variances (dof-corrected)
     s2 = np.array([rss[c] / max(n[c] - x.size / nch, 1) for c in range(nch)])
     wrow = 1.0 / np.sqrt(s2[rc])
@@ -344,6 +352,17 @@ def consistent_with_noise(problem, f: Fit) -> tuple[bool, list[dict]]:
     return all(j["consistent_with_noise"] for j in js), js
 
 
+def _weights(problem, f: Fit) -> np.ndarray:
+    """Per-channel weights n_c / RSS_c, with RSS_c bounded below by the channel's smallest
+    credited noise (``problem.channel_min_floors``, if any)."""
+    lo = np.full(f.n.size, 1e-300)
+    if hasattr(problem, "channel_min_floors"):
+        m = np.asarray(problem.channel_min_floors(), float)
+        if m.size == f.n.size:
+            lo = np.maximum(lo, f.n * m ** 2)
+    return f.n / np.maximum(f.rss, lo)
+
+
 def _noise_cost(problem, f: Fit) -> float:
     """Weighted cost the residual would have at its noise floors (current weights)."""
     _, js = consistent_with_noise(problem, f)
@@ -356,7 +375,7 @@ def _noise_cost(problem, f: Fit) -> float:
         ch = np.array([j.get("fit_channel", 0) for j in js])
         rss_floor = np.array([f.n[c] / max(int(np.sum(ch == c)), 1) *
                               float(np.sum(floors[ch == c] ** 2)) for c in range(f.n.size)])
-    return float(np.sum(f.n / np.maximum(f.rss, 1e-300) * np.minimum(rss_floor, f.rss)))
+    return float(np.sum(_weights(problem, f) * np.minimum(rss_floor, f.rss)))
 
 
 def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
@@ -375,7 +394,7 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
             last_tried = []
             break
         taken = {t.key for t in current.terms}
-        w = current.n / np.maximum(current.rss, 1e-300)
+        w = _weights(problem, current)
         cost_cur = float(w @ current.rss)
         # the gain is judged against the structured part (what is above the noise floor)
         excess = max(cost_cur - _noise_cost(problem, current), 1e-12 * cost_cur)

@@ -65,6 +65,7 @@ def _window_zoh(t, f, edges):
 
 
 _SYM_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz")
+REL_FLOOR = 1e-6           # see SpacecraftProblem.channel_min_floors
 SCALE_SD_MAX = 0.02        # 1σ of the J scale above which it is called not separable
 _SYM_BASIS = []
 for _i, _j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
@@ -212,10 +213,12 @@ class SpacecraftProblem:
             return noise.MAD_TO_SIGMA * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(3.0)
         r = f.residuals[0].reshape(-1, 3)
         fl = self.noise_floor()
+        mins = self.channel_min_floors()
         out = []
         for a, ax in enumerate("xyz"):
             ra = r[:, a]
-            j = noise.judge(f"torque_residual_{ax}_Nm", ra, max(fl[a], hp(ra)), differenced=True)
+            j = noise.judge(f"torque_residual_{ax}_Nm", ra, max(fl[a], hp(ra), mins[0]),
+                            differenced=True)
             j["fit_channel"] = 0
             out.append(j)
         if len(f.residuals) > 1:
@@ -223,7 +226,7 @@ class SpacecraftProblem:
             fw = self.wheel_noise_floor()
             for i in range(self.N):
                 j = noise.judge(f"wheel{i + 1}_torque_residual_Nm", rw[:, i],
-                                max(fw[i], hp(rw[:, i])), differenced=True)
+                                max(fw[i], hp(rw[:, i]), mins[1]), differenced=True)
                 j["fit_channel"] = 1
                 out.append(j)
         return out
@@ -436,10 +439,18 @@ class SpacecraftProblem:
             pos += t.k
         return A, b, slices
 
+    def channel_min_floors(self) -> np.ndarray:
+        """The smallest noise level each row group is credited with: ``REL_FLOOR`` of the RMS
+        of its data (a noise-free log, e.g. a simulation's own state, is explained to one part
+        in 10⁶ of its signal, not to the digits it was printed with)."""
+        return np.array([REL_FLOOR * float(np.sqrt(np.mean(self.b ** 2))),
+                         REL_FLOOR * float(np.sqrt(np.mean(self.bw ** 2)))]) + 1e-300
+
     def channel_floors(self) -> np.ndarray:
         """Starting weights of the two row groups: their noise floors (N·m)."""
         fb = float(np.sqrt(np.mean(self.noise_floor() ** 2)))
-        return np.array([fb, float(np.sqrt(np.mean(self.wheel_noise_floor() ** 2)))])
+        return np.maximum(np.array([fb, float(np.sqrt(np.mean(self.wheel_noise_floor() ** 2)))]),
+                          self.channel_min_floors())
 
     def wheel_noise_floor(self) -> np.ndarray:
         """Per-wheel floor of the wheel rows: J_RW √2 σ_Ω / T (Δ³ of the raw speeds)."""

@@ -146,3 +146,74 @@ def test_spacecraft_effects_outside_vocabulary(tmp_path, kw, words, capsys):
     with capsys.disabled():
         print(f"\n  outside spacecraft {kw}: effects {[e['name'] for e in r['effects']]}, "
               f"unexplained {[e['signature'][:45] for e in r['unexplained']]}")
+
+
+def _tilted_axes(wheel: int, deg: float):
+    """Nominal G with wheel's axis tilted by ``deg`` about an axis perpendicular to it."""
+    G = tm.G_SC.copy()
+    s = G[:, wheel - 1]
+    p = np.cross(s, [0.0, 0.0, 1.0])
+    p /= np.linalg.norm(p)
+    a = np.radians(deg)
+    G[:, wheel - 1] = np.cos(a) * s + np.sin(a) * np.cross(p, s)
+    return G
+
+
+def test_spacecraft_axis_misalignment_found(tmp_path, capsys):
+    G = _tilted_axes(1, 2.0)
+    r = _sc(tmp_path, spin_axes=G)
+    found = [(e["name"], e["wheel"]) for e in r["effects"]]
+    assert ("axis_misalignment", 1) in found and len(found) == 1, found
+    e = r["effects"][0]
+    s_est = np.array(e["parameters"]["spin_axis_B"])
+    tilt_err = np.degrees(np.arccos(np.clip(s_est @ G[:, 0], -1, 1)))
+    b = r["error_before"]["overall"]["torque_residual_Nm"]
+    a = r["error_after"]["overall"]["torque_residual_Nm"]
+    with capsys.disabled():
+        print(f"\n  misalignment wheel 1 (2°): tilt found {e['tilt_deg']:.3f}°, axis error "
+              f"{tilt_err:.3f}°, held-out torque residual {b:.3g} -> {a:.3g} ({a / b:.3f})")
+    assert abs(e["tilt_deg"] - 2.0) <= 0.4 and tilt_err < 0.4
+    assert a <= 0.5 * b
+
+
+def test_spacecraft_inertia_error_found(tmp_path, capsys):
+    J = tm.J_SC.copy()
+    J[0, 0] *= 1.10
+    r = _sc(tmp_path, J_true=J)
+    assert [(e["name"], e["wheel"]) for e in r["effects"]] == [("inertia_error", None)]
+    e = r["effects"][0]
+    dJ = np.array(e["parameters"]["delta_J_kg_m2"])
+    truth = J - tm.J_SC
+    b = r["error_before"]["overall"]["torque_residual_Nm"]
+    a = r["error_after"]["overall"]["torque_residual_Nm"]
+    with capsys.disabled():
+        print(f"\n  inertia error J_xx +10 %: ΔJ_xx {dJ[0, 0]:.5g} (truth {truth[0, 0]:.5g}), "
+              f"max other |ΔJ| {np.max(np.abs(dJ - np.diag([dJ[0, 0], 0, 0]))):.2g}; "
+              f"{e['inertia_scale']['note']}; held-out {b:.3g} -> {a:.3g} ({a / b:.3f})")
+    assert abs(dJ[0, 0] - truth[0, 0]) <= 0.2 * truth[0, 0]
+    assert np.max(np.abs(dJ - np.diag([dJ[0, 0], 0, 0]))) < 0.2 * truth[0, 0]
+    assert e["inertia_scale"]["separable"] is True
+    np.testing.assert_allclose(r["health"], [1, 1, 0.5, 1], atol=0.01)
+    assert a <= 0.5 * b
+
+
+@pytest.mark.parametrize("alignment", ["previous_row", "own_row"])
+def test_friction_every_wheel_speeds_held_degraded_wheel(tmp_path, alignment, capsys):
+    """The missed kind 3: Coulomb friction in every wheel, speeds held (never reversing), one
+    wheel degraded (φ₃ = 0.5): every wheel's friction found, θ at the truth, nothing left."""
+    r = _sc(tmp_path, coulomb=[2e-4] * 4, bias=(100, -100, -100, 100), u_scale=0.4,
+            hold_null_space=True, alignment=alignment)
+    fr = {e["wheel"]: e["parameters"]["torque_Nm"] for e in r["effects"]
+          if e["name"] == "coulomb_friction"}
+    assert sorted(fr) == [1, 2, 3, 4] and len(r["effects"]) == 4, r["effects"]
+    for v in fr.values():
+        assert abs(v - 2e-4) <= 0.2 * 2e-4
+    np.testing.assert_allclose(r["health"], [1, 1, 0.5, 1], atol=0.01)
+    assert r["unexplained"] == [] and r["health_reliable"] is True
+    b = r["error_before"]["overall"]["torque_residual_Nm"]
+    a = r["error_after"]["overall"]["torque_residual_Nm"]
+    with capsys.disabled():
+        print(f"\n  friction every wheel, held speeds, {alignment}: {fr}, health "
+              f"{np.round(r['health'], 4).tolist()} (before {np.round(r['health_before'], 3).tolist()}),"
+              f" held-out {b:.3g} -> {a:.3g} ({a / b:.3f})")
+    assert a <= 0.5 * b

@@ -1,0 +1,33 @@
+name: journal-case1-inertia-error
+description: "Journal case 1 with the truth's J_xx 10 % above the controller's (satellite file) J; issue 9: groundsim close-loop gives the controller the identified J."
+satellite: satellite-journal.yaml
+controller:
+  K: 0.5
+  alpha: 0.03
+  beta: 5.0e-3
+  gamma: 100.0
+  lambda_bar: 1.0e-7
+  theta_min: 0.0
+  theta_max: 1.0
+  theta_init: 1.0
+  k_icl: 10.0
+fault_injection:
+  - {wheel: 3, kind: constant, value: 0.0}
+command: {mode: current}
+truth_effects:
+  - {name: inertia_error, parameters: {delta_J_kg_m2: [[0.04333, 0, 0], [0, 0, 0], [0, 0, 0]]}}   # J_xx 0.4333 -> 0.47663
+orbit: {a_m: 6.878e+6, e: 0.0, i_rad: 0.8901, argp_rad: 0.5236, raan_rad: 0.3491, nu0_rad: 0.7854}
+schedule:
+  - {start_s: 0, mode: inertial}
+  - {start_s: 720, mode: nadir}
+  - {start_s: 1440, mode: inertial}
+  - {start_s: 2000, mode: nadir}
+duration_s: 4000
+control_period_s: 0.1
+max_step_s: 0.05
+reference:
+  source: "journal (Nehma et al., J. Spacecraft and Rockets, doi 10.2514/1.A36424), case 1"
+  lambda_cross_time_s: 720
+  mean_error_degraded_pct: 1.38
+  mean_error_healthy_pct: 6.38
+  max_torque_degraded_pct: 6.46
