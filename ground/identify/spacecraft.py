@@ -66,7 +66,7 @@ def _window_zoh(t, f, edges):
 
 _SYM_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz")
 REL_FLOOR = 1e-6           # see SpacecraftProblem.channel_min_floors
-SCALE_SD_MAX = 0.02        # 1σ of the J scale above which it is called not separable
+SCALE_SD_MAX = 0.005       # 1σ of the J scale above which it is called not separable (θ trades 1:1 with it)
 _SYM_BASIS = []
 for _i, _j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
     _E = np.zeros((3, 3))

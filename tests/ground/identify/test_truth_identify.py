@@ -217,3 +217,22 @@ def test_friction_every_wheel_speeds_held_degraded_wheel(tmp_path, alignment, ca
               f"{np.round(r['health'], 4).tolist()} (before {np.round(r['health_before'], 3).tolist()}),"
               f" held-out {b:.3g} -> {a:.3g} ({a / b:.3f})")
     assert a <= 0.5 * b
+
+
+SPEED_NOISE_UNINFORMATIVE = 40.0
+
+
+def test_inertia_scale_not_separable_says_so(tmp_path, capsys):
+    """Wheel speeds logged with heavy noise: the wheel rows cannot fix θ, so the scale of
+    J against θ is undetermined; the output says so and reports ΔJ without its part along J."""
+    J = tm.J_SC.copy()
+    J[0, 0] *= 1.10
+    r = _sc(tmp_path, J_true=J, speed_noise=SPEED_NOISE_UNINFORMATIVE)
+    e = next(e for e in r["effects"] if e["name"] == "inertia_error")
+    sc = e["inertia_scale"]
+    dJ = np.array(e["parameters"]["delta_J_kg_m2"])
+    along = float(np.sum(dJ * tm.J_SC)) / float(np.sum(tm.J_SC * tm.J_SC))
+    with capsys.disabled():
+        print(f"\n  inertia error, noisy wheel speeds: {sc['note']}; ΔJ_xx reported {dJ[0, 0]:.4g}")
+    assert sc["separable"] is False and "cannot separate" in sc["note"]
+    assert abs(along) < 1e-9

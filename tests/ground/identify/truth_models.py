@@ -179,7 +179,8 @@ def sc_commands(t, bias=(40.0, -40.0, -40.0, 40.0)):
 def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), coulomb=None,
                    viscous=None, constant=None, inertial=None, dipole=None, spin_axes=None,
                    J_true=None, alignment="previous_row", omega_noise=OMEGA_NOISE_RAD_S,
-                   bias=(40.0, -40.0, -40.0, 40.0), u_scale=1.0, hold_null_space=False) -> None:
+                   bias=(40.0, -40.0, -40.0, 40.0), u_scale=1.0, hold_null_space=False,
+                   speed_noise=SPEED_NOISE_RAD_S) -> None:
     """Write a spacecraft log. coulomb/viscous: per-wheel arrays; constant: body torque;
     inertial: a torque fixed in ECI; dipole: residual dipole (A m²) in body; spin_axes: true
     3×N G; J_true: true inertia."""
@@ -248,7 +249,7 @@ def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), co
         cols[f"w{name}_rad_s"] = w[:, a]
     for a in range(3):
         cols[f"mrp{a + 1}"] = S[:, 3 + a]
-    O = S[:, 6:] + rng.normal(0, SPEED_NOISE_RAD_S, (n, 4))
+    O = S[:, 6:] + rng.normal(0, speed_noise, (n, 4))
     for i in range(4):
         cols[f"Omega{i + 1}_rad_s"] = O[:, i]
     for i in range(4):
