@@ -6,10 +6,24 @@ and writes DIR/identification.json, DIR/model.yaml (the input model with the fou
 added), plots and DIR/report.md. Bad input: a message naming the file, line or key on
 stderr, exit 2, nothing written. Nothing missing: exit 0 with an empty effects list.
 
-Wheel level: the selection runs on the first ``--screen-samples`` samples of each wheel
-(default 8000, 400 s at 20 Hz: plenty for the BIC decisions and far cheaper, since every
-candidate is a full output-error simulation); the chosen effects are then refitted on the
-whole log, and the before/after errors are those of the whole log.
+Before the selection, the alignment of the command columns against the measured ones is fitted
+(a signed sub-period shift, one per log: logs from other tools may put in a row a measurement
+that already reflects that row's command), and reported under ``alignment``.
+
+Honest before/after: the fit and the selection use only part of the log; ``error_before`` /
+``error_after`` are measured on the rest (``held_out`` says which part). Wheel level: the last
+quarter of the log is held out (the model is simulated from the start through it); the
+selection runs on the first ``--screen-samples`` samples of each wheel (default 8000, 400 s at
+20 Hz: plenty for the BIC decisions and far cheaper, since every candidate is a full
+output-error simulation) and the chosen effects are refitted on the first three quarters.
+Spacecraft level: every fourth block of 50 windows is held out.
+
+Also in identification.json: ``noise`` (per channel: RMS, noise floor, RMS over floor,
+whiteness statistic with its null, consistent_with_noise, before and after), ``unexplained``
+(what a structured residual follows when no effect of the library explains it; empty when the
+residual is consistent with noise), each effect's ``explains_all``; spacecraft level:
+``health``, ``health_uncertainty`` (1σ, scaled by the residual's RMS over its floor when above
+one), ``health_reliable`` (false while a structured residual remains).
 """
 from __future__ import annotations
 

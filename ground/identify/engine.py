@@ -15,17 +15,21 @@ Parameters of non-smooth terms (a quantisation step) are not differentiated: the
 the term's own scan and held. The parameter covariance is (Jᵀ W J)⁻¹ with W the final
 weights (it assumes white residuals: the whiteness figure says how far that holds).
 
-Selection. Greedy forward selection with BIC = L + k ln N: each round fits every candidate
-not yet chosen together with those already chosen, and adds the one that lowers BIC most,
-provided (a) ΔBIC < −``bic_threshold``, (b) its parameters are significant (Wald z >
-``z_min``), (c) it explains at least ``min_gain`` of the remaining weighted residual, and
-(d) the value is inside the term's physical bounds and above its resolution floor (a time
-constant or delay below a tenth of the log period, a torque scale within 2 % of one: the log
-cannot tell such an effect from the discretisation of whatever produced it). It stops when no candidate qualifies.
-The whiteness check (Ljung–Box on 20 lags against the 99.9 % χ² quantile, every channel) is
-reported before and after: a residual still coloured at the end says that something outside
-the library is left (a white residual alone does not stop the search: a quantisation error
-is nearly white but far above the noise).
+Selection. Greedy forward selection with BIC = L + k ln N. Before each round the residual is
+judged against its noise floor, channel by channel (``problem.judge``, see
+:mod:`ground.identify.noise`: a robust floor from the data, the RMS as a multiple of it, a
+whiteness statistic with the null of the channel — white for output-error residuals, a
+one-step difference of white noise, lag-1 −0.5, for the spacecraft level's ΔJω rows); the
+selection stops as soon as every channel is consistent with noise. Otherwise each round fits
+every candidate not yet chosen together with those already chosen, and adds the one that
+lowers BIC most, provided (a) ΔBIC < −``bic_threshold``, (b) its parameters are significant
+(Wald z > ``z_min``), (c) it explains at least ``min_gain`` of the *structured* part of the
+weighted residual (what lies above the noise floors), and (d) the value is inside the term's
+physical bounds and above its resolution floor (a time constant or delay below a tenth of the
+log period, a torque scale within 2 % of one: the log cannot tell such an effect from the
+discretisation of whatever produced it). When no candidate qualifies while structure remains,
+the stop reason says so and the caller reports what the residual follows
+(:mod:`ground.identify.diagnose`, ``unexplained``).
 """
 from __future__ import annotations
 
