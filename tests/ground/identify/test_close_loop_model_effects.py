@@ -23,6 +23,8 @@ def _report(r, capsys):
               f"{r['mean_error_healthy_pct_truth_model']:.3f}), degraded "
               f"{r['mean_error_degraded_pct_before']:.3f} -> {r['mean_error_degraded_pct_after']:.3f} %"
               f" (truth model {r['mean_error_degraded_pct_truth_model']:.3f})")
+    # identified again with the updated model (the effect declared): nothing left to add
+    assert r["identification_after_closing"]["effects"] == []
     for k in ("healthy", "degraded"):
         assert abs(r[f"mean_error_{k}_pct_after"] - r[f"mean_error_{k}_pct_truth_model"]) <= 0.1
 
