@@ -101,6 +101,11 @@ def _read(path) -> tuple[list[str], np.ndarray]:
         m2 = re.search(r"line (\d+)", msg)
         m = re.search(r"at row (\d+)", msg)
         line = int(m2.group(1)) if m2 else (int(m.group(1)) + 2 if m else None)
+        mv = re.search(r"could not convert string '([^']*)'", msg)
+        mc = re.search(r"column (\d+)", msg)
+        col = names[int(mc.group(1)) - 1] if mc and 0 < int(mc.group(1)) <= len(names) else None
+        if mv:
+            raise LogError(p, f"malformed row: {mv.group(1)!r} is not a number", line, col) from None
         raise LogError(p, f"malformed row: {msg.splitlines()[0]}", line) from None
     if data.size == 0:
         raise LogError(p, "no data rows (the file has only a header)", 2)

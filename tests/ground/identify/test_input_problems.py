@@ -102,3 +102,15 @@ def test_run_timeseries_is_read(tmp_path):
     assert r["level"] == "spacecraft" and len(r["health"]) == 4
     # journal case 1: wheel 3 fails; the health fit from the run's own data says so
     assert r["health"][2] < 0.2 and min(r["health"][i] for i in (0, 1, 3)) > 0.8
+
+
+def test_non_number_named_by_line_and_column(files, capsys):
+    tmp_path, log, model = files
+    lines = log.read_text().splitlines()
+    f = lines[6].split(",")
+    f[2] = "abc"                                             # line 7, third column
+    lines[6] = ",".join(f)
+    log.write_text("\n".join(lines) + "\n")
+    err = _run2(tmp_path, log, model, capsys)
+    hdr = lines[0].split(",")
+    assert f"{log}:7:" in err and "'abc' is not a number" in err and hdr[2] in err
