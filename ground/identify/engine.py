@@ -259,40 +259,53 @@ def _fit_linear(problem, terms, values) -> Fit:
     nch = 1 if rc is None else int(rc.max()) + 1
     if nch == 1:
         rc = np.zeros(b.size, dtype=int)
-        sig = np.ones(1)
-    else:
-        sig = np.maximum(np.asarray(problem.channel_floors(), float), 1e-300)
-    for _ in range(6 if nch > 1 else 1):
-        wrow = 1.0 / sig[rc]
-        Aw, bw = A * wrow[:, None], b * wrow
-        sc = np.sqrt(np.maximum(np.einsum("ij,ij->j", Aw, Aw), 1e-300))
-        As = Aw / sc
-        xs, *_ = np.linalg.lstsq(As, bw, rcond=None)
-        x = xs / sc
-        r = b - A @ x
-        mins = np.asarray(problem.channel_min_floors(), float) if hasattr(
-            problem, "channel_min_floors") else np.full(nch, 1e-300)
-        sig_new = np.array([max(math.sqrt(float(np.mean(r[rc == c] ** 2))), mins[c])
-                            for c in range(nch)])
-        if np.allclose(sig_new, sig, rtol=1e-3):
+    k = A.shape[1]
+    # per-channel normal equations, once: the reweighting then costs k×k work only
+    # (einsum, not BLAS: tall-skinny products are faster without BLAS threads on a busy machine)
+    Gc, gc, bb, n = [], [], [], np.zeros(nch)
+    for c in range(nch):
+        m = rc == c
+        Ac, bc = A[m], b[m]
+        Gc.append(np.einsum("ij,ik->jk", Ac, Ac))
+        gc.append(np.einsum("ij,i->j", Ac, bc))
+        bb.append(float(np.einsum("i,i->", bc, bc)))
+        n[c] = float(m.sum())
+    mins = np.asarray(problem.channel_min_floors(), float) if (
+        nch > 1 and hasattr(problem, "channel_min_floors")) else np.full(nch, 1e-300)
+    sig = (np.maximum(np.asarray(problem.channel_floors(), float), 1e-300) if nch > 1
+           else np.ones(1))
+
+    def solve(w):
+        G = sum(wc * Gi for wc, Gi in zip(w, Gc))
+        g = sum(wc * gi for wc, gi in zip(w, gc))
+        d = np.sqrt(np.maximum(np.diag(G), 1e-300))
+        Gs = G / np.outer(d, d)
+        P = np.linalg.pinv(Gs, rcond=1e-13, hermitian=True)
+        return (P @ (g / d)) / d, P, d
+
+    def rss_of(x):
+        return np.array([max(bb[c] - 2.0 * float(x @ gc[c]) + float(x @ Gc[c] @ x), 0.0)
+                         for c in range(nch)])
+    for _ in range(8 if nch > 1 else 1):
+        x, P, d = solve(1.0 / sig ** 2)
+        rss = rss_of(x)
+        sig_new = np.maximum(np.sqrt(rss / n), mins)
+        if np.allclose(sig_new, sig, rtol=1e-4):
             sig = sig_new
             break
         sig = sig_new
+    r = b - A @ x
     res = [r[rc == c] for c in range(nch)]
     L, rss, n = _objective(res)
-    if nch > 1 and hasattr(problem, "channel_min_floors"):
+    if nch > 1:
         # the likelihood with each channel's variance bounded below by its floor (a
         # noise-free channel must not dominate by ln(RSS) → −∞)
-        mins = np.asarray(problem.channel_min_floors(), float)
         v = np.maximum(rss / n, mins ** 2)
         L = float(np.sum(n * np.log(v) + rss / v - n))
     # covariance with the final per-channel variances (dof-corrected)
-    s2 = np.array([rss[c] / max(n[c] - x.size / nch, 1) for c in range(nch)])
-    wrow = 1.0 / np.sqrt(s2[rc])
-    Aw = A * wrow[:, None]
-    sc = np.sqrt(np.maximum(np.einsum("ij,ij->j", Aw, Aw), 1e-300))
-    As = Aw / sc
-    cov = np.linalg.pinv(_gram(As, As)) / np.outer(sc, sc)
+    s2 = np.array([max(rss[c] / max(n[c] - x.size / nch, 1), mins[c] ** 2) for c in range(nch)])
+    _, P, d = solve(1.0 / s2)
+    cov = P / np.outer(d, d)
     nb = problem.n_base
     vals = [x[s] for s in slices]
     covs = [cov[s, s] for s in slices]

@@ -443,8 +443,10 @@ class SpacecraftProblem:
         """The smallest noise level each row group is credited with: ``REL_FLOOR`` of the RMS
         of its data (a noise-free log, e.g. a simulation's own state, is explained to one part
         in 10⁶ of its signal, not to the digits it was printed with)."""
-        return np.array([REL_FLOOR * float(np.sqrt(np.mean(self.b ** 2))),
-                         REL_FLOOR * float(np.sqrt(np.mean(self.bw ** 2)))]) + 1e-300
+        if getattr(self, "_minfloor", None) is None:
+            self._minfloor = np.array([REL_FLOOR * float(np.sqrt(np.mean(self.b ** 2))),
+                                       REL_FLOOR * float(np.sqrt(np.mean(self.bw ** 2)))]) + 1e-300
+        return self._minfloor
 
     def channel_floors(self) -> np.ndarray:
         """Starting weights of the two row groups: their noise floors (N·m)."""
@@ -454,9 +456,11 @@ class SpacecraftProblem:
 
     def wheel_noise_floor(self) -> np.ndarray:
         """Per-wheel floor of the wheel rows: J_RW √2 σ_Ω / T (Δ³ of the raw speeds)."""
-        from ground.identify import noise
-        sig = np.array([noise.white_sigma_from_samples(self._O[:, i]) for i in range(self.N)])
-        return self.J_RW * np.sqrt(2.0) * sig / float(np.median(self.T))
+        if getattr(self, "_wfloor", None) is None:
+            from ground.identify import noise
+            sig = np.array([noise.white_sigma_from_samples(self._O[:, i]) for i in range(self.N)])
+            self._wfloor = self.J_RW * np.sqrt(2.0) * sig / float(np.median(self.T))
+        return self._wfloor
 
     def _all(self, terms):
         nt = getattr(self, "n_train", None)
