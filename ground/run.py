@@ -28,6 +28,10 @@ def run_mil_mode(sc, args) -> dict:
     from ground.report import write_report
     from ground.scenario import with_controller
 
+    if args.duration is not None:                 # --duration shortens the scenario in every mode
+        import dataclasses
+        sc = dataclasses.replace(sc, file=dataclasses.replace(
+            sc.file, duration_s=min(args.duration, sc.file.duration_s)))
     res = run_mil(sc, quiet=args.quiet)
     base = None
     if sc.file.baseline and not args.no_baseline:
@@ -47,6 +51,10 @@ def run_sil_mode(sc, args) -> dict:
 
     if args.mode == "hil" and not args.flight:
         raise NotImplementedError("--mode hil needs --flight HOST:PORT and --key-file (a running flightsw)")
+    if args.emulator not in ("builtin", "none") and not args.flight:
+        # a bad truth file is found here, before any folder, key or process exists
+        from flightsw.drivers.epos4.emulator import load_truth
+        load_truth(args.emulator, sc.flight.wheels.node_ids)
     opts = SilOptions(hil_step=args.hil_step, wheel_feedback=args.wheel_feedback, takeover_s=args.takeover_s,
                       estimator=args.estimator, flight=args.flight, key_file=args.key_file, seed=args.seed,
                       duration_s=args.duration, quiet=args.quiet, pacing=args.pacing,
@@ -56,12 +64,45 @@ def run_sil_mode(sc, args) -> dict:
         res = run_sil(sc, args.out, opts)
     except SilError as e:
         raise RuntimeError(str(e)) from None
+    status = getattr(res, "status", "completed")
+    if status == "flight_exited":
+        return _report_flight_exited(sc, args, res, write_report, write_sil_report)
     dur = float(res.ts.col("time_s")[-1])
     import dataclasses
     sc_run = dataclasses.replace(sc, file=dataclasses.replace(sc.file, duration_s=dur))
     m = write_report(args.out, sc_run, res.ts, res.wall_time_s, res.realtime_ratio, res.switch_times_s,
                      baseline=None, make_plots=not args.no_plots)
+    m["status"] = status
     return write_sil_report(args.out, sc_run, res, m, make_plots=not args.no_plots)
+
+
+def _report_flight_exited(sc, args, res, write_report, write_sil_report):
+    """The flight service died mid-run: the report of the periods it answered, marked
+    ``"status": "flight_exited"`` with its exit code, then an error (exit 1)."""
+    import dataclasses
+    import json
+    out = Path(args.out)
+    rows = res.ts.rows
+    t_end = float(res.ts.col("time_s")[-1]) if rows else 0.0
+    mark = {"status": "flight_exited", "flight_exit_code": res.flight_exit_code, "periods_answered": rows,
+            "time_reached_s": t_end}
+    try:
+        if rows < 2:
+            raise ValueError("fewer than two periods answered")
+        sc_run = dataclasses.replace(sc, file=dataclasses.replace(sc.file, duration_s=t_end))
+        m = write_report(out, sc_run, res.ts, res.wall_time_s, res.realtime_ratio, res.switch_times_s,
+                         baseline=None, make_plots=not args.no_plots)
+        m.update(mark)
+        write_sil_report(out, sc_run, res, m, make_plots=not args.no_plots)
+    except (ValueError, IndexError, ZeroDivisionError) as e:
+        out.mkdir(parents=True, exist_ok=True)
+        if rows:
+            res.ts.write_csv(out / "timeseries.csv")
+        (out / "metrics.json").write_text(json.dumps({**mark, "scenario": sc.file.name, "note": str(e)},
+                                                     indent=2) + "\n")
+    raise RuntimeError(f"the flight service exited with code {res.flight_exit_code} at t = {t_end:.1f} s "
+                       f"(its stderr: {res.flight_stderr or 'empty'}); wrote the report of the {rows} periods "
+                       f"it answered to {out / 'metrics.json'} (status flight_exited)")
 
 
 RUNNERS = {"mil": run_mil_mode, "sil": run_sil_mode, "hil": run_sil_mode}
@@ -102,6 +143,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--no-baseline", action="store_true", help="skip the non-adaptive comparison run")
     ap.add_argument("--no-plots", action="store_true")
     args = ap.parse_args(argv)
+    import math
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        print(f"error: --duration: must be a number of seconds > 0, got {args.duration:g}", file=sys.stderr)
+        return 2
     from ground.scenario import load_scenario
     try:
         sc = load_scenario(args.scenario)
@@ -112,6 +157,9 @@ def main(argv: list[str]) -> int:
         m = RUNNERS[args.mode](sc, args)
     except NotImplementedError as e:
         print(f"groundsim run: {e}", file=sys.stderr)
+        return 2
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
         return 2
     except RuntimeError as e:
         print(f"groundsim run: error: {e}", file=sys.stderr)
