@@ -1,4 +1,4 @@
-"""`groundsim` command line: run | replay | identify | close-loop."""
+"""`groundsim` command line: run | replay | identify | close-loop | report | campaign | bench."""
 from __future__ import annotations
 
 import sys
@@ -12,18 +12,8 @@ SUBCOMMANDS = {
     "close-loop": ("ground.close_loop:main", "run, identify, add the effect, run again, compare"),
     "report": ("ground.paper_report:main", "both papers side by side: report journal | report seed --out DIR"),
     "campaign": ("ground.campaign.cli:main", "Monte Carlo campaign of a scenario (local pool or Dask)"),
-    "bench": ("ground.cli:bench_main", "benchmarks (JSON): campaign"),
+    "bench": ("ground.bench:main", "benchmarks of the ground tools (JSON): identify, campaign"),
 }
-
-
-# `groundsim bench NAME`: NAME -> "module:function" (each takes argv, returns an exit code)
-BENCHES = {
-    "campaign": ("ground.campaign.bench:main", "runs/min with 1 and 2 local workers and a 2-worker Dask cluster"),
-}
-
-
-def bench_main(argv: list[str]) -> int:
-    return dispatch("groundsim bench", BENCHES, argv)
 
 
 def main(argv: list[str] | None = None) -> int:

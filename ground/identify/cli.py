@@ -6,14 +6,29 @@ and writes DIR/identification.json, DIR/model.yaml (the input model with the fou
 added), plots and DIR/report.md. Bad input: a message naming the file, line or key on
 stderr, exit 2, nothing written. Nothing missing: exit 0 with an empty effects list.
 
-Wheel level: the selection runs on the first ``--screen-samples`` samples of each wheel
-(default 8000, 400 s at 20 Hz: plenty for the BIC decisions and far cheaper, since every
-candidate is a full output-error simulation); the chosen effects are then refitted on the
-whole log, and the before/after errors are those of the whole log.
+Before the selection, the alignment of the command columns against the measured ones is fitted
+(a signed sub-period shift, one per log: logs from other tools may put in a row a measurement
+that already reflects that row's command), and reported under ``alignment``.
+
+Honest before/after: the fit and the selection use only part of the log; ``error_before`` /
+``error_after`` are measured on the rest (``held_out`` says which part). Wheel level: the last
+quarter of the log is held out (the model is simulated from the start through it); the
+selection runs on the first ``--screen-samples`` samples of each wheel (default 8000, 400 s at
+20 Hz: plenty for the BIC decisions and far cheaper, since every candidate is a full
+output-error simulation) and the chosen effects are refitted on the first three quarters.
+Spacecraft level: every fourth block of 50 windows is held out.
+
+Also in identification.json: ``noise`` (per channel: RMS, noise floor, RMS over floor,
+whiteness statistic with its null, consistent_with_noise, before and after), ``unexplained``
+(what a structured residual follows when no effect of the library explains it; empty when the
+residual is consistent with noise), each effect's ``explains_all``; spacecraft level:
+``health``, ``health_uncertainty`` (1σ, scaled by the residual's RMS over its floor when above
+one), ``health_reliable`` (false while a structured residual remains).
 """
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -25,61 +40,298 @@ from ground.identify.logs import LogError, read_spacecraft_log, read_wheel_log
 from ground.identify.model import check_wheel_numbers, dump_yaml, load_model, model_with_effects
 
 
+HOLDOUT_FRACTION = 0.25
+# an alignment is a convention of the whole log: its evidence is overwhelming when it is real
+# (an objective gain of 10^3..10^4 on our logs); a margin keeps an unmodelled effect from
+# being taken for one
+ALIGN_MARGIN = 15.0
+DIAGNOSE_SAMPLES = 16000
+
+
+def _split(n: int) -> int:
+    """Number of leading samples the fit and the selection may use (the rest is held out)."""
+    n_fit = int(round(n * (1.0 - HOLDOUT_FRACTION)))
+    return n_fit if n_fit >= 10 and n - n_fit >= 5 else n
+
+
+def _held_out(t, n_fit) -> dict:
+    n = t.size
+    if n_fit >= n:
+        return {"from_s": None, "to_s": None, "fraction": 0.0,
+                "note": "log too short to hold a part out: errors are on the fitted data"}
+    return {"from_s": float(t[n_fit]), "to_s": float(t[-1]),
+            "fraction": float((n - n_fit) / n),
+            "note": f"error_before / error_after are measured on t >= {float(t[n_fit]):.6g} s, "
+                    "which the alignment fit, the selection and the parameter fit did not see"}
+
+
+def _golden(f, a, b, iters=14):
+    """Minimum of a unimodal f on [a, b] (golden-section search)."""
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(c), f(d)
+    for _ in range(iters):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = f(d)
+    return 0.5 * (a + b)
+
+
+HOLDOUT_BLOCK_WINDOWS = 50
+
+
+def _interleaved_split(nw: int):
+    """Spacecraft level: every fourth block of ``HOLDOUT_BLOCK_WINDOWS`` windows is held out
+    (interleaved, so that the fit sees every kind of manoeuvre the log has: a wheel that
+    reverses only near the end of the log is still seen reversing)."""
+    idx = np.arange(nw)
+    held = (idx // HOLDOUT_BLOCK_WINDOWS) % 4 == 3
+    if held.sum() < 5 or (~held).sum() < 10:
+        return idx, np.zeros(0, dtype=int)
+    return idx[~held], idx[held]
+
+
+def _held_out_blocks(t_mid, T, hold) -> dict:
+    if isinstance(hold, slice):
+        return {"blocks_s": [], "fraction": 0.0,
+                "note": "log too short to hold a part out: errors are on the fitted data"}
+    blocks, start = [], None
+    for k, i in enumerate(hold):
+        if start is None:
+            start = i
+        if k + 1 == hold.size or hold[k + 1] != i + 1:
+            blocks.append([float(t_mid[start] - T[start] / 2), float(t_mid[i] + T[i] / 2)])
+            start = None
+    return {"blocks_s": blocks, "fraction": float(hold.size / t_mid.size),
+            "note": "error_before / error_after are measured on these time blocks (every fourth "
+                    f"block of {HOLDOUT_BLOCK_WINDOWS} windows), which the alignment fit, the "
+                    "selection and the parameter fit did not see"}
+
+
+def _fit_alignment(problems, dt, bic_threshold) -> dict:
+    """Signed sub-period shift of the command column against the measured columns, one per
+    log (DESIGN §7: logs from other tools may put in a row a measurement that already
+    reflects that row's command). Scanned on the baseline model of each wheel, refined by a
+    parabola; the log's shift is the median of the wheels' (with two wheels, the smaller in
+    magnitude: one wheel's own delay must not become the log's alignment). Kept only when
+    it lowers the summed objective by more than the BIC penalty."""
+    grid = np.linspace(-1.0, 1.0, 9) * dt
+    per_wheel, curves = [], []
+    for pr in problems:
+        Ls = []
+        for s in grid:
+            pr.align_s = float(s)
+            Ls.append(engine.fit(pr, [], max_iter=6).objective)
+        Ls = np.array(Ls)
+        j = int(np.argmin(Ls))
+
+        def L_of(s, pr=pr):
+            pr.align_s = float(s)
+            return engine.fit(pr, [], max_iter=6).objective
+        s_best = _golden(L_of, float(grid[max(j - 1, 0)]), float(grid[min(j + 1, grid.size - 1)]))
+        if L_of(s_best) > Ls[j]:
+            s_best = float(grid[j])
+        per_wheel.append(s_best)
+        curves.append(Ls)
+    if len(per_wheel) >= 3:
+        shift = float(np.median(per_wheel))
+    else:
+        shift = float(min(per_wheel, key=abs))
+    gain = 0.0
+    for pr in problems:
+        pr.align_s = 0.0
+        L0 = engine.fit(pr, [], max_iter=6).objective
+        pr.align_s = shift
+        L1 = engine.fit(pr, [], max_iter=6).objective
+        gain += L0 - L1
+    n_tot = sum(pr.t.size * 2 for pr in problems)
+    used = gain > ALIGN_MARGIN + bic_threshold + math.log(n_tot)
+    if not used:
+        shift = 0.0
+    for pr in problems:
+        pr.align_s = shift
+    return {"shift_s": shift, "shift_periods": shift / dt, "per_wheel_best_s": per_wheel,
+            "objective_gain": float(gain), "used": bool(used),
+            "meaning": "the command of row k acts from t_k + shift_s (0: a row's measurement "
+                       "reflects the previous row's command; -1 period: it already reflects "
+                       "its own row's command)"}
+
+
 def _wheel_level(model, log_path, screen_samples, opts):
+    from ground.identify import diagnose, noise
     from ground.identify.wheel import WheelProblem
     cfg = model.config
     log = read_wheel_log(log_path, cfg.command_mode)
     check_wheel_numbers(model, log.n_wheels)
-    effects, plots, tried = [], [], {}
+    n = log.t_s.size
+    n_fit = _split(n)
+    dt = float(np.median(np.diff(log.t_s)))
+    n_screen = min(screen_samples, n_fit)
+    screens = [WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_screen)
+               for w in range(1, log.n_wheels + 1)]
+    alignment = _fit_alignment(screens, dt, opts.get("bic_threshold", 10.0))
+    effects, plots, tried, unexplained, noise_out = [], [], {}, [], {}
     before = {"velocity_rad_s": [], "current_A": []}
     after = {"velocity_rad_s": [], "current_A": []}
     stops = []
+    hold = slice(n_fit, None) if n_fit < n else slice(None)
     for w in range(1, log.n_wheels + 1):
-        screen = WheelProblem(log, w, cfg, list(cfg.effects), n_max=screen_samples)
+        screen = screens[w - 1]
         sel = engine.select(screen, **opts)
-        full = WheelProblem(log, w, cfg, list(cfg.effects))
-        base_fit = engine.fit(full, [])
-        final = engine.fit(full, sel.final.terms, sel.final.values, sel.final.base) \
+        lat = screen._lattice()
+        train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat)
+        full = WheelProblem(log, w, cfg, list(cfg.effects), lattice=lat)
+        train.align_s = full.align_s = alignment["shift_s"]
+        base_fit = engine.fit(train, [])
+        final = engine.fit(train, sel.final.terms, sel.final.values, sel.final.base) \
             if sel.final.terms else base_fit
+        # held-out errors: the whole log simulated with the train-fitted parameters
+        res_b = [r[hold] for r in full.residuals(base_fit.base, [], [])]
+        res_a = [r[hold] for r in full.residuals(final.base, final.terms, final.values)]
+        rms_b = [float(np.sqrt(np.mean(r * r))) for r in res_b]
+        rms_a = [float(np.sqrt(np.mean(r * r))) for r in res_a]
         stops.append(f"wheel {w}: {sel.stop_reason}")
         tried[str(w)] = sel.last_tried
-        for ch, b, a in zip(full.channels, base_fit.rms(), final.rms()):
-            before[ch].append(float(b))
-            after[ch].append(float(a))
+        for ch, b, a in zip(full.channels, rms_b, rms_a):
+            before[ch].append(b)
+            after[ch].append(a)
+        js = train.judge(final)
+        noise_out[str(w)] = {"before": train.judge(base_fit), "after": js}
+        # what the residual left on the fitted part follows
+        structured = {j["channel"]: not j["consistent_with_noise"] for j in js}
+        # (on the first DIAGNOSE_SAMPLES of the fitted part: plenty to name a signature)
+        nd = slice(0, min(DIAGNOSE_SAMPLES, n_fit))
+        groups = train.diagnostic_groups(nd)
+        ent = []
+        for ch, r, j in zip(train.channels, final.residuals, js):
+            ent += diagnose.diagnose(ch, r[nd], j["noise_floor"], groups, structured[ch], dt)
+        rv = final.residuals[0][nd]
+        sig_rate = math.sqrt(2.0) * js[0]["noise_floor"] / dt
+        rate = np.concatenate([[0.0], np.diff(rv) / np.diff(train.t[nd])])
+        ent += diagnose.diagnose("velocity_rate_rad_s2", rate, sig_rate, groups, False, dt)
+        for e in ent:
+            e["wheel"] = w
+        unexplained += ent
         for step in sel.steps:
-            # parameters and uncertainty from the whole-log fit
             j = final.terms.index(step.term)
             full_step = engine.Step(step.term, final, step.delta_bic, step.z, step.gain)
             full_step.fit = engine.Fit(final.terms[: j + 1], final.base, final.values[: j + 1],
                                        final.base_cov, final.cov[: j + 1], final.residuals,
                                        final.rss, final.n, final.objective, final.k)
             rec = report.effect_record(full_step, full)
-            rec["evidence"]["rms_before"] = dict(zip(full.channels, map(float, base_fit.rms())))
-            rec["evidence"]["rms_after"] = dict(zip(full.channels, map(float, final.rms())))
+            rec["evidence"]["rms_before"] = dict(zip(full.channels, rms_b))
+            rec["evidence"]["rms_after"] = dict(zip(full.channels, rms_a))
+            rec["evidence"]["rms_after_over_floor"] = {j_["channel"]: j_["rms_over_floor"]
+                                                       for j_ in js}
+            rec["explains_all"] = not ent
+            if ent:
+                rec["remainder"] = "a structured residual remains on this wheel: see unexplained"
             effects.append(rec)
-            ratio = final.rms() / np.maximum(base_fit.rms(), 1e-300)
+            ratio = np.array(rms_a) / np.maximum(np.array(rms_b), 1e-300)
             c = int(np.argmin(ratio))
             xl, x = full.regressor(step.term, final.base, final.terms, final.values)
+            rb_full = full.residuals(base_fit.base, [], [])[c]
+            ra_full = full.residuals(final.base, final.terms, final.values)[c]
             plots.append((f"residual_{step.term.effect}_wheel{w}.png",
                           (f"{step.term.label}: {full.channels[c]} residual", full.t,
-                           base_fit.residuals[c], final.residuals[c], xl, x, full.channels[c])))
+                           rb_full, ra_full, xl, x, full.channels[c])))
+
     def overall(d):
         return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in d.items()}
-    result = {"level": "wheel", "effects": effects,
+    result = {"level": "wheel", "effects": effects, "unexplained": unexplained,
+              "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
+              "noise": noise_out,
               "error_before": {"overall": overall(before), "per_wheel": before},
               "error_after": {"overall": overall(after), "per_wheel": after},
               "stop_reason": "; ".join(stops), "candidates_last_round": tried}
     return result, plots
 
 
+def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
+    """Signed sub-period shift of the u columns against ω (see :func:`_fit_alignment`)."""
+    terms = list(terms)
+
+    def L_of(x):
+        prob.set_alignment(x)
+        return engine.fit(prob, terms).objective
+    grid = np.linspace(-1.0, 1.0, 9) * dt
+    Ls = np.array([L_of(x) for x in grid])
+    j = int(np.argmin(Ls))
+    s_best = _golden(L_of, float(grid[max(j - 1, 0)]), float(grid[min(j + 1, grid.size - 1)]))
+    L_best = L_of(s_best)
+    if L_best > Ls[j]:
+        s_best, L_best = float(grid[j]), float(Ls[j])
+    gain = L_of(0.0) - L_best
+    used = gain > ALIGN_MARGIN + bic_threshold + math.log(prob.b.size)
+    shift = s_best if used else 0.0
+    prob.set_alignment(shift)
+    return {"shift_s": float(shift), "shift_periods": float(shift / dt), "best_s": float(s_best),
+            "objective_gain": float(gain), "used": bool(used),
+            "meaning": "the u of row k acts over [t_k + shift_s, t_{k+1} + shift_s) (0: from its "
+                       "row on; -1 period: the row's state already reflects it)"}
+
+
+def _group_records(step, prob, z_min) -> list[dict]:
+    """A group term (one friction kind in every wheel) as one record per wheel whose value is
+    significant (|z| > z_min) and physical (> 0)."""
+    t = step.term
+    v, cov = step.fit.values[-1], step.fit.cov[-1]
+    key = "torque_Nm" if t.effect == "coulomb_friction" else "coefficient_Nm_s_per_rad"
+    out = []
+    for i in range(t.k):
+        sd = float(np.sqrt(max(cov[i, i], 0.0))) if np.isfinite(cov[i, i]) else float("nan")
+        z = abs(float(v[i])) / sd if sd > 0 else 0.0
+        if v[i] > 0 and z > z_min:
+            out.append({"name": t.effect, "wheel": i + 1, "parameters": {key: float(v[i])},
+                        "uncertainty": {key: sd},
+                        "evidence": {"delta_bic": float(step.delta_bic), "wald_z": z,
+                                     "weighted_residual_explained": float(step.gain),
+                                     "note": f"found as {t.effect} in every wheel (a group "
+                                             "hypothesis); this wheel's value is significant"}})
+    return out
+
+
 def _spacecraft_level(model, log_path, window_s, opts):
+    from ground.identify import diagnose
     from ground.identify.spacecraft import SpacecraftProblem
     cfg = model.config
     log = read_spacecraft_log(log_path, cfg.n_wheels)
     prob = SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s)
+    nw = prob.T.shape[0]
+    train, hold = _interleaved_split(nw)
+    prob.set_train(train if hold.size else None)
+    dt = float(np.median(np.diff(log.t_s)))
+    alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0))
+    prob.theta_ref = np.array(engine.fit(prob, []).base)    # for the misalignment columns
     sel = engine.select(prob, **opts)
+    if sel.final.terms:
+        # the alignment again, with the chosen effects in the model (an unmodelled effect can
+        # pull the first scan); the selection is repeated if it moved
+        before_shift = alignment["shift_s"]
+        alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0), sel.final.terms)
+        if abs(alignment["shift_s"] - before_shift) > 0.05 * dt:
+            sel = engine.select(prob, **opts)
     base_fit, final = sel.baseline, sel.final
+    if alignment["used"]:
+        base_fit = engine.fit(prob, [])       # the baseline at the fitted alignment
+    if any(t.effect == "axis_misalignment" for t in final.terms):
+        # the misalignment columns carry θ: iterate θ_ref to the fitted health
+        for _ in range(3):
+            prob.theta_ref = np.array(final.base)
+            final = engine.fit(prob, final.terms)
+        sel.final = final
     effects, plots = [], []
+    js = prob.judge(final)
+    structured = any(not j["consistent_with_noise"] for j in js)
+    groups = prob.diagnostic_groups(rows=train if hold.size else slice(None))
+    fl = max(j["noise_floor"] for j in js)
+    ent = diagnose.diagnose("torque_residual_Nm", final.residuals[0], fl, groups, structured,
+                            float(np.median(prob.T)))
     for step in sel.steps:
         j = final.terms.index(step.term)
         st = engine.Step(step.term, engine.Fit(final.terms[: j + 1], final.base,
@@ -87,30 +339,47 @@ def _spacecraft_level(model, log_path, window_s, opts):
                                                final.cov[: j + 1], final.residuals, final.rss,
                                                final.n, final.objective, final.k),
                          step.delta_bic, step.z, step.gain)
-        effects.append(report.effect_record(st, prob))
-        rb, ra = base_fit.residuals[0].reshape(-1, 3), final.residuals[0].reshape(-1, 3)
+        recs = _group_records(st, prob, opts.get("z_min", 4.0)) \
+            if getattr(step.term, "group", False) else [report.effect_record(st, prob)]
+        for rec in recs:
+            rec["explains_all"] = not ent
+            if ent:
+                rec["remainder"] = "a structured residual remains: see unexplained"
+            effects.append(rec)
+        rb, ra = prob.residual_all(base_fit.base, [], []), \
+            prob.residual_all(final.base, final.terms, final.values)
         if step.term.wheel is not None:
-            s = prob.G[:, step.term.wheel - 1]
-            yb, ya, yl = rb @ s, ra @ s, f"residual along s_{step.term.wheel} (N·m)"
+            sv = prob.G[:, step.term.wheel - 1]
+            yb, ya, yl = rb @ sv, ra @ sv, f"residual along s_{step.term.wheel} (N·m)"
         else:
             yb, ya, yl = np.linalg.norm(rb, axis=1), np.linalg.norm(ra, axis=1), "|residual| (N·m)"
         xl, x = prob.regressor(step.term, final.base, final.terms, final.values)
         plots.append((f"residual_{step.term.effect}" +
                       (f"_wheel{step.term.wheel}" if step.term.wheel else "") + ".png",
                       (f"{step.term.label}: torque residual", prob.t_mid, yb, ya, xl, x, yl)))
+    if not hold.size:
+        hold = slice(None)
 
     def errs(f):
-        r = f.residuals[0].reshape(-1, 3)
-        we = prob.omega_error(f.residuals[0])
+        r = prob.residual_all(f.base, f.terms, f.values)[hold]
+        we = prob.omega_error(r, hold)
         return {"overall": {"torque_residual_Nm": float(np.sqrt(np.mean(r * r))),
                             "omega_rad_s": float(np.sqrt(np.mean(we * we)))},
                 "per_axis": {"torque_residual_Nm": [float(x) for x in np.sqrt(np.mean(r * r, 0))],
                              "omega_rad_s": [float(x) for x in np.sqrt(np.mean(we * we, 0))]}}
-    hsd = np.sqrt(np.maximum(np.diag(final.base_cov), 0))
-    result = {"level": "spacecraft", "effects": effects,
+    ratio = max(j["rms_over_floor"] for j in js)
+    hsd = np.sqrt(np.maximum(np.diag(final.base_cov), 0)) * max(1.0, ratio)
+    result = {"level": "spacecraft", "effects": effects, "unexplained": ent,
               "health": [float(x) for x in final.base],
               "health_uncertainty": [float(x) for x in hsd],
+              "health_reliable": not ent,
+              "health_note": ("a structured residual remains that could bias the health: see "
+                              "unexplained" if ent else
+                              "residual consistent with noise; uncertainty is the 1σ of the fit "
+                              "(scaled by the residual's RMS over its floor when above 1)"),
               "health_before": [float(x) for x in base_fit.base],
+              "alignment": alignment, "noise": {"before": prob.judge(base_fit), "after": js},
+              "held_out": _held_out_blocks(prob.t_mid, prob.T[:, 0], hold),
               "error_before": errs(base_fit), "error_after": errs(final),
               "stop_reason": sel.stop_reason, "window_s": window_s,
               "candidates_last_round": sel.last_tried}

@@ -15,17 +15,21 @@ Parameters of non-smooth terms (a quantisation step) are not differentiated: the
 the term's own scan and held. The parameter covariance is (Jᵀ W J)⁻¹ with W the final
 weights (it assumes white residuals: the whiteness figure says how far that holds).
 
-Selection. Greedy forward selection with BIC = L + k ln N: each round fits every candidate
-not yet chosen together with those already chosen, and adds the one that lowers BIC most,
-provided (a) ΔBIC < −``bic_threshold``, (b) its parameters are significant (Wald z >
-``z_min``), (c) it explains at least ``min_gain`` of the remaining weighted residual, and
-(d) the value is inside the term's physical bounds and above its resolution floor (a time
-constant or delay below a tenth of the log period, a torque scale within 2 % of one: the log
-cannot tell such an effect from the discretisation of whatever produced it). It stops when no candidate qualifies.
-The whiteness check (Ljung–Box on 20 lags against the 99.9 % χ² quantile, every channel) is
-reported before and after: a residual still coloured at the end says that something outside
-the library is left (a white residual alone does not stop the search: a quantisation error
-is nearly white but far above the noise).
+Selection. Greedy forward selection with BIC = L + k ln N. Before each round the residual is
+judged against its noise floor, channel by channel (``problem.judge``, see
+:mod:`ground.identify.noise`: a robust floor from the data, the RMS as a multiple of it, a
+whiteness statistic with the null of the channel — white for output-error residuals, a
+one-step difference of white noise, lag-1 −0.5, for the spacecraft level's ΔJω rows); the
+selection stops as soon as every channel is consistent with noise. Otherwise each round fits
+every candidate not yet chosen together with those already chosen, and adds the one that
+lowers BIC most, provided (a) ΔBIC < −``bic_threshold``, (b) its parameters are significant
+(Wald z > ``z_min``), (c) it explains at least ``min_gain`` of the *structured* part of the
+weighted residual (what lies above the noise floors), and (d) the value is inside the term's
+physical bounds and above its resolution floor (a time constant or delay below a tenth of the
+log period, a torque scale within 2 % of one: the log cannot tell such an effect from the
+discretisation of whatever produced it). When no candidate qualifies while structure remains,
+the stop reason says so and the caller reports what the residual follows
+(:mod:`ground.identify.diagnose`, ``unexplained``).
 """
 from __future__ import annotations
 
@@ -108,7 +112,7 @@ def _gram(A, B):
 
 def _objective(res: list[np.ndarray]) -> tuple[float, np.ndarray, np.ndarray]:
     n = np.array([r.size for r in res], dtype=float)
-    rss = np.array([float(np.dot(r, r)) for r in res])
+    rss = np.array([float(np.einsum("i,i->", r, r)) for r in res])
     rss_safe = np.maximum(rss, 1e-300)
     return float(np.sum(n * np.log(rss_safe / n))), rss, n
 
@@ -246,17 +250,62 @@ def fit(problem: Problem, terms: Sequence[Term], start: Sequence[np.ndarray] | N
 
 
 def _fit_linear(problem, terms, values) -> Fit:
-    """Exact least squares: residual = b − A x with A, b from the problem."""
+    """Least squares: residual = b − A x with A, b from the problem. Rows may belong to
+    several channels (``problem.row_channel``): then the same likelihood as the nonlinear fit
+    (one unknown variance per channel) by iteratively reweighted least squares, starting from
+    the problem's noise floors (``problem.channel_floors()``)."""
     A, b, slices = problem.design(terms)
-    sc = np.sqrt(np.maximum((A * A).sum(axis=0), 1e-300))
-    As = A / sc
-    xs, *_ = np.linalg.lstsq(As, b, rcond=None)
-    x = xs / sc
+    rc = getattr(problem, "row_channel", None)
+    nch = 1 if rc is None else int(rc.max()) + 1
+    if nch == 1:
+        rc = np.zeros(b.size, dtype=int)
+    k = A.shape[1]
+    # per-channel normal equations, once: the reweighting then costs k×k work only
+    # (einsum, not BLAS: tall-skinny products are faster without BLAS threads on a busy machine)
+    Gc, gc, bb, n = [], [], [], np.zeros(nch)
+    for c in range(nch):
+        m = rc == c
+        Ac, bc = A[m], b[m]
+        Gc.append(np.einsum("ij,ik->jk", Ac, Ac))
+        gc.append(np.einsum("ij,i->j", Ac, bc))
+        bb.append(float(np.einsum("i,i->", bc, bc)))
+        n[c] = float(m.sum())
+    mins = np.asarray(problem.channel_min_floors(), float) if (
+        nch > 1 and hasattr(problem, "channel_min_floors")) else np.full(nch, 1e-300)
+    sig = (np.maximum(np.asarray(problem.channel_floors(), float), 1e-300) if nch > 1
+           else np.ones(1))
+
+    def solve(w):
+        G = sum(wc * Gi for wc, Gi in zip(w, Gc))
+        g = sum(wc * gi for wc, gi in zip(w, gc))
+        d = np.sqrt(np.maximum(np.diag(G), 1e-300))
+        Gs = G / np.outer(d, d)
+        P = np.linalg.pinv(Gs, rcond=1e-13, hermitian=True)
+        return (P @ (g / d)) / d, P, d
+
+    def rss_of(x):
+        return np.array([max(bb[c] - 2.0 * float(x @ gc[c]) + float(x @ Gc[c] @ x), 0.0)
+                         for c in range(nch)])
+    for _ in range(8 if nch > 1 else 1):
+        x, P, d = solve(1.0 / sig ** 2)
+        rss = rss_of(x)
+        sig_new = np.maximum(np.sqrt(rss / n), mins)
+        if np.allclose(sig_new, sig, rtol=1e-4):
+            sig = sig_new
+            break
+        sig = sig_new
     r = b - A @ x
-    res = [r]
+    res = [r[rc == c] for c in range(nch)]
     L, rss, n = _objective(res)
-    s2 = rss[0] / max(n[0] - x.size, 1)
-    cov = np.linalg.pinv(As.T @ As) * s2 / np.outer(sc, sc)
+    if nch > 1:
+        # the likelihood with each channel's variance bounded below by its floor (a
+        # noise-free channel must not dominate by ln(RSS) → −∞)
+        v = np.maximum(rss / n, mins ** 2)
+        L = float(np.sum(n * np.log(v) + rss / v - n))
+    # covariance with the final per-channel variances (dof-corrected)
+    s2 = np.array([max(rss[c] / max(n[c] - x.size / nch, 1), mins[c] ** 2) for c in range(nch)])
+    _, P, d = solve(1.0 / s2)
+    cov = P / np.outer(d, d)
     nb = problem.n_base
     vals = [x[s] for s in slices]
     covs = [cov[s, s] for s in slices]
@@ -310,8 +359,44 @@ class Selection:
     last_tried: list = field(default_factory=list)
 
 
+def consistent_with_noise(problem, f: Fit) -> tuple[bool, list[dict]]:
+    """(all channels consistent with noise, per-channel judgements) — problem.judge if the
+    problem has one (both levels do), else the plain whiteness test."""
+    judge = getattr(problem, "judge", None)
+    if judge is None:
+        return is_white(f.residuals), []
+    js = judge(f)
+    return all(j["consistent_with_noise"] for j in js), js
+
+
+def _weights(problem, f: Fit) -> np.ndarray:
+    """Per-channel weights n_c / RSS_c, with RSS_c bounded below by the channel's smallest
+    credited noise (``problem.channel_min_floors``, if any)."""
+    lo = np.full(f.n.size, 1e-300)
+    if hasattr(problem, "channel_min_floors"):
+        m = np.asarray(problem.channel_min_floors(), float)
+        if m.size == f.n.size:
+            lo = np.maximum(lo, f.n * m ** 2)
+    return f.n / np.maximum(f.rss, lo)
+
+
+def _noise_cost(problem, f: Fit) -> float:
+    """Weighted cost the residual would have at its noise floors (current weights)."""
+    _, js = consistent_with_noise(problem, f)
+    if not js:
+        return 0.0
+    floors = np.array([j["noise_floor"] for j in js])
+    if floors.size == f.n.size:
+        rss_floor = f.n * floors ** 2
+    else:   # several judged channels (e.g. body axes) inside one fitted channel
+        ch = np.array([j.get("fit_channel", 0) for j in js])
+        rss_floor = np.array([f.n[c] / max(int(np.sum(ch == c)), 1) *
+                              float(np.sum(floors[ch == c] ** 2)) for c in range(f.n.size)])
+    return float(np.sum(_weights(problem, f) * np.minimum(rss_floor, f.rss)))
+
+
 def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
-           min_gain: float = 0.1, max_effects: int = 4) -> Selection:
+           min_gain: float = 0.05, max_effects: int = 4) -> Selection:
     """Greedy forward selection (see the module docstring)."""
     current = fit(problem, [])
     baseline = current
@@ -319,13 +404,27 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
     steps: list[Step] = []
     reason = ""
     while len(steps) < max_effects:
+        ok_noise, js = consistent_with_noise(problem, current)
+        if ok_noise:
+            reason = "residual consistent with noise on every channel (" + ", ".join(
+                f"{j['channel']} {j['rms_over_floor']:.3g}x floor" for j in js) + ")"
+            last_tried = []
+            break
         taken = {t.key for t in current.terms}
-        w = current.n / np.maximum(current.rss, 1e-300)
+        w = _weights(problem, current)
         cost_cur = float(w @ current.rss)
+        # the gain is judged against the structured part (what is above the noise floor)
+        excess = max(cost_cur - _noise_cost(problem, current), 1e-12 * cost_cur)
         best: Step | None = None
         tried = []
+        groups = {t.effect for t in current.terms if getattr(t, "group", False)}
+        singles = {t.effect for t in current.terms if not getattr(t, "group", False)}
         for cand in problem.candidates():
             if cand.key in taken:
+                continue
+            # a group term (one effect in every wheel) and its single-wheel terms exclude
+            # each other (the same columns)
+            if (cand.effect in groups) or (getattr(cand, "group", False) and cand.effect in singles):
                 continue
             s0 = _best_start(problem, current, cand)
             f = fit(problem, current.terms + [cand], current.values + [s0], current.base)
@@ -333,10 +432,11 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
             v, c = f.values[-1], f.cov[-1]
             off = getattr(cand, "off", np.zeros(cand.k))
             z = wald_z(v - off, c)
-            gain = 1.0 - float(w @ f.rss) / cost_cur
+            gain = (cost_cur - float(w @ f.rss)) / excess
             inside = bool(np.all(v > cand.lower) and np.all(v < cand.upper))
             floor = getattr(cand, "floor", None)
-            resolved = floor is None or bool(np.all(np.abs(v - off) >= floor))
+            # a vector effect (ΔJ, a tilt) is resolved when its largest part is
+            resolved = floor is None or bool(np.max(np.abs(v - off) / floor) >= 1.0)
             ok = dbic < -bic_threshold and z > z_min and gain > min_gain and inside and resolved
             tried.append({"effect": cand.effect, "wheel": cand.wheel,
                           "parameters": [float(x) for x in v], "delta_bic": float(dbic),
@@ -345,10 +445,9 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
             if ok and (best is None or dbic < best.delta_bic):
                 best = Step(cand, f, dbic, z, gain)
         if best is None:
-            reason = ("no candidate lowers BIC significantly; residual is white"
-                      if is_white(current.residuals) else
-                      "no candidate lowers BIC significantly; residual still coloured "
-                      "(an effect outside the library, or noise that is not white)")
+            reason = ("no candidate of the library explains the structured residual left ("
+                      + ", ".join(f"{j['channel']} {j['rms_over_floor']:.3g}x floor"
+                                  for j in js) + "): see unexplained")
             last_tried = tried
             break
         best.tried = tried

@@ -42,6 +42,21 @@ def _window_integral(t, f, edges):
     return c[edges[1:]] - c[edges[:-1]]
 
 
+def _window_sign(t, O, edges):
+    """∫ sign(Ω) dτ over each window with Ω linear between samples: an interval whose ends
+    have opposite signs contributes s_k·f + s_{k+1}·(1 − f) of its length, f the fraction
+    before the crossing (the trapezoid rule is off by up to half an interval per reversal)."""
+    s = np.sign(O)
+    dt = np.diff(t)[:, None]
+    a, b = O[:-1], O[1:]
+    cross = (a * b) < 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(cross, a / (a - b), 0.5)
+    seg = np.where(cross, s[:-1] * f + s[1:] * (1.0 - f), 0.5 * (s[:-1] + s[1:])) * dt
+    c = np.vstack([np.zeros((1, O.shape[1])), np.cumsum(seg, axis=0)])
+    return c[edges[1:]] - c[edges[:-1]]
+
+
 def _window_zoh(t, f, edges):
     dt = np.diff(t)[:, None]
     seg = f[:-1] * dt
@@ -49,8 +64,46 @@ def _window_zoh(t, f, edges):
     return c[edges[1:]] - c[edges[:-1]]
 
 
+_SYM_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz")
+REL_FLOOR = 1e-6           # see SpacecraftProblem.channel_min_floors
+SCALE_SD_MAX = 0.005       # 1σ of the J scale above which it is called not separable (θ trades 1:1 with it)
+_SYM_BASIS = []
+for _i, _j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+    _E = np.zeros((3, 3))
+    _E[_i, _j] = _E[_j, _i] = 1.0
+    _SYM_BASIS.append(_E)
+
+
+def _perp_basis(s):
+    """Two unit vectors perpendicular to s (and to each other)."""
+    s = s / np.linalg.norm(s)
+    a = np.eye(3)[int(np.argmin(np.abs(s)))]
+    e1 = np.cross(s, a)
+    e1 /= np.linalg.norm(e1)
+    return [e1, np.cross(s, e1)]
+
+
+def sym_from_vector(v) -> list[list[float]]:
+    M = np.zeros((3, 3))
+    for x, E in zip(v, _SYM_BASIS):
+        M += x * E
+    return M.tolist()
+
+
+def _effect_vector(name, params, prob, wheel):
+    """A declared effect's parameter vector in the column order of ``_columns``."""
+    if name == "axis_misalignment":
+        s_true = np.asarray(params["spin_axis_B"], float)
+        s_true = s_true / np.linalg.norm(s_true)
+        return np.array([e @ s_true for e in _perp_basis(prob.G[:, wheel - 1])])
+    if name == "inertia_error":
+        M = np.asarray(params["delta_J_kg_m2"], float)
+        return np.array([M[0, 0], M[1, 1], M[2, 2], M[0, 1], M[0, 2], M[1, 2]])
+    return np.atleast_1d(np.asarray(next(iter(params.values())), dtype=float))
+
+
 class SpacecraftProblem:
-    channels = ("torque_residual_Nm",)
+    channels = ("torque_residual_Nm", "wheel_torque_residual_Nm")
     linear = True
 
     def __init__(self, log, model, declared, window_s: float = 1.0):
@@ -78,40 +131,243 @@ class SpacecraftProblem:
         gyro = np.cross(w, H)
         self.omega_step = w[edges[1:]] - w[edges[:-1]]
         b = (self.omega_step @ self.J.T + _window_integral(t, gyro, edges)) / self.T
-        # 𝒴: columns ŝ_i u_i (zero-order hold of u)
-        Uw = _window_zoh(t, u, edges) / self.T            # (nw, N)
-        self.Y = np.einsum("ji,wi->wji", self.G, Uw)      # (nw, 3, N)
-        self.sgn = _window_integral(t, np.sign(O), edges) / self.T
+        # 𝒴: columns ŝ_i u_i (zero-order hold of u, shifted by the log's alignment)
+        self._t, self._u = t, u
+        self.align_s = 0.0
+        self.set_alignment(0.0)
+        self.sgn = _window_sign(t, O, edges) / self.T
         self.Om = _window_integral(t, O, edges) / self.T
         C = mrp_to_dcm(log.mrp)
-        rB = np.einsum("nij,nj->ni", C, log.r_m)
-        rn = np.linalg.norm(log.r_m, axis=1)[:, None]
-        gg = 3 * MU_EARTH / rn ** 5 * np.cross(rB, rB @ self.J.T)
+        self.has_position = bool(np.all(np.isfinite(log.r_m)))
+        if self.has_position:
+            rB = np.einsum("nij,nj->ni", C, log.r_m)
+            rn = np.linalg.norm(log.r_m, axis=1)[:, None]
+            gg = 3 * MU_EARTH / rn ** 5 * np.cross(rB, rB @ self.J.T)
+        else:      # a run's time series: no position, so no gravity gradient to try
+            gg = np.zeros_like(w)
         self.gg = _window_integral(t, gg, edges) / self.T
         self.mean_speed = np.abs(O).mean(axis=0)
-        for e in declared:
-            b = b - self._declared_torque(e)
+        # wheel rows: J_RW Ω̇_i = −(φ_i u_i + f_i(Ω_i)), window means: the wheel speeds carry
+        # the health and the friction directly (also what the body cannot see: friction torques
+        # that cancel through G's null space, the scale of J against θ)
+        self.Omega_step = O[edges[1:]] - O[edges[:-1]]
+        bw = -self.J_RW * self.Omega_step / self.T               # (nw, N)
+        # the gyroscopic columns of a misaligned axis and of an inertia error need ω, Ω
+        self._w, self._O = w, O
+        self.theta_ref = np.ones(N)          # θ used in the misalignment columns (set by the caller)
+        self.declared = list(declared)
         self._declared_keys = {(e.name, e.wheel) for e in declared}
-        self.b = b
+        self.b, self.bw = b, bw
+        for e in declared:
+            tb, tw = self._declared_torque(e)
+            self.b, self.bw = self.b - tb, self.bw - tw
+
+    def set_alignment(self, shift_s: float) -> None:
+        """u of row k acts over [t_k + shift, t_{k+1} + shift) (0: from its own row's time on;
+        minus one period: over the interval that ends at its row, i.e. the row's state already
+        reflects it). Window means of the shifted zero-order hold, from its exact integral."""
+        t, u, edges = self._t, self._u, self.edges
+        self.align_s = float(shift_s)
+        cu = np.vstack([np.zeros((1, u.shape[1])), np.cumsum(u[:-1] * np.diff(t)[:, None], axis=0)])
+        ta, tb = t[edges[:-1]] - shift_s, t[edges[1:]] - shift_s
+
+        def C(x):
+            # cumulative ZOH integral at x (extended with the first/last value outside the log)
+            out = np.empty((x.size, u.shape[1]))
+            for i in range(u.shape[1]):
+                out[:, i] = np.interp(x, t, cu[:, i])
+            lo, hi = x < t[0], x > t[-1]
+            out[lo] = (x[lo] - t[0])[:, None] * u[0]
+            out[hi] = cu[-1] + (x[hi] - t[-1])[:, None] * u[-1]
+            return out
+        Uw = (C(tb) - C(ta)) / self.T
+        self.Uw = Uw
+        self.Y = np.einsum("ji,wi->wji", self.G, Uw)      # (nw, 3, N)
+
+    def set_train(self, train_rows) -> None:
+        """Fit and select on these windows only (an index array; None: all)."""
+        self.n_train = train_rows
+
+    # ----- noise judgement and diagnostics -------------------------------------------------
+    def noise_floor(self) -> np.ndarray:
+        """Per-axis floor of the window torque residual: the rate noise σ_j of the logged ω
+        (Δ³ of the raw samples), differenced over a window and multiplied by J:
+        √(Σ_j J_aj² 2σ_j²)/T; not below what the residual's own differences show (a log
+        whose rates are noise-free still has integration error)."""
+        if getattr(self, "_floor", None) is None:
+            from ground.identify import noise
+            w = self.log.omega_rad_s
+            sig = np.array([noise.white_sigma_from_samples(w[:, j]) for j in range(3)])
+            T = float(np.median(self.T))
+            self._floor_raw = np.sqrt((self.J ** 2) @ (2.0 * sig ** 2)) / T
+            self._sigma_omega = sig
+            self._floor = self._floor_raw
+        return self._floor
+
+    def judge(self, f) -> list[dict]:
+        """Body axes (x, y, z) and wheel rows (one per wheel): differenced channels."""
+        from ground.identify import noise
+
+        def hp(x):
+            d = np.diff(x)
+            return noise.MAD_TO_SIGMA * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(3.0)
+        r = f.residuals[0].reshape(-1, 3)
+        fl = self.noise_floor()
+        mins = self.channel_min_floors()
+        out = []
+        for a, ax in enumerate("xyz"):
+            ra = r[:, a]
+            j = noise.judge(f"torque_residual_{ax}_Nm", ra, max(fl[a], hp(ra), mins[0]),
+                            differenced=True)
+            j["fit_channel"] = 0
+            out.append(j)
+        if len(f.residuals) > 1:
+            rw = f.residuals[1].reshape(-1, self.N)
+            fw = self.wheel_noise_floor()
+            for i in range(self.N):
+                j = noise.judge(f"wheel{i + 1}_torque_residual_Nm", rw[:, i],
+                                max(fw[i], hp(rw[:, i]), mins[1]), differenced=True)
+                j["fit_channel"] = 1
+                out.append(j)
+        return out
+
+    def window_mean(self, f):
+        return _window_integral(self._t, f, self.edges) / self.T
+
+    def diagnostic_groups(self, rows=slice(None)):
+        from ground.identify.diagnose import Group
+        t = self._t
+        nw = self.T.shape[0]
+        E = np.eye(3)
+
+        def along_axes(x):                       # (nw, m) -> (nw*3, 3m): x_k e_a
+            x = x[rows]
+            return np.einsum("wk,ab->wakb", x, E).reshape(x.shape[0] * 3, -1)
+        w = self.log.omega_rad_s
+        tm = self.t_mid
+        tt = (tm - tm.mean()) / max(np.ptp(tm), 1e-9)
+        g = [Group("a constant body torque", None, along_axes(np.ones((nw, 1))), "constant"),
+             Group("a slow drift in time", None, along_axes(np.column_stack([tt, tt ** 2])), "drift")]
+        C = mrp_to_dcm(self.log.mrp)
+        if self.has_position:
+            n_orb = np.sqrt(MU_EARTH / np.mean(np.linalg.norm(self.log.r_m, axis=1)) ** 3)
+            g.append(Group("orbit-rate harmonics (n, 2n) in body axes", None,
+                           along_axes(np.column_stack([np.cos(n_orb * tm), np.sin(n_orb * tm),
+                                                       np.cos(2 * n_orb * tm),
+                                                       np.sin(2 * n_orb * tm)])),
+                           "orbit_harmonics"))
+            rB = np.einsum("nij,nj->ni", C,
+                           self.log.r_m / np.linalg.norm(self.log.r_m, axis=1)[:, None])
+            g.append(Group("the orbit position seen in body axes (r̂_B: a field-linked torque "
+                           "such as a residual magnetic dipole)", None,
+                           along_axes(self.window_mean(rB)), "position_body"))
+        g += [Group("ω̇ (each body rate's change, as an inertia error would give)", None,
+                   along_axes(self.omega_step / self.T), "omega_dot")]
+        # ω × (E_k ω) for the six symmetric basis matrices E_k
+        cols = []
+        for (i, j) in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+            Ek = np.zeros((3, 3))
+            Ek[i, j] = Ek[j, i] = 1.0
+            cols.append(self.window_mean(np.cross(w, w @ Ek.T)))
+        g.append(Group("ω × (ΔJ ω) (a gyroscopic torque of an inertia error)", None,
+                       np.stack(cols, axis=2)[rows].reshape(-1, 6), "omega_cross_dJ_omega"))
+        g.append(Group("a torque fixed in the inertial frame (e.g. solar pressure over a short arc)",
+                       None, np.stack([self.window_mean(C[:, :, j]) for j in range(3)],
+                                      axis=2)[rows].reshape(-1, 3), "inertial_fixed"))
+        O = self.log.Omega_rad_s
+        du = np.vstack([self._u[self.edges[1:]] - self._u[self.edges[:-1]]])
+        steps = np.einsum("ji,wi->wji", self.G, du / self.T)[rows].reshape(-1, self.N)
+        g.append(Group("the command steps (a sample-alignment difference)", None, steps,
+                       "command_steps"))
+        for i in range(self.N):
+            k = i + 1
+            g.append(Group(f"wheel {k}'s torque u_{k} along each body axis (a misaligned spin "
+                           "axis or a torque error)", k, along_axes(self.Uw[:, i:i + 1]), f"u{k}"))
+            g.append(Group(f"Ω_{k} along each body axis", k, along_axes(self.Om[:, i:i + 1]),
+                           f"Omega{k}"))
+            g.append(Group(f"sign(Ω_{k}) along each body axis (a friction-like torque)", k,
+                           along_axes(self.sgn[:, i:i + 1]), f"sign_Omega{k}"))
+            g.append(Group(f"u_{k}·|Ω_{k}| along each body axis", k,
+                           along_axes(self.window_mean((self._u[:, i] * np.abs(O[:, i]))[:, None])),
+                           f"u{k}_absOmega{k}"))
+        return g
 
     def _declared_torque(self, e):
-        cols = self._column_set(e.name, e.wheel)        # (nw, 3, k)
-        v = np.atleast_1d(np.asarray(next(iter(e.parameters.values())), dtype=float))
-        return np.einsum("wjk,k->wj", cols, v)
+        A3, AW, names = self._columns(e.name, e.wheel)
+        v = _effect_vector(e.name, e.parameters, self, e.wheel)
+        return np.einsum("wjk,k->wj", A3, v), np.einsum("wjk,k->wj", AW, v)
+
+    def _columns(self, name, wheel):
+        """(body columns (nw, 3, k), wheel-row columns (nw, N, k), parameter names)."""
+        nw, N = self.T.shape[0], self.N
+        zW = lambda k: np.zeros((nw, N, k))   # noqa: E731
+        if name in ("coulomb_friction", "viscous_friction") and wheel is None:
+            # the group hypothesis: the same kind of friction in every wheel (own values)
+            parts = [self._columns(name, i + 1) for i in range(N)]
+            return (np.concatenate([p[0] for p in parts], axis=2),
+                    np.concatenate([p[1] for p in parts], axis=2),
+                    tuple(f"{p[2][0]}[wheel {i + 1}]" for i, p in enumerate(parts)))
+        if name in ("coulomb_friction", "viscous_friction"):
+            i = wheel - 1
+            x = self.sgn[:, i] if name == "coulomb_friction" else self.Om[:, i]
+            AW = zW(1)
+            AW[:, i, 0] = x
+            key = "torque_Nm" if name == "coulomb_friction" else "coefficient_Nm_s_per_rad"
+            return (x[:, None] * self.G[:, i][None, :])[:, :, None], AW, (key,)
+        if name == "gravity_gradient":
+            return self.gg[:, :, None], zW(1), ("scale",)
+        if name == "constant_torque":
+            return (np.broadcast_to(np.eye(3)[None], (nw, 3, 3)).copy(), zW(3),
+                    ("torque_Nm[0]", "torque_Nm[1]", "torque_Nm[2]"))
+        if name == "axis_misalignment":
+            # the true axis ŝ_i + a e1 + b e2 (e1, e2 ⊥ ŝ_i): torque θ_i u_i Δŝ_i (θ̂ from the
+            # nominal fit: the product is what the body sees) and the gyroscopic part
+            # −ω × (J_RW Δŝ_i Ω_i)
+            i = wheel - 1
+            E = _perp_basis(self.G[:, i])
+            th = self.theta_ref[i]
+            cols = []
+            for e in E:
+                gy = self.window_mean(np.cross(self._w, self.J_RW * self._O[:, i:i + 1] * e[None, :]))
+                cols.append(th * self.Uw[:, i:i + 1] * e[None, :] - gy)
+            return np.stack(cols, axis=2), zW(2), ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]")
+        if name == "inertia_error":
+            # J_true = J + ΔJ: the residual is −(ΔJ Δω/T + ∫ ω × (ΔJ ω) dτ / T); six ΔJ terms
+            cols = []
+            for Ek in _SYM_BASIS:
+                gy = self.window_mean(np.cross(self._w, self._w @ Ek.T))
+                cols.append(-(self.omega_step @ Ek.T / self.T + gy))
+            return np.stack(cols, axis=2), zW(6), tuple(f"delta_J[{k}]" for k in _SYM_NAMES)
+        raise KeyError(name)
+
+    def inertia_scale_note(self, v, cov) -> dict:
+        """Can the data tell the scale of J from the health θ? (J → (1+ε)J with θ → θ/(1+ε)
+        leaves the body rows nearly unchanged; only the wheel-speed rows and the wheel-momentum
+        term tell them apart.) ε̂ = ⟨ΔJ, J⟩/⟨J, J⟩ (Frobenius) and its 1σ from the fit; above
+        ``SCALE_SD_MAX`` the scale component is removed from the reported ΔJ and said so."""
+        Jv = np.array([self.J[0, 0], self.J[1, 1], self.J[2, 2],
+                       2 * self.J[0, 1], 2 * self.J[0, 2], 2 * self.J[1, 2]])
+        JJ = float(np.sum(self.J * self.J))
+        eps = float(Jv @ v) / JJ
+        c = np.asarray(cov, float)
+        sd = float(np.sqrt(max(Jv @ c @ Jv, 0.0))) / JJ if np.all(np.isfinite(c)) else float("inf")
+        out = {"inertia_scale": {"epsilon": eps, "epsilon_sd": sd,
+                                 "meaning": "ΔJ's component along J: J_true ≈ (1 + ε) J + shape"}}
+        if not sd < SCALE_SD_MAX:
+            shape = np.asarray(sym_from_vector(v)) - eps * self.J
+            out["inertia_scale"]["separable"] = False
+            out["inertia_scale"]["note"] = (
+                "the data cannot separate the scale of J from the health θ (1σ of the scale "
+                f"{100 * sd:.3g} %): the reported ΔJ has no component along J; θ carries the scale")
+            out["scale_removed"] = shape.tolist()
+        else:
+            out["inertia_scale"]["separable"] = True
+            out["inertia_scale"]["note"] = ("the wheel-speed rows fix θ, so the scale of J is "
+                                            f"determined: ε = {eps:.4g} ± {sd:.2g}")
+        return out
 
     def _column_set(self, name, wheel):
-        nw = self.T.shape[0]
-        if name == "coulomb_friction":
-            i = wheel - 1
-            return (self.sgn[:, i, None] * self.G[:, i][None, :])[:, :, None]
-        if name == "viscous_friction":
-            i = wheel - 1
-            return (self.Om[:, i, None] * self.G[:, i][None, :])[:, :, None]
-        if name == "gravity_gradient":
-            return self.gg[:, :, None]
-        if name == "constant_torque":
-            return np.broadcast_to(np.eye(3)[None], (nw, 3, 3)).copy()
-        raise KeyError(name)
+        return self._columns(name, wheel)[0]
 
     def candidates(self) -> list[Term]:
         one = lambda x: np.array([float(x)])   # noqa: E731
@@ -121,35 +377,128 @@ class SpacecraftProblem:
                           one(1.0), regressor_name=f"sign(Omega{i})"))
             c.append(Term("viscous_friction", i, ("coefficient_Nm_s_per_rad",), [one(0)],
                           one(1e-7), one(0.0), one(1.0), regressor_name=f"Omega{i}"))
-        c.append(Term("gravity_gradient", None, ("scale",), [one(0)], one(1.0), one(0.0),
-                      one(100.0), regressor_name="gravity_gradient"))
+        # group hypotheses: friction of one kind in every wheel (its own value per wheel). A
+        # greedy search one wheel at a time can be led astray when every wheel has it (the
+        # unmodelled friction of all wheels biases θ, and an inertia or constant-torque term
+        # then fits the bias); the group is reported wheel by wheel
+        N = self.N
+        c.append(Term("coulomb_friction", None, tuple(f"torque_Nm[wheel {i}]" for i in range(1, N + 1)),
+                      [np.zeros(N)], np.full(N, 1e-4), np.full(N, -1.0), np.ones(N),
+                      regressor_name="sign(Omega)"))
+        c[-1].group = True
+        c.append(Term("viscous_friction", None,
+                      tuple(f"coefficient_Nm_s_per_rad[wheel {i}]" for i in range(1, N + 1)),
+                      [np.zeros(N)], np.full(N, 1e-7), np.full(N, -1.0), np.ones(N),
+                      regressor_name="Omega"))
+        c[-1].group = True
+        if self.has_position:
+            c.append(Term("gravity_gradient", None, ("scale",), [one(0)], one(1.0), one(0.0),
+                          one(100.0), regressor_name="gravity_gradient"))
         c.append(Term("constant_torque", None, ("torque_Nm[0]", "torque_Nm[1]", "torque_Nm[2]"),
                       [np.zeros(3)], np.full(3, 1e-5), np.full(3, -1.0), np.full(3, 1.0),
                       regressor_name="time"))
+        for i in range(1, self.N + 1):
+            c.append(Term("axis_misalignment", i, ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]"),
+                          [np.zeros(2)], np.full(2, 1e-2), np.full(2, -1.0), np.full(2, 1.0),
+                          regressor_name=f"u{i}"))
+        # an inertia error beyond 30 % of the largest inertia is not an error of the model but
+        # the θ–J scale trade (J → (1+ε)J, θ → θ/(1+ε)) running away: out of bounds
+        jmax = 0.3 * float(np.max(np.abs(self.J)))
+        c.append(Term("inertia_error", None, tuple(f"delta_J[{k}]" for k in _SYM_NAMES),
+                      [np.zeros(6)], np.full(6, 1e-2), np.full(6, -jmax), np.full(6, jmax),
+                      regressor_name="omega_dot"))
         for t in c:
             t.off = np.zeros(t.k)
+            # resolution floors: an inertia error below 0.5 % of the largest inertia, a tilt
+            # below 0.1° (1.7e-3 rad) are not told from the discretisation of the log
+            if t.effect == "inertia_error":
+                t.floor = np.full(t.k, 5e-3 * float(np.max(np.abs(self.J))))
+            elif t.effect == "axis_misalignment":
+                t.floor = np.full(t.k, 1.7e-3)
         declared = getattr(self, "_declared_keys", set())
         return [t for t in c if t.key not in declared]
 
     def design(self, terms):
-        cols = [self.Y] + [self._column_set(t.effect, t.wheel) for t in terms]
-        A3 = np.concatenate(cols, axis=2)                  # (nw, 3, k)
-        A = A3.reshape(-1, A3.shape[2])
-        b = self.b.reshape(-1)
+        """A, b (body rows, then wheel rows), parameter slices; ``row_channel`` says which."""
+        parts = [self._columns(t.effect, t.wheel) for t in terms]
+        YW = np.einsum("ij,wj->wij", np.eye(self.N), self.Uw)          # (nw, N, N)
+        A3 = np.concatenate([self.Y] + [p[0] for p in parts], axis=2)    # (nw, 3, k)
+        AW = np.concatenate([YW] + [p[1] for p in parts], axis=2)        # (nw, N, k)
+        b3, bw = self.b, self.bw
+        nt = getattr(self, "n_train", None)
+        if nt is not None:
+            A3, AW, b3, bw = A3[nt], AW[nt], b3[nt], bw[nt]
+        k = A3.shape[2]
+        A = np.vstack([A3.reshape(-1, k), AW.reshape(-1, k)])
+        b = np.concatenate([b3.reshape(-1), bw.reshape(-1)])
+        self.row_channel = np.concatenate([np.zeros(b3.size, dtype=int),
+                                           np.ones(bw.size, dtype=int)])
         slices, pos = [], self.N
         for t in terms:
             slices.append(slice(pos, pos + t.k))
             pos += t.k
         return A, b, slices
 
-    def omega_error(self, residual: np.ndarray) -> np.ndarray:
+    def channel_min_floors(self) -> np.ndarray:
+        """The smallest noise level each row group is credited with: ``REL_FLOOR`` of the RMS
+        of its data (a noise-free log, e.g. a simulation's own state, is explained to one part
+        in 10⁶ of its signal, not to the digits it was printed with)."""
+        if getattr(self, "_minfloor", None) is None:
+            self._minfloor = np.array([REL_FLOOR * float(np.sqrt(np.mean(self.b ** 2))),
+                                       REL_FLOOR * float(np.sqrt(np.mean(self.bw ** 2)))]) + 1e-300
+        return self._minfloor
+
+    def channel_floors(self) -> np.ndarray:
+        """Starting weights of the two row groups: their noise floors (N·m)."""
+        fb = float(np.sqrt(np.mean(self.noise_floor() ** 2)))
+        return np.maximum(np.array([fb, float(np.sqrt(np.mean(self.wheel_noise_floor() ** 2)))]),
+                          self.channel_min_floors())
+
+    def wheel_noise_floor(self) -> np.ndarray:
+        """Per-wheel floor of the wheel rows: J_RW √2 σ_Ω / T (Δ³ of the raw speeds)."""
+        if getattr(self, "_wfloor", None) is None:
+            from ground.identify import noise
+            sig = np.array([noise.white_sigma_from_samples(self._O[:, i]) for i in range(self.N)])
+            self._wfloor = self.J_RW * np.sqrt(2.0) * sig / float(np.median(self.T))
+        return self._wfloor
+
+    def _all(self, terms):
+        nt = getattr(self, "n_train", None)
+        self.n_train = None
+        try:
+            return self.design(terms)
+        finally:
+            self.n_train = nt
+
+    def residual_all(self, base, terms, values) -> np.ndarray:
+        """Body rows of b − A x over every window (the held-out ones too), (nw, 3)."""
+        A, b, _ = self._all(terms)
+        x = np.concatenate([np.asarray(base, float)] + [np.asarray(v, float) for v in values])
+        r = b - A @ x
+        nw = self.T.shape[0]
+        return r[: nw * 3].reshape(-1, 3)
+
+    def wheel_residual_all(self, base, terms, values) -> np.ndarray:
+        A, b, _ = self._all(terms)
+        x = np.concatenate([np.asarray(base, float)] + [np.asarray(v, float) for v in values])
+        r = b - A @ x
+        nw = self.T.shape[0]
+        return r[nw * 3:].reshape(-1, self.N)
+
+    def omega_error(self, residual: np.ndarray, rows=slice(None)) -> np.ndarray:
         """Window-ahead body-rate prediction error (rad/s), rows (nw, 3)."""
         r = residual.reshape(-1, 3)
-        return (r * self.T) @ self.Jinv.T
+        return (r * self.T[rows]) @ self.Jinv.T
 
     def regressor(self, term, base, terms, values):
+        if term.effect in ("coulomb_friction", "viscous_friction") and term.wheel is None:
+            return "window-mean |Omega| of all wheels (rad/s)", np.abs(self.Om).mean(axis=1)
         if term.effect == "coulomb_friction" or term.effect == "viscous_friction":
             return f"window-mean Omega{term.wheel} (rad/s)", self.Om[:, term.wheel - 1]
+        if term.effect == "axis_misalignment":
+            return f"window-mean u{term.wheel} (N·m)", self.Uw[:, term.wheel - 1]
+        if term.effect == "inertia_error":
+            return "|window-mean ω̇| (rad/s²)", np.linalg.norm(self.omega_step / self.T, axis=1)
         if term.effect == "gravity_gradient":
             return "gravity-gradient torque |.| (N·m)", np.linalg.norm(self.gg, axis=1)
         return "time (s)", self.t_mid

@@ -31,6 +31,7 @@ from numba import njit
 from ground.identify.engine import Term
 
 SUBSTEPS = 4
+LATTICE_SAMPLES = 8000     # the lattice scan looks at the first samples only (plenty)
 # parameter vector layout of the kernel
 P_COULOMB, P_VISCOUS, P_DEADBAND, P_DELAY, P_FILTER, P_SCALE, P_QUANT = range(7)
 N_P = 7
@@ -186,7 +187,7 @@ def lattice_step(y: np.ndarray, q_min: float, q_max: float, n_max: int = 1500) -
 
     Uses differences y[k+L] − y[k] for a few lags L (multiples of q plus noise when the speed
     is quantised): coherence(q) = |mean exp(2πi Δy/q)| over the differences between half a
-    step and 30 steps (a difference below half a step says nothing about q, a large one makes
+    step and 10 steps (a difference below half a step says nothing about q, a large one makes
     the peak too narrow for the grid); at least 100 of them must qualify."""
     parts = []
     for lag in (1, 3, 10, 30):
@@ -199,16 +200,17 @@ def lattice_step(y: np.ndarray, q_min: float, q_max: float, n_max: int = 1500) -
     d = d[d > 0]
     if d.size < 100:
         return 0.0, 0.0
-    qs = np.geomspace(q_min, q_max, 1500)
+    qs = np.geomspace(q_min, q_max, 500)
     best_q, best_c = 0.0, 0.0
+    d = np.sort(d)
     for i in range(qs.size - 1, -1, -1):
         q = qs[i]
-        m = d[(d >= 0.5 * q) & (d <= 30.0 * q)]
+        m = d[np.searchsorted(d, 0.5 * q): np.searchsorted(d, 10.0 * q, side="right")]
         if m.size < 100:
             continue
         c = abs(np.exp(2j * np.pi * m / q).mean())
         if c > 0.7:
-            return _refine_lattice(y, qs[max(i - 2, 0)], qs[min(i + 2, qs.size - 1)]), float(c)
+            return _refine_lattice(y, qs[max(i - 5, 0)], qs[min(i + 5, qs.size - 1)]), float(c)
         best_c = max(best_c, c)
     return best_q, best_c
 
@@ -217,10 +219,17 @@ def _refine_lattice(y, qa, qb, n_max=3000):
     """Refine q on the absolute values: |mean exp(2πi y/q)| peaks sharply at the step."""
     ys = y[:: max(1, y.size // n_max)]
     span = float(np.max(np.abs(ys))) + qb
-    n = int(min(4000, max(50, 8 * span * (qb - qa) / qa ** 2)))
-    fine = np.linspace(qa, qb, n)
-    c = np.abs(np.exp(2j * np.pi * ys[None, :] / fine[:, None]).mean(axis=1))
-    return float(fine[int(np.argmax(c))])
+    # the peak is ~q²/span wide: sample it with 8 points, in passes of at most 400
+    for _ in range(4):
+        n = int(min(400, max(50, 8 * span * (qb - qa) / qa ** 2)))
+        fine = np.linspace(qa, qb, n)
+        c = np.abs(np.exp(2j * np.pi * ys[None, :] / fine[:, None]).mean(axis=1))
+        k = int(np.argmax(c))
+        h = fine[1] - fine[0]
+        if n < 400:
+            break
+        qa, qb = fine[k] - 2 * h, fine[k] + 2 * h
+    return float(fine[k])
 
 
 class WheelProblem:
@@ -229,7 +238,8 @@ class WheelProblem:
     n_base = 1
     linear = False
 
-    def __init__(self, log, wheel: int, model, declared: list, n_max: int | None = None):
+    def __init__(self, log, wheel: int, model, declared: list, n_max: int | None = None,
+                 lattice: tuple[float, float] | None = None):
         i = wheel - 1
         sl = slice(0, n_max)
         self.wheel = wheel
@@ -249,13 +259,84 @@ class WheelProblem:
         self._r_vel = np.empty_like(self.t)
         self._r_cur = np.empty_like(self.t)
         self._cands = None
+        self._lat = lattice           # (step, coherence) of the reported speeds, if known
+        self.align_s = 0.0
 
     def params(self, terms, values) -> np.ndarray:
         p = self.p0.copy()
         for t, v in zip(terms, values):
             for name, x in zip(t.names, v):
                 p[P_INDEX[(t.effect, name)]] = x
+        # the log's alignment (a signed shift of the command column against the measured
+        # ones, common to the log) comes on top of any transport delay
+        p[P_DELAY] += self.align_s
         return p
+
+    # ----- noise judgement and diagnostics -------------------------------------------------
+    def judge(self, f) -> list[dict]:
+        """Per-channel noise judgement (velocity, current): output-error residuals, white null."""
+        from ground.identify import noise
+        chosen = {t.effect for t in f.terms} | {e.name for e in self.declared}
+        out = []
+        for ch, r in zip(self.channels, f.residuals):
+            note = None
+            if ch == "velocity_rad_s" and "speed_quantization" not in chosen:
+                # a lattice found by the coherence scan (> 0.7) is structure the Δ² floor cannot
+                # see (a sub-step dither looks white and inflates that floor)
+                q = self._lattice()[0]
+                if q > 0:
+                    note = (f"reported speeds sit on a lattice of step {q:.4g} rad/s, above "
+                            "the noise")
+            floor = noise.white_sigma(r)
+            # a quantised speed (found or declared) carries rounding noise of variance q²/12 on
+            # top of the measurement noise (issue 9, item 9); in velocity mode the drive's loop
+            # sees the same rounding, so the current carries it times the loop gain
+            q = float(self.params(f.terms, f.values)[P_QUANT])
+            if q > 0 and ch == "velocity_rad_s":
+                floor = math.sqrt(q * q / 12.0 + floor * floor)
+            elif q > 0 and self.mode == "velocity":
+                kq = self.sim.J / (self.sim.Kt * self.sim.tau_v) * q
+                floor = math.sqrt(kq * kq / 12.0 + floor * floor)
+            out.append(noise.judge(ch, r, floor, differenced=False, extra_structure=note))
+        return out
+
+    def _lattice(self):
+        if getattr(self, "_lat", None) is None:
+            self._lat = lattice_step(self.y_vel[:LATTICE_SAMPLES], 1e-4, 5.0)
+        return self._lat
+
+    def diagnostic_groups(self, rows=slice(None)):
+        """Generic signals a residual of this wheel may follow (``unexplained``)."""
+        from ground.identify.diagnose import Group
+        t, om, I, c = self.t[rows], self.y_vel[rows], self.y_cur[rows], self.cmd[rows]
+        n = t.size
+        w = self.wheel
+        one = np.ones((n, 1))
+        tt = ((t - t.mean()) / max(np.ptp(t), 1e-9))[:, None]
+        # rotor angle integrated from the logged speed (trapezoid)
+        th = np.concatenate([[0.0], np.cumsum(0.5 * (om[1:] + om[:-1]) * np.diff(t))])
+        dc = np.concatenate([[0.0], np.diff(c)])
+        acc = np.gradient(om, t)
+        g = [Group("a constant offset (a sensor offset, or a bias)", w, one, "constant"),
+             Group("a slow drift in time", w, np.hstack([tt, tt ** 2]), "drift"),
+             Group("the wheel speed Ω", w, om[:, None], "Omega"),
+             Group("sign(Ω) (a friction-like torque)", w, np.sign(om)[:, None], "sign_Omega"),
+             Group("Ω·|Ω| (a drag growing faster than linearly with speed)", w,
+                   (om * np.abs(om))[:, None], "Omega_absOmega"),
+             Group("|Ω|^0.5·sign(Ω) (a drag growing slower than linearly with speed)", w,
+                   (np.sqrt(np.abs(om)) * np.sign(om))[:, None], "sqrt_Omega"),
+             Group("the current times |Ω| (I·|Ω|)", w, (I * np.abs(om))[:, None], "I_absOmega"),
+             Group("the command", w, c[:, None], "command"),
+             Group("the command steps (a sample-alignment difference)", w,
+                   np.column_stack([dc, np.roll(dc, -1)]), "command_steps"),
+             Group("the wheel acceleration Ω̇", w, acc[:, None], "Omega_dot")]
+        for k in range(1, 7):
+            cs = np.column_stack([np.cos(k * th), np.sin(k * th)])
+            g.append(Group(f"rotor-angle harmonic {k} (cos/sin {k}·angle, a torque ripple "
+                           "or cogging)", w, cs, f"rotor_harmonic_{k}"))
+            g.append(Group(f"rotor-angle harmonic {k} × Ω² (an imbalance-like term)", w,
+                           cs * (om * om)[:, None], f"rotor_harmonic_{k}_Omega2"))
+        return g
 
     def residuals(self, base, terms, values):
         vel, cur = self.sim.run(self.params(terms, values), base[0])
@@ -290,7 +371,7 @@ class WheelProblem:
             c.append(Term("current_deadband", w, ("width_A",),
                           [one(x) for x in (0.02, 0.1, 0.2, 0.35, 0.5)], one(0.01), one(0.0),
                           one(5.0), regressor_name="command"))
-        q, coh = lattice_step(self.y_vel, 1e-4, 5.0)
+        q, coh = self._lattice()
         if q > 0:
             c.append(Term("speed_quantization", w, ("step_rad_s",), [one(q)], one(q), one(0.0),
                           one(np.inf), smooth=False, regressor_name="velocity_rad_s"))
