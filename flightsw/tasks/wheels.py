@@ -180,7 +180,7 @@ def build(cfg, ports, ctx):
         rec.close()
         bus.shutdown()
         if emulator is not None:
-            emulator.bus.shutdown()
+            emulator.close()          # flushes its truth log, shuts its bus
 
     if hasattr(ctx, "closers"):
         ctx.closers.append(_close)

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 import can
+import numpy as np
 
 from flightsw.configschema import ConfigError, build, read_yaml, rng
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, sdo
@@ -70,7 +71,7 @@ class EffectSpec:
 @dataclass(frozen=True)
 class NodeTruthConfig:
     node_id: int = field(metadata=rng(ge=1, le=127))
-    preset: Optional[Literal["ec60_flat", "ideal"]] = None     # None: the file's preset
+    preset: Optional[Literal["ec60_flat", "ec60_flat_faithful", "ideal"]] = None     # None: the file's preset
     effects: tuple[EffectSpec, ...] = ()
     parameters: dict[str, float] = field(default_factory=dict)   # WheelTruth fields by name
     initial_speed_rad_s: float = 0.0
@@ -84,29 +85,54 @@ class FaultEventConfig:
     ``code`` and Fault state; ``persistent`` refuses fault reset), ``overcurrent`` (trip,
     EMCY 0x2310), ``bus_off`` (for ``duration_s``), ``recover`` (silent off, persistent cause
     cleared).
+
+    Physically induced wheel failures (issue 10; they act on the wheel and drive, never on the
+    command, and send no EMCY unless a real EPOS4 would):
+    ``torque_constant_loss`` (winding / magnet fault: the motor makes ``fraction`` of the
+    nominal torque per ampere; the drive does not know), ``current_limit`` (the output current
+    limit becomes ``limit_A``, as a write of 0x3001:02 would set it; the drive shows
+    statusword bit 11 "internal limit active" while it clips), ``drag`` (a brake: Coulomb
+    ``torque_Nm`` plus ``coefficient_Nm_s_per_rad`` · Ω against the motion, on top of the
+    friction), ``power_stage_off`` (the power stage is disabled, as by the STO input: state
+    Switch on disabled without the voltage bit, no EMCY, the wheel coasts; it refuses to
+    switch on until ``recover``).
     """
     at_s: float = field(metadata=rng(ge=0))
     node_id: int = field(metadata=rng(ge=1, le=127))
-    kind: Literal["silent", "fault", "overcurrent", "bus_off", "recover"]
+    kind: Literal["silent", "fault", "overcurrent", "bus_off", "recover",
+                  "torque_constant_loss", "current_limit", "drag", "power_stage_off"]
     code: int = field(default=0x1000, metadata=rng(ge=0, le=0xFFFF))
     persistent: bool = False
     duration_s: float = field(default=1.0, metadata=rng(gt=0))
+    fraction: float = field(default=1.0, metadata=rng(ge=0, le=10))        # torque_constant_loss
+    limit_A: float = field(default=5.0, metadata=rng(ge=0))                 # current_limit
+    torque_Nm: float = field(default=0.0, metadata=rng(ge=0))               # drag
+    coefficient_Nm_s_per_rad: float = field(default=0.0, metadata=rng(ge=0))   # drag
 
 
 @dataclass(frozen=True)
 class EmulatorTruthConfig:
-    """The emulator's own truth (never given to the flight software)."""
-    preset: Literal["ec60_flat", "ideal"] = "ec60_flat"
+    """The emulator's own truth (never given to the flight software).
+
+    ``truth_log``: a CSV the emulator writes (relative paths: to the working directory), one
+    row per SYNC: ``t_s`` and per node ``tau_body_N`` (mean torque the wheel put on the body,
+    −J Ω̇, over the SYNC period, N·m), ``tau_motor_N`` (mean motor-torque reaction −s K_t i),
+    ``omega_N`` (true rotor speed, rad/s), ``scale_N`` (torque per ampere relative to nominal),
+    ``ilim_N`` (output current limit, A), ``state_N`` (CiA 402 state number).
+    """
+    preset: Literal["ec60_flat", "ec60_flat_faithful", "ideal"] = "ec60_flat"
     effects: tuple[EffectSpec, ...] = ()          # for every node
     parameters: dict[str, float] = field(default_factory=dict)
     nodes: tuple[NodeTruthConfig, ...] = ()
     events: tuple[FaultEventConfig, ...] = ()     # faults injected at given times
     seed: int = 0
     dt_s: float = field(default=1e-3, metadata=rng(gt=0, le=1e-3))
+    truth_log: Optional[str] = None
 
 
 def _truth_from(preset, effects, params, file, path) -> WheelTruth:
-    base = WheelTruth.ec60_flat() if preset == "ec60_flat" else WheelTruth()
+    base = {"ec60_flat": WheelTruth.ec60_flat, "ec60_flat_faithful": WheelTruth.ec60_flat_faithful}.get(
+        preset, WheelTruth)()
     known = {f.name for f in dataclasses.fields(WheelTruth)}
     for k in params:
         if k not in known:
@@ -159,6 +185,8 @@ class _Node:
         self.bus_off_until: Optional[float] = None
         self.persistent_fault: Optional[int] = None
         self.overcurrent_A: Optional[float] = None
+        self.power_stage_off = False          # event power_stage_off (STO-like), until recover
+        self.limit_active = False             # statusword bit 11 (internal limit active)
         self.booted = False
         self.reset_node()
 
@@ -219,10 +247,32 @@ class _Node:
         rated = self.od[(od.MOTOR_RATED_TORQUE, 0)] * 1e-6
         kt = self.od[(od.MOTOR_DATA, 5)] * 1e-6
         self.od[(od.TORQUE_ACTUAL, 0)] = max(-32768, min(32767, round(i_mA * 1e-3 * kt / rated * 1000.0)))
+        la = p.current_limit_active and self.state == State.OPERATION_ENABLED
+        if la != self.limit_active:
+            self.limit_active = la
+            self._update_statusword()
+
+    # -- physically induced failures (events; see FaultEventConfig)
+    def set_current_limit(self, limit_A: float):
+        """What a write of 0x3001:02 does: the drive's output current limit."""
+        self.od[(od.MOTOR_DATA, 2)] = int(round(limit_A * 1000.0))
+        self.physics.set_current_limit(max(limit_A, 1e-6))
+        if self.state == State.OPERATION_ENABLED:
+            self.apply_drive()
+
+    def set_power_stage(self, on: bool):
+        self.power_stage_off = not on
+        if not on:
+            if self.state not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                self.state = State.SWITCH_ON_DISABLED
+            self.physics.set_command("disabled", 0.0)
+        self._update_statusword()
 
     # -- CiA 402
     def _update_statusword(self):
-        sw = cia402.statusword_of(self.state)
+        sw = cia402.statusword_of(self.state, voltage=not self.power_stage_off)
+        if self.limit_active:
+            sw |= 0x0800
         changed = sw != self.od[(od.STATUSWORD, 0)]
         self.od[(od.STATUSWORD, 0)] = sw
         if changed and getattr(self, "nmt", None) == nmt.OPERATIONAL:
@@ -239,6 +289,8 @@ class _Node:
             self.od[(od.ERROR_REGISTER, 0)] = 0
             self.emcy(0x0000, 0)
         new = cia402.next_state(self.state, cw, prev)
+        if self.power_stage_off and new in (State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED):
+            new = State.SWITCH_ON_DISABLED            # no power stage: it cannot switch on
         if new != self.state:
             self.state = new
             self._update_statusword()
@@ -497,6 +549,66 @@ def _clip_i32(v: int) -> int:
     return max(-2 ** 31, min(2 ** 31 - 1, v))
 
 
+# ---- the truth log -----------------------------------------------------------------------
+
+class TruthLog:
+    """What each wheel really did, one row per SYNC (see EmulatorTruthConfig.truth_log).
+
+    Rows go to a preallocated block, written to the CSV when it is full and at close()."""
+
+    FIELDS = ("tau_body", "tau_motor", "omega", "scale", "ilim", "state")
+    BLOCK = 1024
+
+    def __init__(self, path, node_ids):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.node_ids = list(node_ids)
+        n = len(self.node_ids)
+        self.columns = ["t_s"] + [f"{f}_{nid}" for f in self.FIELDS for nid in self.node_ids]
+        self._buf = np.zeros((self.BLOCK, 1 + len(self.FIELDS) * n))
+        self._rows = 0
+        self._d = np.zeros(3)
+        self._fh = open(self.path, "w")
+        self._fh.write(",".join(self.columns) + "\n")
+
+    def record(self, t_s: float, nodes) -> None:
+        row = self._buf[self._rows]
+        row[0] = t_s
+        n = len(self.node_ids)
+        for j, nid in enumerate(self.node_ids):
+            nd = nodes[nid]
+            ph = nd.physics
+            ph.take_delivered(self._d)
+            row[1 + j] = self._d[0]
+            row[1 + n + j] = self._d[1]
+            row[1 + 2 * n + j] = ph.speed_rad_s
+            row[1 + 3 * n + j] = ph.torque_scale
+            row[1 + 4 * n + j] = ph.current_limit_A
+            row[1 + 5 * n + j] = float(int(nd.state))
+        self._rows += 1
+        if self._rows == self.BLOCK:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._rows and not self._fh.closed:
+            np.savetxt(self._fh, self._buf[:self._rows], delimiter=",", fmt="%.9g")
+            self._fh.flush()
+        self._rows = 0
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self.flush()
+            self._fh.close()
+
+
+def read_truth_log(path) -> dict:
+    """The truth log as {column: array}."""
+    with open(path) as fh:
+        cols = fh.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {c: data[:, k] for k, c in enumerate(cols)}
+
+
 # ---- the emulator ------------------------------------------------------------------------
 
 class Epos4Emulator:
@@ -521,6 +633,7 @@ class Epos4Emulator:
         self._rx = {}
         self.events: list = []            # FaultEventConfig, sorted by time, consumed as due
         self.events_applied: list = []
+        self.truth_log: Optional[TruthLog] = None     # set_truth_log(path): one row per SYNC
         for nid in node_ids:
             self._rx[sdo.SDO_RX_BASE + nid] = (nid, "sdo", 0)
             for n in range(4):
@@ -539,7 +652,19 @@ class Epos4Emulator:
                 raise ConfigError(path, f"events[{i}].node_id", f"node {ev.node_id} is not on the bus {list(node_ids)}")
         emu = cls(bus, node_ids, truths, clock, dt_s=cfg.dt_s, seed=cfg.seed, initial_speeds=speeds)
         emu.events = sorted(cfg.events, key=lambda e: e.at_s)
+        if cfg.truth_log:
+            emu.set_truth_log(cfg.truth_log)
         return emu
+
+    def set_truth_log(self, path) -> None:
+        """Record the torque each wheel delivered, one row per SYNC, to the CSV ``path``."""
+        self.truth_log = TruthLog(path, list(self.nodes))
+
+    def close(self) -> None:
+        """Flush the truth log and release the bus."""
+        if self.truth_log is not None:
+            self.truth_log.close()
+        self.bus.shutdown()
 
     def _apply_due_events(self, now: float) -> None:
         while self.events and self.events[0].at_s <= now:
@@ -555,6 +680,16 @@ class Epos4Emulator:
             elif ev.kind == "recover":
                 self.set_silent(ev.node_id, False)
                 self.clear_fault_cause(ev.node_id)
+                if self.nodes[ev.node_id].power_stage_off:
+                    self.nodes[ev.node_id].set_power_stage(True)
+            elif ev.kind == "torque_constant_loss":
+                self.nodes[ev.node_id].physics.set_torque_scale(ev.fraction)
+            elif ev.kind == "current_limit":
+                self.nodes[ev.node_id].set_current_limit(ev.limit_A)
+            elif ev.kind == "drag":
+                self.nodes[ev.node_id].physics.set_drag(ev.torque_Nm, ev.coefficient_Nm_s_per_rad)
+            elif ev.kind == "power_stage_off":
+                self.nodes[ev.node_id].set_power_stage(False)
             self.events_applied.append((now, ev.node_id, ev.kind))
 
     def _send(self, cob_id: int, data: bytes):
@@ -606,6 +741,8 @@ class Epos4Emulator:
                 for n in self.nodes.values():
                     if n.on_bus:
                         n.on_sync()
+                if self.truth_log is not None:
+                    self.truth_log.record(now, self.nodes)
             else:
                 self.counters["ignored"] += 1
             return
@@ -740,7 +877,7 @@ def main(argv=None) -> int:
     try:
         emu.run_forever()
     finally:
-        bus.shutdown()
+        emu.close()
     return 0
 
 

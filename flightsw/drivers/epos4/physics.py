@@ -80,11 +80,14 @@ _MODE_NAMES = {"velocity": MODE_VELOCITY, "current": MODE_CURRENT, "torque": MOD
 
 # parameter vector layout (float64 array handed to the kernel)
 P_J, P_KT, P_TAU_I, P_KP, P_TI, P_ILIM, P_DB, P_TC, P_B, P_SCALE, P_Q, P_HN, P_HB, P_TAUF, \
-    P_QSD, P_DT, P_NDELAY, P_INOISE = range(18)
-N_PARAMS = 18
+    P_QSD, P_DT, P_NDELAY, P_INOISE, P_POLES, P_HTS, P_TAUC, P_DRAG, P_DRAGV, P_E0 = range(24)
+N_HALL_EDGES = 6                    # edges per electrical turn (3 Hall sensors)
+N_PARAMS = P_E0 + N_HALL_EDGES      # P_E0 .. P_E0+5: the edge position errors (electrical rad)
 # state vector layout
-S_OMEGA, S_I, S_X, S_OMEGA_H, S_OMEGA_R, S_CMD, S_MODE, S_QSREF, S_TBODY, S_DIDX, S_T = range(11)
-N_STATE = 11
+S_OMEGA, S_I, S_X, S_OMEGA_H, S_OMEGA_R, S_CMD, S_MODE, S_QSREF, S_TBODY, S_DIDX, S_T, \
+    S_ANGLE, S_EDGE_K, S_T_EDGE, S_HALL_W, S_HALL_DIR, S_ILIM_ACTIVE, S_IAVG, S_TB_ACC, S_TM_ACC, \
+    S_ACC_T = range(21)
+N_STATE = 21
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,13 @@ class WheelTruth:
     transport_delay_s: float = 0.0                 # effect transport_delay {delay_s}
     current_noise_std_A: float = 0.0               # effect current_noise {std_A}
     quick_stop_decel_rad_s2: float = 500.0         # quick-stop ramp (0x6085 equivalent)
+    # the faithful measurement chain (issue 10; each part off at 0):
+    hall_pole_pairs: float = 0.0                   # effect hall_edges {pole_pairs}: speed from edge timing
+    hall_edge_error_rad: float = 0.0               # effect hall_edges {edge_error_rad}: edge position error std (electrical)
+    hall_sample_period_s: float = 0.0              # effect hall_edges {sample_period_s}: edge time quantum
+    current_filter_time_constant_s: float = 0.0    # effect current_filter {time_constant_s} (0x30D1:01 averaging)
+    drag_torque_Nm: float = 0.0                    # event drag {torque_Nm}: a brake (Coulomb)
+    drag_viscous_Nm_s_per_rad: float = 0.0         # event drag {coefficient_Nm_s_per_rad}
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -135,6 +145,10 @@ class WheelTruth:
         "speed_quantization": {"step_rad_s": "speed_quantization_rad_s"},
         "hall_noise": {"std_rad_s": "hall_noise_std_rad_s", "band_rad_s": "hall_noise_band_rad_s"},
         "current_noise": {"std_A": "current_noise_std_A"},
+        "hall_edges": {"pole_pairs": "hall_pole_pairs", "edge_error_rad": "hall_edge_error_rad",
+                       "sample_period_s": "hall_sample_period_s"},
+        "current_filter": {"time_constant_s": "current_filter_time_constant_s"},
+        "drag": {"torque_Nm": "drag_torque_Nm", "coefficient_Nm_s_per_rad": "drag_viscous_Nm_s_per_rad"},
     }
 
     @classmethod
@@ -168,6 +182,23 @@ class WheelTruth:
         base.update(overrides)
         return cls(**base)
 
+    @classmethod
+    def ec60_flat_faithful(cls, **overrides) -> "WheelTruth":
+        """EC 60 flat + EPOS4 with the measurement chain of an EPOS4 on Hall sensors only (issue 10).
+
+        Sources (see the module docstring, "Faithful measurement chain"): 7 pole pairs
+        (maxon EC 60 flat catalogue; DESIGN section 4), 6 Hall edges per electrical turn,
+        edges sampled by the 25 kHz current loop (40 us), Hall mounting error ~1 electrical
+        degree (assumed), 0x30D3:01 a first-order low pass at 5 Hz (EPOS4 firmware
+        specification, from memory: not verified here), 0x30D1:01 at 50 Hz (same), current
+        noise 5 mA per 1 ms sample (assumed), the seed's 300 mA deadband, friction as ec60_flat.
+        """
+        base = dict(hall_pole_pairs=7.0, hall_edge_error_rad=math.radians(1.0), hall_sample_period_s=40e-6,
+                    hall_noise_std_rad_s=0.0, speed_filter_time_constant_s=1.0 / (2.0 * math.pi * 5.0),
+                    current_filter_time_constant_s=1.0 / (2.0 * math.pi * 50.0), current_noise_std_A=0.005)
+        base.update(overrides)
+        return cls.ec60_flat(**base)
+
     @property
     def velocity_kp_A_s_per_rad(self) -> float:
         return self.inertia_kg_m2 / (self.torque_constant_Nm_per_A * self.velocity_loop_time_constant_s)
@@ -192,6 +223,11 @@ class WheelTruth:
         p[P_DT] = dt_s
         p[P_NDELAY] = float(int(round(self.transport_delay_s / dt_s)))
         p[P_INOISE] = self.current_noise_std_A
+        p[P_POLES] = self.hall_pole_pairs
+        p[P_HTS] = self.hall_sample_period_s
+        p[P_TAUC] = self.current_filter_time_constant_s
+        p[P_DRAG] = self.drag_torque_Nm
+        p[P_DRAGV] = self.drag_viscous_Nm_s_per_rad
         return p
 
 
@@ -213,6 +249,56 @@ def _gauss(rng):
 
 
 @njit(cache=True)
+def _edge_pos(p, k, delta, poles):
+    """Angle (mechanical rad) of Hall edge k: k·Δ plus the fixed error of its sensor edge."""
+    j = k % N_HALL_EDGES
+    if j < 0:
+        j += N_HALL_EDGES
+    return k * delta + p[P_E0 + j] / poles
+
+
+@njit(cache=True)
+def _hall_edges(s, p, a0, a1, t0, dt):
+    """Edges crossed while the rotor turned from a0 to a1 during [t0, t0 + dt]; updates the
+    edge-timing speed S_HALL_W (nominal edge spacing over the time between two edges in the
+    same direction, edge times rounded up to the sample period) and returns it."""
+    poles = p[P_POLES]
+    delta = 2.0 * math.pi / (N_HALL_EDGES * poles)
+    ts = p[P_HTS]
+    k = int(s[S_EDGE_K])
+    for _ in range(64):
+        nxt = _edge_pos(p, k + 1, delta, poles)
+        cur = _edge_pos(p, k, delta, poles)
+        if a1 >= nxt and a1 > a0:
+            pos = nxt
+            direction = 1.0
+            k += 1
+        elif a1 < cur and a1 < a0:
+            pos = cur
+            direction = -1.0
+            k -= 1
+        else:
+            break
+        tc = t0 + dt * (pos - a0) / (a1 - a0)
+        if ts > 0.0:
+            tc = math.ceil(tc / ts - 1e-9) * ts
+        if direction == s[S_HALL_DIR] and tc > s[S_T_EDGE]:
+            s[S_HALL_W] = direction * delta / (tc - s[S_T_EDGE])
+        else:
+            s[S_HALL_W] = 0.0             # a reversal: no interval to measure yet
+        s[S_HALL_DIR] = direction
+        s[S_T_EDGE] = tc
+    s[S_EDGE_K] = float(k)
+    # no edge for longer than the last interval: the speed is at most Δ / (time since the edge)
+    t1 = t0 + dt
+    w = s[S_HALL_W]
+    since = t1 - s[S_T_EDGE]
+    if w != 0.0 and since * abs(w) > delta:
+        w = s[S_HALL_DIR] * delta / since
+    return w
+
+
+@njit(cache=True)
 def _advance_kernel(s, p, delay, rng, n_steps):
     """Advance one wheel by n_steps of p[P_DT]. s: state, p: params, delay: command ring."""
     dt = p[P_DT]
@@ -220,9 +306,12 @@ def _advance_kernel(s, p, delay, rng, n_steps):
     kt = p[P_KT]
     a_i = 1.0 if p[P_TAU_I] <= 0.0 else 1.0 - math.exp(-dt / p[P_TAU_I])
     a_f = 1.0 if p[P_TAUF] <= 0.0 else 1.0 - math.exp(-dt / p[P_TAUF])
+    a_c = 1.0 if p[P_TAUC] <= 0.0 else 1.0 - math.exp(-dt / p[P_TAUC])
     nd = int(p[P_NDELAY])
     nbuf = delay.shape[0]
-    tc = p[P_TC]
+    tc = p[P_TC] + p[P_DRAG]
+    bv = p[P_B] + p[P_DRAGV]
+    edges = p[P_POLES] > 0.0
     tb_sum = 0.0
     for _ in range(n_steps):
         # 1. transport delay: the ring holds (mode, value) pairs
@@ -238,9 +327,16 @@ def _advance_kernel(s, p, delay, rng, n_steps):
         omega = s[S_OMEGA]
         # 2. Hall speed estimate
         q = p[P_Q]
-        wh = omega
+        if edges:
+            wh = s[S_HALL_W]
+            since = s[S_T] - s[S_T_EDGE]
+            delta = 2.0 * math.pi / (N_HALL_EDGES * p[P_POLES])
+            if wh != 0.0 and since * abs(wh) > delta:
+                wh = s[S_HALL_DIR] * delta / since
+        else:
+            wh = omega
         if q > 0.0:
-            wh = q * math.floor(omega / q + 0.5)
+            wh = q * math.floor(wh / q + 0.5)
         if p[P_HN] > 0.0:
             sig = p[P_HN] * (1.0 - abs(omega) / p[P_HB])
             if sig > 0.0:
@@ -249,6 +345,7 @@ def _advance_kernel(s, p, delay, rng, n_steps):
         # 3. current reference
         ilim = p[P_ILIM]
         iref = 0.0
+        limited = 0.0
         if mode == 0 or mode == 3:
             wref = cmd
             if mode == 3:
@@ -266,8 +363,10 @@ def _advance_kernel(s, p, delay, rng, n_steps):
             iref = p[P_KP] * e + s[S_X]
             if iref > ilim:
                 iref = ilim
+                limited = 1.0
             elif iref < -ilim:
                 iref = -ilim
+                limited = 1.0
             elif p[P_TI] > 0.0:
                 s[S_X] += p[P_KP] / p[P_TI] * e * dt
         elif mode == 1:
@@ -276,8 +375,11 @@ def _advance_kernel(s, p, delay, rng, n_steps):
             iref = cmd / kt
         if iref > ilim:
             iref = ilim
+            limited = 1.0
         elif iref < -ilim:
             iref = -ilim
+            limited = 1.0
+        s[S_ILIM_ACTIVE] = limited if mode != 4 else 0.0
         # 4. deadband (external current / torque commands only)
         db = p[P_DB]
         if db > 0.0 and (mode == 1 or mode == 2):
@@ -293,6 +395,12 @@ def _advance_kernel(s, p, delay, rng, n_steps):
             s[S_X] = 0.0
         else:
             s[S_I] += (iref - s[S_I]) * a_i
+        # current as the drive samples it (noise per sample), averaged (0x30D1:01)
+        if p[P_TAUC] > 0.0:
+            ci = s[S_I]
+            if p[P_INOISE] > 0.0:
+                ci += p[P_INOISE] * _gauss(rng)
+            s[S_IAVG] += (ci - s[S_IAVG]) * a_c
         # 6. rotor with friction
         tm = p[P_SCALE] * kt * s[S_I]
         if omega == 0.0:
@@ -305,13 +413,21 @@ def _advance_kernel(s, p, delay, rng, n_steps):
                 new = tnet / J * dt
         else:
             sg = 1.0 if omega > 0.0 else -1.0
-            tnet = tm - tc * sg - p[P_B] * omega
+            tnet = tm - tc * sg - bv * omega
             new = omega + tnet / J * dt
             if new * omega < 0.0 and abs(tm) <= tc:
                 new = 0.0
                 tnet = -omega * J / dt
         s[S_OMEGA] = new
         tb_sum += -tnet
+        s[S_TB_ACC] += -tnet * dt
+        s[S_TM_ACC] += -tm * dt
+        s[S_ACC_T] += dt
+        if edges:
+            a0 = s[S_ANGLE]
+            a1 = a0 + 0.5 * (omega + new) * dt
+            s[S_ANGLE] = a1
+            _hall_edges(s, p, a0, a1, s[S_T], dt)
         # 7. reported speed
         s[S_OMEGA_R] += (wh - s[S_OMEGA_R]) * a_f
         s[S_T] += dt
@@ -332,9 +448,11 @@ class WheelPhysics:
         self._s = np.zeros(N_STATE)
         self._delay = np.zeros((int(self._p[P_NDELAY]) + 1, 2))
         self._rng = np.array([np.uint64(seed * 2654435761 + 12345)], dtype=np.uint64)
-        self._s[S_OMEGA] = initial_speed_rad_s
-        self._s[S_OMEGA_H] = initial_speed_rad_s
-        self._s[S_OMEGA_R] = initial_speed_rad_s
+        if truth.hall_pole_pairs > 0:
+            # fixed edge position errors of the 3 sensors (6 edges per electrical turn), zero mean
+            e = np.random.default_rng(seed + 7919).standard_normal(N_HALL_EDGES) * truth.hall_edge_error_rad
+            self._p[P_E0:P_E0 + N_HALL_EDGES] = e - e.mean()
+        self.set_speed(initial_speed_rad_s)
         self._s[S_MODE] = MODE_DISABLED
         self._delay[:, 0] = MODE_DISABLED
         self._residual_s = 0.0
@@ -383,6 +501,8 @@ class WheelPhysics:
 
     @property
     def current_A(self) -> float:
+        if self._p[P_TAUC] > 0.0:
+            return self._s[S_IAVG]            # sampled with noise by the current loop, averaged
         sd = self._p[P_INOISE]
         if sd > 0.0:
             return self._s[S_I] + sd * _gauss(self._rng)
@@ -398,9 +518,62 @@ class WheelPhysics:
 
     def set_speed(self, omega_rad_s: float) -> None:
         """Test helper: put the rotor at a speed (e.g. a bias speed) with settled estimates."""
-        self._s[S_OMEGA] = omega_rad_s
-        self._s[S_OMEGA_H] = omega_rad_s
-        self._s[S_OMEGA_R] = omega_rad_s
+        s = self._s
+        s[S_OMEGA] = omega_rad_s
+        s[S_OMEGA_H] = omega_rad_s
+        s[S_OMEGA_R] = omega_rad_s
+        poles = self._p[P_POLES]
+        if poles > 0:
+            # the rotor sits on edge 0, which it crossed one edge interval ago at this speed
+            delta = 2.0 * math.pi / (N_HALL_EDGES * poles)
+            s[S_EDGE_K] = 0.0
+            s[S_ANGLE] = self._p[P_E0] / poles
+            s[S_HALL_W] = omega_rad_s
+            s[S_HALL_DIR] = 1.0 if omega_rad_s >= 0 else -1.0
+            s[S_T_EDGE] = s[S_T] - (delta / abs(omega_rad_s) if omega_rad_s != 0 else 1.0)
+
+    # -- physically induced failures (issue 10): they act on the wheel and drive, not the command
+    def set_torque_scale(self, scale: float) -> None:
+        """Torque per ampere relative to the nominal K_t (a winding or magnet fault)."""
+        self._p[P_SCALE] = scale
+
+    def set_current_limit(self, limit_A: float) -> None:
+        """The drive's output current limit (what a write of 0x3001:02 sets)."""
+        self._p[P_ILIM] = limit_A
+
+    def set_drag(self, torque_Nm: float, coefficient_Nm_s_per_rad: float = 0.0) -> None:
+        """An added drag (a brake): Coulomb torque_Nm plus viscous coefficient, on top of friction."""
+        self._p[P_DRAG] = torque_Nm
+        self._p[P_DRAGV] = coefficient_Nm_s_per_rad
+
+    @property
+    def torque_scale(self) -> float:
+        return self._p[P_SCALE]
+
+    @property
+    def current_limit_A(self) -> float:
+        return self._p[P_ILIM]
+
+    @property
+    def current_limit_active(self) -> bool:
+        """The last step's current reference was clipped at the output current limit."""
+        return self._s[S_ILIM_ACTIVE] != 0.0
+
+    def take_delivered(self, out) -> None:
+        """out[0:3] = (mean torque on the body −J Ω̇, mean motor torque reaction −s K_t i, the
+        duration they average over) since the previous call; resets the accumulators."""
+        s = self._s
+        d = s[S_ACC_T]
+        out[2] = d
+        if d > 0.0:
+            out[0] = s[S_TB_ACC] / d
+            out[1] = s[S_TM_ACC] / d
+        else:
+            out[0] = 0.0
+            out[1] = 0.0
+        s[S_TB_ACC] = 0.0
+        s[S_TM_ACC] = 0.0
+        s[S_ACC_T] = 0.0
 
 
 @njit(cache=True)
@@ -408,9 +581,12 @@ def _simulate_kernel(s, p, delay, rng, mode, t_s, command, steps_between, out_v,
     n = t_s.shape[0]
     for k in range(n):
         out_v[k] = s[S_OMEGA_R]
-        ci = s[S_I]
-        if p[P_INOISE] > 0.0:
-            ci += p[P_INOISE] * _gauss(rng)
+        if p[P_TAUC] > 0.0:
+            ci = s[S_IAVG]
+        else:
+            ci = s[S_I]
+            if p[P_INOISE] > 0.0:
+                ci += p[P_INOISE] * _gauss(rng)
         out_i[k] = ci
         s[S_MODE] = mode
         s[S_CMD] = command[k]
