@@ -373,10 +373,10 @@ def _advance_kernel(s, p, delay, rng, n_steps):
             iref = cmd
         elif mode == 2:
             iref = cmd / kt
-        if iref > ilim:
+        if iref >= ilim:          # at the limit counts: the drive clips a CST demand to it first
             iref = ilim
             limited = 1.0
-        elif iref < -ilim:
+        elif iref <= -ilim:
             iref = -ilim
             limited = 1.0
         s[S_ILIM_ACTIVE] = limited if mode != 4 else 0.0
