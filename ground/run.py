@@ -40,6 +40,13 @@ def run_mil_mode(sc, args) -> dict:
     return m
 
 
+def _emulator_choice(sc, arg):
+    """--emulator, else the scenario's ``emulator`` (a truth file beside it), else builtin."""
+    if arg is None:
+        return sc.file.emulator_path or "builtin"
+    return None if arg == "none" else arg
+
+
 def run_sil_mode(sc, args) -> dict:
     from ground.report import write_report
     from ground.sil import SilError, SilOptions, run_sil
@@ -50,8 +57,8 @@ def run_sil_mode(sc, args) -> dict:
     opts = SilOptions(hil_step=args.hil_step, wheel_feedback=args.wheel_feedback, takeover_s=args.takeover_s,
                       estimator=args.estimator, flight=args.flight, key_file=args.key_file, seed=args.seed,
                       duration_s=args.duration, quiet=args.quiet, pacing=args.pacing,
-                      emulator=None if args.emulator == "none" else args.emulator, live=args.live,
-                      live_rate_hz=args.live_rate, listen=args.listen)
+                      emulator=_emulator_choice(sc, args.emulator), live=args.live,
+                      live_rate_hz=args.live_rate, listen=args.listen, wheel_model=args.wheel_model)
     try:
         res = run_sil(sc, args.out, opts)
     except SilError as e:
@@ -78,8 +85,12 @@ def main(argv: list[str]) -> int:
                    help="a: loop on simulated wheels, commands also to the drives; b: drives in the loop; "
                         "c (default): b plus the ground's controller copy in parallel")
     g.add_argument("--wheel-feedback", default="commanded",
-                   choices=["commanded", "measured-speed", "measured-current"],
-                   help="how wheel states enter the equations of motion (default: commanded)")
+                   choices=["commanded", "measured-speed", "measured-current", "observer"],
+                   help="how wheel states enter the equations of motion (default: commanded; observer: "
+                        "a Kalman filter per wheel, see ground.wheel_observer)")
+    g.add_argument("--wheel-model", default=None, metavar="FILE",
+                   help="observer feedback: the wheel model file groundsim identify wrote (friction, "
+                        "deadband, filter); default: the documented defaults of ground.wheel_observer")
     g.add_argument("--takeover-s", type=float, default=0.0,
                    help="HIL-c: the ground's controller copy drives until this time, then the flight's")
     g.add_argument("--estimator", default="mekf", choices=["mekf", "truth"])
@@ -93,8 +104,9 @@ def main(argv: list[str]) -> int:
     g.add_argument("--pacing", default="lockstep", choices=["lockstep", "realtime"],
                    help="lockstep: the flight runs on simulation time, faster than real time (default); "
                         "realtime: both on the wall clock")
-    g.add_argument("--emulator", default="builtin",
-                   help="the emulated drives' truth: builtin or an emulator truth YAML (effects, faults)")
+    g.add_argument("--emulator", default=None,
+                   help="the emulated drives' truth: builtin, none, or an emulator truth YAML (effects, "
+                        "faults); default: the scenario's emulator key, else builtin")
     g.add_argument("--live", default=None, metavar="HOST:PORT",
                    help="send JSON telemetry datagrams (PlotJuggler UDP source) to HOST:PORT")
     g.add_argument("--live-rate", type=float, default=10.0, help="live datagrams per simulated second")
@@ -119,7 +131,7 @@ def main(argv: list[str]) -> int:
     print(f"{sc.file.name}: wrote {Path(args.out) / 'metrics.json'}")
     for k in ("lambda_cross_time_s", "theta_hat_final", "mean_error_degraded_pct", "mean_error_healthy_pct",
               "max_torque_degraded_pct", "attitude_error_final", "wall_time_s", "realtime_ratio",
-              "safe_mode_entries"):
+              "safe_mode_entries", "feedback_method", "effectiveness_true"):
         v = m.get(k)
         if isinstance(v, float):
             v = f"{v:.4g}"

@@ -23,6 +23,8 @@ A scenario is YAML, shipped ones live in ``ground/scenarios/`` and are selected 
                                      # its initial value) for the torque comparison
     reference: {...}                 # the paper's own numbers, shown next to ours
     metrics: {settle_s: 730}         # see ground.report
+    emulator: FILE                   # SIL/HIL-b: the emulator truth file (relative to the
+                                     # scenario file) the run uses unless --emulator is given
 
 Errors are ``ConfigError`` naming the file, the key path and the line.
 """
@@ -68,6 +70,8 @@ class ScenarioFile:
     torque_constant_Nm_per_A: float = field(default=0.0525, metadata=rng(gt=0))
     reference: dict[str, Any] = field(default_factory=dict)
     metrics: MetricsConfig = MetricsConfig()
+    emulator: Optional[str] = None
+    emulator_path: Optional[str] = None     # set by build_scenario: emulator resolved against the file
 
 
 @dataclass(frozen=True)
@@ -139,6 +143,13 @@ def build_scenario(data, file: str | Path) -> Scenario:
         if e.wheel is not None and e.wheel > n:
             raise ConfigError(file, f"truth_effects[{i}].wheel", f"wheel {e.wheel} does not exist (1..{n})",
                               line_of(data, "truth_effects"))
+    if sf.emulator is not None:
+        ep = Path(sf.emulator)
+        if not ep.is_absolute():
+            ep = Path(file).resolve().parent / ep
+        if not ep.is_file():
+            raise ConfigError(file, "emulator", f"no such emulator truth file: {ep}", line_of(data, "emulator"))
+        sf = dataclasses.replace(sf, emulator_path=str(ep))
     if sf.max_step_s > sf.control_period_s:
         raise ConfigError(file, "max_step_s", "must not exceed control_period_s", line_of(data, "max_step_s"))
     wheels = WheelsConfig(node_ids=tuple(range(1, n + 1)), directions=(1,) * n,

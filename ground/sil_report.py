@@ -2,7 +2,9 @@
 
 Adds to the MIL report (:func:`ground.report.write_report`, same metrics and plots):
 
-- ``metrics.json`` keys: ``mode``, ``hil_step``, ``wheel_feedback``, ``estimator``,
+- ``metrics.json`` keys: ``mode``, ``hil_step``, ``wheel_feedback`` (= ``feedback_method``),
+  ``effectiveness_true`` (per wheel, the torque the emulated wheel delivered over the torque
+  commanded, least squares over the last 600 s, from the emulator's truth log), ``estimator``,
   ``realtime_ratio`` (simulated seconds per wall second of the whole closed loop, both
   processes), ``safe_mode_entries`` (flight side, from its telemetry), ``rejected_packets``
   (``flight``: rejected by the flight's link; ``ground``: by the ground's), ``sequence``
@@ -73,6 +75,9 @@ def sil_metrics(res, sc) -> dict:
         "mode": "sil" if res.opts.flight is None else "hil",
         "hil_step": res.opts.hil_step,
         "wheel_feedback": res.opts.wheel_feedback,
+        "feedback_method": res.opts.wheel_feedback,
+        # per wheel, delivered / commanded torque over the last 600 s (emulator truth log)
+        "effectiveness_true": getattr(res, "effectiveness_true", None),
         "estimator": res.estimator,
         "realtime_ratio": float(res.realtime_ratio),
         "safe_mode_entries": int(last.safe_entries) if last is not None else None,
