@@ -292,6 +292,13 @@ class CommandConfig:
     """Command conversion: torque -> velocity or current commands for the drives."""
     mode: Literal["velocity", "current"] = "velocity"
     deadband_compensation_A: float = field(default=0.0, metadata=rng(ge=0))
+    # current mode, issue 10: "sign" adds sign(I) * deadband_compensation_A (the seed's law);
+    # "model" inverts the identified drive model: motor current for -u plus the friction at the
+    # measured speed, then the deadband inverse, linear within +-deadband_smoothing_A (continuous)
+    deadband_inverse: Literal["sign", "model"] = "sign"
+    deadband_smoothing_A: float = field(default=0.01, metadata=rng(gt=0))
+    coulomb_friction_Nm: float = field(default=0.0, metadata=rng(ge=0))            # identified
+    viscous_friction_Nm_s_per_rad: float = field(default=0.0, metadata=rng(ge=0))   # identified
 
 
 @dataclass(frozen=True)

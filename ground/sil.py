@@ -634,8 +634,8 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
         events = proc.events()
     eff = None
     if opts.flight is None and opts.emulator is not None:
-        u_col = 3 * n
-        eff = effectiveness_true(out / "flight" / TRUTH_LOG, ts.col("time_s"), extra[: ts.rows, u_col:u_col + n],
+        u_ctl = np.column_stack([ts.col(f"u_cmd{i + 1}_Nm") for i in range(n)])     # the controller's u
+        eff = effectiveness_true(out / "flight" / TRUTH_LOG, ts.col("time_s"), u_ctl,
                                  sat.wheels.max_torque_Nm, node_ids=cfg.wheels.node_ids)
     return SimpleNamespace(ts=ts, extra=extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
                            effectiveness_true=eff,

@@ -101,3 +101,55 @@ def test_unavailable_wheel_command_zeroed_and_resumes():
     p.wheel_state.available[1] = True
     task.step(0.0)
     assert abs(v[1] - (bias[1] - dt * u / jrw)) < 1e-9
+
+
+# ---- current mode with the model-based inverse (issue 10), through the emulated drive ----
+
+def _track(u_of_t, inverse, deadband_A, coulomb_Nm, T=30.0, dt=0.1):
+    """Requested body torque u(t) -> command conversion -> the emulator's wheel physics
+    (faithful EPOS4 chain, 300 mA deadband, friction): (requested, delivered) per period.
+    Delivered: the wheel's mean torque on the body over the period, -J dOmega/dt, from the rotor."""
+    from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth
+    truth = WheelTruth.ec60_flat_faithful()
+    c = CommandConverter("current", dt, truth.inertia_kg_m2, truth.torque_constant_Nm_per_A, 0.05, 366.0,
+                         5.0, deadband_compensation_A=deadband_A, bias_speeds_rad_s=[100.0], n=1,
+                         deadband_inverse=inverse, coulomb_friction_Nm=coulomb_Nm,
+                         viscous_friction_Nm_s_per_rad=1e-7 if coulomb_Nm else 0.0)
+    ph = WheelPhysics(truth, seed=2, initial_speed_rad_s=100.0)
+    en = np.ones(1, dtype=bool)
+    u = np.zeros(1)
+    speed = np.zeros(1)
+    n = int(T / dt)
+    req, got = np.zeros(n), np.zeros(n)
+    for k in range(n):
+        u[0] = u_of_t(k * dt)
+        speed[0] = ph.measured_speed_rad_s        # what the wheel task reports
+        c.apply(u, en, speed)
+        ph.set_command("current", c.current_A[0])
+        w0 = ph.speed_rad_s
+        ph.advance(dt)
+        req[k] = u[0]
+        got[k] = -truth.inertia_kg_m2 * (ph.speed_rad_s - w0) / dt
+    return req, got
+
+
+def test_model_inverse_tracks_step_and_sine_where_uncompensated_stays_in_deadband():
+    umax = 0.05
+    step = lambda t: 0.0 if t < 5.0 else -0.010                           # noqa: E731  10 mN m
+    sine = lambda t: 0.012 * np.sin(2 * np.pi * 0.05 * t)                 # noqa: E731  12 mN m, 0.05 Hz
+    for name, f in (("step", step), ("sine", sine)):
+        req, got = _track(f, "model", 0.3, 2e-4)
+        err = float(np.max(np.abs(got - req)))
+        req0, got0 = _track(f, "sign", 0.0, 0.0)                          # no compensation
+        err0 = float(np.max(np.abs(got0 - req0)))
+        reqs, gots = _track(f, "sign", 0.3, 0.0)                          # the seed's sign * 300 mA
+        errs = float(np.max(np.abs(gots - reqs)))
+        print(f"\n{name}: max |delivered - requested| model inverse {err * 1e3:.3f} mN m, "
+              f"uncompensated {err0 * 1e3:.3f} mN m, seed sign*0.3 A {errs * 1e3:.3f} mN m "
+              f"(bound 10 % of the limit: {0.1 * umax * 1e3:.1f} mN m)")
+        assert err < 0.1 * umax
+        # uncompensated: every current command lies inside the 300 mA deadband, the motor
+        # makes no torque and only friction (2e-4 N m, decelerating the wheel) reaches the body
+        assert np.all(np.abs(req0 / 0.0525) < 0.3)
+        np.testing.assert_allclose(got0, 2e-4 + 1e-7 * 100.0, atol=2e-5)
+        assert err0 > 0.1 * umax
