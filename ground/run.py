@@ -58,7 +58,11 @@ def run_sil_mode(sc, args) -> dict:
                       estimator=args.estimator, flight=args.flight, key_file=args.key_file, seed=args.seed,
                       duration_s=args.duration, quiet=args.quiet, pacing=args.pacing,
                       emulator=_emulator_choice(sc, args.emulator), live=args.live,
-                      live_rate_hz=args.live_rate, listen=args.listen, wheel_model=args.wheel_model)
+                      live_rate_hz=args.live_rate, listen=args.listen,
+                      wheel_model=args.wheel_model or sc.file.wheel_model_path)
+    if opts.wheel_model and opts.wheel_feedback == "observer":
+        from ground.wheel_observer import params_from_model
+        params_from_model(opts.wheel_model, sc.n_wheels)      # a bad file: exit 2 before anything runs
     try:
         res = run_sil(sc, args.out, opts)
     except SilError as e:
@@ -122,6 +126,9 @@ def main(argv: list[str]) -> int:
         return 2
     try:
         m = RUNNERS[args.mode](sc, args)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     except NotImplementedError as e:
         print(f"groundsim run: {e}", file=sys.stderr)
         return 2

@@ -25,6 +25,8 @@ A scenario is YAML, shipped ones live in ``ground/scenarios/`` and are selected 
     metrics: {settle_s: 730}         # see ground.report
     emulator: FILE                   # SIL/HIL-b: the emulator truth file (relative to the
                                      # scenario file) the run uses unless --emulator is given
+    wheel_model: FILE                # HIL-b observer: the identified wheel model file (relative
+                                     # to the scenario file) unless --wheel-model is given
 
 Errors are ``ConfigError`` naming the file, the key path and the line.
 """
@@ -71,7 +73,9 @@ class ScenarioFile:
     reference: dict[str, Any] = field(default_factory=dict)
     metrics: MetricsConfig = MetricsConfig()
     emulator: Optional[str] = None
+    wheel_model: Optional[str] = None
     emulator_path: Optional[str] = None     # set by build_scenario: emulator resolved against the file
+    wheel_model_path: Optional[str] = None  # set by build_scenario: wheel_model resolved likewise
 
 
 @dataclass(frozen=True)
@@ -143,13 +147,16 @@ def build_scenario(data, file: str | Path) -> Scenario:
         if e.wheel is not None and e.wheel > n:
             raise ConfigError(file, f"truth_effects[{i}].wheel", f"wheel {e.wheel} does not exist (1..{n})",
                               line_of(data, "truth_effects"))
-    if sf.emulator is not None:
-        ep = Path(sf.emulator)
+    for key, what in (("emulator", "emulator truth file"), ("wheel_model", "wheel model file")):
+        v = getattr(sf, key)
+        if v is None:
+            continue
+        ep = Path(v)
         if not ep.is_absolute():
             ep = Path(file).resolve().parent / ep
         if not ep.is_file():
-            raise ConfigError(file, "emulator", f"no such emulator truth file: {ep}", line_of(data, "emulator"))
-        sf = dataclasses.replace(sf, emulator_path=str(ep))
+            raise ConfigError(file, key, f"no such {what}: {ep}", line_of(data, key))
+        sf = dataclasses.replace(sf, **{f"{key}_path": str(ep)})
     if sf.max_step_s > sf.control_period_s:
         raise ConfigError(file, "max_step_s", "must not exceed control_period_s", line_of(data, "max_step_s"))
     wheels = WheelsConfig(node_ids=tuple(range(1, n + 1)), directions=(1,) * n,

@@ -1,0 +1,36 @@
+name: paper-hil-physical-failure
+description: "Seed paper HIL set-up in HIL-b with a physically induced failure (issue 10): no fault injection (commands unscaled); in the emulated drive wheel 3's torque constant falls to 50 % at t = 600 s. Current commands with the model-based inverse of the identified deadband and friction (a velocity loop would hide a torque-constant loss). Run with --hil-step b --wheel-feedback observer | measured-speed | measured-current."
+satellite: satellite-paper-hil.yaml
+emulator: emulator/paper-hil-physical-failure.yaml
+wheel_model: wheel-models/ec60-faithful-current.yaml
+controller:
+  K: 0.01
+  alpha: 0.03
+  beta: 5.0e-3
+  gamma: 100.0
+  lambda_bar: 1.0e-7
+  theta_min: 0.0
+  theta_max: 1.0
+  theta_init: 1.0
+  k_icl: 10.0
+fault_injection: []
+command:
+  mode: current
+  deadband_inverse: model
+  # identified (wheel-models/ec60-faithful-current.yaml, mean of the four wheels)
+  deadband_compensation_A: 0.29991
+  deadband_smoothing_A: 0.01
+  coulomb_friction_Nm: 2.0030e-4
+  viscous_friction_Nm_s_per_rad: 0.9992e-7
+orbit: {a_m: 6.878e+6, e: 0.0, i_rad: 0.8901, argp_rad: 0.5236, raan_rad: 0.3491, nu0_rad: 0.7854}
+schedule:
+  - {start_s: 0, mode: inertial}
+  - {start_s: 720, mode: nadir}
+  - {start_s: 1440, mode: inertial}
+  - {start_s: 2000, mode: nadir}
+duration_s: 4000
+control_period_s: 0.1
+max_step_s: 0.05
+baseline: false
+reference:
+  source: "issue 10: theta_hat_3 within 0.05 of wheel 3's true effectiveness (emulator truth log), healthy within 0.05 of theirs"
