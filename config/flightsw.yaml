@@ -99,4 +99,10 @@ fault_injection: []            # per-wheel health profiles, e.g. {wheel: 3, kind
 
 command:                       # torque -> drive commands
   mode: velocity               # velocity | current
-  deadband_compensation_A: 0.0 # current mode: add sign(I) * this (tried in the paper)
+  deadband_compensation_A: 0.0 # current mode: add sign(I) * this (tried in the paper); with
+                               # deadband_inverse: model, the identified deadband width
+  deadband_inverse: sign       # sign (the seed's law) | model (inverse of the identified drive:
+                               # friction at the measured speed, continuous deadband inverse)
+  deadband_smoothing_A: 0.001  # model: the inverse is linear within +- this motor current
+  coulomb_friction_Nm: 0.0     # model: identified Coulomb friction (groundsim identify)
+  viscous_friction_Nm_s_per_rad: 0.0   # model: identified viscous friction

@@ -296,7 +296,7 @@ class CommandConfig:
     # "model" inverts the identified drive model: motor current for -u plus the friction at the
     # measured speed, then the deadband inverse, linear within +-deadband_smoothing_A (continuous)
     deadband_inverse: Literal["sign", "model"] = "sign"
-    deadband_smoothing_A: float = field(default=0.01, metadata=rng(gt=0))
+    deadband_smoothing_A: float = field(default=0.001, metadata=rng(gt=0))
     coulomb_friction_Nm: float = field(default=0.0, metadata=rng(ge=0))            # identified
     viscous_friction_Nm_s_per_rad: float = field(default=0.0, metadata=rng(ge=0))   # identified
 

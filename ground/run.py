@@ -58,7 +58,7 @@ def run_sil_mode(sc, args) -> dict:
                       estimator=args.estimator, flight=args.flight, key_file=args.key_file, seed=args.seed,
                       duration_s=args.duration, quiet=args.quiet, pacing=args.pacing,
                       emulator=_emulator_choice(sc, args.emulator), live=args.live,
-                      live_rate_hz=args.live_rate, listen=args.listen,
+                      live_rate_hz=args.live_rate, listen=args.listen, speed_filter_s=args.speed_filter_s,
                       wheel_model=args.wheel_model or sc.file.wheel_model_path)
     if opts.wheel_model and opts.wheel_feedback == "observer":
         from ground.wheel_observer import params_from_model
@@ -95,6 +95,9 @@ def main(argv: list[str]) -> int:
     g.add_argument("--wheel-model", default=None, metavar="FILE",
                    help="observer feedback: the wheel model file groundsim identify wrote (friction, "
                         "deadband, filter); default: the documented defaults of ground.wheel_observer")
+    g.add_argument("--speed-filter-s", type=float, default=0.3,
+                   help="measured-speed feedback: time constant of the low pass after the derivative "
+                        "(default 0.3 s)")
     g.add_argument("--takeover-s", type=float, default=0.0,
                    help="HIL-c: the ground's controller copy drives until this time, then the flight's")
     g.add_argument("--estimator", default="mekf", choices=["mekf", "truth"])

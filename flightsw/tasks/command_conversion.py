@@ -101,7 +101,7 @@ class CommandConverter:
     def __init__(self, mode: str, dt_s: float, wheel_inertia_kg_m2: float,
                  torque_constant_Nm_per_A: float, max_torque_Nm: float, max_speed_rad_s: float,
                  max_current_A: float, deadband_compensation_A: float = 0.0, bias_speeds_rad_s=None,
-                 n: int = 4, deadband_inverse: str = "sign", deadband_smoothing_A: float = 0.01,
+                 n: int = 4, deadband_inverse: str = "sign", deadband_smoothing_A: float = 0.001,
                  coulomb_friction_Nm: float = 0.0, viscous_friction_Nm_s_per_rad: float = 0.0):
         if mode not in ("velocity", "current"):
             raise ValueError(f"mode: must be 'velocity' or 'current', got {mode!r}")

@@ -13,13 +13,14 @@ controller:
   theta_max: 1.0
   theta_init: 1.0
   k_icl: 10.0
+  null_space_gain: 0.01   # hold the wheels at their bias speeds along the null space (current mode has no velocity loop)
 fault_injection: []
 command:
   mode: current
   deadband_inverse: model
   # identified (wheel-models/ec60-faithful-current.yaml, mean of the four wheels)
   deadband_compensation_A: 0.29991
-  deadband_smoothing_A: 0.01
+  deadband_smoothing_A: 0.001
   coulomb_friction_Nm: 2.0030e-4
   viscous_friction_Nm_s_per_rad: 0.9992e-7
 orbit: {a_m: 6.878e+6, e: 0.0, i_rad: 0.8901, argp_rad: 0.5236, raan_rad: 0.3491, nu0_rad: 0.7854}

@@ -124,3 +124,30 @@ def test_observer_sees_torque_constant_loss():
           f"regression slope {ratio:.3f}")
     assert rms_o < 0.3 * rms_true
     assert 0.9 < ratio < 1.1
+
+
+def test_measured_speed_chain_lag_at_the_attitude_loop_crossover():
+    """Why a faithful chain does not destabilise paper-hil with --wheel-feedback measured-speed.
+
+    The attitude loop near sigma = 0 (DESIGN section 2 with B = I, sigma_dot = omega / 4):
+    sigma'' + (alpha + K) sigma' + (K alpha + beta) sigma = 0, open loop
+    L(s) = ((alpha + K) s + K alpha + beta) / s^2. Seed HIL gains: crossover and phase margin
+    computed here; the chain's lag at that frequency measured through the emulated drive with
+    the SIL's differentiator (low pass 0.3 s, ground.sil.SilOptions.speed_filter_s)."""
+    alpha, K, beta = 0.03, 0.01, 5e-3
+    a, b = alpha + K, K * alpha + beta
+    w2 = (a * a + math.sqrt(a ** 4 + 4 * b * b)) / 2.0           # |L(jw)| = 1
+    wc = math.sqrt(w2)
+    pm = math.degrees(math.atan2(a * wc, b))
+    fc = wc / (2 * math.pi)
+    amp = 2e-3
+    t, est, meas, true = _run(lambda t: _compensated(amp * math.sin(2 * math.pi * fc * t)), 4.0 / fc)
+    s = slice(20, None)
+    lag_d, g_d = _lag_deg_and_gain(t[s], _differentiator(meas, 0.3)[s], true[s], fc)
+    lag_o, _ = _lag_deg_and_gain(t[s], est[s], true[s], fc)
+    tau_unstable = math.tan(math.radians(pm)) / wc                 # a first-order lag eating the margin
+    print(f"\ncrossover {wc:.4f} rad/s ({fc * 1e3:.2f} mHz), phase margin {pm:.1f} deg; measured-speed chain "
+          f"lag {lag_d:.2f} deg (gain {g_d:.3f}), observer {lag_o:.2f} deg; a low pass needs tau >= "
+          f"{tau_unstable:.1f} s (or a delay >= {math.radians(pm) / wc:.1f} s) to remove the margin")
+    assert 0.07 < wc < 0.09 and 25 < pm < 35
+    assert 0.0 < lag_d < 0.2 * pm           # the faithful chain takes a few degrees of ~30
