@@ -70,6 +70,7 @@ class ScenarioFile:
     max_step_s: float = field(default=0.05, metadata=rng(gt=0))
     baseline: bool = True
     torque_constant_Nm_per_A: float = field(default=0.0525, metadata=rng(gt=0))
+    rated_torque_Nm: float = field(default=0.1, metadata=rng(gt=0))   # 0x6076: the CST command's per-mille base
     reference: dict[str, Any] = field(default_factory=dict)
     metrics: MetricsConfig = MetricsConfig()
     emulator: Optional[str] = None
@@ -162,6 +163,7 @@ def build_scenario(data, file: str | Path) -> Scenario:
     wheels = WheelsConfig(node_ids=tuple(range(1, n + 1)), directions=(1,) * n,
                           command_mode=sf.command.mode,
                           torque_constant_Nm_per_A=sf.torque_constant_Nm_per_A,
+                          rated_torque_Nm=sf.rated_torque_Nm,
                           rotor_inertia_kg_m2=sat.wheels.inertia_kg_m2,
                           max_torque_Nm=sat.wheels.max_torque_Nm,
                           max_speed_rad_s=sat.wheels.max_speed_rad_s)

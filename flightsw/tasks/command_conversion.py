@@ -11,7 +11,8 @@ drive commands (DESIGN section 2).
   current that gives J Omega_dot = -tau against the friction at the measured speed,
   I_m = (-tau + T_c sign(Omega) + b Omega) / K_t, then the inverse of the deadband
   dz(I) = sign(I) max(|I| - w, 0), made continuous: I = I_m + sign(I_m) w for |I_m| >= eps,
-  I = I_m (w + eps) / eps inside (eps = deadband_smoothing_A). The seed's sign law jumps by
+  I = I_m (w + eps) / eps inside (eps = deadband_smoothing_A). At rest (|Omega| below
+  REST_SPEED_RAD_S) the Coulomb term takes the sign of -tau, so a stuck wheel breaks away. The seed's sign law jumps by
   2 w whenever a small command changes sign; this one does not, and it holds the wheel's speed
   against friction, which a velocity loop does in velocity mode.
 DriveCommandPayload.torque_Nm carries the motor torque on the wheel (-tau) in both modes, so that
@@ -31,6 +32,11 @@ import numpy as np
 from numba import njit
 
 from flightsw.ports import DriveCommandPayload
+
+# model inverse: below this measured speed the wheel counts as at rest, and the Coulomb term
+# takes the sign of the demanded motor torque (breakaway); the Hall edge speed is stale there
+# anyway (EC 60 flat: an edge every 0.3 s at 0.5 rad/s)
+REST_SPEED_RAD_S = 0.5
 
 
 @njit(cache=True, _nrt=False)
@@ -68,7 +74,12 @@ def convert_kernel(u, en, par, vel, cur, tq, en_out, speed):
             c = 0.0
             if en[i]:
                 om = speed[i]
-                sg = 1.0 if om > 0.0 else (-1.0 if om < 0.0 else 0.0)
+                if om > REST_SPEED_RAD_S:
+                    sg = 1.0
+                elif om < -REST_SPEED_RAD_S:
+                    sg = -1.0
+                else:                 # at rest: break away in the direction of the demanded torque
+                    sg = 1.0 if -tau > 0.0 else (-1.0 if -tau < 0.0 else 0.0)
                 c = (-tau + par[10] * sg + par[11] * om) / kt
                 eps = par[9]
                 if c >= eps:

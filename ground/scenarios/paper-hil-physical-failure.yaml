@@ -23,6 +23,10 @@ command:
   deadband_smoothing_A: 0.001
   coulomb_friction_Nm: 2.0030e-4
   viscous_friction_Nm_s_per_rad: 0.9992e-7
+# 0x6076 motor rated torque, the unit of the CST target torque (per mille): 10 mN m gives a
+# 10 uN m (0.19 mA) command step instead of 0.1 mN m with the default 0.1 N m, half the
+# wheel's Coulomb friction and more than the steady-state torques of this scenario
+rated_torque_Nm: 0.01
 orbit: {a_m: 6.878e+6, e: 0.0, i_rad: 0.8901, argp_rad: 0.5236, raan_rad: 0.3491, nu0_rad: 0.7854}
 schedule:
   - {start_s: 0, mode: inertial}

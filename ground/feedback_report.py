@@ -1,0 +1,89 @@
+"""Side-by-side report of HIL-b wheel-feedback methods on the same scenario (issue 10).
+
+    python -m ground.feedback_report RUN_DIR [RUN_DIR ...] --out DIR
+
+Each RUN_DIR is the ``--out`` of a ``groundsim run --hil-step b --wheel-feedback METHOD``; the
+report (DIR/feedback_report.md, DIR/feedback_theta.png) lists per method: stable or not
+(the run reached its end, final attitude error), theta_hat_final beside effectiveness_true
+(the emulator's truth log), the largest |theta_hat - effectiveness_true|, and plots theta_hat
+over time for each method against the truth.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _load(run: Path) -> dict:
+    m = json.loads((run / "metrics.json").read_text())
+    ts = np.genfromtxt(run / "timeseries.csv", delimiter=",", names=True)
+    return {"dir": str(run), "metrics": m, "ts": ts}
+
+
+def rows(runs: list[dict]) -> list[dict]:
+    out = []
+    for r in runs:
+        m = r["metrics"]
+        th = m.get("theta_hat_final")
+        eff = m.get("effectiveness_true")
+        err = None
+        if th is not None and eff is not None:
+            err = [abs(a - b) for a, b in zip(th, eff)]
+        out.append({"method": m.get("feedback_method") or m.get("wheel_feedback"), "dir": r["dir"],
+                    "duration_s": m.get("duration_s"), "attitude_error_final": m.get("attitude_error_final"),
+                    "theta_hat_final": th, "effectiveness_true": eff, "abs_error": err,
+                    "max_abs_error": max(err) if err else None})
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m ground.feedback_report")
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    try:
+        runs = [_load(Path(p)) for p in a.runs]
+    except (OSError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    table = rows(runs)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    f = lambda v: "-" if v is None else ("[" + ", ".join(f"{x:.3f}" for x in v) + "]" if isinstance(v, list)  # noqa: E731
+                                         else f"{v:.4g}")
+    lines = ["# HIL-b wheel feedback methods side by side", "",
+             "| method | simulated s | final attitude error (MRP) | theta_hat_final | effectiveness_true | "
+             "max abs diff | run |", "|---|---|---|---|---|---|---|"]
+    for r in table:
+        lines.append(f"| {r['method']} | {f(r['duration_s'])} | {f(r['attitude_error_final'])} | "
+                     f"{f(r['theta_hat_final'])} | {f(r['effectiveness_true'])} | {f(r['max_abs_error'])} | {r['dir']} |")
+    (out / "feedback_report.md").write_text("\n".join(lines) + "\n")
+    (out / "feedback_report.json").write_text(json.dumps(table, indent=2) + "\n")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(len(runs), 1, figsize=(9, 2.6 * len(runs)), sharex=True, squeeze=False)
+    for ax, r, row in zip(axes[:, 0], runs, table):
+        ts = r["ts"]
+        n = sum(1 for c in ts.dtype.names if c.startswith("theta_hat"))
+        for i in range(n):
+            ln, = ax.plot(ts["time_s"], ts[f"theta_hat{i + 1}"], lw=1.0, label=f"θ̂{i + 1}")
+            if row["effectiveness_true"]:
+                ax.axhline(row["effectiveness_true"][i], color=ln.get_color(), ls=":", lw=1.0)
+        ax.set_title(f"{row['method']} (dotted: true effectiveness, last 600 s)", fontsize=9)
+        ax.set_ylabel("θ̂")
+        ax.legend(fontsize=7, ncol=4)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.tight_layout()
+    fig.savefig(out / "feedback_theta.png", dpi=110)
+    plt.close(fig)
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
