@@ -105,17 +105,17 @@ def test_unavailable_wheel_command_zeroed_and_resumes():
 
 # ---- current mode with the model-based inverse (issue 10), through the emulated drive ----
 
-def _track(u_of_t, inverse, deadband_A, coulomb_Nm, T=30.0, dt=0.1):
+def _track(u_of_t, inverse, deadband_A, coulomb_Nm, T=30.0, dt=0.1, omega0=100.0):
     """Requested body torque u(t) -> command conversion -> the emulator's wheel physics
     (faithful EPOS4 chain, 300 mA deadband, friction): (requested, delivered) per period.
     Delivered: the wheel's mean torque on the body over the period, -J dOmega/dt, from the rotor."""
     from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth
     truth = WheelTruth.ec60_flat_faithful()
     c = CommandConverter("current", dt, truth.inertia_kg_m2, truth.torque_constant_Nm_per_A, 0.05, 366.0,
-                         5.0, deadband_compensation_A=deadband_A, bias_speeds_rad_s=[100.0], n=1,
+                         5.0, deadband_compensation_A=deadband_A, bias_speeds_rad_s=[omega0], n=1,
                          deadband_inverse=inverse, coulomb_friction_Nm=coulomb_Nm,
                          viscous_friction_Nm_s_per_rad=1e-7 if coulomb_Nm else 0.0)
-    ph = WheelPhysics(truth, seed=2, initial_speed_rad_s=100.0)
+    ph = WheelPhysics(truth, seed=2, initial_speed_rad_s=omega0)
     en = np.ones(1, dtype=bool)
     u = np.zeros(1)
     speed = np.zeros(1)
@@ -153,3 +153,12 @@ def test_model_inverse_tracks_step_and_sine_where_uncompensated_stays_in_deadban
         assert np.all(np.abs(req0 / 0.0525) < 0.3)
         np.testing.assert_allclose(got0, 2e-4 + 1e-7 * 100.0, atol=2e-5)
         assert err0 > 0.1 * umax
+
+
+def test_model_inverse_breaks_a_resting_wheel_away():
+    """A wheel at rest (stiction): the Coulomb term takes the demand's sign, so a 1 mN m demand
+    is delivered from the first periods on (friction included)."""
+    req, got = _track(lambda t: 1e-3, "model", 0.3, 2e-4, T=5.0, omega0=0.0)
+    err = np.abs(got[5:] - req[5:])
+    print(f"\nfrom rest: max |delivered - requested| after 0.5 s: {err.max() * 1e3:.3f} mN m")
+    assert err.max() < 0.1 * 1e-3 + 1e-4
