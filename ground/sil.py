@@ -412,6 +412,16 @@ def effectiveness_true(truth_log_path, t_cmd_s, u_cmd_Nm, max_torque_Nm: float, 
     return out
 
 
+def _last_event_s(truth_yaml) -> float | None:
+    """Time of the last scheduled event of an emulator truth file (None: no events)."""
+    try:
+        data = yaml.safe_load(Path(truth_yaml).read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return None
+    times = [float(e["at_s"]) for e in data.get("events") or [] if isinstance(e, dict) and "at_s" in e]
+    return max(times) if times else None
+
+
 def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
     sat = sc.satellite
     cfg = sc.flight
@@ -448,6 +458,7 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
     meas_prev = None
     dOm_filt = np.zeros(n)
     observer = make_observer(opts, cfg, n, dt) if opts.wheel_feedback == "observer" else None
+    obs_corr = np.zeros(n); obs_pred = np.zeros(n)
     prev_tlm = None
     seqs_rx: list[int] = []
     est_seqs: list[int] = []
@@ -597,8 +608,16 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
             # Omega and Omega_dot from the wheel observer (consistent with the reported speed)
             cmd = tlm.velocity_cmd_rad_s[:n] if velocity_mode else tlm.current_cmd_A[:n]
             observer.update(t, meas, np.asarray(tlm.current_A[:n], float), np.asarray(cmd, float))
+            # momentum-consistent: the correction the measurement made to the wheel speed
+            # (the observer's speed now minus its prediction one period ago) is torque the
+            # wheel delivered and the body has not felt yet; it goes into this period's body
+            # torque, so the body's momentum change sums to the wheels' (no drift from
+            # prediction errors: the sum telescopes to -J_RW (Omega_hat_end - Omega_hat_0))
+            if k > 0:
+                np.subtract(observer.omega_rad_s, obs_pred, out=obs_corr)
+            prop.m[:] = -jrw * (observer.domega_rad_s2 + obs_corr / dt)
             x[6:] = observer.omega_rad_s
-            prop.m[:] = -jrw * observer.domega_rad_s2
+            obs_pred[:] = observer.omega_rad_s + dt * observer.domega_rad_s2
         else:  # measured-current: motor torque on the wheel K_t I, its reaction on the body
             prop.m[:] = -Kt * np.asarray(tlm.current_A[:n], float)
             x[6:] = meas
@@ -633,12 +652,24 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
         rc = proc.stop()
         events = proc.events()
     eff = None
+    eff_extra = {}
     if opts.flight is None and opts.emulator is not None:
         u_ctl = np.column_stack([ts.col(f"u_cmd{i + 1}_Nm") for i in range(n)])     # the controller's u
-        eff = effectiveness_true(out / "flight" / TRUTH_LOG, ts.col("time_s"), u_ctl,
+        t_col = ts.col("time_s")
+        eff = effectiveness_true(out / "flight" / TRUTH_LOG, t_col, u_ctl,
                                  sat.wheels.max_torque_Nm, node_ids=cfg.wheels.node_ids)
+        # the same from the last scheduled emulator event to the end (better conditioned when
+        # the last 600 s hold only torques near the command resolution), and the RMS command
+        t_ev = _last_event_s(out / "flight" / "emulator_truth.yaml")
+        last = t_col > t_col[-1] - 600.0
+        eff_extra = {
+            "effectiveness_true_after_events": (effectiveness_true(
+                out / "flight" / TRUTH_LOG, t_col, u_ctl, sat.wheels.max_torque_Nm,
+                window_s=float(t_col[-1] - t_ev), node_ids=cfg.wheels.node_ids) if t_ev is not None else None),
+            "effectiveness_true_after_events_from_s": t_ev,
+            "command_rms_last_600_s_Nm": [float(v) for v in np.sqrt(np.mean(u_ctl[last] ** 2, axis=0))]}
     return SimpleNamespace(ts=ts, extra=extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
-                           effectiveness_true=eff,
+                           effectiveness_true=eff, effectiveness_extra=eff_extra,
                            realtime_ratio=duration / wall, switch_times_s=guid.switch_times_s,
                            link_counters=link.counters(), last_tlm=last, telemetry_seqs=seqs_rx, flight_exit_code=rc,
                            flight_events=events, est_seqs=est_seqs, answer_latency_s=np.array(answer_lat),

@@ -4,7 +4,9 @@ Adds to the MIL report (:func:`ground.report.write_report`, same metrics and plo
 
 - ``metrics.json`` keys: ``mode``, ``hil_step``, ``wheel_feedback`` (= ``feedback_method``),
   ``effectiveness_true`` (per wheel, the torque the emulated wheel delivered over the torque
-  commanded, least squares over the last 600 s, from the emulator's truth log), ``estimator``,
+  commanded, least squares over the last 600 s, from the emulator's truth log; with
+  ``effectiveness_true_after_events`` the same from the emulator's last scheduled event to the
+  end, and ``command_rms_last_600_s_Nm`` to judge how well the last 600 s condition it), ``estimator``,
   ``realtime_ratio`` (simulated seconds per wall second of the whole closed loop, both
   processes), ``safe_mode_entries`` (flight side, from its telemetry), ``rejected_packets``
   (``flight``: rejected by the flight's link; ``ground``: by the ground's), ``sequence``
@@ -78,6 +80,7 @@ def sil_metrics(res, sc) -> dict:
         "feedback_method": res.opts.wheel_feedback,
         # per wheel, delivered / commanded torque over the last 600 s (emulator truth log)
         "effectiveness_true": getattr(res, "effectiveness_true", None),
+        **(getattr(res, "effectiveness_extra", None) or {}),
         "estimator": res.estimator,
         "realtime_ratio": float(res.realtime_ratio),
         "safe_mode_entries": int(last.safe_entries) if last is not None else None,

@@ -13,7 +13,7 @@ controller:
   theta_max: 1.0
   theta_init: 1.0
   k_icl: 10.0
-  null_space_gain: 0.01   # hold the wheels at their bias speeds along the null space (current mode has no velocity loop)
+  null_space_gain: 0.1    # hold the wheels at their bias speeds along the null space (current mode has no velocity loop)
 fault_injection: []
 command:
   mode: current
