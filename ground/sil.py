@@ -661,13 +661,13 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
         # the same from the last scheduled emulator event to the end (better conditioned when
         # the last 600 s hold only torques near the command resolution), and the RMS command
         t_ev = _last_event_s(out / "flight" / "emulator_truth.yaml")
-        last = t_col > t_col[-1] - 600.0
+        in_last = t_col > t_col[-1] - 600.0
         eff_extra = {
             "effectiveness_true_after_events": (effectiveness_true(
                 out / "flight" / TRUTH_LOG, t_col, u_ctl, sat.wheels.max_torque_Nm,
                 window_s=float(t_col[-1] - t_ev), node_ids=cfg.wheels.node_ids) if t_ev is not None else None),
             "effectiveness_true_after_events_from_s": t_ev,
-            "command_rms_last_600_s_Nm": [float(v) for v in np.sqrt(np.mean(u_ctl[last] ** 2, axis=0))]}
+            "command_rms_last_600_s_Nm": [float(v) for v in np.sqrt(np.mean(u_ctl[in_last] ** 2, axis=0))]}
     return SimpleNamespace(ts=ts, extra=extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
                            effectiveness_true=eff, effectiveness_extra=eff_extra,
                            realtime_ratio=duration / wall, switch_times_s=guid.switch_times_s,
