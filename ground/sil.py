@@ -458,7 +458,7 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
     meas_prev = None
     dOm_filt = np.zeros(n)
     observer = make_observer(opts, cfg, n, dt) if opts.wheel_feedback == "observer" else None
-    obs_corr = np.zeros(n); obs_pred = np.zeros(n)
+    obs_corr = np.zeros(n); obs_pred = np.zeros(n); obs_started = False
     prev_tlm = None
     seqs_rx: list[int] = []
     est_seqs: list[int] = []
@@ -607,14 +607,22 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
         elif opts.wheel_feedback == "observer":
             # Omega and Omega_dot from the wheel observer (consistent with the reported speed)
             cmd = tlm.velocity_cmd_rad_s[:n] if velocity_mode else tlm.current_cmd_A[:n]
+            if not obs_started and not (k > 0 and all(tlm.available[:n])):
+                prop.m[:] = 0.0               # no wheel heard from yet: nothing to observe
+                meas_prev = meas
+                Om_prev[:] = x[6:]
+                prop.step(dt)
+                u_body[:] = 0.0
+                continue
             observer.update(t, meas, np.asarray(tlm.current_A[:n], float), np.asarray(cmd, float))
             # momentum-consistent: the correction the measurement made to the wheel speed
             # (the observer's speed now minus its prediction one period ago) is torque the
             # wheel delivered and the body has not felt yet; it goes into this period's body
             # torque, so the body's momentum change sums to the wheels' (no drift from
             # prediction errors: the sum telescopes to -J_RW (Omega_hat_end - Omega_hat_0))
-            if k > 0:
+            if obs_started:
                 np.subtract(observer.omega_rad_s, obs_pred, out=obs_corr)
+            obs_started = True
             prop.m[:] = -jrw * (observer.domega_rad_s2 + obs_corr / dt)
             x[6:] = observer.omega_rad_s
             obs_pred[:] = observer.omega_rad_s + dt * observer.domega_rad_s2
