@@ -73,6 +73,13 @@ def test_zero_allocations():
     assert r["allocations_per_cycle"] == 0, r
 
 
+def test_zero_allocations_current_model_inverse():
+    from flightsw.bench.alloc import allocations_per_cycle
+    r = allocations_per_cycle("flightsw.tasks.command_conversion:bench_factory_current_model",
+                              n1=1000, n2=3000, warm=200)
+    assert r["allocations_per_cycle"] == 0, r
+
+
 def test_unavailable_wheel_command_zeroed_and_resumes():
     """Wheel 2 reported unavailable: its velocity command is held (as for u = 0) while the others
     integrate; once available again it integrates from where it was held."""
