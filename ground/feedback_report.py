@@ -5,7 +5,9 @@
 Each RUN_DIR is the ``--out`` of a ``groundsim run --hil-step b --wheel-feedback METHOD``; the
 report (DIR/feedback_report.md, DIR/feedback_theta.png) lists per method: stable or not
 (the run reached its end, final attitude error), theta_hat_final beside effectiveness_true
-(the emulator's truth log), the largest |theta_hat - effectiveness_true|, and plots theta_hat
+(the emulator's truth log: last 600 s, and from the last scheduled event to the end), the
+largest |theta_hat - effectiveness_true| of each, the command RMS of the last 600 s (how well
+that window conditions the ratio), and plots theta_hat
 over time for each method against the truth.
 """
 from __future__ import annotations
@@ -33,10 +35,14 @@ def rows(runs: list[dict]) -> list[dict]:
         err = None
         if th is not None and eff is not None:
             err = [abs(a - b) for a, b in zip(th, eff)]
+        aft = m.get("effectiveness_true_after_events")
+        err_a = [abs(a - b) for a, b in zip(th, aft)] if th is not None and aft is not None else None
         out.append({"method": m.get("feedback_method") or m.get("wheel_feedback"), "dir": r["dir"],
                     "duration_s": m.get("duration_s"), "attitude_error_final": m.get("attitude_error_final"),
                     "theta_hat_final": th, "effectiveness_true": eff, "abs_error": err,
-                    "max_abs_error": max(err) if err else None})
+                    "max_abs_error": max(err) if err else None,
+                    "effectiveness_true_after_events": aft, "max_abs_error_after_events": max(err_a) if err_a else None,
+                    "command_rms_last_600_s_Nm": m.get("command_rms_last_600_s_Nm")})
     return out
 
 
@@ -56,11 +62,16 @@ def main(argv=None) -> int:
     f = lambda v: "-" if v is None else ("[" + ", ".join(f"{x:.3f}" for x in v) + "]" if isinstance(v, list)  # noqa: E731
                                          else f"{v:.4g}")
     lines = ["# HIL-b wheel feedback methods side by side", "",
-             "| method | simulated s | final attitude error (MRP) | theta_hat_final | effectiveness_true | "
-             "max abs diff | run |", "|---|---|---|---|---|---|---|"]
+             "| method | simulated s | final attitude error (MRP) | theta_hat_final | effectiveness_true "
+             "(last 600 s) | max diff | effectiveness_true after the events | max diff | command RMS last 600 s "
+             "[uN m] |", "|---|---|---|---|---|---|---|---|---|"]
     for r in table:
+        rms = r["command_rms_last_600_s_Nm"]
+        rms = "-" if rms is None else "[" + ", ".join(f"{x * 1e6:.1f}" for x in rms) + "]"
         lines.append(f"| {r['method']} | {f(r['duration_s'])} | {f(r['attitude_error_final'])} | "
-                     f"{f(r['theta_hat_final'])} | {f(r['effectiveness_true'])} | {f(r['max_abs_error'])} | {r['dir']} |")
+                     f"{f(r['theta_hat_final'])} | {f(r['effectiveness_true'])} | {f(r['max_abs_error'])} | "
+                     f"{f(r['effectiveness_true_after_events'])} | {f(r['max_abs_error_after_events'])} | {rms} |")
+    lines += ["", "Runs: " + ", ".join(r["dir"] for r in table)]
     (out / "feedback_report.md").write_text("\n".join(lines) + "\n")
     (out / "feedback_report.json").write_text(json.dumps(table, indent=2) + "\n")
     import matplotlib
@@ -74,7 +85,10 @@ def main(argv=None) -> int:
             ln, = ax.plot(ts["time_s"], ts[f"theta_hat{i + 1}"], lw=1.0, label=f"θ̂{i + 1}")
             if row["effectiveness_true"]:
                 ax.axhline(row["effectiveness_true"][i], color=ln.get_color(), ls=":", lw=1.0)
-        ax.set_title(f"{row['method']} (dotted: true effectiveness, last 600 s)", fontsize=9)
+            if row["effectiveness_true_after_events"]:
+                ax.axhline(row["effectiveness_true_after_events"][i], color=ln.get_color(), ls="--", lw=1.0)
+        ax.set_title(f"{row['method']} (true effectiveness, emulator truth log: dotted last 600 s, "
+                     f"dashed from the last event)", fontsize=9)
         ax.set_ylabel("θ̂")
         ax.legend(fontsize=7, ncol=4)
     axes[-1, 0].set_xlabel("t [s]")
