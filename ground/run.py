@@ -60,6 +60,9 @@ def run_sil_mode(sc, args) -> dict:
                       emulator=_emulator_choice(sc, args.emulator), live=args.live,
                       live_rate_hz=args.live_rate, listen=args.listen, speed_filter_s=args.speed_filter_s,
                       wheel_model=args.wheel_model or sc.file.wheel_model_path)
+    if opts.emulator not in (None, "builtin") and opts.flight is None:
+        from flightsw.drivers.epos4.emulator import load_truth
+        load_truth(opts.emulator, sc.flight.wheels.node_ids)    # a bad truth file: exit 2 before anything runs
     if opts.wheel_model and opts.wheel_feedback == "observer":
         from ground.wheel_observer import params_from_model
         params_from_model(opts.wheel_model, sc.n_wheels)      # a bad file: exit 2 before anything runs
