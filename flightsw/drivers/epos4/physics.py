@@ -54,7 +54,33 @@ Every step of length dt (``dt_s``, ≤ 1 ms) does, in this order:
 8. **Reported current**: the motor current i plus N(0, current_noise_std_A²) at readout.
 
 Torque on the body (the paper's u = −J_RW Ω̇): u = −(τ_m − τ_f), averaged over the steps of
-the last ``advance()`` call (= −J ΔΩ / duration).
+the last ``advance()`` call (= −J ΔΩ / duration); :meth:`WheelPhysics.take_delivered` gives the
+mean since its previous call (the emulator's truth log, one row per SYNC).
+
+Faithful measurement chain (issue 10; preset ``WheelTruth.ec60_flat_faithful``, each part off at 0):
+
+- ``hall_edges`` {pole_pairs, edge_error_rad, sample_period_s}: step 2's ω_h comes from Hall
+  edge timing instead of Ω. 3 sensors give 6 edges per electrical turn, 6·p per revolution
+  (EC 60 flat: p = 7, 42 edges, Δ = 0.150 rad apart). Edge k sits at k·Δ + e_(k mod 6)/p, e a
+  fixed zero-mean sensor placement error (std edge_error_rad electrical, drawn from the seed).
+  The rotor angle is integrated (trapezoid); each edge crossed is time-stamped by linear
+  interpolation inside the step and rounded up to sample_period_s (the drive sees the Hall
+  state at its current-loop rate). ω_h = ±Δ / (time between the last two edges in the same
+  direction), held until the next edge; 0 after a reversal; when no edge has come for longer
+  than the last interval, ω_h = ±Δ / (time since the last edge) (it can only be that slow).
+  So the speed is a staircase updated at 6·p·|Ω|/2π Hz: resolution and staleness grow as the
+  speed falls (an edge every 1.5 ms at 100 rad/s, 0.3 s at 0.5 rad/s), and the timing
+  quantum adds relative noise ts·|Ω|/Δ.
+- ``speed_filter`` (0x30D3:01, step 7) then low-passes ω_h.
+- ``current_filter`` {time_constant_s}: the reported current is the motor current sampled each
+  physics step with N(0, current_noise_std_A²) and low-passed (0x30D1:01 "current actual
+  averaged"); without it the noise is drawn at readout as before.
+- Sample-and-hold: the emulator latches these readouts into its TxPDOs at each SYNC and applies
+  RxPDOs on the SYNC (emulator.py), so the flight reads values one wheel period old.
+
+Physically induced failures (emulator events): ``set_torque_scale`` (s in step 6),
+``set_current_limit`` (step 3; ``current_limit_active`` when the reference is clipped, the
+drive's statusword bit 11), ``set_drag`` (Coulomb + viscous added to the friction of step 6).
 
 ``simulate_log`` with uniform log spacing uses a step dt' = gap / ceil(gap / dt_s) ≤ dt_s so a
 whole number of steps spans each gap; with non-uniform spacing it uses dt_s and rounds each gap
