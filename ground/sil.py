@@ -24,6 +24,11 @@ The paper's HIL steps are options of the same run:
   computed from the commands: the paper's final choice), ``measured-speed`` (measured speed,
   numerical derivative, first-order low-pass), ``measured-current`` (measured current through
   K_t). The last two show why the paper abandoned them (phase lag; the current deadband).
+  ``observer`` (issue 10): per wheel a Kalman filter (:mod:`ground.wheel_observer`, parameters
+  from ``wheel_model``, the file ``groundsim identify`` writes) gives Omega and Omega_dot
+  consistent with the reported speed; its measurement corrections go into the next body
+  torque, so the body's momentum change sums to the wheels'. The emulator's truth log
+  (``flight/emulator_truth.csv``) gives ``effectiveness_true`` (see :func:`effectiveness_true`).
 - ``hil_step="c"`` (default): as b, and the ground runs its copy of the controller in
   parallel on the same inputs; the differences (u, theta_hat) are reported, and before
   ``takeover_s`` the ground's copy drives the simulation, after it the flight side.
