@@ -73,6 +73,9 @@ class SilError(RuntimeError):
     """The run cannot go on (flight service did not start, stopped answering, ...)."""
 
 
+FLIGHT_POLL_S = 0.2     # while waiting for telemetry, how often the ground checks the flight is alive
+
+
 def free_udp_port(host: str = "127.0.0.1") -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind((host, 0))
@@ -137,7 +140,10 @@ class FlightProcess:
         env.setdefault("PYTHONUNBUFFERED", "1")
         self._out = open(self.stdout_path, "wb")
         self._err = open(self.stderr_path, "wb")
-        self.proc = subprocess.Popen([sys.executable, "-m", "flightsw.cli", "run", "--config", str(config_path)],
+        # --parent-pid: the service stops (orderly) when we die, even by SIGKILL (PR_SET_PDEATHSIG
+        # is tied to the thread that forks: create FlightProcess in a thread that outlives it)
+        self.proc = subprocess.Popen([sys.executable, "-m", "flightsw.cli", "run", "--config", str(config_path),
+                                      "--parent-pid", str(os.getpid())],
                                      stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL, env=env,
                                      cwd=None if cwd is None else str(cwd))
         self.pid = self.proc.pid
@@ -182,7 +188,8 @@ class FlightProcess:
         return self.proc.poll() is None
 
     def stderr_tail(self, n: int = 12) -> str:
-        self._err.flush()
+        if not self._err.closed:
+            self._err.flush()
         try:
             return " | ".join(self.stderr_path.read_text(errors="replace").strip().splitlines()[-n:])
         except OSError:
@@ -353,7 +360,7 @@ def run_sil(sc, out_dir: str | Path, opts: SilOptions | None = None) -> SimpleNa
     try:
         if opts.flight is None:
             proc = FlightProcess(cfg_path, work)
-        return _loop(sc, opts, out, link, proc, n, dt, steps, duration)
+        return _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, ground_port)
     finally:
         link.close()
         if proc is not None and proc.proc.poll() is None:
@@ -388,7 +395,7 @@ def _plain_yaml(x):
 
 
 def effectiveness_true(truth_log_path, t_cmd_s, u_cmd_Nm, max_torque_Nm: float, window_s: float = 600.0,
-                       node_ids=None) -> list[float] | None:
+                       node_ids=None) -> list[float | None] | None:
     """Per wheel, delivered over commanded torque over the last ``window_s`` of the run: the
     least-squares ratio sum(tau_body * u) / sum(u^2), with tau_body the torque the wheel put on
     the body over each SYNC period (the emulator's truth log) and u the saturated command in
@@ -413,7 +420,7 @@ def effectiveness_true(truth_log_path, t_cmd_s, u_cmd_Nm, max_torque_Nm: float, 
         tb = log[f"tau_body_{ids[i]}"][ok]
         uc = u[k[ok], i]
         den = float(np.dot(uc, uc))
-        out.append(float(np.dot(tb, uc) / den) if den > 0 else float("nan"))
+        out.append(float(np.dot(tb, uc) / den) if den > 0 else None)      # None: no command in the window
     return out
 
 
@@ -427,7 +434,7 @@ def _last_event_s(truth_yaml) -> float | None:
     return max(times) if times else None
 
 
-def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
+def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, ground_port):
     sat = sc.satellite
     cfg = sc.flight
     jrw = sat.wheels.inertia_kg_m2
@@ -476,7 +483,11 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
     realtime = opts.pacing == "realtime"
     t_wall0 = time.monotonic()
     live = LiveView(opts.live, opts.live_rate_hz, n) if opts.live else None
+    flight_rc = None                      # the service's exit code if it died under us
     for k in range(steps + 1):
+        if proc is not None and proc.proc.poll() is not None:
+            flight_rc = proc.proc.returncode
+            break
         t = k * dt
         orbit_rv(t, el, r_N, v_N)
         guid.update(t, r_N, v_N)
@@ -498,8 +509,10 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
             # its own clock; at least one packet answers each period unless it is in trouble)
             until = t_wall0 + t + 0.9 * dt
             while True:
-                p = link.receive(max(until - time.monotonic(), 0.0))
+                p = link.receive(min(max(until - time.monotonic(), 0.0), FLIGHT_POLL_S))
                 if p is None:
+                    if time.monotonic() < until and (proc is None or proc.alive()):
+                        continue
                     break
                 seqs_rx.append(p.header.seq)
                 tlm = p
@@ -514,7 +527,12 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
         deadline = time.monotonic() + opts.answer_timeout_s
         while tlm is None and not realtime:
             rem = deadline - time.monotonic()
-            p = link.receive(max(rem, 0.0)) if rem > 0 else None
+            p = link.receive(min(rem, FLIGHT_POLL_S)) if rem > 0 else None
+            if p is None and proc is not None and proc.proc.poll() is not None:
+                flight_rc = proc.proc.returncode     # the flight died: report what we have
+                break
+            if p is None and rem > FLIGHT_POLL_S:
+                continue
             if p is None:
                 rc = proc.proc.poll() if proc is not None else None
                 msg = (f"flight service did not answer the estimate at t = {t:.2f} s within "
@@ -531,6 +549,8 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
                 tlm = p
             else:
                 prev_tlm = p
+        if flight_rc is not None:
+            break
         if realtime and continue_without:
             prop.step(dt)
             continue
@@ -655,14 +675,14 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
     prog.done()
     if live is not None:
         live.close()
-    if ts.rows == 0:
+    if ts.rows == 0 and flight_rc is None:
         raise SilError(f"no telemetry from the flight service at {host}:{flight_port}; it sends to its "
                        f"link.ground_port, which must be this run's --listen port ({ground_port})")
     # orderly stop of the service; its final records and counters
     rc = None
     events = []
     if proc is not None:
-        rc = proc.stop()
+        rc = proc.stop()                  # (already exited: its code)
         events = proc.events()
     eff = None
     eff_extra = {}
@@ -678,15 +698,21 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration):
         eff_extra = {
             "effectiveness_true_after_events": (effectiveness_true(
                 out / "flight" / TRUTH_LOG, t_col, u_ctl, sat.wheels.max_torque_Nm,
-                window_s=float(t_col[-1] - t_ev), node_ids=cfg.wheels.node_ids) if t_ev is not None else None),
+                window_s=float(t_col[-1] - t_ev), node_ids=cfg.wheels.node_ids)
+                if t_ev is not None and t_ev < t_col[-1] else None),
             "effectiveness_true_after_events_from_s": t_ev,
             "command_rms_last_600_s_Nm": [float(v) for v in np.sqrt(np.mean(u_ctl[in_last] ** 2, axis=0))]}
+    status = "completed" if flight_rc is None else "flight_exited"
+    if flight_rc is not None:             # an error, not progress: said even with --quiet
+        print(f"groundsim: flight service exited with code {flight_rc} at t = {ts.rows * dt - dt if ts.rows else 0.0:.1f} s "
+              f"of {duration:.0f} s; stderr: {proc.stderr_tail(4)}", file=sys.stderr, flush=True)
     return SimpleNamespace(ts=ts, extra=extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
                            effectiveness_true=eff, effectiveness_extra=eff_extra,
                            realtime_ratio=duration / wall, switch_times_s=guid.switch_times_s,
                            link_counters=link.counters(), last_tlm=last, telemetry_seqs=seqs_rx, flight_exit_code=rc,
                            flight_events=events, est_seqs=est_seqs, answer_latency_s=np.array(answer_lat),
-                           work=out / "flight", estimator=estimator.name, opts=opts)
+                           work=out / "flight", estimator=estimator.name, opts=opts, status=status,
+                           flight_stderr=proc.stderr_tail(6) if proc is not None and flight_rc is not None else "")
 
 
 def make_observer(opts, cfg, n: int, dt: float):

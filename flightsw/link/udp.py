@@ -1,7 +1,24 @@
 """The flight side UDP endpoint: allocation-free receive, validate, store; seal and send.
 
-Two sockets: ``rx`` bound to ``link.bind_host:bind_port`` (estimates from the ground), ``tx``
-connected to ``link.ground_host:ground_port`` (telemetry to the ground). The socket calls are
+Three sockets. Two receive estimates on ``link.bind_host:bind_port`` (``SO_REUSEPORT``):
+``ground_sock`` is connected to the ground the flight is locked onto (at start the
+configured ``link.ground_host:ground_port``, where the ground's link client sends from), so
+the kernel hands it that ground's datagrams only, in a queue of its own; ``rx_sock`` (the
+catch-all) gets everything else. ``tx`` is connected to ``link.ground_host:ground_port``
+(telemetry to the ground). Each poll reads the ground's socket first (at most MAX_PER_POLL
+datagrams and ``link.poll_budget_s`` of time), then at most MAX_OTHER_PER_POLL from the
+catch-all: a flood from any other source fills the catch-all's queue (the kernel drops the
+excess) and costs a bounded time per poll; it cannot delay the ground's packets. A flood
+spoofing the ground's own address and port lands in the ground's queue; the time budget
+bounds its cost, and the README's reliability table gives the degradation measured.
+
+One ground at a time: the first authenticated, valid estimate locks the endpoint onto its
+source address and port (``ground_locked`` event, ``ground_sock`` connected to it). While
+that ground is live, valid estimates from anywhere else are rejected as ``other_ground``
+(before the replay window, which they cannot move); once it has been silent for the link's
+staleness time (wall clock), the next valid sender takes the lock with a fresh replay
+window (a restarted ground gets back in; the event names the previous one). Sequence
+numbers ahead of the receiver's clock in microseconds are rejected as ``ahead``. The socket calls are
 the C library's ``recvfrom`` (``MSG_DONTWAIT | MSG_TRUNC``, so an oversized datagram reports its
 real length), ``poll`` and ``send``, called from numba kernels through ctypes with preallocated
 buffers: Python's ``recvfrom_into`` would build an address tuple and strings per datagram,
@@ -12,7 +29,8 @@ buffers: Python's ``recvfrom_into`` would build an address tuple and strings per
 Rejections are counted by reason (``counters()`` -> dict, read outside the cycle). The
 source allow-list (``link.allow_sources``: ``"host"`` or ``"host:port"``, IPv4 literals or names
 resolved once at start) is checked first; then size, magic, version, type, key id, MAC, NaN/Inf,
-ranges, timestamp age, and the replay window (see :func:`flightsw.link.wire.check_estimate`).
+ranges, timestamp age (:func:`flightsw.link.wire.check_estimate_body`), the ground lock, and
+the sequence: ahead, replay window (:func:`flightsw.link.wire.check_sequence`).
 
 ``wait_for_time(t_s, timeout_s)`` is the lockstep clock's time source: it blocks in ``poll``
 until a valid estimate with simulation time >= t_s has arrived (or the timeout) and returns
@@ -36,11 +54,14 @@ _c_recvfrom = types.ExternalFunction(
     "recvfrom", types.intp(types.int32, types.uintp, types.uintp, types.int32, types.uintp, types.uintp))
 _c_poll = types.ExternalFunction("poll", types.int32(types.uintp, types.uintp, types.int32))
 _c_send = types.ExternalFunction("send", types.intp(types.int32, types.uintp, types.uintp, types.int32))
+_c_clock_gettime = types.ExternalFunction("clock_gettime", types.int32(types.int32, types.uintp))
+CLOCK_MONOTONIC = 1
 
 MSG_DONTWAIT = 0x40
 MSG_TRUNC = 0x20
 POLLIN = 0x1
-MAX_PER_POLL = 64        # bound on the datagrams handled in one poll() (bounded cycle time)
+MAX_PER_POLL = 4096      # bound on the datagrams read from the ground's socket in one poll() ...
+TIME_CHECK_EVERY = 16    # ... which also stops once link.poll_budget_s is spent (checked this often)
 
 # meta (int64) slots of the newest valid estimate and link state
 M_SEQ = 0          # wire sequence number of the newest estimate
@@ -55,13 +76,22 @@ M_SIZE = 8
 
 
 MAX_ALLOW = 16
+MAX_OTHER_PER_POLL = 64  # bound on the datagrams read from the catch-all socket in one poll()
+
+# lock (int64) slots: the one ground the flight takes estimates from (see FlightEndpoint)
+L_LOCKED = 0       # 1 once a ground is locked onto
+L_IP = 1           # its IPv4 address (network order packed into an int)
+L_PORT = 2         # its UDP source port
+L_CHANGES = 3      # times the lock was taken (first ground, or a takeover after its silence)
+L_OTHER = 4        # authenticated packets rejected as another ground's (== counts[R_OTHER_GROUND])
+L_SIZE = 8
 
 # The endpoint's arena (one uint8 array, 8-byte aligned regions; byte offsets):
 A_RX = 0                              # receive buffer u8[MAX_DATAGRAM]
 A_ADDR = A_RX + wire.MAX_DATAGRAM     # struct sockaddr_in u8[16]
 A_ALEN = A_ADDR + 16                  # socklen_t (u32) + pad
-A_PFD = A_ALEN + 8                    # struct pollfd {int fd; short events, revents}
-A_KEYS = A_PFD + 8                    # int64[3]: current id, previous id, previous accepted
+A_PFD = A_ALEN + 8                    # struct pollfd[2] {int fd; short events, revents}
+A_KEYS = A_PFD + 16                   # int64[3]: current id, previous id, previous accepted
 A_MID = A_KEYS + 32                   # int64[2, 16] key midstates
 A_REPLAY = A_MID + 256                # int64[1] highest accepted sequence
 A_MAC = A_REPLAY + 8                  # MAC scratch (wire.MAC_SIZE)
@@ -72,12 +102,23 @@ A_STAGING = A_COUNTS + 8 * 16         # float64[N_STAGING] newest estimate
 A_META = A_STAGING + 8 * N_STAGING    # int64[M_SIZE]
 A_ALLOW_IP = A_META + 8 * M_SIZE      # u8[MAX_ALLOW, 4]
 A_ALLOW_PORT = A_ALLOW_IP + 4 * MAX_ALLOW     # int64[MAX_ALLOW] (0: any port)
-A_TX = A_ALLOW_PORT + 8 * MAX_ALLOW   # outgoing telemetry u8[TELEMETRY_SIZE]
+A_LOCK = A_ALLOW_PORT + 8 * MAX_ALLOW  # int64[L_SIZE] the ground locked onto
+A_LOCKF = A_LOCK + 8 * 8              # float64[2]: wall time of its last valid packet, release after
+A_TS = A_LOCKF + 16                   # struct timespec (the per-poll time budget)
+A_TX = A_TS + 16                      # outgoing telemetry u8[TELEMETRY_SIZE]
 A_SLOTS = A_TX + wire.TELEMETRY_SIZE  # int64[replay_window]
 
 
 @njit(cache=True)
-def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n):
+def _mono_ns(p):
+    ts = carray(wire.p_i64(p + A_TS), 2)
+    _c_clock_gettime(CLOCK_MONOTONIC, p + A_TS)
+    return ts[0] * 1000000000 + ts[1]
+
+
+@njit(cache=True)
+def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n, budget_ns):
+    """Read at most max_n datagrams from fd, and (budget_ns > 0) for at most about budget_ns."""
     rx = carray(wire.p_u8(p + A_RX), wire.MAX_DATAGRAM)
     rxf = carray(wire.p_f64(p + A_RX), wire.MAX_DATAGRAM // 8)
     addr = carray(wire.p_u8(p + A_ADDR), 16)
@@ -91,17 +132,24 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n):
     counters = carray(wire.p_i64(p + A_COUNTS), wire.N_REASONS)
     staging = carray(wire.p_f64(p + A_STAGING), N_STAGING)
     meta = carray(wire.p_i64(p + A_META), M_SIZE)
+    lock = carray(wire.p_i64(p + A_LOCK), L_SIZE)
+    lockf = carray(wire.p_f64(p + A_LOCKF), 2)
     st, w, blk, dig, tag, k = wire._mac_views(p + A_MAC)
     got = 0
-    for _ in range(max_n):
+    t_end = _mono_ns(p) + budget_ns if budget_ns > 0 else 0
+    for i_read in range(max_n):
+        if budget_ns > 0 and i_read % TIME_CHECK_EVERY == TIME_CHECK_EVERY - 1 and _mono_ns(p) >= t_end:
+            break
         alen[0] = 16
         n = _c_recvfrom(fd, p + A_RX, wire.MAX_DATAGRAM, MSG_DONTWAIT | MSG_TRUNC,
                         p + A_ADDR, p + A_ALEN)
         if n < 0:
             break
+        port = (np.int64(addr[2]) << 8) | np.int64(addr[3])
+        ip = ((np.int64(addr[4]) << 24) | (np.int64(addr[5]) << 16) |
+              (np.int64(addr[6]) << 8) | np.int64(addr[7]))
         if n_allow > 0:
             ok = False
-            port = (np.int64(addr[2]) << 8) | np.int64(addr[3])
             for j in range(n_allow):
                 if (addr[4] == allow_ip[j, 0] and addr[5] == allow_ip[j, 1] and
                         addr[6] == allow_ip[j, 2] and addr[7] == allow_ip[j, 3] and
@@ -111,11 +159,38 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n):
             if not ok:
                 counters[wire.R_SOURCE] += 1
                 continue
-        r = wire.check_estimate(rx, rxf, n, keys, mid, replay, slots, now_s, max_age_s,
-                                st, w, blk, dig, tag, k)
-        counters[r] += 1
+        r = wire.check_estimate_body(rx, rxf, n, keys, mid, now_s, max_age_s,
+                                     st, w, blk, dig, tag, k)
         if r != wire.OK:
+            counters[r] += 1
             continue
+        # authenticated and valid: the one ground we are locked onto, or (after that ground was
+        # silent for lockf[1] s of wall time, or before any) a new lock with a fresh window
+        if lock[L_LOCKED] == 0 or lock[L_IP] != ip or lock[L_PORT] != port:
+            if lock[L_LOCKED] != 0 and now_s - lockf[0] <= lockf[1]:
+                counters[wire.R_OTHER_GROUND] += 1
+                lock[L_OTHER] += 1
+                continue
+            r = wire.check_sequence(wire._rd_u64(rx, 16), replay, slots, now_s, max_age_s)
+            if r == wire.R_OLD or r == wire.R_REPLAY:
+                replay[0] = -1              # a new ground: its own replay window
+                for i in range(nslots):
+                    slots[i] = -1
+                r = wire.check_sequence(wire._rd_u64(rx, 16), replay, slots, now_s, max_age_s)
+            if r != wire.OK:
+                counters[r] += 1
+                continue
+            lock[L_LOCKED] = 1
+            lock[L_IP] = ip
+            lock[L_PORT] = port
+            lock[L_CHANGES] += 1
+        else:
+            r = wire.check_sequence(wire._rd_u64(rx, 16), replay, slots, now_s, max_age_s)
+            if r != wire.OK:
+                counters[r] += 1
+                continue
+        counters[wire.OK] += 1
+        lockf[0] = now_s
         got += 1
         meta[M_VALID] += 1
         t_sim = rxf[wire.E_T_SIM]
@@ -134,7 +209,7 @@ def _wait_readable(p, timeout_s):
     ms = int(timeout_s * 1000.0) + 1
     if ms < 0:
         ms = 0
-    return _c_poll(p + A_PFD, 1, ms)
+    return _c_poll(p + A_PFD, 2, ms)
 
 
 @njit(cache=True)
@@ -155,6 +230,12 @@ def _seal_send(fd, pbuf, n, ptype, key_id, flags, ts, pmid, pmac, pmeta):
 def getf(p, i):
     """float64 at address p, index i (a Python float: no allocation)."""
     return carray(wire.p_f64(p), i + 1)[i]
+
+
+@njit(cache=True)
+def getif(p, i):
+    """int64 at address p, index i, as a float (no allocation, whatever its size)."""
+    return float(carray(wire.p_i64(p), i + 1)[i])
 
 
 @njit(cache=True)
@@ -191,17 +272,28 @@ class FlightEndpoint:
             raise ValueError(f"allow_sources: at most {MAX_ALLOW} entries")
         ips, ports = _parse_sources(link_cfg.allow_sources)
         self.rx_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.ground_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.tx_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.log = None              # a structlog logger for the lock events (set by the link task)
+        self.ground_address = ""     # "host:port" of the ground locked onto ("" before any)
         try:
-            # room for bursts (fuzzing, a ground catching up): ~1000 datagrams; capped by rmem_max
-            self.rx_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            for s in (self.rx_sock, self.ground_sock):
+                # room for bursts (fuzzing, a ground catching up): ~1000 datagrams; capped by rmem_max
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             self.rx_sock.bind((link_cfg.bind_host, link_cfg.bind_port))
+            self.port = self.rx_sock.getsockname()[1]
+            self.ground_sock.bind((link_cfg.bind_host, self.port))
+            # the kernel hands this socket only the expected ground's datagrams (its own queue):
+            # a flood from anywhere else fills the catch-all socket's queue, never this one
+            self._ground_peer = (socket.gethostbyname(link_cfg.ground_host), int(link_cfg.ground_port))
+            self.ground_sock.connect(self._ground_peer)
             self.tx_sock.connect((link_cfg.ground_host, link_cfg.ground_port))
         except OSError:
             self.close()
             raise
-        self.port = self.rx_sock.getsockname()[1]
         self._fd = self.rx_sock.fileno()
+        self._ground_fd = self.ground_sock.fileno()
         self._tx_fd = self.tx_sock.fileno()
         W = int(link_cfg.replay_window)
         self._nslots = W
@@ -237,13 +329,22 @@ class FlightEndpoint:
         self._p_tx = self._p + A_TX
         self._p_staging = self._p + A_STAGING
         self.counts = view(A_COUNTS, 8 * wire.N_REASONS, np.int64)
+        self.lock = view(A_LOCK, 8 * L_SIZE, np.int64)
+        self._lockf = view(A_LOCKF, 16, np.float64)
+        # a ground silent this long (wall s) may be replaced by another; the link task sets it to
+        # its staleness time (an estimate that old sends the flight to safe mode anyway)
+        self._lockf[1] = 0.3
+        self._lock_changes = 0.0       # L_CHANGES handled (a float: comparing never allocates)
+        self._p_lock = self._p + A_LOCK
         # t_sim, omega, sigma, sigma_R, omega_R, domega_R, r_hat_N, mean_motion (wire E_* - 4)
         self.staging = view(A_STAGING, 8 * N_STAGING, np.float64)
         self.meta = view(A_META, 8 * M_SIZE, np.int64)
         self.meta[M_TX_SEQ] = time.time_ns() // 1000
-        pfd = view(A_PFD, 8)
-        pfd[:4] = np.frombuffer(np.int32(self._fd).tobytes(), np.uint8)
+        pfd = view(A_PFD, 16)
+        pfd[:4] = np.frombuffer(np.int32(self._ground_fd).tobytes(), np.uint8)
         pfd[4] = POLLIN
+        pfd[8:12] = np.frombuffer(np.int32(self._fd).tobytes(), np.uint8)
+        pfd[12] = POLLIN
         self._tx = view(A_TX, wire.TELEMETRY_SIZE)
         self._txf = self._tx.view(np.float64)
         self._key_id = keys.current.key_id
@@ -251,7 +352,9 @@ class FlightEndpoint:
         self.has_estimate = False
         self.fresh = 0.0             # valid estimates since take_fresh() (a float: counting never allocates)
         self.shutdown_requested = False
+        self.stop_waiting = False        # set by the service on a stop signal: wait_for_time returns
         self.max_age_s = float(link_cfg.max_age_s)
+        self._budget_ns = int(getattr(link_cfg, "poll_budget_s", 0.002) * 1e9)
         self.tx_flags = 0
         self._closed = False
         # compile / warm the kernels now, outside any cycle
@@ -263,7 +366,15 @@ class FlightEndpoint:
         now = self._wall()
         if now >= self._prev_until:
             self._keys[2] = 0
-        got = _drain(self._fd, self._p, self._nslots, self._n_allow, now, self.max_age_s, MAX_PER_POLL)
+        # the expected ground's own socket first, then a bounded number from everywhere else:
+        # the work per poll is bounded (MAX_PER_POLL + MAX_OTHER_PER_POLL datagrams) and a flood
+        # on the catch-all socket cannot delay the ground's packets
+        got = _drain(self._ground_fd, self._p, self._nslots, self._n_allow, now, self.max_age_s, MAX_PER_POLL,
+                     self._budget_ns)
+        got += _drain(self._fd, self._p, self._nslots, self._n_allow, now, self.max_age_s, MAX_OTHER_PER_POLL,
+                      self._budget_ns)
+        if getif(self._p_lock, L_CHANGES) != self._lock_changes:      # rare: a ground (re)locked
+            self._on_lock_change()
         if got:
             self.has_estimate = True
             # estimates not yet handed to link_in: in lockstep the clock's wait_for_time drains
@@ -276,6 +387,28 @@ class FlightEndpoint:
                 self.shutdown_requested = True
         return got
 
+    def set_release_after(self, seconds: float) -> None:
+        """Wall time a locked ground must be silent before another may take its place."""
+        self._lockf[1] = float(seconds)
+
+    def _on_lock_change(self) -> None:
+        """Rare event (outside the steady cycle): connect the ground socket to the new ground."""
+        lk = self.lock
+        self._lock_changes = float(lk[L_CHANGES])
+        ip = socket.inet_ntoa(int(lk[L_IP]).to_bytes(4, "big"))
+        peer = (ip, int(lk[L_PORT]))
+        previous = self.ground_address
+        self.ground_address = f"{ip}:{peer[1]}"
+        if peer != self._ground_peer:
+            try:
+                self.ground_sock.connect(peer)
+                self._ground_peer = peer
+            except OSError:
+                pass
+        if self.log is not None:
+            self.log.warning("ground_locked", ground=self.ground_address, previous=previous or None,
+                             locks=int(lk[L_CHANGES]))
+
     def take_fresh(self) -> float:
         """Valid estimates received (by poll or wait_for_time) since the last call."""
         n = self.fresh
@@ -287,12 +420,17 @@ class FlightEndpoint:
         deadline = time.monotonic() + timeout_s
         while True:
             self.poll()
-            if self.sim_time_s >= t_s or self.shutdown_requested:
+            if self.sim_time_s >= t_s or self.shutdown_requested or self.stop_waiting:
                 return self.sim_time_s
             rem = deadline - time.monotonic()
             if rem <= 0.0:
                 return self.sim_time_s
             _wait_readable(self._p, rem)
+
+    @property
+    def sockets(self) -> tuple:
+        """The receiving sockets (the ground's, the catch-all), e.g. for select() in tests."""
+        return (self.ground_sock, self.rx_sock)
 
     # -- send ---------------------------------------------------------------------------
     @property
@@ -314,6 +452,7 @@ class FlightEndpoint:
     def counters(self) -> dict:
         d = {name: int(self.counts[i]) for i, name in enumerate(wire.REASON_NAMES)}
         d["rejected_total"] = int(self.counts[1:].sum())
+        d["ground"] = self.ground_address
         d["tx_sent"] = int(self.meta[M_TX_SENT])
         d["tx_errors"] = int(self.meta[M_TX_ERRORS])
         return d
@@ -325,7 +464,9 @@ class FlightEndpoint:
         if getattr(self, "_closed", False):
             return
         self._closed = True
-        for s in (self.rx_sock, self.tx_sock):
+        for s in (self.rx_sock, getattr(self, "ground_sock", None), self.tx_sock):
+            if s is None:
+                continue
             try:
                 s.close()
             except OSError:

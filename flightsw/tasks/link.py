@@ -14,6 +14,11 @@ ports and sends it. The timing summary fields come from the scheduler's perf cou
 scheduler; until then they are zero); the slow parts (p99) are refreshed once per second by
 a recorder, outside the cycle.
 
+The endpoint locks onto one ground (see :mod:`flightsw.link.udp`); the builder sets the
+lock's release to the staleness time and hands it the log (``ground_locked`` events);
+``link_out``'s flush reports ``other_ground_rejected`` (a second ground with our key) at most
+once per flush, with the locked ground's address.
+
 Both builders share one endpoint: whichever runs first creates it and stores it in
 ``ctx.link`` (the topology hands it to the lockstep clock), and registers its close.
 
@@ -53,6 +58,10 @@ def endpoint(cfg, ctx) -> FlightEndpoint:
                           f"cannot open {lc.bind_host}:{lc.bind_port}: {e.strerror}") from None
     ctx.link = ep
     log = getattr(ctx, "log", None)
+    ep.log = log
+    # a locked ground silent for the staleness time may be replaced (a restarted ground gets back
+    # in); before that, another authenticated sender is rejected as "other_ground"
+    ep.set_release_after(lc.stale_after_periods * control_period_s(cfg, "link_in"))
 
     def close():
         if log is not None:
@@ -238,6 +247,7 @@ class LinkOutTask:
         self.timing = TimingSummary()
         self._ctrl = None          # PerfCounter "controller: cycle" once attached
         self._reported_rejects = 0
+        self._reported_other = 0
         self._sched = None
         self.n = ports.wheel_state.n
         if self.n > wire.N_MAX:
@@ -292,7 +302,12 @@ class LinkOutTask:
             self._reported_rejects = rej
             log = getattr(self.ctx, "log", None) if self.ctx is not None else None
             if log is not None:
-                log.warning("link_rejected", **self.ep.counters())
+                c = self.ep.counters()
+                log.warning("link_rejected", **c)
+                if c["other_ground"] != self._reported_other:     # a second ground with our key
+                    self._reported_other = c["other_ground"]
+                    log.warning("other_ground_rejected", locked_ground=c["ground"],
+                                other_ground=c["other_ground"])
 
     def step(self, t_s: float) -> None:
         p = self.ports
