@@ -58,10 +58,6 @@ def run_sil_mode(sc, args) -> dict:
 
     if args.mode == "hil" and not args.flight:
         raise NotImplementedError("--mode hil needs --flight HOST:PORT and --key-file (a running flightsw)")
-    if args.emulator not in ("builtin", "none") and not args.flight:
-        # a bad truth file is found here, before any folder, key or process exists
-        from flightsw.drivers.epos4.emulator import load_truth
-        load_truth(args.emulator, sc.flight.wheels.node_ids)
     opts = SilOptions(hil_step=args.hil_step, wheel_feedback=args.wheel_feedback, takeover_s=args.takeover_s,
                       estimator=args.estimator, flight=args.flight, key_file=args.key_file, seed=args.seed,
                       duration_s=args.duration, quiet=args.quiet, pacing=args.pacing,
@@ -69,8 +65,10 @@ def run_sil_mode(sc, args) -> dict:
                       live_rate_hz=args.live_rate, listen=args.listen, speed_filter_s=args.speed_filter_s,
                       wheel_model=args.wheel_model or sc.file.wheel_model_path)
     if opts.emulator not in (None, "builtin") and opts.flight is None:
+        # a bad truth file (--emulator or the scenario's) is found here, before any folder,
+        # key or process exists
         from flightsw.drivers.epos4.emulator import load_truth
-        load_truth(opts.emulator, sc.flight.wheels.node_ids)    # a bad truth file: exit 2 before anything runs
+        load_truth(opts.emulator, sc.flight.wheels.node_ids)
     if opts.wheel_model and opts.wheel_feedback == "observer":
         from ground.wheel_observer import params_from_model
         params_from_model(opts.wheel_model, sc.n_wheels)      # a bad file: exit 2 before anything runs
