@@ -175,9 +175,6 @@ def main(argv: list[str]) -> int:
         return 2
     try:
         m = RUNNERS[args.mode](sc, args)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
     except NotImplementedError as e:
         print(f"groundsim run: {e}", file=sys.stderr)
         return 2
