@@ -404,7 +404,7 @@ def effectiveness_true(truth_log_path, t_cmd_s, u_cmd_Nm, max_torque_Nm: float, 
     from flightsw.drivers.epos4.emulator import read_truth_log
     try:
         log = read_truth_log(truth_log_path)
-    except (OSError, ValueError):
+    except (OSError, ValueError, IndexError):
         return None
     tr = log["t_s"]
     if tr.size < 2:
