@@ -23,6 +23,10 @@ A scenario is YAML, shipped ones live in ``ground/scenarios/`` and are selected 
                                      # its initial value) for the torque comparison
     reference: {...}                 # the paper's own numbers, shown next to ours
     metrics: {settle_s: 730}         # see ground.report
+    emulator: FILE                   # SIL/HIL-b: the emulator truth file (relative to the
+                                     # scenario file) the run uses unless --emulator is given
+    wheel_model: FILE                # HIL-b observer: the identified wheel model file (relative
+                                     # to the scenario file) unless --wheel-model is given
 
 Errors are ``ConfigError`` naming the file, the key path and the line.
 """
@@ -66,8 +70,13 @@ class ScenarioFile:
     max_step_s: float = field(default=0.05, metadata=rng(gt=0))
     baseline: bool = True
     torque_constant_Nm_per_A: float = field(default=0.0525, metadata=rng(gt=0))
+    rated_torque_Nm: float = field(default=0.1, metadata=rng(gt=0))   # 0x6076: the CST command's per-mille base
     reference: dict[str, Any] = field(default_factory=dict)
     metrics: MetricsConfig = MetricsConfig()
+    emulator: Optional[str] = None
+    wheel_model: Optional[str] = None
+    emulator_path: Optional[str] = None     # set by build_scenario: emulator resolved against the file
+    wheel_model_path: Optional[str] = None  # set by build_scenario: wheel_model resolved likewise
 
 
 @dataclass(frozen=True)
@@ -139,11 +148,22 @@ def build_scenario(data, file: str | Path) -> Scenario:
         if e.wheel is not None and e.wheel > n:
             raise ConfigError(file, f"truth_effects[{i}].wheel", f"wheel {e.wheel} does not exist (1..{n})",
                               line_of(data, "truth_effects"))
+    for key, what in (("emulator", "emulator truth file"), ("wheel_model", "wheel model file")):
+        v = getattr(sf, key)
+        if v is None:
+            continue
+        ep = Path(v)
+        if not ep.is_absolute():
+            ep = Path(file).resolve().parent / ep
+        if not ep.is_file():
+            raise ConfigError(file, key, f"no such {what}: {ep}", line_of(data, key))
+        sf = dataclasses.replace(sf, **{f"{key}_path": str(ep)})
     if sf.max_step_s > sf.control_period_s:
         raise ConfigError(file, "max_step_s", "must not exceed control_period_s", line_of(data, "max_step_s"))
     wheels = WheelsConfig(node_ids=tuple(range(1, n + 1)), directions=(1,) * n,
                           command_mode=sf.command.mode,
                           torque_constant_Nm_per_A=sf.torque_constant_Nm_per_A,
+                          rated_torque_Nm=sf.rated_torque_Nm,
                           rotor_inertia_kg_m2=sat.wheels.inertia_kg_m2,
                           max_torque_Nm=sat.wheels.max_torque_Nm,
                           max_speed_rad_s=sat.wheels.max_speed_rad_s)

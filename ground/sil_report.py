@@ -2,7 +2,11 @@
 
 Adds to the MIL report (:func:`ground.report.write_report`, same metrics and plots):
 
-- ``metrics.json`` keys: ``mode``, ``hil_step``, ``wheel_feedback``, ``estimator``,
+- ``metrics.json`` keys: ``mode``, ``hil_step``, ``wheel_feedback`` (= ``feedback_method``),
+  ``effectiveness_true`` (per wheel, the torque the emulated wheel delivered over the torque
+  commanded, least squares over the last 600 s, from the emulator's truth log; with
+  ``effectiveness_true_after_events`` the same from the emulator's last scheduled event to the
+  end, and ``command_rms_last_600_s_Nm`` to judge how well the last 600 s condition it), ``estimator``,
   ``realtime_ratio`` (simulated seconds per wall second of the whole closed loop, both
   processes), ``safe_mode_entries`` (flight side, from its telemetry), ``rejected_packets``
   (``flight``: rejected by the flight's link; ``ground``: by the ground's), ``sequence``
@@ -73,6 +77,10 @@ def sil_metrics(res, sc) -> dict:
         "mode": "sil" if res.opts.flight is None else "hil",
         "hil_step": res.opts.hil_step,
         "wheel_feedback": res.opts.wheel_feedback,
+        "feedback_method": res.opts.wheel_feedback,
+        # per wheel, delivered / commanded torque over the last 600 s (emulator truth log)
+        "effectiveness_true": getattr(res, "effectiveness_true", None),
+        **(getattr(res, "effectiveness_extra", None) or {}),
         "estimator": res.estimator,
         "realtime_ratio": float(res.realtime_ratio),
         "safe_mode_entries": int(last.safe_entries) if last is not None else None,

@@ -191,7 +191,7 @@ OBJECTS: tuple[Obj, ...] = tuple([
     Obj(MOTOR_DATA, 0, "Motor data: highest sub", "u8", "const", 5, source=EPOS4_FW),
     Obj(MOTOR_DATA, 1, "Nominal current (mA)", "u32", "rw", 7250, 1, 30000, source=MOTOR),
     Obj(MOTOR_DATA, 2, "Output current limit (mA)", "u32", "rw", 5000, 1, 30000, source=EPOS4_FW),
-    Obj(MOTOR_DATA, 3, "Number of pole pairs", "u8", "rw", 8, 1, 255, source=MOTOR),
+    Obj(MOTOR_DATA, 3, "Number of pole pairs", "u8", "rw", 7, 1, 255, source=MOTOR),     # EC 60 flat 100 W (DESIGN §4), as the physics' Hall model
     Obj(MOTOR_DATA, 4, "Thermal time constant winding (0.1 s)", "u16", "rw", 400, source=MOTOR),
     Obj(MOTOR_DATA, 5, "Torque constant (uNm/A)", "u32", "rw", 52500, 1, 10_000_000, source=MOTOR),
     Obj(CURRENT_ACTUAL, 1, "Current actual averaged (mA)", "i32", "ro", 0, pdo=True, source=EPOS4_FW),
