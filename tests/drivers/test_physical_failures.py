@@ -27,7 +27,8 @@ T_EVENT = 1.0
 I_CMD = np.array([1.0, 1.0, 1.0, 1.0])
 
 
-def _run(tmp_path, events, i_cmd=I_CMD, duration_s=3.0):
+def _run(tmp_path, events, i_cmd=I_CMD, duration_s=3.0, sdo_writes=()):
+    """``sdo_writes``: (t_s, node id, index, sub, value) the master writes by SDO mid-run."""
     log = tmp_path / "truth.csv"
     truth = {"preset": "ec60_flat", "truth_log": str(log), "seed": 3,
              "nodes": [{"node_id": n, "initial_speed_rad_s": 50.0} for n in IDS],
@@ -49,6 +50,9 @@ def _run(tmp_path, events, i_cmd=I_CMD, duration_s=3.0):
             k += 1
             t = k * 0.05
             clk.advance_to(t); clk.wait_until(t)
+            for (tw, nid, index, sub, value) in sdo_writes:
+                if t - 0.05 < tw <= t:
+                    drv.sdo_write(IDS.index(nid), index, sub, value)
             drv.cycle(clk.now()); emu.step(clk.now())
             seen.append((t, drv.statusword.copy(), drv.state.copy(), drv.available.copy()))
         emcy = drv.emcy_count - emcy0
@@ -119,6 +123,18 @@ def test_current_limit_lowered(tmp_path):
     assert not any(int(s[0]) & 0x0800 for t, s, _, _ in seen)
     assert (emcy == 0).all()
     assert seen[-1][3].all()
+
+
+def test_current_limit_written_by_sdo_acts_like_the_event(tmp_path):
+    """A master's SDO write of 0x3001:02 (what the event stands for) caps the delivered torque too."""
+    log, seen, emcy = _run(tmp_path, [], sdo_writes=[(T_EVENT, 2, 0x3001, 2, 600)])
+    m = _after(log)
+    ia = _i_applied(I_CMD)
+    np.testing.assert_allclose(log["tau_body_2"][m], _law(ia[1], _mid(log, 2)[m], limit_A=0.6), atol=2e-5)
+    b = (log["t_s"] > 0.3) & (log["t_s"] < T_EVENT - 0.05)
+    np.testing.assert_allclose(log["tau_body_2"][b], _law(ia[1], _mid(log, 2)[b]), atol=2e-5)
+    assert all(int(s[1]) & 0x0800 for t, s, _, _ in seen if t > T_EVENT + 0.1)
+    assert (emcy == 0).all()
 
 
 def test_drag_no_emcy(tmp_path):

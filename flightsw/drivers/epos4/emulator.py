@@ -544,6 +544,8 @@ class _Node:
             self.master_hb_last = None
         elif o.index == od.PRODUCER_HEARTBEAT:
             self.next_hb = None
+        elif key == (od.MOTOR_DATA, 2):               # output current limit: the physics' too
+            self.set_current_limit(value * 1e-3)
 
     def on_rpdo(self, n: int, data: bytes):
         if self.nmt != nmt.OPERATIONAL:
