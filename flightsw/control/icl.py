@@ -344,6 +344,20 @@ def alloc_pinv_apply(G, th, n, ud, out):
 
 
 @njit(cache=True, _nrt=False)
+def null_project(G, th, n, x, v, tmp):
+    """x <- x - A^+ (A x), A = G diag(th): the part of x in the null space of the ESTIMATED
+    effective array (P_G when th = 1), in place; v (3) and tmp (n) are scratch."""
+    for i in range(3):
+        acc = 0.0
+        for j in range(n):
+            acc += G[i * n + j] * th[j] * x[j]
+        v[i] = acc
+    alloc_pinv_apply(G, th, n, v, tmp)
+    for i in range(n):
+        x[i] -= tmp[i]
+
+
+@njit(cache=True, _nrt=False)
 def _known_torque(par, L, n, om, Om, rhat, mean_motion, out):
     """Body torque of the configured effects (friction reactions, gravity gradient, constant)."""
     G = par[L[P_G]:L[P_G] + 3 * n]
@@ -541,28 +555,18 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
         # null space of the ESTIMATED effective array (P_G when theta_hat = 1)
         for i in range(n):
             unull[i] = Om[i] - bias[i]
-        for i in range(3):
-            acc = 0.0
-            for j in range(n):
-                acc += G[i * n + j] * th[j] * unull[j]
-            v[i] = acc
-        alloc_pinv_apply(G, th, n, v, ths)
+        null_project(G, th, n, unull, v, ths)
         for i in range(n):
-            u[i] += kns * Jrw * (unull[i] - ths[i])
+            u[i] += kns * Jrw * unull[i]
     nexa = par[L[P_nexa]]
     if nexa != 0.0:                                 # issue 17: null-motion excitation P^ x(t)
         nexv = par[L[P_nexv]:L[P_nexv] + n]
         c = -nexa * math.cos(par[L[P_nexw]] * t_s)
         for i in range(n):
             unull[i] = c * nexv[i]
-        for i in range(3):
-            acc = 0.0
-            for j in range(n):
-                acc += G[i * n + j] * th[j] * unull[j]
-            v[i] = acc
-        alloc_pinv_apply(G, th, n, v, ths)
+        null_project(G, th, n, unull, v, ths)
         for i in range(n):
-            u[i] += unull[i] - ths[i]
+            u[i] += unull[i]
     for i in range(n):
         if u[i] > umax:
             u[i] = umax
