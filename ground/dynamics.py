@@ -28,6 +28,12 @@ A wheel at rest whose motor torque does not exceed its Coulomb level stays stuck
 (``Omega_dot = 0``, tau = 0); a wheel whose speed crosses zero within a sub-step while
 ``|m_i| <= c_i`` is stopped at zero and sticks.
 
+Wheel imbalance (:mod:`ground.effects`): an additive body torque
+``sum_i Omega_i^2 (cos psi_i imb_cos[:, i] + sin psi_i imb_sin[:, i])`` with the rotor angles
+``psi`` (``psi_dot = Omega``, RK4 alongside the state, 0 at the start); an external-like torque,
+so its work is counted in ``work[1]`` and H_N is not constant while it acts. With it on, the
+sub-step is also kept below 0.2 rad of rotor angle (RK4 on a turning torque).
+
 All kernels are numba ``@njit(cache=True)`` loops over preallocated float64 arrays; nothing
 is allocated per call (``Propagator.step`` is the per-period entry point).
 """
@@ -55,8 +61,9 @@ def mrp_to_dcm(s, C):
 
 
 @njit(cache=True)
-def _deriv(x, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, out):
-    """out[0:6+nw] = x_dot; out[6+nw] = wheel power; out[7+nw] = external power."""
+def _deriv(x, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, out, psi, imb_cos, imb_sin, use_imb):
+    """out[0:6+nw] = x_dot; out[6+nw] = wheel power; out[7+nw] = external power.
+    use_imb: add the imbalance torque at the rotor angles psi (see the module docstring)."""
     w0 = x[0]; w1 = x[1]; w2 = x[2]
     s0 = x[3]; s1 = x[4]; s2 = x[5]
     # wheel torques on the body
@@ -87,6 +94,14 @@ def _deriv(x, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, out):
         pw += tau * (g0 * w0 + g1 * w1 + g2 * w2 - Om)
     # external torque: constant body torque + gravity gradient 3 mu / r^3  o x J o
     d0 = dist[0]; d1 = dist[1]; d2 = dist[2]
+    if use_imb:
+        for i in range(nw):
+            Om2 = x[6 + i] * x[6 + i]
+            cp = np.cos(psi[i]) * Om2
+            sp = np.sin(psi[i]) * Om2
+            d0 += cp * imb_cos[0, i] + sp * imb_sin[0, i]
+            d1 += cp * imb_cos[1, i] + sp * imb_sin[1, i]
+            d2 += cp * imb_cos[2, i] + sp * imb_sin[2, i]
     k = gg[0]
     if k != 0.0:
         ss = s0 * s0 + s1 * s1 + s2 * s2
@@ -128,27 +143,56 @@ def propagate(x, m, J, Jinv, G, jrw, coul, visc, dist, gg, h, nsub, work, scr):
 
     work[0] += work of the wheel torques, work[1] += work of the external torque.
     scr: scratch, shape (6, len(x) + 2). Returns nothing; allocates nothing.
+    (No imbalance: :func:`propagate_imbalance` carries the rotor angles.)
     """
+    # use_imb False: psi, the columns and their scratch are never read or written (scr
+    # stands in for them, so that nothing is allocated)
+    propagate_imbalance(x, m, J, Jinv, G, jrw, coul, visc, dist, gg, h, nsub, work, scr,
+                        scr[0], scr, scr, False, scr)
+
+
+@njit(cache=True)
+def propagate_imbalance(x, m, J, Jinv, G, jrw, coul, visc, dist, gg, h, nsub, work, scr,
+                        psi, imb_cos, imb_sin, use_imb, pscr):
+    """:func:`propagate` with the rotor angles psi (advanced in place when use_imb) and the
+    imbalance torque. pscr: scratch, shape (6, N)."""
     nw = x.shape[0] - 6
     ns = x.shape[0]
     ne = ns + 2
     k1 = scr[0]; k2 = scr[1]; k3 = scr[2]; k4 = scr[3]; xt = scr[4]; x0 = scr[5]
+    p1 = pscr[0]; p2 = pscr[1]; p3 = pscr[2]; p4 = pscr[3]; pt = pscr[4]
     for _ in range(nsub):
         for j in range(ns):
             x0[j] = x[j]
-        _deriv(x, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, k1)
+        _deriv(x, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, k1, psi, imb_cos, imb_sin, use_imb)
+        if use_imb:
+            for i in range(nw):
+                p1[i] = x[6 + i]
+                pt[i] = psi[i] + 0.5 * h * p1[i]
         for j in range(ns):
             xt[j] = x[j] + 0.5 * h * k1[j]
         _fix_stuck(x0, xt, nw, m, coul)
-        _deriv(xt, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, k2)
+        _deriv(xt, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, k2, pt, imb_cos, imb_sin, use_imb)
+        if use_imb:
+            for i in range(nw):
+                p2[i] = xt[6 + i]
+                pt[i] = psi[i] + 0.5 * h * p2[i]
         for j in range(ns):
             xt[j] = x[j] + 0.5 * h * k2[j]
         _fix_stuck(x0, xt, nw, m, coul)
-        _deriv(xt, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, k3)
+        _deriv(xt, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, k3, pt, imb_cos, imb_sin, use_imb)
+        if use_imb:
+            for i in range(nw):
+                p3[i] = xt[6 + i]
+                pt[i] = psi[i] + h * p3[i]
         for j in range(ns):
             xt[j] = x[j] + h * k3[j]
         _fix_stuck(x0, xt, nw, m, coul)
-        _deriv(xt, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, k4)
+        _deriv(xt, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, k4, pt, imb_cos, imb_sin, use_imb)
+        if use_imb:
+            for i in range(nw):
+                p4[i] = xt[6 + i]
+                psi[i] = (psi[i] + h / 6.0 * (p1[i] + 2.0 * p2[i] + 2.0 * p3[i] + p4[i])) % (2.0 * np.pi)
         for j in range(ne):
             inc = h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
             if j < ns:
@@ -202,6 +246,12 @@ class Propagator:
         self.gg = np.zeros(4)
         self.work = np.zeros(2)
         self.scr = np.zeros((6, 6 + self.n + 2))
+        # wheel imbalance (ground.effects sets these): rotor angles and torque columns
+        self.psi = np.zeros(self.n)
+        self.imb_cos = np.zeros((3, self.n))
+        self.imb_sin = np.zeros((3, self.n))
+        self.imbalance = False
+        self.pscr = np.zeros((6, self.n))
         self.max_step_s = float(max_step_s)
         self.t_s = 0.0
 
@@ -219,8 +269,16 @@ class Propagator:
 
     def step(self, dt_s: float) -> None:
         nsub = int(dt_s / self.max_step_s - 1e-9) + 1
-        propagate(self.x, self.m, self.J, self.Jinv, self.G, self.jrw, self.coul, self.visc,
-                  self.dist_Nm, self.gg, dt_s / nsub, nsub, self.work, self.scr)
+        if self.imbalance:
+            # at most 0.2 rad of rotor angle per sub-step (the speed at the period's start)
+            om = 0.0
+            for i in range(self.n):
+                om = max(om, abs(self.x[6 + i]))
+            nsub = max(nsub, int(om * dt_s / 0.2) + 1)
+        propagate_imbalance(self.x, self.m, self.J, self.Jinv, self.G, self.jrw, self.coul,
+                            self.visc, self.dist_Nm, self.gg, dt_s / nsub, nsub, self.work,
+                            self.scr, self.psi, self.imb_cos, self.imb_sin, self.imbalance,
+                            self.pscr)
         self.t_s += dt_s
 
     # -- diagnostics (allocate; not for the loop) ---------------------------------------

@@ -15,6 +15,26 @@ Names and parameter keys are shared with the identification issue::
       parameters: {spin_axis_B: [0.6, 0.58, 0.55]}
     - name: inertia_error                          # J_true = J (satellite file) + delta_J
       parameters: {delta_J_kg_m2: [[0.0433, 0, 0], [0, 0, 0], [0, 0, 0]]}
+    - name: wheel_imbalance                        # per wheel: a torque turning with the rotor
+      wheel: 2
+      parameters: {static_kg_m: 0.0, dynamic_kg_m2: 2.0e-7,
+                   phase_rad: 0.3, position_m: [0.1, 0, 0]}   # the last two optional (0)
+
+Wheel imbalance (Masterson et al., "Development and validation of reaction wheel disturbance
+models", JSV 2002; Le, "Micro-vibration modelling and analysis of reaction wheels", 2017): on
+wheel i with spin axis ŝ_i and rotor angle ψ_i (ψ̇_i = Ω_i, ψ_i = 0 at the start of the run),
+with â_i, b̂_i completing ŝ_i (â_i = ``perp_basis(ŝ_i)[0]``, b̂_i = ŝ_i × â_i) and
+e(ψ) = cos ψ â_i + sin ψ b̂_i,
+
+    dynamic imbalance U_d (kg·m², a product of inertia of the rotor):
+        torque on the body  U_d Ω_i² e(ψ_i + φ)
+    static imbalance U_s = m·r (kg·m, a mass off the spin axis), wheel at position r_i:
+        force on the body   F = U_s Ω_i² e(ψ_i + φ),   torque  r_i × F
+
+both turning with the rotor at Ω_i and growing with Ω_i². The force also moves the centre of
+mass (micrometres; not modelled: the attitude truth has no translation). The torque is additive
+(an external-like torque of the body's equations, as the micro-vibration literature models it;
+the rotor's own tilted momentum U_d Ω e⊥ is not carried, an error of order Ω̇/Ω² of the torque).
 
 The torque a wheel delivers to the body is phi u plus its friction (friction opposes the
 wheel's spin relative to the body); a wheel that cannot overcome its Coulomb friction sticks
@@ -42,24 +62,42 @@ EFFECT_KEYS = {
     "viscous_friction": {"coefficient_Nm_s_per_rad": "nonneg"},
     "axis_misalignment": {"spin_axis_B": "vec3"},      # per wheel: the true spin axis (normalised)
     "inertia_error": {"delta_J_kg_m2": "sym3"},        # J_true = J (satellite file) + ΔJ
+    "wheel_imbalance": {"static_kg_m": "nonneg", "dynamic_kg_m2": "nonneg"},
 }
-PER_WHEEL_ONLY = ("axis_misalignment",)
+# keys that may be left out (default 0): the imbalance's phase and the wheel's position
+OPTIONAL_KEYS = {"wheel_imbalance": {"phase_rad": "num", "position_m": "vec3"}}
+PER_WHEEL_ONLY = ("axis_misalignment", "wheel_imbalance")
+
+
+def perp_basis(s):
+    """â, b̂: two unit vectors completing the unit vector s (b̂ = s × â); â = s × e_k with e_k
+    the body axis least aligned with s. The same choice as the identification's columns."""
+    s = np.asarray(s, dtype=float)
+    s = s / np.linalg.norm(s)
+    e = np.zeros(3)
+    e[int(np.argmin(np.abs(s)))] = 1.0
+    a = np.cross(s, e)
+    a /= np.linalg.norm(a)
+    return a, np.cross(s, a)
 
 
 @dataclass(frozen=True)
 class TruthEffectConfig:
     name: Literal["gravity_gradient", "constant_torque", "coulomb_friction", "viscous_friction",
-                  "axis_misalignment", "inertia_error"]
+                  "axis_misalignment", "inertia_error", "wheel_imbalance"]
     wheel: Optional[int] = field(default=None, metadata=rng(ge=1))
     parameters: dict[str, Any] = field(default_factory=dict)
 
     def validate(self):
         want = EFFECT_KEYS[self.name]
+        opt = OPTIONAL_KEYS.get(self.name, {})
         for k in self.parameters:
-            if k not in want:
-                known = ", ".join(want) or "none"
+            if k not in want and k not in opt:
+                known = ", ".join([*want, *opt]) or "none"
                 raise ValueError(f"parameters.{k}: unknown parameter for {self.name} (known: {known})")
-        for k, kind in want.items():
+        for k, kind in [*want.items(), *opt.items()]:
+            if k not in self.parameters and k in opt:
+                continue
             if k not in self.parameters:
                 raise ValueError(f"parameters.{k}: missing required key for {self.name}")
             v = self.parameters[k]
@@ -77,6 +115,9 @@ class TruthEffectConfig:
                     raise ValueError(f"parameters.{k}: must be a list of 3 finite numbers, got {v!r}")
                 if self.name == "axis_misalignment" and sum(e * e for e in v) < 1e-12:
                     raise ValueError(f"parameters.{k}: must be a nonzero direction")
+            elif kind == "num":
+                if not num(v):
+                    raise ValueError(f"parameters.{k}: must be a finite number, got {v!r}")
             else:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                     raise ValueError(f"parameters.{k}: must be a finite number >= 0, got {v!r}")
@@ -107,6 +148,10 @@ class TruthEffects:
         self.gravity_gradient = False
         self.spin_axes = {}                  # wheel index (0-based) -> true unit axis
         self.delta_J = np.zeros((3, 3))
+        # wheel imbalance: body torque Σ_i Ω_i² (cos ψ_i imb_cos[:, i] + sin ψ_i imb_sin[:, i])
+        self.imb_cos = np.zeros((3, n_wheels))
+        self.imb_sin = np.zeros((3, n_wheels))
+        self._imbalance = []                 # (wheel index, U_s, U_d, φ, r) until install
         for e in effects:
             if e.wheel is not None and e.wheel > n_wheels:
                 raise ValueError(f"{e.name}: wheel {e.wheel} does not exist (1..{n_wheels})")
@@ -124,6 +169,22 @@ class TruthEffects:
                 self.spin_axes[e.wheel - 1] = a / np.linalg.norm(a)
             elif e.name == "inertia_error":
                 self.delta_J += np.array(e.parameters["delta_J_kg_m2"], dtype=float)
+            elif e.name == "wheel_imbalance":
+                p = e.parameters
+                self._imbalance.append((e.wheel - 1, float(p["static_kg_m"]),
+                                        float(p["dynamic_kg_m2"]), float(p.get("phase_rad", 0.0)),
+                                        np.array(p.get("position_m", [0.0, 0.0, 0.0]), dtype=float)))
+
+    def imbalance_columns(self, G):
+        """(imb_cos, imb_sin) for the spin axes G (3×N): U_d Ω² e(ψ + φ) + r × U_s Ω² e(ψ + φ)
+        written as Ω² (cos ψ c + sin ψ s), c = v(φ), s = v(φ + π/2), v(α) = U_d e(α) + U_s r × e(α)."""
+        c, s = np.zeros((3, self.n)), np.zeros((3, self.n))
+        for i, Us, Ud, ph, r in self._imbalance:
+            a, b = perp_basis(G[:, i])
+            for out, al in ((c, ph), (s, ph + 0.5 * math.pi)):
+                e = math.cos(al) * a + math.sin(al) * b
+                out[:, i] += Ud * e + Us * np.cross(r, e)
+        return c, s
 
     def install(self, prop) -> None:
         """Static parts: friction coefficients and the constant torque."""
@@ -141,6 +202,12 @@ class TruthEffects:
                 raise ValueError("inertia_error: J + delta_J_kg_m2 is not positive definite")
             prop.J[:] = J
             prop.Jinv[:] = np.linalg.inv(J)
+        # an imbalance: about the truth's spin axes (after a misalignment)
+        if self._imbalance:
+            c, s = self.imbalance_columns(prop.G)
+            prop.imb_cos[:] = c
+            prop.imb_sin[:] = s
+            prop.imbalance = True
 
     def update(self, prop, r_N) -> None:
         """Per period: the gravity-gradient coefficient and r_hat_N (no allocation)."""
@@ -161,4 +228,7 @@ class TruthEffects:
             parts.append(f"wheel {i + 1} spin axis {np.round(a, 5).tolist()}")
         if np.any(self.delta_J):
             parts.append(f"inertia error ΔJ {np.round(self.delta_J, 6).tolist()} kg·m²")
+        for i, Us, Ud, ph, r in self._imbalance:
+            parts.append(f"wheel {i + 1} imbalance static {Us:.3g} kg·m at {r.tolist()} m, "
+                         f"dynamic {Ud:.3g} kg·m², phase {ph:.3g} rad")
         return ", ".join(parts) or "none"
