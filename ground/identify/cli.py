@@ -382,6 +382,7 @@ def _spacecraft_level(model, log_path, window_s, opts):
               "held_out": _held_out_blocks(prob.t_mid, prob.T[:, 0], hold),
               "error_before": errs(base_fit), "error_after": errs(final),
               "stop_reason": sel.stop_reason, "window_s": window_s,
+              "imbalance_sampling": prob.imbalance_sampling,
               "candidates_last_round": sel.last_tried}
     return result, plots
 

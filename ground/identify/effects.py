@@ -31,7 +31,11 @@ Sign conventions (SI throughout):
 * ``inertia_error`` {delta_J_kg_m2: 3×3 symmetric}: J_true = J + ΔJ. The scale of J against the
   health θ is fixed only by the wheel-speed rows; when they cannot fix it the output says so
   and reports ΔJ without its component along J.
-(``wheel_imbalance`` is not implemented: a model file naming it is rejected.)
+* ``wheel_imbalance`` {static_kg_m, dynamic_kg_m2, phase_rad} per wheel: the torque
+  Ω_i² U_d e(ψ_i + φ) turning with the rotor angle ψ_i (integrated from the logged Ω_i) in the
+  plane ⊥ ŝ_i. The static part cannot be told from the body rates without the wheel's lever
+  arm (see :mod:`ground.identify.spacecraft`): it is reported 0 and a declared nonzero
+  static_kg_m is rejected (fold m·r·(axial offset) into dynamic_kg_m2).
 """
 from __future__ import annotations
 
@@ -82,6 +86,9 @@ SPACECRAFT_EFFECTS: dict[str, EffectDef] = {e.name: e for e in (
               vector_key="spin_axis_B", unit="",
               doc="the wheel's true unit spin axis in the body frame (torque θu·ŝ', momentum "
                   "J_RW·Ω·ŝ')"),
+    EffectDef("wheel_imbalance", ("static_kg_m", "dynamic_kg_m2", "phase_rad"), "spacecraft",
+              True, "linear", unit="kg·m²",
+              doc="torque Ω² U_d (cos(ψ+φ) â + sin(ψ+φ) b̂) turning with the rotor angle ψ"),
     EffectDef("inertia_error", ("delta_J_kg_m2",), "spacecraft", False, "linear",
               vector_key="delta_J_kg_m2", unit="kg·m²",
               doc="J_true = J + ΔJ (3×3 symmetric): the residual follows ω̇ and ω × (ΔJ ω)"),
@@ -133,4 +140,8 @@ def check_effect(level: str, name: str, wheel: Any, parameters: Any, n_wheels: i
                 return f"{where}.parameters.{k}: must be a nonzero direction"
         elif not isinstance(v, (int, float)) or isinstance(v, bool):
             return f"{where}.parameters.{k}: must be a number, got {v!r}"
+        elif name == "wheel_imbalance" and k == "static_kg_m" and v != 0:
+            return (f"{where}.parameters.{k}: the spacecraft level cannot use a static imbalance "
+                    "(its torque needs the wheel's lever arm): give 0 and fold m·r times the "
+                    "wheel's axial offset into dynamic_kg_m2")
     return None

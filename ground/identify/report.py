@@ -46,6 +46,27 @@ def effect_record(step, problem) -> dict:
         extra = note(v, cov) if note else {}
         if extra.get("scale_removed") is not None:
             params = {"delta_J_kg_m2": extra.pop("scale_removed")}
+    elif t.effect == "wheel_imbalance":
+        U = math.hypot(float(v[0]), float(v[1]))
+        ph = math.atan2(float(v[1]), float(v[0]))
+        c = np.asarray(cov, float)
+        if U > 0 and np.all(np.isfinite(c)):
+            g = np.array([v[0], v[1]]) / U                  # ∂U/∂v
+            h = np.array([-v[1], v[0]]) / U ** 2            # ∂φ/∂v
+            uU, uph = _f(math.sqrt(max(g @ c @ g, 0))), _f(math.sqrt(max(h @ c @ h, 0)))
+        else:
+            uU = uph = None
+        params = {"static_kg_m": 0.0, "dynamic_kg_m2": U, "phase_rad": ph}
+        unc = {"static_kg_m": None, "dynamic_kg_m2": uU, "phase_rad": uph}
+        extra = {"static_note": (
+            "body rates give the torque turning with the rotor in the plane ⊥ the spin axis: "
+            "the dynamic imbalance plus the static one (m·r) times the wheel's axial offset "
+            "from the centre of mass; they cannot be separated, nor m·r found without the "
+            "lever arm, so dynamic_kg_m2 is the equivalent dynamic imbalance and static_kg_m "
+            "is 0"),
+            "phase_reference": "phase_rad is relative to the rotor angle integrated from the "
+                               "log's first sample, about â, b̂ = ŝ × â (â = ŝ × e_k, e_k the "
+                               "body axis least aligned with ŝ)"}
     else:
         params = {t.names[0]: float(v[0])}
         unc = {t.names[0]: sd[0]}

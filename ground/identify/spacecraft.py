@@ -10,6 +10,31 @@ noise of ΔJω does not grow with the window), with u held between samples:
       viscous_friction[i]   Ω_i ŝ_i               parameter b     (N·m·s/rad)
       gravity_gradient      3μ/|r|⁵ r_B × (J r_B) parameter scale (1 = the true field)
       constant_torque       e_x, e_y, e_z         parameters torque_Nm[0..2]
+      wheel_imbalance[i]    Ω_i² [cos ψ_i â_i + sin ψ_i b̂_i],  Ω_i² [cos ψ_i b̂_i − sin ψ_i â_i]
+                                                  parameters U_d (cos φ, sin φ)   (kg·m²)
+
+Wheel imbalance (Masterson et al. 2002; Le 2017; the truth model in ground/effects.py): the
+rotor of wheel i turns at ψ̇_i = Ω_i, and an imbalance gives the body the turning torque
+Ω_i² (U_d e(ψ_i + φ_d) + r_i × U_s e(ψ_i + φ_s)), e(ψ) = cos ψ â_i + sin ψ b̂_i, â_i, b̂_i
+completing ŝ_i (``_perp_basis``). What body rates can tell: the torque's projection on the
+plane ⊥ ŝ_i turning with the rotor, U e(ψ + φ) (two numbers per wheel), which is the dynamic
+imbalance U_d *plus* the static one times the wheel's axial offset from the centre of mass
+(r_i·ŝ_i) ŝ_i × U_s e = U_s (r_i·ŝ_i) e(ψ + φ_s + π/2): a log of the attitude cannot separate
+them, nor give U_s alone (its force needs the lever arm, which no model file states). So the
+fit reports ``dynamic_kg_m2`` = U (the equivalent dynamic imbalance), ``phase_rad`` = φ
+(relative to the rotor angle integrated from the log's first sample), ``static_kg_m`` = 0
+with a note saying why. (A static imbalance with a transverse lever arm also turns a torque
+along ŝ_i: the diagnostics' rotor-angle group shows it under ``unexplained``.)
+
+Rotor angle and aliasing: ψ_i is integrated from the logged Ω_i by the trapezoid rule (exact
+for a speed linear between samples, as a held torque gives); each interval's ∫ Ω² cos ψ dτ
+is integrated by parts, Ω sin ψ |ₖᵏ⁺¹ − Ω̇ ∫ sin ψ dτ (and likewise for sin), so a rotor that
+turns a radian or more per sample is integrated exactly too. But the log follows the rotor's
+phase only while the rotor turns less than half a revolution per sample, |Ω_i|·dt < π (the
+spin line below the log's Nyquist frequency): beyond it the angle depends on the speed path
+between samples, which the log does not show. Intervals beyond that contribute no column
+(zero); a wheel with fewer than ``IMBALANCE_COHERENT_MIN`` of its intervals inside is not a
+candidate and ``imbalance_sampling`` says it is unidentifiable at this sample rate.
 
 so each row is a window-mean torque in N·m and the residual b − 𝒴θ − Σ regressor·p is the
 torque the model does not explain. The engine fits θ (base parameters) and the chosen
@@ -64,6 +89,30 @@ def _window_zoh(t, f, edges):
     return c[edges[1:]] - c[edges[:-1]]
 
 
+def _rotor_integrals(t, O):
+    """(ψ at the samples (n, N), ∫ Ω² cos ψ dτ and ∫ Ω² sin ψ dτ per interval (n−1, N), phase
+    step |Ω|·dt per interval (n−1, N)); see the module docstring."""
+    dt = np.diff(t)[:, None]
+    Om = 0.5 * (O[1:] + O[:-1])
+    psi = np.vstack([np.zeros((1, O.shape[1])), np.cumsum(Om * dt, axis=0)])
+    c, s = np.cos(psi), np.sin(psi)
+    acc = (O[1:] - O[:-1]) / dt
+    step = np.abs(Om) * dt
+    big = step > 0.3
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(big, 1.0 / np.where(big, Om, 1.0), 0.0)
+    # by parts (ψ̇ = Ω): ∫Ω² cos ψ dτ = [Ω sin ψ] − Ω̇ ∫ sin ψ dτ, ∫ sin ψ dτ ≈ (cos ψ_k − cos ψ_k+1)/Ω
+    Ic_parts = (O[1:] * s[1:] - O[:-1] * s[:-1]) - acc * (c[:-1] - c[1:]) * inv
+    Is_parts = -(O[1:] * c[1:] - O[:-1] * c[:-1]) + acc * (s[1:] - s[:-1]) * inv
+    # a slow rotor (under 0.3 rad per sample): the trapezoid rule
+    Ic_tr = 0.5 * (O[1:] ** 2 * c[1:] + O[:-1] ** 2 * c[:-1]) * dt
+    Is_tr = 0.5 * (O[1:] ** 2 * s[1:] + O[:-1] ** 2 * s[:-1]) * dt
+    return psi, np.where(big, Ic_parts, Ic_tr), np.where(big, Is_parts, Is_tr), step
+
+
+IMBALANCE_COHERENT_MIN = 0.95     # share of intervals with |Ω|·dt < π a wheel's imbalance needs
+
+
 _SYM_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz")
 REL_FLOOR = 1e-6           # see SpacecraftProblem.channel_min_floors
 SCALE_SD_MAX = 0.005       # 1σ of the J scale above which it is called not separable (θ trades 1:1 with it)
@@ -99,6 +148,9 @@ def _effect_vector(name, params, prob, wheel):
     if name == "inertia_error":
         M = np.asarray(params["delta_J_kg_m2"], float)
         return np.array([M[0, 0], M[1, 1], M[2, 2], M[0, 1], M[0, 2], M[1, 2]])
+    if name == "wheel_imbalance":
+        U, ph = float(params["dynamic_kg_m2"]), float(params["phase_rad"])
+        return np.array([U * np.cos(ph), U * np.sin(ph)])
     return np.atleast_1d(np.asarray(next(iter(params.values())), dtype=float))
 
 
@@ -147,6 +199,32 @@ class SpacecraftProblem:
             gg = np.zeros_like(w)
         self.gg = _window_integral(t, gg, edges) / self.T
         self.mean_speed = np.abs(O).mean(axis=0)
+        # rotor angles and the window means of Ω² cos/sin ψ (wheel imbalance)
+        _, Ic, Is, step = _rotor_integrals(t, O)
+        coherent = step < np.pi
+        Ic, Is = np.where(coherent, Ic, 0.0), np.where(coherent, Is, 0.0)
+
+        def wsum(f):
+            cs = np.vstack([np.zeros((1, f.shape[1])), np.cumsum(f, axis=0)])
+            return cs[edges[1:]] - cs[edges[:-1]]
+        self.imb_c, self.imb_s = wsum(Ic) / self.T, wsum(Is) / self.T
+        frac = coherent.mean(axis=0)
+        self.imbalance_sampling = []
+        for i in range(N):
+            ok = bool(frac[i] >= IMBALANCE_COHERENT_MIN)
+            mx = float(step[:, i].max()) if step.size else 0.0
+            self.imbalance_sampling.append({
+                "wheel": i + 1, "max_phase_step_rad": mx,
+                "fraction_phase_coherent": float(frac[i]), "identifiable": ok,
+                "note": ("the log follows the rotor's phase (|Ω|·dt < π on "
+                         f"{100 * frac[i]:.3g} % of the intervals)" if ok else
+                         "wheel_imbalance unidentifiable at this sample rate: the rotor turns "
+                         f"more than half a revolution per sample on {100 * (1 - frac[i]):.3g} % "
+                         f"of the intervals (|Ω|·dt up to {mx:.3g} rad > π); following it "
+                         f"needs dt < π/max|Ω| = {np.pi / max(np.abs(O[:, i]).max(), 1e-12):.3g} s. "
+                         "An imbalance there aliases: the window means of a torque turning "
+                         "several radians per sample are nearly uncorrelated, so it looks like "
+                         "white noise and the noise judgement cannot tell it either")})
         # wheel rows: J_RW Ω̇_i = −(φ_i u_i + f_i(Ω_i)), window means: the wheel speeds carry
         # the health and the friction directly (also what the body cannot see: friction torques
         # that cancel through G's null space, the scale of J against θ)
@@ -287,6 +365,11 @@ class SpacecraftProblem:
                            f"Omega{k}"))
             g.append(Group(f"sign(Ω_{k}) along each body axis (a friction-like torque)", k,
                            along_axes(self.sgn[:, i:i + 1]), f"sign_Omega{k}"))
+            g.append(Group(f"rotor-angle harmonic 1 × Ω_{k}² of wheel {k} along each body axis "
+                           "(a torque turning with the rotor: an imbalance)", k,
+                           np.concatenate([along_axes(self.imb_c[:, i:i + 1]),
+                                           along_axes(self.imb_s[:, i:i + 1])], axis=1),
+                           f"rotor_harmonic_1_Omega{k}2"))
             g.append(Group(f"u_{k}·|Ω_{k}| along each body axis", k,
                            along_axes(self.window_mean((self._u[:, i] * np.abs(O[:, i]))[:, None])),
                            f"u{k}_absOmega{k}"))
@@ -331,6 +414,13 @@ class SpacecraftProblem:
                 gy = self.window_mean(np.cross(self._w, self.J_RW * self._O[:, i:i + 1] * e[None, :]))
                 cols.append(th * self.Uw[:, i:i + 1] * e[None, :] - gy)
             return np.stack(cols, axis=2), zW(2), ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]")
+        if name == "wheel_imbalance":
+            # U_d e(ψ + φ) Ω² = p_a Ω² (cos ψ â + sin ψ b̂) + p_b Ω² (cos ψ b̂ − sin ψ â)
+            i = wheel - 1
+            a, bb = _perp_basis(self.G[:, i])
+            c, sn = self.imb_c[:, i:i + 1], self.imb_s[:, i:i + 1]
+            cols = [c * a[None, :] + sn * bb[None, :], c * bb[None, :] - sn * a[None, :]]
+            return np.stack(cols, axis=2), zW(2), ("dynamic_kg_m2_cos", "dynamic_kg_m2_sin")
         if name == "inertia_error":
             # J_true = J + ΔJ: the residual is −(ΔJ Δω/T + ∫ ω × (ΔJ ω) dτ / T); six ΔJ terms
             cols = []
@@ -401,6 +491,11 @@ class SpacecraftProblem:
             c.append(Term("axis_misalignment", i, ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]"),
                           [np.zeros(2)], np.full(2, 1e-2), np.full(2, -1.0), np.full(2, 1.0),
                           regressor_name=f"u{i}"))
+        for i in range(1, self.N + 1):
+            if self.imbalance_sampling[i - 1]["identifiable"]:
+                c.append(Term("wheel_imbalance", i, ("dynamic_kg_m2_cos", "dynamic_kg_m2_sin"),
+                              [np.zeros(2)], np.full(2, 1e-7), np.full(2, -1e-2), np.full(2, 1e-2),
+                              regressor_name=f"rotor angle {i}"))
         # an inertia error beyond 30 % of the largest inertia is not an error of the model but
         # the θ–J scale trade (J → (1+ε)J, θ → θ/(1+ε)) running away: out of bounds
         jmax = 0.3 * float(np.max(np.abs(self.J)))
@@ -497,6 +592,10 @@ class SpacecraftProblem:
             return f"window-mean Omega{term.wheel} (rad/s)", self.Om[:, term.wheel - 1]
         if term.effect == "axis_misalignment":
             return f"window-mean u{term.wheel} (N·m)", self.Uw[:, term.wheel - 1]
+        if term.effect == "wheel_imbalance":
+            i = term.wheel - 1
+            return (f"window-mean |Ω{term.wheel}² e(ψ{term.wheel})| (rad²/s²)",
+                    np.hypot(self.imb_c[:, i], self.imb_s[:, i]))
         if term.effect == "inertia_error":
             return "|window-mean ω̇| (rad/s²)", np.linalg.norm(self.omega_step / self.T, axis=1)
         if term.effect == "gravity_gradient":
