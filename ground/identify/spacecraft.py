@@ -208,6 +208,8 @@ class SpacecraftProblem:
             cs = np.vstack([np.zeros((1, f.shape[1])), np.cumsum(f, axis=0)])
             return cs[edges[1:]] - cs[edges[:-1]]
         self.imb_c, self.imb_s = wsum(Ic) / self.T, wsum(Is) / self.T
+        self._imb_cum = np.vstack([np.zeros((1, 2 * N)),
+                                   np.cumsum(np.hstack([Ic, Is]), axis=0)])   # (n, 2N)
         frac = coherent.mean(axis=0)
         self.imbalance_sampling = []
         for i in range(N):
@@ -275,7 +277,23 @@ class SpacecraftProblem:
         if getattr(self, "_floor", None) is None:
             from ground.identify import noise
             w = self.log.omega_rad_s
-            sig = np.array([noise.white_sigma_from_samples(w[:, j]) for j in range(3)])
+            # a torque turning with a rotor (an imbalance) moves the rates at the spin rate,
+            # aliased to high frequencies: Δ³ of the raw rates would count it as noise (and
+            # hide it). Its part is removed first: Δ³ω regressed on Δ³ of ∫Ω²cos ψ, ∫Ω²sin ψ
+            # (2N columns against ~10⁴ samples: clean data lose a negligible share)
+            d3 = lambda x: x[3:] - 3.0 * x[2:-1] + 3.0 * x[1:-2] - x[:-3]   # noqa: E731
+            K = d3(self._imb_cum)
+            keep = np.abs(K).max(axis=0) > 0 if K.size else np.zeros(0, bool)
+            sig = np.empty(3)
+            for j in range(3):
+                y = d3(w[:, j])
+                if keep.any() and y.size > 10 * keep.sum():
+                    Kk = K[:, keep]
+                    sc = np.sqrt(np.einsum("ij,ij->j", Kk, Kk))
+                    c = np.linalg.lstsq(Kk / sc, y, rcond=None)[0]
+                    y = y - (Kk / sc) @ c
+                sig[j] = noise.MAD_TO_SIGMA * float(np.median(np.abs(y - np.median(y)))) / np.sqrt(20.0) \
+                    if y.size >= 10 else noise.white_sigma_from_samples(w[:, j])
             T = float(np.median(self.T))
             self._floor_raw = np.sqrt((self.J ** 2) @ (2.0 * sig ** 2)) / T
             self._sigma_omega = sig
@@ -293,9 +311,20 @@ class SpacecraftProblem:
         fl = self.noise_floor()
         mins = self.channel_min_floors()
         out = []
+        # the residual's own differences bound the floor from below, but a turning torque's
+        # window means look white (the rotor turns by unrelated angles per window): its part
+        # (the rotor columns) is taken out of them first, as in noise_floor
+        nt = getattr(self, "n_train", None)
+        rows = slice(None) if nt is None else nt
+        X = np.hstack([self.imb_c[rows], self.imb_s[rows]])
+        X = X[:, np.abs(X).max(axis=0) > 0] if X.size else X
         for a, ax in enumerate("xyz"):
             ra = r[:, a]
-            j = noise.judge(f"torque_residual_{ax}_Nm", ra, max(fl[a], hp(ra), mins[0]),
+            rh = ra
+            if X.shape[1] and X.shape[0] == ra.size and ra.size > 10 * X.shape[1]:
+                sc = np.sqrt(np.einsum("ij,ij->j", X, X))
+                rh = ra - (X / sc) @ np.linalg.lstsq(X / sc, ra, rcond=None)[0]
+            j = noise.judge(f"torque_residual_{ax}_Nm", ra, max(fl[a], hp(rh), mins[0]),
                             differenced=True)
             j["fit_channel"] = 0
             out.append(j)

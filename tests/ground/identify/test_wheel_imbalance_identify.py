@@ -120,13 +120,20 @@ def test_wheel_imbalance_found_at_20_hz(tmp_path, capsys):
         print(f"\n  imbalance wheel {WHEEL} (U_d {U_D:g} kg·m², φ {PHASE}) at 20 Hz, max |Ω|·dt "
               f"{np.max(np.abs(O)) * dt:.3g} rad: found {found}, U_d {p.get('dynamic_kg_m2')}, "
               f"φ {p.get('phase_rad')}, held-out torque residual {b:.3g} -> {a:.3g} "
-              f"({a / b:.3f}), unexplained {[u['signature'][:50] for u in r['unexplained']]}")
+              f"({a / b:.3f}), body torque residual over its floor "
+              f"{[round(j['rms_over_floor'], 3) for j in r['noise']['before'][:3]]} -> "
+              f"{[round(j['rms_over_floor'], 3) for j in r['noise']['after'][:3]]}, unexplained "
+              f"{[u['signature'][:50] for u in r['unexplained']]}")
     assert found == [("wheel_imbalance", WHEEL)], found
     assert abs(p["dynamic_kg_m2"] - U_D) <= 0.2 * U_D
     dphi = (p["phase_rad"] - PHASE + math.pi) % (2 * math.pi) - math.pi
     assert abs(dphi) < 0.2
     assert p["static_kg_m"] == 0.0 and "cannot be separated" in e["static_note"]
     assert a <= 0.5 * b
+    # the turning torque is judged against the rate noise, not taken for it (its window means
+    # look white): well above the floor before, at it after
+    assert min(j["rms_over_floor"] for j in r["noise"]["before"][:3]) > 2.0
+    assert all(j["consistent_with_noise"] for j in r["noise"]["after"])
     assert r["unexplained"] == [] and r["health_reliable"] is True
     assert all(s["identifiable"] for s in r["imbalance_sampling"])
     np.testing.assert_allclose(r["health"], [1, 1, 0.5, 1], atol=0.01)
