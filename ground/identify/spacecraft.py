@@ -208,9 +208,12 @@ class SpacecraftProblem:
             cs = np.vstack([np.zeros((1, f.shape[1])), np.cumsum(f, axis=0)])
             return cs[edges[1:]] - cs[edges[:-1]]
         self.imb_c, self.imb_s = wsum(Ic) / self.T, wsum(Is) / self.T
-        self._imb_cum = np.vstack([np.zeros((1, 2 * N)),
-                                   np.cumsum(np.hstack([Ic, Is]), axis=0)])   # (n, 2N)
+        # the wheels whose rotor the log follows (only their columns mean anything)
         frac = coherent.mean(axis=0)
+        self._imb_ok = frac >= IMBALANCE_COHERENT_MIN
+        ok2 = np.concatenate([self._imb_ok, self._imb_ok])
+        self._imb_cum = np.vstack([np.zeros((1, int(ok2.sum()))),
+                                   np.cumsum(np.hstack([Ic, Is])[:, ok2], axis=0)])
         self.imbalance_sampling = []
         for i in range(N):
             ok = bool(frac[i] >= IMBALANCE_COHERENT_MIN)
@@ -316,7 +319,7 @@ class SpacecraftProblem:
         # (the rotor columns) is taken out of them first, as in noise_floor
         nt = getattr(self, "n_train", None)
         rows = slice(None) if nt is None else nt
-        X = np.hstack([self.imb_c[rows], self.imb_s[rows]])
+        X = np.hstack([self.imb_c[rows][:, self._imb_ok], self.imb_s[rows][:, self._imb_ok]])
         X = X[:, np.abs(X).max(axis=0) > 0] if X.size else X
         for a, ax in enumerate("xyz"):
             ra = r[:, a]
@@ -388,17 +391,18 @@ class SpacecraftProblem:
                        "command_steps"))
         for i in range(self.N):
             k = i + 1
+            if self._imb_ok[i]:        # a wheel whose rotor the log follows
+                g.append(Group(f"rotor-angle harmonic 1 × Ω_{k}² of wheel {k} along each body "
+                               "axis (a torque turning with the rotor: an imbalance)", k,
+                               np.concatenate([along_axes(self.imb_c[:, i:i + 1]),
+                                               along_axes(self.imb_s[:, i:i + 1])], axis=1),
+                               f"rotor_harmonic_1_Omega{k}2"))
             g.append(Group(f"wheel {k}'s torque u_{k} along each body axis (a misaligned spin "
                            "axis or a torque error)", k, along_axes(self.Uw[:, i:i + 1]), f"u{k}"))
             g.append(Group(f"Ω_{k} along each body axis", k, along_axes(self.Om[:, i:i + 1]),
                            f"Omega{k}"))
             g.append(Group(f"sign(Ω_{k}) along each body axis (a friction-like torque)", k,
                            along_axes(self.sgn[:, i:i + 1]), f"sign_Omega{k}"))
-            g.append(Group(f"rotor-angle harmonic 1 × Ω_{k}² of wheel {k} along each body axis "
-                           "(a torque turning with the rotor: an imbalance)", k,
-                           np.concatenate([along_axes(self.imb_c[:, i:i + 1]),
-                                           along_axes(self.imb_s[:, i:i + 1])], axis=1),
-                           f"rotor_harmonic_1_Omega{k}2"))
             g.append(Group(f"u_{k}·|Ω_{k}| along each body axis", k,
                            along_axes(self.window_mean((self._u[:, i] * np.abs(O[:, i]))[:, None])),
                            f"u{k}_absOmega{k}"))

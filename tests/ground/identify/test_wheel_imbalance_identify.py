@@ -37,7 +37,9 @@ def _completing(s):
 
 
 def imbalance_log(path, dt, duration_s, wheel, U_d, phase, bias, u_scale, seed=4,
-                  phi=(1.0, 1.0, 0.5, 1.0)):
+                  phi=(1.0, 1.0, 0.5, 1.0), axial_kg_m2=0.0):
+    """axial_kg_m2: a static imbalance m·r at a transverse lever arm ρ ⊥ ŝ adds the torque
+    ρ × F = m r ρ Ω² (… ) ŝ along the spin axis, here U_ax Ω² cos(ψ + φ) ŝ (U_ax = m r ρ)."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration_s, dt)
     n = t.size
@@ -72,7 +74,7 @@ def imbalance_log(path, dt, duration_s, wheel, U_d, phase, bias, u_scale, seed=4
             ps = psi + Ok * tau_ + 0.5 * ak * tau_ ** 2 + phase
             m_c = 0.5 * float(GL_W @ (Om ** 2 * np.cos(ps)))
             m_s = 0.5 * float(GL_W @ (Om ** 2 * np.sin(ps)))
-            tau_imb = U_d * (m_c * a + m_s * b)
+            tau_imb = U_d * (m_c * a + m_s * b) + axial_kg_m2 * m_c * G[:, wheel - 1]
             k1 = deriv(x, acc, tau_imb)
             k2 = deriv(x + h / 2 * k1, acc, tau_imb)
             k3 = deriv(x + h / 2 * k2, acc, tau_imb)
@@ -157,3 +159,21 @@ def test_wheel_imbalance_too_coarse_log_says_so(tmp_path, capsys):
               f"{[u['signature'][:50] for u in r['unexplained']]}")
     assert s1["identifiable"] is False and "unidentifiable at this sample rate" in s1["note"]
     assert all(x["name"] != "wheel_imbalance" for x in r["effects"])
+
+
+def test_static_imbalance_at_a_transverse_lever_arm_is_unexplained(tmp_path, capsys):
+    """A torque along ŝ turning with the rotor (a static imbalance with a lever arm ⊥ ŝ) is
+    not the vocabulary's in-plane form: the rotor-angle diagnostic names it, wheel and all."""
+    log, model = tmp_path / "sc.csv", tmp_path / "model.yaml"
+    imbalance_log(log, 0.05, 800.0, 2, 0.0, PHASE, bias=(30.0, -30.0, -30.0, 30.0),
+                  u_scale=0.15, axial_kg_m2=3e-7)
+    tm.spacecraft_model(model)
+    r = identify(log, model, tmp_path / "out")
+    with capsys.disabled():
+        print(f"\n  axial turning torque wheel 2: effects "
+              f"{[(e['name'], e['wheel'], e['explains_all']) for e in r['effects']]}, unexplained "
+              f"{[(u['signature'][:45], u['wheel']) for u in r['unexplained']]}")
+    assert r["unexplained"], "no unexplained entry"
+    u = r["unexplained"][0]
+    assert "rotor-angle harmonic" in u["signature"] and u["wheel"] == 2, r["unexplained"]
+    assert all(not e["explains_all"] for e in r["effects"])
