@@ -23,7 +23,9 @@ whiteness statistic with its null, consistent_with_noise, before and after), ``u
 (what a structured residual follows when no effect of the library explains it; empty when the
 residual is consistent with noise), each effect's ``explains_all``; spacecraft level:
 ``health``, ``health_uncertainty`` (1σ, scaled by the residual's RMS over its floor when above
-one), ``health_reliable`` (false while a structured residual remains).
+one), ``health_reliable`` (false while a structured residual remains), ``imbalance_sampling`` (per
+wheel: the largest rotor phase step |Ω|·dt of the log, the share of intervals below π, and
+whether a wheel imbalance is identifiable at this sample rate).
 """
 from __future__ import annotations
 
