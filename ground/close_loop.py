@@ -45,6 +45,9 @@ MATTERS_PCT = 0.5          # percentage points of healthy-wheel error
 
 # effects that change the controller's model itself (its G and J), not its effect list
 MODEL_EFFECTS = ("axis_misalignment", "inertia_error")
+# effects no controller model takes: a wheel imbalance turns at the spin rate (5–60 Hz), far
+# above the control rate; it stays in the model file but not in the controller's effects
+NOT_CONTROLLER_EFFECTS = ("wheel_imbalance",)
 
 
 def _controller_model(ctl, found) -> dict:
@@ -76,7 +79,7 @@ def _controller_model(ctl, found) -> dict:
 def _controller_effects(found: list[dict]) -> tuple[EffectConfig, ...]:
     out = []
     for e in found:
-        if e["name"] in MODEL_EFFECTS:
+        if e["name"] in MODEL_EFFECTS or e["name"] in NOT_CONTROLLER_EFFECTS:
             continue
         p = {k: (tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v))
              for k, v in e["parameters"].items()}
@@ -87,7 +90,7 @@ def _controller_effects(found: list[dict]) -> tuple[EffectConfig, ...]:
 def _truth_as_controller_effects(truth) -> tuple[EffectConfig, ...]:
     out = []
     for e in truth:
-        if e.name in MODEL_EFFECTS:
+        if e.name in MODEL_EFFECTS or e.name in NOT_CONTROLLER_EFFECTS:
             continue
         p = dict(e.parameters)
         if e.name == "gravity_gradient":
