@@ -177,3 +177,18 @@ def test_static_imbalance_at_a_transverse_lever_arm_is_unexplained(tmp_path, cap
     u = r["unexplained"][0]
     assert "rotor-angle harmonic" in u["signature"] and u["wheel"] == 2, r["unexplained"]
     assert all(not e["explains_all"] for e in r["effects"])
+
+
+def test_declared_static_imbalance_rejected_naming_the_key(tmp_path, capsys):
+    """A model file that declares a static imbalance the spacecraft level cannot use: exit 2,
+    the file, the key path and why; nothing written."""
+    from ground.identify.cli import main
+    log, model = tmp_path / "sc.csv", tmp_path / "model.yaml"
+    tm.spacecraft_log(log, duration_s=30.0)
+    tm.spacecraft_model(model, "[{name: wheel_imbalance, wheel: 2, parameters: "
+                               "{static_kg_m: 1.0e-6, dynamic_kg_m2: 0.0, phase_rad: 0.0}}]")
+    out = tmp_path / "out"
+    rc = main([str(log), "--model", str(model), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and not out.exists(), err
+    assert "model.yaml" in err and "static_kg_m" in err and "lever arm" in err, err
