@@ -258,6 +258,10 @@ class ControllerConfig:
     plausibility_margin: float = field(default=10.0, metadata=rng(ge=0))
     plausibility_rate_floor_rad_s: float = field(default=0.01, metadata=rng(ge=0))
     plausibility_attitude_floor_rad: float = field(default=0.05, metadata=rng(ge=0))
+    # issue 17, journal case 5 (flightsw/control/icl.py): off by default
+    icl_forgetting_s: float = field(default=0.0, metadata=rng(ge=0))        # 0: no forgetting
+    null_excitation_rad_s: float = field(default=0.0, metadata=rng(ge=0))   # 0: no null-motion excitation
+    null_excitation_period_s: float = field(default=60.0, metadata=rng(gt=0))
 
     def validate(self):
         n = len(self.spin_axes)
@@ -307,6 +311,13 @@ class CommandConfig:
     """Command conversion: torque -> velocity or current commands for the drives."""
     mode: Literal["velocity", "current"] = "velocity"
     deadband_compensation_A: float = field(default=0.0, metadata=rng(ge=0))
+    # current mode, issue 10: "sign" adds sign(I) * deadband_compensation_A (the seed's law);
+    # "model" inverts the identified drive model: motor current for -u plus the friction at the
+    # measured speed, then the deadband inverse, linear within +-deadband_smoothing_A (continuous)
+    deadband_inverse: Literal["sign", "model"] = "sign"
+    deadband_smoothing_A: float = field(default=0.001, metadata=rng(gt=0))
+    coulomb_friction_Nm: float = field(default=0.0, metadata=rng(ge=0))            # identified
+    viscous_friction_Nm_s_per_rad: float = field(default=0.0, metadata=rng(ge=0))   # identified
 
 
 @dataclass(frozen=True)

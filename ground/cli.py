@@ -1,4 +1,4 @@
-"""`groundsim` command line: run | replay | identify | close-loop | bench NAME."""
+"""`groundsim` command line: run | replay | identify | close-loop | report | campaign | bench."""
 from __future__ import annotations
 
 import sys
@@ -10,17 +10,10 @@ SUBCOMMANDS = {
     "replay": ("ground.replay:main", "open-loop propagation of recorded wheel torques"),
     "identify": ("ground.identify.cli:main", "find the effect the model lacks from a log"),
     "close-loop": ("ground.close_loop:main", "run, identify, add the effect, run again, compare"),
-    "bench": ("ground.cli:bench", "benchmarks: groundsim bench NAME (JSON with --json)"),
+    "report": ("ground.paper_report:main", "both papers side by side: report journal | report seed --out DIR"),
+    "campaign": ("ground.campaign.cli:main", "Monte Carlo campaign of a scenario (local pool or Dask)"),
+    "bench": ("ground.bench:main", "benchmarks of the ground tools (JSON): identify, campaign, sil"),
 }
-
-# groundsim bench NAME: one module per benchmark
-BENCHMARKS = {
-    "sil": ("ground.bench_sil:main", "the main job (SIL) x3 beside MIL: real-time ratios"),
-}
-
-
-def bench(argv: list[str]) -> int:
-    return dispatch("groundsim bench", BENCHMARKS, argv)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,6 +10,31 @@ noise of ΔJω does not grow with the window), with u held between samples:
       viscous_friction[i]   Ω_i ŝ_i               parameter b     (N·m·s/rad)
       gravity_gradient      3μ/|r|⁵ r_B × (J r_B) parameter scale (1 = the true field)
       constant_torque       e_x, e_y, e_z         parameters torque_Nm[0..2]
+      wheel_imbalance[i]    Ω_i² [cos ψ_i â_i + sin ψ_i b̂_i],  Ω_i² [cos ψ_i b̂_i − sin ψ_i â_i]
+                                                  parameters U_d (cos φ, sin φ)   (kg·m²)
+
+Wheel imbalance (Masterson et al. 2002; Le 2017; the truth model in ground/effects.py): the
+rotor of wheel i turns at ψ̇_i = Ω_i, and an imbalance gives the body the turning torque
+Ω_i² (U_d e(ψ_i + φ_d) + r_i × U_s e(ψ_i + φ_s)), e(ψ) = cos ψ â_i + sin ψ b̂_i, â_i, b̂_i
+completing ŝ_i (``_perp_basis``). What body rates can tell: the torque's projection on the
+plane ⊥ ŝ_i turning with the rotor, U e(ψ + φ) (two numbers per wheel), which is the dynamic
+imbalance U_d *plus* the static one times the wheel's axial offset from the centre of mass
+(r_i·ŝ_i) ŝ_i × U_s e = U_s (r_i·ŝ_i) e(ψ + φ_s + π/2): a log of the attitude cannot separate
+them, nor give U_s alone (its force needs the lever arm, which no model file states). So the
+fit reports ``dynamic_kg_m2`` = U (the equivalent dynamic imbalance), ``phase_rad`` = φ
+(relative to the rotor angle integrated from the log's first sample), ``static_kg_m`` = 0
+with a note saying why. (A static imbalance with a transverse lever arm also turns a torque
+along ŝ_i: the diagnostics' rotor-angle group shows it under ``unexplained``.)
+
+Rotor angle and aliasing: ψ_i is integrated from the logged Ω_i by the trapezoid rule (exact
+for a speed linear between samples, as a held torque gives); each interval's ∫ Ω² cos ψ dτ
+is integrated by parts, Ω sin ψ |ₖᵏ⁺¹ − Ω̇ ∫ sin ψ dτ (and likewise for sin), so a rotor that
+turns a radian or more per sample is integrated exactly too. But the log follows the rotor's
+phase only while the rotor turns less than half a revolution per sample, |Ω_i|·dt < π (the
+spin line below the log's Nyquist frequency): beyond it the angle depends on the speed path
+between samples, which the log does not show. Intervals beyond that contribute no column
+(zero); a wheel with fewer than ``IMBALANCE_COHERENT_MIN`` of its intervals inside is not a
+candidate and ``imbalance_sampling`` says it is unidentifiable at this sample rate.
 
 so each row is a window-mean torque in N·m and the residual b − 𝒴θ − Σ regressor·p is the
 torque the model does not explain. The engine fits θ (base parameters) and the chosen
@@ -42,6 +67,21 @@ def _window_integral(t, f, edges):
     return c[edges[1:]] - c[edges[:-1]]
 
 
+def _window_sign(t, O, edges):
+    """∫ sign(Ω) dτ over each window with Ω linear between samples: an interval whose ends
+    have opposite signs contributes s_k·f + s_{k+1}·(1 − f) of its length, f the fraction
+    before the crossing (the trapezoid rule is off by up to half an interval per reversal)."""
+    s = np.sign(O)
+    dt = np.diff(t)[:, None]
+    a, b = O[:-1], O[1:]
+    cross = (a * b) < 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(cross, a / (a - b), 0.5)
+    seg = np.where(cross, s[:-1] * f + s[1:] * (1.0 - f), 0.5 * (s[:-1] + s[1:])) * dt
+    c = np.vstack([np.zeros((1, O.shape[1])), np.cumsum(seg, axis=0)])
+    return c[edges[1:]] - c[edges[:-1]]
+
+
 def _window_zoh(t, f, edges):
     dt = np.diff(t)[:, None]
     seg = f[:-1] * dt
@@ -49,8 +89,73 @@ def _window_zoh(t, f, edges):
     return c[edges[1:]] - c[edges[:-1]]
 
 
+def _rotor_integrals(t, O):
+    """(ψ at the samples (n, N), ∫ Ω² cos ψ dτ and ∫ Ω² sin ψ dτ per interval (n−1, N), phase
+    step |Ω|·dt per interval (n−1, N)); see the module docstring."""
+    dt = np.diff(t)[:, None]
+    Om = 0.5 * (O[1:] + O[:-1])
+    psi = np.vstack([np.zeros((1, O.shape[1])), np.cumsum(Om * dt, axis=0)])
+    c, s = np.cos(psi), np.sin(psi)
+    acc = (O[1:] - O[:-1]) / dt
+    step = np.abs(Om) * dt
+    big = step > 0.3
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(big, 1.0 / np.where(big, Om, 1.0), 0.0)
+    # by parts (ψ̇ = Ω): ∫Ω² cos ψ dτ = [Ω sin ψ] − Ω̇ ∫ sin ψ dτ, ∫ sin ψ dτ ≈ (cos ψ_k − cos ψ_k+1)/Ω
+    Ic_parts = (O[1:] * s[1:] - O[:-1] * s[:-1]) - acc * (c[:-1] - c[1:]) * inv
+    Is_parts = -(O[1:] * c[1:] - O[:-1] * c[:-1]) + acc * (s[1:] - s[:-1]) * inv
+    # a slow rotor (under 0.3 rad per sample): the trapezoid rule
+    Ic_tr = 0.5 * (O[1:] ** 2 * c[1:] + O[:-1] ** 2 * c[:-1]) * dt
+    Is_tr = 0.5 * (O[1:] ** 2 * s[1:] + O[:-1] ** 2 * s[:-1]) * dt
+    return psi, np.where(big, Ic_parts, Ic_tr), np.where(big, Is_parts, Is_tr), step
+
+
+IMBALANCE_COHERENT_MIN = 0.95     # share of intervals with |Ω|·dt < π a wheel's imbalance needs
+
+
+_SYM_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz")
+REL_FLOOR = 1e-6           # see SpacecraftProblem.channel_min_floors
+SCALE_SD_MAX = 0.005       # 1σ of the J scale above which it is called not separable (θ trades 1:1 with it)
+_SYM_BASIS = []
+for _i, _j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+    _E = np.zeros((3, 3))
+    _E[_i, _j] = _E[_j, _i] = 1.0
+    _SYM_BASIS.append(_E)
+
+
+def _perp_basis(s):
+    """Two unit vectors perpendicular to s (and to each other)."""
+    s = s / np.linalg.norm(s)
+    a = np.eye(3)[int(np.argmin(np.abs(s)))]
+    e1 = np.cross(s, a)
+    e1 /= np.linalg.norm(e1)
+    return [e1, np.cross(s, e1)]
+
+
+def sym_from_vector(v) -> list[list[float]]:
+    M = np.zeros((3, 3))
+    for x, E in zip(v, _SYM_BASIS):
+        M += x * E
+    return M.tolist()
+
+
+def _effect_vector(name, params, prob, wheel):
+    """A declared effect's parameter vector in the column order of ``_columns``."""
+    if name == "axis_misalignment":
+        s_true = np.asarray(params["spin_axis_B"], float)
+        s_true = s_true / np.linalg.norm(s_true)
+        return np.array([e @ s_true for e in _perp_basis(prob.G[:, wheel - 1])])
+    if name == "inertia_error":
+        M = np.asarray(params["delta_J_kg_m2"], float)
+        return np.array([M[0, 0], M[1, 1], M[2, 2], M[0, 1], M[0, 2], M[1, 2]])
+    if name == "wheel_imbalance":
+        U, ph = float(params["dynamic_kg_m2"]), float(params["phase_rad"])
+        return np.array([U * np.cos(ph), U * np.sin(ph)])
+    return np.atleast_1d(np.asarray(next(iter(params.values())), dtype=float))
+
+
 class SpacecraftProblem:
-    channels = ("torque_residual_Nm",)
+    channels = ("torque_residual_Nm", "wheel_torque_residual_Nm")
     linear = True
 
     def __init__(self, log, model, declared, window_s: float = 1.0):
@@ -78,40 +183,314 @@ class SpacecraftProblem:
         gyro = np.cross(w, H)
         self.omega_step = w[edges[1:]] - w[edges[:-1]]
         b = (self.omega_step @ self.J.T + _window_integral(t, gyro, edges)) / self.T
-        # 𝒴: columns ŝ_i u_i (zero-order hold of u)
-        Uw = _window_zoh(t, u, edges) / self.T            # (nw, N)
-        self.Y = np.einsum("ji,wi->wji", self.G, Uw)      # (nw, 3, N)
-        self.sgn = _window_integral(t, np.sign(O), edges) / self.T
+        # 𝒴: columns ŝ_i u_i (zero-order hold of u, shifted by the log's alignment)
+        self._t, self._u = t, u
+        self.align_s = 0.0
+        self.set_alignment(0.0)
+        self.sgn = _window_sign(t, O, edges) / self.T
         self.Om = _window_integral(t, O, edges) / self.T
         C = mrp_to_dcm(log.mrp)
-        rB = np.einsum("nij,nj->ni", C, log.r_m)
-        rn = np.linalg.norm(log.r_m, axis=1)[:, None]
-        gg = 3 * MU_EARTH / rn ** 5 * np.cross(rB, rB @ self.J.T)
+        self.has_position = bool(np.all(np.isfinite(log.r_m)))
+        if self.has_position:
+            rB = np.einsum("nij,nj->ni", C, log.r_m)
+            rn = np.linalg.norm(log.r_m, axis=1)[:, None]
+            gg = 3 * MU_EARTH / rn ** 5 * np.cross(rB, rB @ self.J.T)
+        else:      # a run's time series: no position, so no gravity gradient to try
+            gg = np.zeros_like(w)
         self.gg = _window_integral(t, gg, edges) / self.T
         self.mean_speed = np.abs(O).mean(axis=0)
-        for e in declared:
-            b = b - self._declared_torque(e)
+        # rotor angles and the window means of Ω² cos/sin ψ (wheel imbalance)
+        _, Ic, Is, step = _rotor_integrals(t, O)
+        coherent = step < np.pi
+        Ic, Is = np.where(coherent, Ic, 0.0), np.where(coherent, Is, 0.0)
+
+        def wsum(f):
+            cs = np.vstack([np.zeros((1, f.shape[1])), np.cumsum(f, axis=0)])
+            return cs[edges[1:]] - cs[edges[:-1]]
+        self.imb_c, self.imb_s = wsum(Ic) / self.T, wsum(Is) / self.T
+        # the wheels whose rotor the log follows (only their columns mean anything)
+        frac = coherent.mean(axis=0)
+        self._imb_ok = frac >= IMBALANCE_COHERENT_MIN
+        ok2 = np.concatenate([self._imb_ok, self._imb_ok])
+        self._imb_cum = np.vstack([np.zeros((1, int(ok2.sum()))),
+                                   np.cumsum(np.hstack([Ic, Is])[:, ok2], axis=0)])
+        self.imbalance_sampling = []
+        for i in range(N):
+            ok = bool(frac[i] >= IMBALANCE_COHERENT_MIN)
+            mx = float(step[:, i].max()) if step.size else 0.0
+            self.imbalance_sampling.append({
+                "wheel": i + 1, "max_phase_step_rad": mx,
+                "fraction_phase_coherent": float(frac[i]), "identifiable": ok,
+                "note": ("the log follows the rotor's phase (|Ω|·dt < π on "
+                         f"{100 * frac[i]:.3g} % of the intervals)" if ok else
+                         "wheel_imbalance unidentifiable at this sample rate: the rotor turns "
+                         f"more than half a revolution per sample on {100 * (1 - frac[i]):.3g} % "
+                         f"of the intervals (|Ω|·dt up to {mx:.3g} rad > π); following it "
+                         f"needs dt < π/max|Ω| = {np.pi / max(np.abs(O[:, i]).max(), 1e-12):.3g} s. "
+                         "An imbalance there aliases: the window means of a torque turning "
+                         "several radians per sample are nearly uncorrelated, so it looks like "
+                         "white noise and the noise judgement cannot tell it either")})
+        # wheel rows: J_RW Ω̇_i = −(φ_i u_i + f_i(Ω_i)), window means: the wheel speeds carry
+        # the health and the friction directly (also what the body cannot see: friction torques
+        # that cancel through G's null space, the scale of J against θ)
+        self.Omega_step = O[edges[1:]] - O[edges[:-1]]
+        bw = -self.J_RW * self.Omega_step / self.T               # (nw, N)
+        # the gyroscopic columns of a misaligned axis and of an inertia error need ω, Ω
+        self._w, self._O = w, O
+        self.theta_ref = np.ones(N)          # θ used in the misalignment columns (set by the caller)
+        self.declared = list(declared)
         self._declared_keys = {(e.name, e.wheel) for e in declared}
-        self.b = b
+        self.b, self.bw = b, bw
+        for e in declared:
+            tb, tw = self._declared_torque(e)
+            self.b, self.bw = self.b - tb, self.bw - tw
+
+    def set_alignment(self, shift_s: float) -> None:
+        """u of row k acts over [t_k + shift, t_{k+1} + shift) (0: from its own row's time on;
+        minus one period: over the interval that ends at its row, i.e. the row's state already
+        reflects it). Window means of the shifted zero-order hold, from its exact integral."""
+        t, u, edges = self._t, self._u, self.edges
+        self.align_s = float(shift_s)
+        cu = np.vstack([np.zeros((1, u.shape[1])), np.cumsum(u[:-1] * np.diff(t)[:, None], axis=0)])
+        ta, tb = t[edges[:-1]] - shift_s, t[edges[1:]] - shift_s
+
+        def C(x):
+            # cumulative ZOH integral at x (extended with the first/last value outside the log)
+            out = np.empty((x.size, u.shape[1]))
+            for i in range(u.shape[1]):
+                out[:, i] = np.interp(x, t, cu[:, i])
+            lo, hi = x < t[0], x > t[-1]
+            out[lo] = (x[lo] - t[0])[:, None] * u[0]
+            out[hi] = cu[-1] + (x[hi] - t[-1])[:, None] * u[-1]
+            return out
+        Uw = (C(tb) - C(ta)) / self.T
+        self.Uw = Uw
+        self.Y = np.einsum("ji,wi->wji", self.G, Uw)      # (nw, 3, N)
+
+    def set_train(self, train_rows) -> None:
+        """Fit and select on these windows only (an index array; None: all)."""
+        self.n_train = train_rows
+
+    # ----- noise judgement and diagnostics -------------------------------------------------
+    def noise_floor(self) -> np.ndarray:
+        """Per-axis floor of the window torque residual: the rate noise σ_j of the logged ω
+        (Δ³ of the raw samples), differenced over a window and multiplied by J:
+        √(Σ_j J_aj² 2σ_j²)/T; not below what the residual's own differences show (a log
+        whose rates are noise-free still has integration error)."""
+        if getattr(self, "_floor", None) is None:
+            from ground.identify import noise
+            w = self.log.omega_rad_s
+            # a torque turning with a rotor (an imbalance) moves the rates at the spin rate,
+            # aliased to high frequencies: Δ³ of the raw rates would count it as noise (and
+            # hide it). Its part is removed first: Δ³ω regressed on Δ³ of ∫Ω²cos ψ, ∫Ω²sin ψ
+            # (2N columns against ~10⁴ samples: clean data lose a negligible share)
+            d3 = lambda x: x[3:] - 3.0 * x[2:-1] + 3.0 * x[1:-2] - x[:-3]   # noqa: E731
+            K = d3(self._imb_cum)
+            keep = np.abs(K).max(axis=0) > 0 if K.size else np.zeros(0, bool)
+            sig = np.empty(3)
+            for j in range(3):
+                y = d3(w[:, j])
+                if keep.any() and y.size > 10 * keep.sum():
+                    Kk = K[:, keep]
+                    sc = np.sqrt(np.einsum("ij,ij->j", Kk, Kk))
+                    c = np.linalg.lstsq(Kk / sc, y, rcond=None)[0]
+                    y = y - (Kk / sc) @ c
+                sig[j] = noise.MAD_TO_SIGMA * float(np.median(np.abs(y - np.median(y)))) / np.sqrt(20.0) \
+                    if y.size >= 10 else noise.white_sigma_from_samples(w[:, j])
+            T = float(np.median(self.T))
+            self._floor_raw = np.sqrt((self.J ** 2) @ (2.0 * sig ** 2)) / T
+            self._sigma_omega = sig
+            self._floor = self._floor_raw
+        return self._floor
+
+    def judge(self, f) -> list[dict]:
+        """Body axes (x, y, z) and wheel rows (one per wheel): differenced channels."""
+        from ground.identify import noise
+
+        def hp(x):
+            d = np.diff(x)
+            return noise.MAD_TO_SIGMA * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(3.0)
+        r = f.residuals[0].reshape(-1, 3)
+        fl = self.noise_floor()
+        mins = self.channel_min_floors()
+        out = []
+        # the residual's own differences bound the floor from below, but a turning torque's
+        # window means look white (the rotor turns by unrelated angles per window): its part
+        # (the rotor columns) is taken out of them first, as in noise_floor
+        nt = getattr(self, "n_train", None)
+        rows = slice(None) if nt is None else nt
+        X = np.hstack([self.imb_c[rows][:, self._imb_ok], self.imb_s[rows][:, self._imb_ok]])
+        X = X[:, np.abs(X).max(axis=0) > 0] if X.size else X
+        for a, ax in enumerate("xyz"):
+            ra = r[:, a]
+            rh = ra
+            if X.shape[1] and X.shape[0] == ra.size and ra.size > 10 * X.shape[1]:
+                sc = np.sqrt(np.einsum("ij,ij->j", X, X))
+                rh = ra - (X / sc) @ np.linalg.lstsq(X / sc, ra, rcond=None)[0]
+            j = noise.judge(f"torque_residual_{ax}_Nm", ra, max(fl[a], hp(rh), mins[0]),
+                            differenced=True)
+            j["fit_channel"] = 0
+            out.append(j)
+        if len(f.residuals) > 1:
+            rw = f.residuals[1].reshape(-1, self.N)
+            fw = self.wheel_noise_floor()
+            for i in range(self.N):
+                j = noise.judge(f"wheel{i + 1}_torque_residual_Nm", rw[:, i],
+                                max(fw[i], hp(rw[:, i]), mins[1]), differenced=True)
+                j["fit_channel"] = 1
+                out.append(j)
+        return out
+
+    def window_mean(self, f):
+        return _window_integral(self._t, f, self.edges) / self.T
+
+    def diagnostic_groups(self, rows=slice(None)):
+        from ground.identify.diagnose import Group
+        t = self._t
+        nw = self.T.shape[0]
+        E = np.eye(3)
+
+        def along_axes(x):                       # (nw, m) -> (nw*3, 3m): x_k e_a
+            x = x[rows]
+            return np.einsum("wk,ab->wakb", x, E).reshape(x.shape[0] * 3, -1)
+        w = self.log.omega_rad_s
+        tm = self.t_mid
+        tt = (tm - tm.mean()) / max(np.ptp(tm), 1e-9)
+        g = [Group("a constant body torque", None, along_axes(np.ones((nw, 1))), "constant"),
+             Group("a slow drift in time", None, along_axes(np.column_stack([tt, tt ** 2])), "drift")]
+        C = mrp_to_dcm(self.log.mrp)
+        if self.has_position:
+            n_orb = np.sqrt(MU_EARTH / np.mean(np.linalg.norm(self.log.r_m, axis=1)) ** 3)
+            g.append(Group("orbit-rate harmonics (n, 2n) in body axes", None,
+                           along_axes(np.column_stack([np.cos(n_orb * tm), np.sin(n_orb * tm),
+                                                       np.cos(2 * n_orb * tm),
+                                                       np.sin(2 * n_orb * tm)])),
+                           "orbit_harmonics"))
+            rB = np.einsum("nij,nj->ni", C,
+                           self.log.r_m / np.linalg.norm(self.log.r_m, axis=1)[:, None])
+            g.append(Group("the orbit position seen in body axes (r̂_B: a field-linked torque "
+                           "such as a residual magnetic dipole)", None,
+                           along_axes(self.window_mean(rB)), "position_body"))
+        g += [Group("ω̇ (each body rate's change, as an inertia error would give)", None,
+                   along_axes(self.omega_step / self.T), "omega_dot")]
+        # ω × (E_k ω) for the six symmetric basis matrices E_k
+        cols = []
+        for (i, j) in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+            Ek = np.zeros((3, 3))
+            Ek[i, j] = Ek[j, i] = 1.0
+            cols.append(self.window_mean(np.cross(w, w @ Ek.T)))
+        g.append(Group("ω × (ΔJ ω) (a gyroscopic torque of an inertia error)", None,
+                       np.stack(cols, axis=2)[rows].reshape(-1, 6), "omega_cross_dJ_omega"))
+        g.append(Group("a torque fixed in the inertial frame (e.g. solar pressure over a short arc)",
+                       None, np.stack([self.window_mean(C[:, :, j]) for j in range(3)],
+                                      axis=2)[rows].reshape(-1, 3), "inertial_fixed"))
+        O = self.log.Omega_rad_s
+        du = np.vstack([self._u[self.edges[1:]] - self._u[self.edges[:-1]]])
+        steps = np.einsum("ji,wi->wji", self.G, du / self.T)[rows].reshape(-1, self.N)
+        g.append(Group("the command steps (a sample-alignment difference)", None, steps,
+                       "command_steps"))
+        for i in range(self.N):
+            k = i + 1
+            if self._imb_ok[i]:        # a wheel whose rotor the log follows
+                g.append(Group(f"rotor-angle harmonic 1 × Ω_{k}² of wheel {k} along each body "
+                               "axis (a torque turning with the rotor: an imbalance)", k,
+                               np.concatenate([along_axes(self.imb_c[:, i:i + 1]),
+                                               along_axes(self.imb_s[:, i:i + 1])], axis=1),
+                               f"rotor_harmonic_1_Omega{k}2"))
+            g.append(Group(f"wheel {k}'s torque u_{k} along each body axis (a misaligned spin "
+                           "axis or a torque error)", k, along_axes(self.Uw[:, i:i + 1]), f"u{k}"))
+            g.append(Group(f"Ω_{k} along each body axis", k, along_axes(self.Om[:, i:i + 1]),
+                           f"Omega{k}"))
+            g.append(Group(f"sign(Ω_{k}) along each body axis (a friction-like torque)", k,
+                           along_axes(self.sgn[:, i:i + 1]), f"sign_Omega{k}"))
+            g.append(Group(f"u_{k}·|Ω_{k}| along each body axis", k,
+                           along_axes(self.window_mean((self._u[:, i] * np.abs(O[:, i]))[:, None])),
+                           f"u{k}_absOmega{k}"))
+        return g
 
     def _declared_torque(self, e):
-        cols = self._column_set(e.name, e.wheel)        # (nw, 3, k)
-        v = np.atleast_1d(np.asarray(next(iter(e.parameters.values())), dtype=float))
-        return np.einsum("wjk,k->wj", cols, v)
+        A3, AW, names = self._columns(e.name, e.wheel)
+        v = _effect_vector(e.name, e.parameters, self, e.wheel)
+        return np.einsum("wjk,k->wj", A3, v), np.einsum("wjk,k->wj", AW, v)
+
+    def _columns(self, name, wheel):
+        """(body columns (nw, 3, k), wheel-row columns (nw, N, k), parameter names)."""
+        nw, N = self.T.shape[0], self.N
+        zW = lambda k: np.zeros((nw, N, k))   # noqa: E731
+        if name in ("coulomb_friction", "viscous_friction") and wheel is None:
+            # the group hypothesis: the same kind of friction in every wheel (own values)
+            parts = [self._columns(name, i + 1) for i in range(N)]
+            return (np.concatenate([p[0] for p in parts], axis=2),
+                    np.concatenate([p[1] for p in parts], axis=2),
+                    tuple(f"{p[2][0]}[wheel {i + 1}]" for i, p in enumerate(parts)))
+        if name in ("coulomb_friction", "viscous_friction"):
+            i = wheel - 1
+            x = self.sgn[:, i] if name == "coulomb_friction" else self.Om[:, i]
+            AW = zW(1)
+            AW[:, i, 0] = x
+            key = "torque_Nm" if name == "coulomb_friction" else "coefficient_Nm_s_per_rad"
+            return (x[:, None] * self.G[:, i][None, :])[:, :, None], AW, (key,)
+        if name == "gravity_gradient":
+            return self.gg[:, :, None], zW(1), ("scale",)
+        if name == "constant_torque":
+            return (np.broadcast_to(np.eye(3)[None], (nw, 3, 3)).copy(), zW(3),
+                    ("torque_Nm[0]", "torque_Nm[1]", "torque_Nm[2]"))
+        if name == "axis_misalignment":
+            # the true axis ŝ_i + a e1 + b e2 (e1, e2 ⊥ ŝ_i): torque θ_i u_i Δŝ_i (θ̂ from the
+            # nominal fit: the product is what the body sees) and the gyroscopic part
+            # −ω × (J_RW Δŝ_i Ω_i)
+            i = wheel - 1
+            E = _perp_basis(self.G[:, i])
+            th = self.theta_ref[i]
+            cols = []
+            for e in E:
+                gy = self.window_mean(np.cross(self._w, self.J_RW * self._O[:, i:i + 1] * e[None, :]))
+                cols.append(th * self.Uw[:, i:i + 1] * e[None, :] - gy)
+            return np.stack(cols, axis=2), zW(2), ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]")
+        if name == "wheel_imbalance":
+            # U_d e(ψ + φ) Ω² = p_a Ω² (cos ψ â + sin ψ b̂) + p_b Ω² (cos ψ b̂ − sin ψ â)
+            i = wheel - 1
+            a, bb = _perp_basis(self.G[:, i])
+            c, sn = self.imb_c[:, i:i + 1], self.imb_s[:, i:i + 1]
+            cols = [c * a[None, :] + sn * bb[None, :], c * bb[None, :] - sn * a[None, :]]
+            return np.stack(cols, axis=2), zW(2), ("dynamic_kg_m2_cos", "dynamic_kg_m2_sin")
+        if name == "inertia_error":
+            # J_true = J + ΔJ: the residual is −(ΔJ Δω/T + ∫ ω × (ΔJ ω) dτ / T); six ΔJ terms
+            cols = []
+            for Ek in _SYM_BASIS:
+                gy = self.window_mean(np.cross(self._w, self._w @ Ek.T))
+                cols.append(-(self.omega_step @ Ek.T / self.T + gy))
+            return np.stack(cols, axis=2), zW(6), tuple(f"delta_J[{k}]" for k in _SYM_NAMES)
+        raise KeyError(name)
+
+    def inertia_scale_note(self, v, cov) -> dict:
+        """Can the data tell the scale of J from the health θ? (J → (1+ε)J with θ → θ/(1+ε)
+        leaves the body rows nearly unchanged; only the wheel-speed rows and the wheel-momentum
+        term tell them apart.) ε̂ = ⟨ΔJ, J⟩/⟨J, J⟩ (Frobenius) and its 1σ from the fit; above
+        ``SCALE_SD_MAX`` the scale component is removed from the reported ΔJ and said so."""
+        Jv = np.array([self.J[0, 0], self.J[1, 1], self.J[2, 2],
+                       2 * self.J[0, 1], 2 * self.J[0, 2], 2 * self.J[1, 2]])
+        JJ = float(np.sum(self.J * self.J))
+        eps = float(Jv @ v) / JJ
+        c = np.asarray(cov, float)
+        sd = float(np.sqrt(max(Jv @ c @ Jv, 0.0))) / JJ if np.all(np.isfinite(c)) else float("inf")
+        out = {"inertia_scale": {"epsilon": eps, "epsilon_sd": sd,
+                                 "meaning": "ΔJ's component along J: J_true ≈ (1 + ε) J + shape"}}
+        if not sd < SCALE_SD_MAX:
+            shape = np.asarray(sym_from_vector(v)) - eps * self.J
+            out["inertia_scale"]["separable"] = False
+            out["inertia_scale"]["note"] = (
+                "the data cannot separate the scale of J from the health θ (1σ of the scale "
+                f"{100 * sd:.3g} %): the reported ΔJ has no component along J; θ carries the scale")
+            out["scale_removed"] = shape.tolist()
+        else:
+            out["inertia_scale"]["separable"] = True
+            out["inertia_scale"]["note"] = ("the wheel-speed rows fix θ, so the scale of J is "
+                                            f"determined: ε = {eps:.4g} ± {sd:.2g}")
+        return out
 
     def _column_set(self, name, wheel):
-        nw = self.T.shape[0]
-        if name == "coulomb_friction":
-            i = wheel - 1
-            return (self.sgn[:, i, None] * self.G[:, i][None, :])[:, :, None]
-        if name == "viscous_friction":
-            i = wheel - 1
-            return (self.Om[:, i, None] * self.G[:, i][None, :])[:, :, None]
-        if name == "gravity_gradient":
-            return self.gg[:, :, None]
-        if name == "constant_torque":
-            return np.broadcast_to(np.eye(3)[None], (nw, 3, 3)).copy()
-        raise KeyError(name)
+        return self._columns(name, wheel)[0]
 
     def candidates(self) -> list[Term]:
         one = lambda x: np.array([float(x)])   # noqa: E731
@@ -121,35 +500,137 @@ class SpacecraftProblem:
                           one(1.0), regressor_name=f"sign(Omega{i})"))
             c.append(Term("viscous_friction", i, ("coefficient_Nm_s_per_rad",), [one(0)],
                           one(1e-7), one(0.0), one(1.0), regressor_name=f"Omega{i}"))
-        c.append(Term("gravity_gradient", None, ("scale",), [one(0)], one(1.0), one(0.0),
-                      one(100.0), regressor_name="gravity_gradient"))
+        # group hypotheses: friction of one kind in every wheel (its own value per wheel). A
+        # greedy search one wheel at a time can be led astray when every wheel has it (the
+        # unmodelled friction of all wheels biases θ, and an inertia or constant-torque term
+        # then fits the bias); the group is reported wheel by wheel
+        N = self.N
+        c.append(Term("coulomb_friction", None, tuple(f"torque_Nm[wheel {i}]" for i in range(1, N + 1)),
+                      [np.zeros(N)], np.full(N, 1e-4), np.full(N, -1.0), np.ones(N),
+                      regressor_name="sign(Omega)"))
+        c[-1].group = True
+        c.append(Term("viscous_friction", None,
+                      tuple(f"coefficient_Nm_s_per_rad[wheel {i}]" for i in range(1, N + 1)),
+                      [np.zeros(N)], np.full(N, 1e-7), np.full(N, -1.0), np.ones(N),
+                      regressor_name="Omega"))
+        c[-1].group = True
+        if self.has_position:
+            c.append(Term("gravity_gradient", None, ("scale",), [one(0)], one(1.0), one(0.0),
+                          one(100.0), regressor_name="gravity_gradient"))
         c.append(Term("constant_torque", None, ("torque_Nm[0]", "torque_Nm[1]", "torque_Nm[2]"),
                       [np.zeros(3)], np.full(3, 1e-5), np.full(3, -1.0), np.full(3, 1.0),
                       regressor_name="time"))
+        for i in range(1, self.N + 1):
+            c.append(Term("axis_misalignment", i, ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]"),
+                          [np.zeros(2)], np.full(2, 1e-2), np.full(2, -1.0), np.full(2, 1.0),
+                          regressor_name=f"u{i}"))
+        for i in range(1, self.N + 1):
+            if self.imbalance_sampling[i - 1]["identifiable"]:
+                c.append(Term("wheel_imbalance", i, ("dynamic_kg_m2_cos", "dynamic_kg_m2_sin"),
+                              [np.zeros(2)], np.full(2, 1e-7), np.full(2, -1e-2), np.full(2, 1e-2),
+                              regressor_name=f"rotor angle {i}"))
+        # an inertia error beyond 30 % of the largest inertia is not an error of the model but
+        # the θ–J scale trade (J → (1+ε)J, θ → θ/(1+ε)) running away: out of bounds
+        jmax = 0.3 * float(np.max(np.abs(self.J)))
+        c.append(Term("inertia_error", None, tuple(f"delta_J[{k}]" for k in _SYM_NAMES),
+                      [np.zeros(6)], np.full(6, 1e-2), np.full(6, -jmax), np.full(6, jmax),
+                      regressor_name="omega_dot"))
         for t in c:
             t.off = np.zeros(t.k)
+            # resolution floors: an inertia error below 0.5 % of the largest inertia, a tilt
+            # below 0.1° (1.7e-3 rad) are not told from the discretisation of the log
+            if t.effect == "inertia_error":
+                t.floor = np.full(t.k, 5e-3 * float(np.max(np.abs(self.J))))
+            elif t.effect == "axis_misalignment":
+                t.floor = np.full(t.k, 1.7e-3)
         declared = getattr(self, "_declared_keys", set())
         return [t for t in c if t.key not in declared]
 
     def design(self, terms):
-        cols = [self.Y] + [self._column_set(t.effect, t.wheel) for t in terms]
-        A3 = np.concatenate(cols, axis=2)                  # (nw, 3, k)
-        A = A3.reshape(-1, A3.shape[2])
-        b = self.b.reshape(-1)
+        """A, b (body rows, then wheel rows), parameter slices; ``row_channel`` says which."""
+        parts = [self._columns(t.effect, t.wheel) for t in terms]
+        YW = np.einsum("ij,wj->wij", np.eye(self.N), self.Uw)          # (nw, N, N)
+        A3 = np.concatenate([self.Y] + [p[0] for p in parts], axis=2)    # (nw, 3, k)
+        AW = np.concatenate([YW] + [p[1] for p in parts], axis=2)        # (nw, N, k)
+        b3, bw = self.b, self.bw
+        nt = getattr(self, "n_train", None)
+        if nt is not None:
+            A3, AW, b3, bw = A3[nt], AW[nt], b3[nt], bw[nt]
+        k = A3.shape[2]
+        A = np.vstack([A3.reshape(-1, k), AW.reshape(-1, k)])
+        b = np.concatenate([b3.reshape(-1), bw.reshape(-1)])
+        self.row_channel = np.concatenate([np.zeros(b3.size, dtype=int),
+                                           np.ones(bw.size, dtype=int)])
         slices, pos = [], self.N
         for t in terms:
             slices.append(slice(pos, pos + t.k))
             pos += t.k
         return A, b, slices
 
-    def omega_error(self, residual: np.ndarray) -> np.ndarray:
+    def channel_min_floors(self) -> np.ndarray:
+        """The smallest noise level each row group is credited with: ``REL_FLOOR`` of the RMS
+        of its data (a noise-free log, e.g. a simulation's own state, is explained to one part
+        in 10⁶ of its signal, not to the digits it was printed with)."""
+        if getattr(self, "_minfloor", None) is None:
+            self._minfloor = np.array([REL_FLOOR * float(np.sqrt(np.mean(self.b ** 2))),
+                                       REL_FLOOR * float(np.sqrt(np.mean(self.bw ** 2)))]) + 1e-300
+        return self._minfloor
+
+    def channel_floors(self) -> np.ndarray:
+        """Starting weights of the two row groups: their noise floors (N·m)."""
+        fb = float(np.sqrt(np.mean(self.noise_floor() ** 2)))
+        return np.maximum(np.array([fb, float(np.sqrt(np.mean(self.wheel_noise_floor() ** 2)))]),
+                          self.channel_min_floors())
+
+    def wheel_noise_floor(self) -> np.ndarray:
+        """Per-wheel floor of the wheel rows: J_RW √2 σ_Ω / T (Δ³ of the raw speeds)."""
+        if getattr(self, "_wfloor", None) is None:
+            from ground.identify import noise
+            sig = np.array([noise.white_sigma_from_samples(self._O[:, i]) for i in range(self.N)])
+            self._wfloor = self.J_RW * np.sqrt(2.0) * sig / float(np.median(self.T))
+        return self._wfloor
+
+    def _all(self, terms):
+        nt = getattr(self, "n_train", None)
+        self.n_train = None
+        try:
+            return self.design(terms)
+        finally:
+            self.n_train = nt
+
+    def residual_all(self, base, terms, values) -> np.ndarray:
+        """Body rows of b − A x over every window (the held-out ones too), (nw, 3)."""
+        A, b, _ = self._all(terms)
+        x = np.concatenate([np.asarray(base, float)] + [np.asarray(v, float) for v in values])
+        r = b - A @ x
+        nw = self.T.shape[0]
+        return r[: nw * 3].reshape(-1, 3)
+
+    def wheel_residual_all(self, base, terms, values) -> np.ndarray:
+        A, b, _ = self._all(terms)
+        x = np.concatenate([np.asarray(base, float)] + [np.asarray(v, float) for v in values])
+        r = b - A @ x
+        nw = self.T.shape[0]
+        return r[nw * 3:].reshape(-1, self.N)
+
+    def omega_error(self, residual: np.ndarray, rows=slice(None)) -> np.ndarray:
         """Window-ahead body-rate prediction error (rad/s), rows (nw, 3)."""
         r = residual.reshape(-1, 3)
-        return (r * self.T) @ self.Jinv.T
+        return (r * self.T[rows]) @ self.Jinv.T
 
     def regressor(self, term, base, terms, values):
+        if term.effect in ("coulomb_friction", "viscous_friction") and term.wheel is None:
+            return "window-mean |Omega| of all wheels (rad/s)", np.abs(self.Om).mean(axis=1)
         if term.effect == "coulomb_friction" or term.effect == "viscous_friction":
             return f"window-mean Omega{term.wheel} (rad/s)", self.Om[:, term.wheel - 1]
+        if term.effect == "axis_misalignment":
+            return f"window-mean u{term.wheel} (N·m)", self.Uw[:, term.wheel - 1]
+        if term.effect == "wheel_imbalance":
+            i = term.wheel - 1
+            return (f"window-mean |Ω{term.wheel}² e(ψ{term.wheel})| (rad²/s²)",
+                    np.hypot(self.imb_c[:, i], self.imb_s[:, i]))
+        if term.effect == "inertia_error":
+            return "|window-mean ω̇| (rad/s²)", np.linalg.norm(self.omega_step / self.T, axis=1)
         if term.effect == "gravity_gradient":
             return "gravity-gradient torque |.| (N·m)", np.linalg.norm(self.gg, axis=1)
         return "time (s)", self.t_mid
