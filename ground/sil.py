@@ -495,6 +495,8 @@ def effectiveness_true(truth_log_path, t_cmd_s, u_cmd_Nm, max_torque_Nm: float, 
         log = read_truth_log(truth_log_path)
     except (OSError, ValueError, IndexError):
         return None
+    if "t_s" not in log:          # empty (the drives process was killed before its first flush)
+        return None
     tr = log["t_s"]
     if tr.size < 2:
         return None
