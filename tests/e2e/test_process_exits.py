@@ -103,7 +103,9 @@ def test_flight_child_stops_when_the_ground_is_killed(tmp_path):
     names = [e.get("event") for e in ev]
     assert "safe_state" in names
     stopped = [e for e in ev if e.get("event") == "stopped"]
-    assert len(stopped) == 1 and stopped[0]["signal"] == "parent exited"
+    # the orderly stop: by the parent watch ("parent exited") or by PR_SET_PDEATHSIG's SIGTERM
+    # when that signal wins the race with the reparenting the watch looks at (seen once under load)
+    assert len(stopped) == 1 and stopped[0]["signal"] in ("parent exited", "SIGTERM")
     # its logs flushed: the control log ends with a complete row
     (tlm,) = sorted((out / "flight" / "logs").glob("telemetry-*.csv"))
     text = tlm.read_text()
