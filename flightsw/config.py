@@ -254,6 +254,9 @@ class ControllerConfig:
     icl_forgetting_s: float = field(default=0.0, metadata=rng(ge=0))        # 0: no forgetting
     null_excitation_rad_s: float = field(default=0.0, metadata=rng(ge=0))   # 0: no null-motion excitation
     null_excitation_period_s: float = field(default=60.0, metadata=rng(gt=0))
+    # residual gate of the excitation: amplitude x r2 / (r2 + ref^2), r2 the low-pass (time constant: the
+    # excitation period) of |residual_Nm|^2, the torque the model does not explain (0: full amplitude always)
+    null_excitation_residual_ref_Nm: float = field(default=0.0, metadata=rng(ge=0))
 
     def validate(self):
         n = len(self.spin_axes)

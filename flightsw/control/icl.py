@@ -128,6 +128,7 @@ class ICLParams:
     icl_forgetting_s: float = 0.0            # issue 17: 0 = off
     null_excitation_rad_s: float = 0.0       # issue 17: 0 = off
     null_excitation_period_s: float = 60.0
+    null_excitation_residual_ref_Nm: float = 0.0  # issue 17: 0 = full amplitude always
 
     @property
     def n(self) -> int:
@@ -174,7 +175,8 @@ class ICLParams:
             constant_torque_Nm=tc,
             icl_forgetting_s=float(getattr(c, "icl_forgetting_s", 0.0)),
             null_excitation_rad_s=float(getattr(c, "null_excitation_rad_s", 0.0)),
-            null_excitation_period_s=float(getattr(c, "null_excitation_period_s", 60.0)))
+            null_excitation_period_s=float(getattr(c, "null_excitation_period_s", 60.0)),
+            null_excitation_residual_ref_Nm=float(getattr(c, "null_excitation_residual_ref_Nm", 0.0)))
 
 
 def null_excitation_vector(G: np.ndarray) -> np.ndarray:
@@ -212,6 +214,8 @@ def _layout(n: int):
                  ("scr", 3 * 16), ("jac", n * n), ("tmpn", 4 * n)]
     sizes_par += [("tforget", 1), ("nexa", 1), ("nexw", 1), ("nexv", n)]        # issue 17
     sizes_buf += [("latch", 1)]                                                    # issue 17
+    sizes_par += [("nexref", 1)]                   # issue 17: misfit-gated excitation
+    sizes_buf += [("nexg", 1), ("nexr", 1)]
     out = {}
     for prefix, sizes in (("P_", sizes_par), ("B_", sizes_buf)):
         off = 0
@@ -236,6 +240,8 @@ _KEYS = ["P_J", "P_Jinv", "P_G", "P_Jrw", "P_umax", "P_K", "P_alpha", "P_beta", 
 # issue 17 (forgetting, null-motion excitation, the latched ICL switch)
 _KEYS += ["P_tforget", "P_nexa", "P_nexw", "P_nexv", "B_latch"]
 P_tforget, P_nexa, P_nexw, P_nexv, B_latch = range(len(_KEYS) - 5, len(_KEYS))
+_KEYS += ["P_nexref", "B_nexg", "B_nexr"]
+P_nexref, B_nexg, B_nexr = range(len(_KEYS) - 3, len(_KEYS))
 
 
 # ---- kernels ------------------------------------------------------------------------------------
@@ -503,6 +509,10 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
                 for j in range(n):
                     acc -= G[i * n + j] * up[j] * ds * th[j]
                 res[i] = acc / ds
+            if par[L[P_nexref]] > 0.0:              # issue 17: r2 <- low-pass of |res|^2 (time constant T)
+                kf = ds * par[L[P_nexw]] / (2.0 * math.pi)
+                kf = 1.0 if kf > 1.0 else kf
+                buf[L[B_nexr]] += kf * (res[0] * res[0] + res[1] * res[1] + res[2] * res[2] - buf[L[B_nexr]])
             if buf[L[B_frozen]] == 0.0:
                 tforget = par[L[P_tforget]]
                 if tforget > 0.0:                   # issue 17: exponential forgetting
@@ -562,6 +572,14 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
     if nexa != 0.0:                                 # issue 17: null-motion excitation P^ x(t)
         nexv = par[L[P_nexv]:L[P_nexv] + n]
         c = -nexa * math.cos(par[L[P_nexw]] * t_s)
+        nexref = par[L[P_nexref]]
+        if nexref > 0.0:                            # residual gate: g = r2 / (r2 + ref^2)
+            r2 = buf[L[B_nexr]]
+            gex = r2 / (r2 + nexref * nexref) if r2 > 0.0 else 0.0
+        else:
+            gex = 1.0
+        buf[L[B_nexg]] = gex
+        c *= gex
         for i in range(n):
             unull[i] = c * nexv[i]
         null_project(G, th, n, unull, v, ths)
@@ -686,6 +704,7 @@ class ICLController:
         put("P_nexa", p.wheel_inertia_kg_m2 * p.null_excitation_rad_s * w_ex)
         put("P_nexw", w_ex)
         put("P_nexv", null_excitation_vector(G) if p.null_excitation_rad_s > 0 else np.zeros(n))
+        put("P_nexref", p.null_excitation_residual_ref_Nm)
         self._par = par
         self._buf = np.zeros(lay["B_size"])
         self._W = np.zeros((4, 3, 3))
@@ -708,6 +727,7 @@ class ICLController:
         self.sigma_BR = view("B_sBR", 3)
         self.S_YY = view("B_SYY", n * n).reshape(n, n)
         self.S_YU = view("B_SYU", n)
+        self.excitation_gain = view("B_nexg", 1)      # issue 17: the misfit gain of the last step
         self._i_havep = L["B_havep"]
         self._i_tres = L["B_tres"]
         self._i_frozen = L["B_frozen"]

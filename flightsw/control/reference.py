@@ -81,6 +81,8 @@ class ReferenceICLController:
         self._frozen = False
         self._t_reset = None
         self._latched = False
+        self.excitation_gain = 0.0
+        self._r2 = 0.0
 
     def excitation_vector(self):
         """Issue 17: v = P_G e_k / |P_G e_k|, k = argmax diag(P_G) (numpy.argmax: first on ties)."""
@@ -134,6 +136,9 @@ class ReferenceICLController:
                 Yi = G @ np.diag(up) * ds
                 bi = J @ (w - wp) + 0.5 * ds * (fp + f) - 0.5 * ds * (dp + dk)
                 self.residual_Nm = (bi - Yi @ self.theta_hat) / ds
+                if p.null_excitation_residual_ref_Nm > 0:     # low-pass of |residual|^2, time constant T
+                    kf = min(ds / p.null_excitation_period_s, 1.0)
+                    self._r2 += kf * (float(self.residual_Nm @ self.residual_Nm) - self._r2)
                 if not self._frozen:
                     keep = np.exp(-ds / p.icl_forgetting_s) if p.icl_forgetting_s > 0 else 1.0
                     self.S_YY = keep * self.S_YY + Yi.T @ Yi
@@ -156,6 +161,11 @@ class ReferenceICLController:
         if p.null_excitation_rad_s > 0:     # issue 17: null-motion excitation
             w_ex = 2.0 * np.pi / p.null_excitation_period_s
             x = -p.wheel_inertia_kg_m2 * p.null_excitation_rad_s * w_ex * np.cos(w_ex * t_s) * self.excitation_vector()
+            self.excitation_gain = 1.0
+            ref = p.null_excitation_residual_ref_Nm
+            if ref > 0:                             # residual gate: g = r2 / (r2 + ref^2)
+                self.excitation_gain = self._r2 / (self._r2 + ref ** 2) if self._r2 > 0 else 0.0
+            x = self.excitation_gain * x
             Phat = np.eye(self.n) - np.linalg.pinv(A) @ A
             u = u + Phat @ x
         u = np.clip(u, -p.max_torque_Nm, p.max_torque_Nm)
