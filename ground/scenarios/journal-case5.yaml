@@ -1,5 +1,5 @@
 name: journal-case5
-description: "Journal case 5 (as reproduced here): 4 wheels, wheel 3 health decays logarithmically from 500 s and drops to 0.2. The journal truncates the ICL sums and resets them periodically; here the memory forgets exponentially (300 s) and a null-motion excitation of the wheels keeps information coming in the nadir hold, where the attitude profile carries almost none (issue 17)."
+description: "Journal case 5 (as reproduced here): 4 wheels, wheel 3 health decays logarithmically from 500 s and drops to 0.2. The journal truncates the ICL sums and resets them periodically; here the memory forgets exponentially (120 s) and a null-motion excitation of the wheels, gated by the model residual, keeps information coming in the nadir hold, where the attitude profile carries almost none, while the model does not explain the data (issue 17)."
 satellite: satellite-journal.yaml
 controller:
   K: 0.5
@@ -14,9 +14,13 @@ controller:
   # Issue 17. The journal's variant (icl_mode: truncate, reset_period_s: 1000) ends at theta_hat_3 = 0.54
   # against 0.2: after the last reset the nadir hold excites almost nothing and the ICL term stays off.
   icl_mode: accumulate
-  icl_forgetting_s: 300.0          # exponential forgetting of S_YY, S_YU (a sample 300 s old weighs 1/e)
-  null_excitation_rad_s: 50.0      # null-motion excitation: about +-50 rad/s of wheel speed along null(G diag(theta_hat))
-  null_excitation_period_s: 20.0   # torque amplitude J_RW * 50 * 2 pi / 20 = 0.9 mN m (4.5 % of the 20 mN m limit)
+  icl_forgetting_s: 120.0          # exponential forgetting of S_YY, S_YU (a sample 120 s old weighs 1/e)
+  null_excitation_rad_s: 150.0     # null-motion excitation: up to +-150 rad/s of wheel speed along null(G diag(theta_hat))
+  null_excitation_period_s: 20.0   # torque amplitude J_RW * 150 * 2 pi / 20 = 2.7 mN m (13.5 % of the 20 mN m limit)
+  # the excitation only while the model fails to explain the data: amplitude x r2 / (r2 + ref^2), r2 the
+  # 20 s low-pass of |residual|^2; ref = 3e-7 N m, about the residual of theta_hat_3 off by 1e-4 under the
+  # full excitation (measured), so the gain is 1/2 there and falls off quadratically below it
+  null_excitation_residual_ref_Nm: 3.0e-7
 fault_injection:
   - {wheel: 3, kind: log_decay, value: 0.2, start_s: 500, duration_s: 1500}
 command: {mode: current}

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from flightsw.config import ControllerConfig, EffectConfig
-from flightsw.control.icl import (ICLController, ICLParams, alloc_pinv_apply,
+from flightsw.control.icl import (B_nexr, ICLController, ICLParams, alloc_pinv_apply,
                                   null_space_projector, sym_eig_min)
 from flightsw.control.reference import ReferenceICLController, B_of, Bdot_of, C_of, skew
 
@@ -33,6 +33,10 @@ CONFIGS = {
                                          theta_init=0.9, theta_max=1.0),
     "6w-forget-excite": cfg6(max_torque_Nm=1.0, lambda_bar=1e-9, icl_forgetting_s=2.0,
                              null_excitation_rad_s=30.0, null_excitation_period_s=5.0),
+    # issue 17: the excitation gated by the low-passed model residual (ref chosen so the gain moves, 0.4..0.8)
+    "4w-forget-excite-gated": ControllerConfig(icl_forgetting_s=5.0, null_excitation_rad_s=50.0,
+                                               null_excitation_period_s=3.0, lambda_bar=1e-9, max_torque_Nm=1.0,
+                                               theta_init=0.9, theta_max=1.0, null_excitation_residual_ref_Nm=0.03),
 }
 
 
@@ -68,6 +72,8 @@ def test_law_matches_reference_trajectory(name):
         np.testing.assert_allclose(a.residual_Nm, b.residual_Nm, rtol=1e-6, atol=1e-12)
         assert abs(a.lambda_min - b.lambda_min) <= 1e-9 * max(1e-30, np.abs(b.S_YY).max())
         assert a.icl_active == b.icl_active
+        if p.null_excitation_residual_ref_Nm > 0:
+            assert abs(a.excitation_gain[0] - b.excitation_gain) <= 1e-12
     if name == "4w-truncate-reset":
         assert a.steps == 300
 
@@ -296,3 +302,40 @@ def test_forgetting_weights_old_samples_and_latches_the_switch():
         if seen_on:
             assert a.icl_active
     assert seen_on and a.lambda_min < 0.1 * c.lambda_bar      # forgotten below lambda_bar, still on
+
+
+def test_excitation_gate_follows_the_low_passed_residual():
+    """Issue 17: with null_excitation_residual_ref_Nm = ref the excitation is scaled by r2 / (r2 + ref^2),
+    r2 the first-order low-pass (time constant T, the excitation period) of |residual_Nm|^2, recomputed
+    here from the law's own residual outputs; 0 before any residual (the first step), floor 0."""
+    T, ref, dt = 3.0, 0.03, 0.1
+    c = ControllerConfig(icl_forgetting_s=5.0, null_excitation_rad_s=50.0, null_excitation_period_s=T,
+                         lambda_bar=1e-9, max_torque_Nm=1.0, theta_init=0.9, theta_max=1.0,
+                         null_excitation_residual_ref_Nm=ref)
+    a = ICLController(ICLParams.from_config(c), dt)
+    rng = np.random.default_rng(11)
+    r2 = 0.0
+    gains = []
+    for k in range(200):
+        drive_inputs(a, rng, k, 4)
+        a.step(dt * k)
+        if k > 0:
+            r2 += (dt / T) * (float(a.residual_Nm @ a.residual_Nm) - r2)
+        expect = r2 / (r2 + ref ** 2)
+        assert a.excitation_gain[0] == pytest.approx(expect, rel=1e-9, abs=1e-15)
+        gains.append(expect)
+    assert gains[0] == 0.0 and 0.2 < min(gains[20:]) and max(gains) < 0.95    # the gate really moved
+    # with the data explained (no residual: nothing moves, theta_hat = 1 = truth) the gain decays to 0
+    b = ICLController(ICLParams.from_config(c), dt)
+    b._buf[b._L[B_nexr]] = 1.0                   # r2 = 1 N^2 m^2: start fully open
+    b.theta_hat[:] = 1.0
+    for k in range(600):
+        b.step(dt * k)
+        if k == 0:
+            assert b.excitation_gain[0] == pytest.approx(1.0 / (1.0 + ref ** 2), rel=1e-12)
+            u_open = np.linalg.norm(b.u_Nm)          # open: the excitation is there (cos(0) = 1)
+            assert u_open > 1e-3
+        np.testing.assert_allclose(b.residual_Nm, 0.0, atol=1e-15)
+    r2 = (1.0 - dt / T) ** 599                   # 599 samples of zero residual
+    assert b.excitation_gain[0] == pytest.approx(r2 / (r2 + ref ** 2), rel=1e-6)
+    assert b.excitation_gain[0] < 1e-5 and np.linalg.norm(b.u_Nm) < 1e-5 * u_open    # closed

@@ -100,6 +100,10 @@ def test_case5_tracks_the_changing_health_with_forgetting_and_null_motion_excita
         assert p5 <= 1.01 * p1
     s_br = np.linalg.norm(np.column_stack([r.ts.col(f"sigma_BR{j}") for j in (1, 2, 3)]), axis=1)
     assert s_br[last].max() < 0.01                      # the excitation keeps the final hold settled
+    if sc.controller.null_excitation_residual_ref_Nm > 0:     # gated: off once the model explains the data
+        from ground.paper_report import excitation_cost
+        swing = excitation_cost(r.ts, r.ts, sc.controller.null_excitation_period_s)["with"]["wheel_speed_swing_rad_s"]
+        assert swing < 0.01 * sc.controller.null_excitation_rad_s
     jv = with_controller(sc, icl_mode="truncate", reset_period_s=1000.0, icl_forgetting_s=0.0,
                          null_excitation_rad_s=0.0)
     rj = run_mil(jv, quiet=True)
@@ -107,10 +111,12 @@ def test_case5_tracks_the_changing_health_with_forgetting_and_null_motion_excita
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 17 goal not met: in case 5's final nadir hold the null-motion "
-                   "excitation moves the body while theta_hat lags the changing health; max |sigma_BR| over "
-                   "the last 1000 s is ~9.5e-6 against case 1's ~9.1e-9 (peaks after the switches and the "
-                   "run's mean match case 1 within 0.1 %)")
+@pytest.mark.xfail(strict=True, reason="issue 17 goal not met: with the residual-gated excitation (ref 3e-7 N m, "
+                   "+-150 rad/s, forgetting 120 s) the excitation is off from ~2850 s and theta_hat_3 is within 6.3e-5 "
+                   "of phi_3 over the last 1000 s, but max |sigma_BR| there is 1.19e-7 (at 3000 s, decaying to 1.8e-8 "
+                   "at 4000 s) against case 1's 9.1e-9: the body motion G (Phi - Theta_hat) P x while theta_hat "
+                   "converges after the last slew (2000-2850 s) leaves a slowly decaying attitude error, and "
+                   "theta_hat_3 - phi_3 = 6e-5 misallocates the hold torque (about 1.3e-4 |sigma_BR| per unit error)")
 def test_case5_final_hold_attitude_no_worse_than_case1(case1):
     _, r5, _ = _metrics("journal-case5")
     _, r1, _ = case1
