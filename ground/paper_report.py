@@ -311,11 +311,14 @@ def _case5_notes(sc, res, m, case1_ts=None) -> list[str]:
     m["case5"] = s5
     c = sc.controller
     out = [f"Goal (issue 17): θ̂_{s5['wheel']} within 0.05 of φ_{s5['wheel']}(t) over the last 1000 s: max error "
-           f"{s5['max_abs_error_last_1000_s']:.4f} ({'met' if s5['max_abs_error_last_1000_s'] < 0.05 else 'NOT met'}); "
+           f"{s5['max_abs_error_last_1000_s']:.3g} ({'met' if s5['max_abs_error_last_1000_s'] < 0.05 else 'NOT met'}); "
            f"θ̂ at the end {s5['theta_hat_end']:.4f} against φ = {s5['phi_end']:.3f}.",
            f"ICL memory: exponential forgetting, {c.icl_forgetting_s:g} s, instead of the journal's truncation and "
-           f"reset; null-motion excitation ±{c.null_excitation_rad_s:g} rad/s, period {c.null_excitation_period_s:g} s "
-           f"(flightsw/control/icl.py). The journal's variant on the same case (truncate, reset every 1000 s): max "
+           f"reset; null-motion excitation ±{c.null_excitation_rad_s:g} rad/s, period {c.null_excitation_period_s:g} s"
+           + (f", gated by the model residual: amplitude × r²/(r² + ref²), r² the {c.null_excitation_period_s:g} s low-pass "
+              f"of |residual|², ref = {c.null_excitation_residual_ref_Nm:g} N·m, so the excitation runs only while θ̂ does "
+              "not explain the data" if c.null_excitation_residual_ref_Nm > 0 else "")
+           + " (flightsw/control/icl.py). " f"The journal's variant on the same case (truncate, reset every 1000 s): max "
            f"error {s5['journal_variant']['max_abs_error_last_1000_s']:.3f}, θ̂ at the end "
            f"{s5['journal_variant']['theta_hat_end']:.3f}: after the last reset the nadir hold carries almost no "
            "information and the ICL term stays off."]
@@ -331,12 +334,13 @@ def _case5_notes(sc, res, m, case1_ts=None) -> list[str]:
                  f"Whole run (slews included): case 5 / case 1 = {w5['mean'] / w1['mean']:.4f}; final nadir hold: "
                  f"case 5 is {'below' if a5['max'] <= a1['max'] else 'ABOVE'} case 1's level "
                  f"({a5['max'] / a1['max']:.3g}×): the excitation moves the body by G (Φ − Θ̂) P̂ x while θ̂ is not "
-                 "exact, still far under the 0.01 settling line")
+                 "exact (with the gate: while θ̂ converges after the last slew, an attitude error that then decays "
+                 "slowly), still far under the 0.01 settling line")
     out.append(line + ".")
     if "cost" in s5:
         cw, cn = s5["cost"]["with"], s5["cost"]["without"]
         out.append(f"Cost of the excitation (last 1000 s, against the same case without it): wheel-speed swing "
-                   f"{cw['wheel_speed_swing_rad_s']:.1f} rad/s (without: {cn['wheel_speed_swing_rad_s']:.2f}), max |Ω| over "
+                   f"{cw['wheel_speed_swing_rad_s']:.3g} rad/s (without: {cn['wheel_speed_swing_rad_s']:.3g}), max |Ω| over "
                    f"the run {cw['max_abs_wheel_speed_rad_s']:.0f} rad/s (without: {cn['max_abs_wheel_speed_rad_s']:.0f}); mean "
                    f"shaft power Σ|u Ω| {1e3 * cw['mean_shaft_power_W']:.2f} mW (without: {1e3 * cn['mean_shaft_power_W']:.3f} mW); "
                    f"torque amplitude {1e3 * s5['excitation_torque_amplitude_Nm']:.2f} mN·m.")
