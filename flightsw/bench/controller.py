@@ -88,10 +88,10 @@ def factory_controller_full():
 
 
 def factory_controller_forget_excite():
-    """Issue 17's options on (forgetting memory, latched switch, null-motion excitation), 4 wheels."""
+    """Issue 17's options on (forgetting memory, latched switch, residual-gated null-motion excitation), 4 wheels."""
     import dataclasses
     p = dataclasses.replace(_make(4), icl_forgetting_s=30.0, null_excitation_rad_s=20.0,
-                            null_excitation_period_s=20.0)
+                            null_excitation_period_s=20.0, null_excitation_residual_ref_Nm=1e-6)
     return _stepper(ICLController(p, 0.1), 4)
 
 

@@ -63,6 +63,14 @@ Time-varying health (issue 17, journal case 5; both off by default):
   which is what the ICL regression measures. It cannot see theta~ parallel to theta_hat (a
   null motion of G diag(theta_hat) is one of G diag(c theta_hat) for every c): that direction
   comes from the attitude torques.
+- ``null_excitation_residual_ref_Nm`` = ref > 0: the excitation only while the model fails to
+  explain the data (information when it is needed, in the spirit of Weiss et al.'s receding-
+  horizon rule): x(t) is scaled by g = r2 / (r2 + ref^2), r2 <- r2 + min(ds / T, 1) (|res|^2 - r2)
+  the first-order low-pass (time constant T) of |residual_Nm|^2, updated with each ICL sample.
+  g is 0 before the first sample, 1/2 at |res| = ref, ~ r2 / ref^2 below it (floor 0): with
+  theta_hat = theta the excitation moves no body, the residual decays and the excitation with it;
+  a health change shows in the residual of the attitude torques and opens the gate again.
+  ref = 0 (default): g = 1 always.
 
 Kernels are ``@njit(cache=True, _nrt=False)``: with numba's reference-counted runtime on, the
 dispatcher mallocs one MemInfo per array argument per call (measured with
@@ -214,7 +222,7 @@ def _layout(n: int):
                  ("scr", 3 * 16), ("jac", n * n), ("tmpn", 4 * n)]
     sizes_par += [("tforget", 1), ("nexa", 1), ("nexw", 1), ("nexv", n)]        # issue 17
     sizes_buf += [("latch", 1)]                                                    # issue 17
-    sizes_par += [("nexref", 1)]                   # issue 17: misfit-gated excitation
+    sizes_par += [("nexref", 1)]                   # issue 17: residual-gated excitation
     sizes_buf += [("nexg", 1), ("nexr", 1)]
     out = {}
     for prefix, sizes in (("P_", sizes_par), ("B_", sizes_buf)):
