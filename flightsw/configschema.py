@@ -37,6 +37,18 @@ class ConfigError(ValueError):
         super().__init__(f"{where}: {self.key}: {reason}")
 
 
+def load_or_report(load, *args, **kwargs):
+    """``load(*args, **kwargs)``; on ConfigError, ``error: FILE[:LINE]: KEY: REASON`` on stderr
+    and None, for a command line that then exits 2 (``cfg = load_or_report(...)``,
+    ``if cfg is None: return 2``)."""
+    try:
+        return load(*args, **kwargs)
+    except ConfigError as e:
+        import sys
+        print(f"error: {e}", file=sys.stderr)
+        return None
+
+
 def rng(*, gt: float | None = None, ge: float | None = None, lt: float | None = None,
         le: float | None = None, length: int | None = None, unit_norm: bool = False,
         doc: str = "") -> dict:

@@ -45,6 +45,7 @@ from flightsw import telemetry as ftlm
 from flightsw import jitstats
 from flightsw.clock import LockstepClock, WallClock
 from flightsw.config import ConfigError, emulated_hardware, load_flight_config
+from flightsw.configschema import load_or_report
 from flightsw.ports import SystemStatePayload
 from flightsw.scheduler import build_scheduler, setup_realtime
 from flightsw.sdnotify import Notifier
@@ -249,10 +250,8 @@ def main(argv: list[str]) -> int:
     if args.duration is not None and not args.duration > 0:
         print(f"error: --duration: must be > 0, got {args.duration}", file=sys.stderr)
         return 2
-    try:
-        cfg = load_flight_config(args.config, require_hardware=True)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
+    cfg = load_or_report(load_flight_config, args.config, require_hardware=True)
+    if cfg is None:
         return 2
 
     log = flog.configure(cfg.logging.level)

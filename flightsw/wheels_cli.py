@@ -172,7 +172,7 @@ def _table(rows) -> str:
 
 
 def scan_main(argv) -> int:
-    from flightsw.config import ConfigError
+    from flightsw.configschema import load_or_report
     from flightsw.drivers.epos4.emulator import WallClock
     ap = argparse.ArgumentParser(prog="flightsw wheels scan")
     ap.add_argument("--config")
@@ -183,10 +183,8 @@ def scan_main(argv) -> int:
     ap.add_argument("--channel", help="e.g. can0 (overrides can.channel)")
     ap.add_argument("--bitrate", type=int, help="bit/s (overrides can.bitrate)")
     args = ap.parse_args(argv)
-    try:
-        cfg = _load(args.config)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
+    cfg = load_or_report(_load, args.config)
+    if cfg is None:
         return 2
     if args.interface or args.channel or args.bitrate:
         import dataclasses
@@ -331,7 +329,7 @@ def _plot(path, t, cmd, meas, model, profile):
 
 
 def test_main(argv) -> int:
-    from flightsw.config import ConfigError
+    from flightsw.configschema import load_or_report
     from flightsw.drivers.epos4.driver import BringUpError
     ap = argparse.ArgumentParser(prog="flightsw wheels test")
     ap.add_argument("--config")
@@ -340,10 +338,8 @@ def test_main(argv) -> int:
     ap.add_argument("--period", type=float, default=0.01, help="SYNC period, s")
     ap.add_argument("--time-constant", type=float, default=0.05, help="model velocity-loop time constant, s")
     args = ap.parse_args(argv)
-    try:
-        cfg = _load(args.config)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
+    cfg = load_or_report(_load, args.config)
+    if cfg is None:
         return 2
     if args.period <= 0 or args.time_constant <= 0:
         print("error: --period and --time-constant must be > 0", file=sys.stderr)

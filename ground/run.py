@@ -20,7 +20,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from flightsw.configschema import ConfigError
+from flightsw.configschema import ConfigError, load_or_report
 
 
 def run_mil_mode(sc, args) -> dict:
@@ -176,10 +176,8 @@ def main(argv: list[str]) -> int:
         from ground.mil import Progress
         Progress.LINE_PERIOD_S = args.progress_every
     from ground.scenario import load_scenario
-    try:
-        sc = load_scenario(args.scenario)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
+    sc = load_or_report(load_scenario, args.scenario)
+    if sc is None:
         return 2
     try:
         m = RUNNERS[args.mode](sc, args)

@@ -77,7 +77,7 @@ def _stat(d):
 
 def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0, quiet: bool = False) -> dict:
     """flightsw-profile against the SIL service during a real-time HIL-a run of ``seconds``."""
-    from ground.sil import free_udp_port
+    from flightsw.netutil import free_udp_port
     port = free_udp_port()
     pj = out / "profile.json"
     cmd = [sys.executable, "-m", "tools.flightsw_profile", "--wait-for-pid", "--baseline-seconds", str(baseline_s),

@@ -57,6 +57,7 @@ import yaml
 
 from flightsw.configschema import to_dict
 from flightsw.link.auth import write_key_file
+from flightsw.netutil import free_udp_port
 from ground.dynamics import Propagator
 from ground.effects import TruthEffects
 from ground.guidance import Guidance
@@ -74,14 +75,6 @@ class SilError(RuntimeError):
 
 
 FLIGHT_POLL_S = 0.2     # while waiting for telemetry, how often the ground checks the flight is alive
-
-
-def free_udp_port(host: str = "127.0.0.1") -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind((host, 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 # --------------------------------------------------------------------------------------------

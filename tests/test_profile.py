@@ -25,6 +25,7 @@ from hypothesis import given, settings, strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from flightsw.netutil import free_udp_port  # noqa: E402
 from tools.flightsw_profile import parse_main_pid, window_counter, ProfileError  # noqa: E402
 
 FAKE_SERVICE = r'''
@@ -92,14 +93,6 @@ if args.get("dump"):
     with open(args["dump"], "w") as f:
         json.dump(durations, f)
 '''
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class Fake:

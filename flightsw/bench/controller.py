@@ -140,8 +140,9 @@ def run(seconds: float = 2.0, alloc: bool = True) -> dict:
     empty = _time(lambda: None, 0.1)
     res["timer_overhead_median_us"] = round(empty[0], 3)
     try:
-        from flightsw.tasks import command_conversion as cc, fault_injection as fi
-        for name, fac in (("fault_injection", fi.bench_factory), ("command_conversion", cc.bench_factory)):
+        from flightsw.bench import factories
+        for name, fac in (("fault_injection", factories.fault_injection_task),
+                          ("command_conversion", factories.command_conversion_task)):
             st = fac()
             for _ in range(200):
                 st()
@@ -158,7 +159,7 @@ def run(seconds: float = 2.0, alloc: bool = True) -> dict:
         b = allocations_per_cycle("flightsw.bench.controller:factory_controller_full")
         res["full_6w_allocations_per_step"] = b["allocations_per_cycle"]
         for name in ("fault_injection", "command_conversion"):
-            c = allocations_per_cycle(f"flightsw.tasks.{name}:bench_factory")
+            c = allocations_per_cycle(f"flightsw.bench.factories:{name}_task")
             res[f"{name}_allocations_per_step"] = c["allocations_per_cycle"]
     return res
 

@@ -36,14 +36,6 @@ TASK_ORDER = ("link_in", "controller", "fault_injection", "command_conversion", 
               "link_out")
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
-
-
 class Rig:
     """The flight topology plus its test equipment (sender, emulator, telemetry sink)."""
 
@@ -53,12 +45,13 @@ class Rig:
         from flightsw.configschema import to_dict
         from flightsw.link import wire
         from flightsw.link.auth import load_key_file, write_key_file
+        from flightsw.netutil import free_udp_port
         from flightsw import topology
 
         self.tmp = Path(tempfile.mkdtemp(prefix="rwhil-bench-cycle-"))
         key = self.tmp / "link.key"
         write_key_file(key)
-        flight_port, self.ground_port = _free_port(), _free_port()
+        flight_port, self.ground_port = free_udp_port(), free_udp_port()
         d = to_dict(FlightConfig())
         d.pop("source")
         d["scheduler"].update({"base_period_s": 0.1, "clock": "lockstep", "policy": "other", "mlockall": False,

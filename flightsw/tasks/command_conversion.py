@@ -183,37 +183,3 @@ def build(cfg, ports, ctx) -> CommandConversionTask:
                            coulomb_friction_Nm=cfg.command.coulomb_friction_Nm,
                            viscous_friction_Nm_s_per_rad=cfg.command.viscous_friction_Nm_s_per_rad)
     return CommandConversionTask(law, ports)
-
-
-def bench_factory():
-    from flightsw.config import FlightConfig
-
-    from flightsw.topology import Ports
-    p = Ports(4)
-    p.torque_applied.u_Nm[:] = [0.01, -0.02, 0.005, 0.0]
-    p.wheel_state.available[:] = True          # all wheels up: the integrating path
-    task = build(FlightConfig(), p, None)
-
-    from flightsw.bench.alloc import ticking
-    return ticking(task, 0.1)
-
-
-def bench_factory_current_model():
-    """As bench_factory, current mode with the model inverse (friction at the measured speed)."""
-    import dataclasses
-
-    from flightsw.config import CommandConfig, FlightConfig
-    from flightsw.topology import Ports
-    p = Ports(4)
-    p.torque_applied.u_Nm[:] = [0.01, -0.02, 0.005, 0.0]
-    p.wheel_state.available[:] = True
-    p.wheel_state.speed_rad_s[:] = [100.0, -100.0, 0.2, 100.0]
-    cfg = FlightConfig()
-    cfg = dataclasses.replace(cfg, wheels=dataclasses.replace(cfg.wheels, command_mode="current"),
-                              command=CommandConfig(mode="current", deadband_inverse="model",
-                                                    deadband_compensation_A=0.3, coulomb_friction_Nm=2e-4,
-                                                    viscous_friction_Nm_s_per_rad=1e-7))
-    task = build(cfg, p, None)
-
-    from flightsw.bench.alloc import ticking
-    return ticking(task, 0.1)

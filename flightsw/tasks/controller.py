@@ -202,19 +202,3 @@ def build(cfg, ports, ctx) -> ControllerTask:
                 log.warning("controller_counters", **task.counters())
         ctx.closers.append(report)
     return task
-
-
-def bench_factory():
-    from flightsw.config import FlightConfig
-    from flightsw.topology import Ports
-    p = Ports(4)
-    p.estimate.valid = True
-    p.estimate.omega_BN_B[:] = [0.001, 0.002, -0.001]
-    p.estimate.sigma_RN[0] = 0.1
-    p.estimate.sigma_BN[:] = [0.05, -0.02, 0.1]
-    p.estimate.r_hat_N[:] = [0.6, 0.0, 0.8]          # the orbit path (r_hat_B) runs every cycle
-    p.estimate.mean_motion_rad_s = 1.1e-3
-    task = build(FlightConfig(), p, None)
-
-    from flightsw.bench.alloc import ticking
-    return ticking(task, 0.1)

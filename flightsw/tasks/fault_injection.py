@@ -133,19 +133,3 @@ class FaultInjectionTask:
 def build(cfg, ports, ctx) -> FaultInjectionTask:
     n = len(cfg.controller.spin_axes)
     return FaultInjectionTask(FaultInjector(n, cfg.fault_injection), ports)
-
-
-def bench_factory():
-    from flightsw.config import FaultProfileConfig
-
-    from flightsw.topology import Ports
-    p = Ports(4)
-    p.torque_cmd.u_Nm[:] = [0.01, -0.02, 0.005, 0.0]
-    law = FaultInjector(4, (FaultProfileConfig(wheel=3, kind="log_decay", value=0.5, start_s=10, duration_s=100),
-                            FaultProfileConfig(wheel=1, kind="intermittent", value=0.3, start_s=1,
-                                               duration_s=2, period_s=5),
-                            FaultProfileConfig(wheel=4, kind="disabled", start_s=50)))
-    task = FaultInjectionTask(law, p)
-
-    from flightsw.bench.alloc import ticking
-    return ticking(task, 0.1)

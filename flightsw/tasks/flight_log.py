@@ -102,25 +102,3 @@ def build(cfg, ports, ctx) -> FlightLogTask:
         from flightsw.link.udp import M_SEQ
         seq = meta[M_SEQ:M_SEQ + 1]
     return FlightLogTask(ports, rec, seq)
-
-
-def bench_factory():
-    import tempfile
-
-    from flightsw.topology import Ports
-
-    class Ctx:
-        recorders: list = []
-        closers: list = []
-
-    class Cfg:
-        class logging:
-            dir = tempfile.mkdtemp(prefix="rwhil-flightlog-")
-            record_capacity = 1 << 20
-    task = build(Cfg, Ports(4), Ctx())
-    box = [0.0]
-
-    def step():
-        box[0] += 0.1
-        task.step(box[0])
-    return step

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -36,13 +35,7 @@ from pathlib import Path
 
 import yaml
 
-
-def _free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
+from flightsw.netutil import free_tcp_port
 
 
 def _spec(tmp: Path, runs: int, duration_s: float) -> Path:
@@ -85,7 +78,7 @@ def _one(camp, engine, workers: int, tmp: Path, tag: str) -> dict:
 class _Cluster:
     def __init__(self, n: int, tmp: Path):
         bindir = Path(sys.executable).parent
-        self.port = _free_port()
+        self.port = free_tcp_port()
         self.address = f"tcp://127.0.0.1:{self.port}"
         self.procs = []
         log = open(tmp / "dask.log", "w")

@@ -10,7 +10,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,18 +19,12 @@ import numpy as np
 import pytest
 import yaml
 
+from flightsw.netutil import free_tcp_port
+
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 GROUNDSIM = [sys.executable, "-m", "ground.cli"]
 VOLATILE = {"wall_s", "worker", "started_utc", "traceback", "wall_time_s", "realtime_ratio", "t_start_unix", "t_end_unix"}
-
-
-def free_tcp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def write_spec(tmp: Path, name="t", runs=6, duration_s=200.0, **extra) -> Path:

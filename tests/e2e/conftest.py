@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
@@ -22,18 +21,11 @@ import pytest
 import yaml
 
 from flightsw.link.auth import write_key_file
+from flightsw.netutil import free_udp_port  # noqa: F401 - the fixtures' and tests' port helper
 from ground.sil import FlightProcess
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = REPO / "config" / "flightsw.yaml"
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 @pytest.fixture

@@ -149,7 +149,8 @@ def test_ground_reports_a_dead_flight(tmp_path):
 def test_no_telemetry_at_all_is_a_clear_error(tmp_path):
     from flightsw.link.auth import write_key_file
     from ground.scenario import load_scenario
-    from ground.sil import SilError, SilOptions, free_udp_port, run_sil
+    from flightsw.netutil import free_udp_port
+    from ground.sil import SilError, SilOptions, run_sil
     key = tmp_path / "link.key"
     write_key_file(key)
     port = free_udp_port()                        # nobody listens there

@@ -69,13 +69,13 @@ def test_task_uses_wheels_config():
 
 def test_zero_allocations():
     from flightsw.bench.alloc import allocations_per_cycle
-    r = allocations_per_cycle("flightsw.tasks.command_conversion:bench_factory", n1=1000, n2=3000, warm=200)
+    r = allocations_per_cycle("flightsw.bench.factories:command_conversion_task", n1=1000, n2=3000, warm=200)
     assert r["allocations_per_cycle"] == 0, r
 
 
 def test_zero_allocations_current_model_inverse():
     from flightsw.bench.alloc import allocations_per_cycle
-    r = allocations_per_cycle("flightsw.tasks.command_conversion:bench_factory_current_model",
+    r = allocations_per_cycle("flightsw.bench.factories:command_conversion_task_current_model",
                               n1=1000, n2=3000, warm=200)
     assert r["allocations_per_cycle"] == 0, r
 

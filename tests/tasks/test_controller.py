@@ -66,7 +66,7 @@ def test_safe_mode_and_invalid_estimate_zero_torque_no_adaptation():
 
 def test_zero_allocations():
     from flightsw.bench.alloc import allocations_per_cycle
-    r = allocations_per_cycle("flightsw.tasks.controller:bench_factory", n1=1000, n2=3000, warm=200)
+    r = allocations_per_cycle("flightsw.bench.factories:controller_task", n1=1000, n2=3000, warm=200)
     assert r["allocations_per_cycle"] == 0, r
 
 

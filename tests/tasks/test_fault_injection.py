@@ -63,5 +63,5 @@ def test_profiles_on_one_wheel_multiply():
 
 def test_task_zero_allocations():
     from flightsw.bench.alloc import allocations_per_cycle
-    r = allocations_per_cycle("flightsw.tasks.fault_injection:bench_factory", n1=1000, n2=3000, warm=200)
+    r = allocations_per_cycle("flightsw.bench.factories:fault_injection_task", n1=1000, n2=3000, warm=200)
     assert r["allocations_per_cycle"] == 0, r

@@ -96,53 +96,51 @@ def statusword_of(state: State, voltage: bool = True) -> int:
     return sw
 
 
+# device control commands (CiA 402 table 'device control commands'): with bit 7 (fault reset)
+# clear, each controlword is exactly one of these, decided bit by bit in this order
+CMD_DISABLE_VOLTAGE, CMD_QUICK_STOP, CMD_SHUTDOWN, CMD_SWITCH_ON, CMD_ENABLE_OPERATION = range(5)
+
+
+def device_command(cw: int) -> int:
+    """The device control command a controlword (bit 7 clear) gives: one of the CMD_* values."""
+    if not cw & 0x02:
+        return CMD_DISABLE_VOLTAGE          # xxxx xx0x
+    if not cw & 0x04:
+        return CMD_QUICK_STOP               # xxxx x01x
+    if not cw & 0x01:
+        return CMD_SHUTDOWN                 # xxxx x110
+    if not cw & 0x08:
+        return CMD_SWITCH_ON                # xxxx 0111
+    return CMD_ENABLE_OPERATION             # xxxx 1111
+
+
+# device side: (state, command) -> next state (CiA 402 transition number); a pair not listed
+# leaves the state as it is
+NEXT_STATE = {
+    (State.SWITCH_ON_DISABLED, CMD_SHUTDOWN): State.READY_TO_SWITCH_ON,                # 2
+    (State.READY_TO_SWITCH_ON, CMD_DISABLE_VOLTAGE): State.SWITCH_ON_DISABLED,         # 7
+    (State.READY_TO_SWITCH_ON, CMD_QUICK_STOP): State.SWITCH_ON_DISABLED,              # 7
+    (State.READY_TO_SWITCH_ON, CMD_SWITCH_ON): State.SWITCHED_ON,                      # 3
+    (State.READY_TO_SWITCH_ON, CMD_ENABLE_OPERATION): State.OPERATION_ENABLED,         # 3 + 4
+    (State.SWITCHED_ON, CMD_DISABLE_VOLTAGE): State.SWITCH_ON_DISABLED,                # 10
+    (State.SWITCHED_ON, CMD_QUICK_STOP): State.SWITCH_ON_DISABLED,                     # 10
+    (State.SWITCHED_ON, CMD_SHUTDOWN): State.READY_TO_SWITCH_ON,                       # 6
+    (State.SWITCHED_ON, CMD_ENABLE_OPERATION): State.OPERATION_ENABLED,                # 4
+    (State.OPERATION_ENABLED, CMD_DISABLE_VOLTAGE): State.SWITCH_ON_DISABLED,          # 9
+    (State.OPERATION_ENABLED, CMD_QUICK_STOP): State.QUICK_STOP_ACTIVE,                # 11
+    (State.OPERATION_ENABLED, CMD_SHUTDOWN): State.READY_TO_SWITCH_ON,                 # 8
+    (State.OPERATION_ENABLED, CMD_SWITCH_ON): State.SWITCHED_ON,                       # 5
+    (State.QUICK_STOP_ACTIVE, CMD_DISABLE_VOLTAGE): State.SWITCH_ON_DISABLED,          # 12
+    (State.QUICK_STOP_ACTIVE, CMD_ENABLE_OPERATION): State.OPERATION_ENABLED,          # 16
+}
+
+
 def next_state(state: State, cw: int, prev_cw: int) -> State:
     """Device side: the state after controlword ``cw`` (CiA 402 table 'device control commands')."""
     if state == State.FAULT:
         if cw & 0x80 and not prev_cw & 0x80:
             return State.SWITCH_ON_DISABLED                     # 15
         return state
-    if state in (State.FAULT_REACTION_ACTIVE, State.NOT_READY_TO_SWITCH_ON):
-        return state
     if cw & 0x80:
         return state                                            # fault reset outside fault: ignored
-    disable_voltage = (cw & 0x02) == 0
-    quick_stop = (cw & 0x06) == 0x02
-    shutdown = (cw & 0x07) == 0x06
-    switch_on = (cw & 0x0F) == 0x07
-    enable = (cw & 0x0F) == 0x0F
-    if state == State.SWITCH_ON_DISABLED:
-        return State.READY_TO_SWITCH_ON if shutdown else state              # 2
-    if state == State.READY_TO_SWITCH_ON:
-        if disable_voltage or quick_stop:
-            return State.SWITCH_ON_DISABLED                                 # 7
-        if switch_on:
-            return State.SWITCHED_ON                                        # 3
-        if enable:
-            return State.OPERATION_ENABLED                                  # 3 + 4
-        return state
-    if state == State.SWITCHED_ON:
-        if disable_voltage or quick_stop:
-            return State.SWITCH_ON_DISABLED                                 # 10
-        if shutdown:
-            return State.READY_TO_SWITCH_ON                                 # 6
-        if enable:
-            return State.OPERATION_ENABLED                                  # 4
-        return state
-    if state == State.OPERATION_ENABLED:
-        if disable_voltage:
-            return State.SWITCH_ON_DISABLED                                 # 9
-        if quick_stop:
-            return State.QUICK_STOP_ACTIVE                                  # 11
-        if shutdown:
-            return State.READY_TO_SWITCH_ON                                 # 8
-        if switch_on:
-            return State.SWITCHED_ON                                        # 5
-        return state
-    if state == State.QUICK_STOP_ACTIVE:
-        if disable_voltage:
-            return State.SWITCH_ON_DISABLED                                 # 12
-        if enable:
-            return State.OPERATION_ENABLED                                  # 16
-        return state
-    return state
+    return NEXT_STATE.get((state, device_command(cw)), state)
