@@ -44,7 +44,7 @@ class SchedulerConfig:
     priority: int = field(default=80, metadata=rng(ge=1, le=99))
     mlockall: bool = True
     gc_gen0_in_slack: bool = False
-    warm_up: bool = True        # compile every flight kernel before READY=1 (flightsw.bench.cycle.warm_up)
+    warm_up: bool = True        # compile every flight kernel before READY=1 (flightsw.warmup.warm_up)
     lockstep_timeout_s: float = field(default=0.1, metadata=rng(gt=0, le=60.0))  # one wait on the sim clock
     # parameters of the test/bench tasks of flightsw.tasks.testing (sleep_s, raise_at_s, ...)
     testing: dict[str, float] = field(default_factory=dict)

@@ -1,7 +1,7 @@
 """Raw pointers for allocation-free numba kernels: one place for the trick the hot paths share.
 
 A numba call boxes each *array* argument into a runtime MemInfo (one heap allocation per
-array per call, measured with :mod:`flightsw.bench.alloc`), while an int argument costs
+array per call, measured with the benchmarks' allocation counter), while an int argument costs
 nothing. Hot-path kernels therefore take the data addresses of preallocated buffers and view
 them with ``numba.carray(p_f64(addr), n)``. The caller keeps the arrays alive and never
 rebinds them (write with ``np.copyto`` / slice assignment, never ``x = new_array``).

@@ -25,7 +25,7 @@ Task exceptions never leave the wheels on a stale command: the exception is coun
 ``enter_safe()`` is called, and the traceback is logged once per task (later exceptions of
 the same task are only counted). The remaining tasks of the tick still run.
 
-Hot path: no allocation per tick (asserted in tests through :mod:`flightsw.bench.alloc`).
+Hot path: no allocation per tick (asserted in tests with the benchmarks' allocation counter).
 Loops over members are ``while`` loops over small-int indices (a ``for`` loop allocates an
 iterator object), counters are floats, times are floats from ``time.monotonic`` /
 ``time.perf_counter``. Nothing is logged per tick.

@@ -264,12 +264,12 @@ def main(argv: list[str]) -> int:
 
     warm = {}
     if cfg.scheduler.warm_up:
-        # JIT warm-up on a throwaway topology, before anything of ours moves: no compilation in
-        # the loop, even on a cold numba cache (a first boot compiles for seconds); reported in
-        # the "started" event
-        from flightsw.bench.cycle import warm_up
+        # JIT warm-up of the configured tasks' kernels, before anything of ours moves: no
+        # compilation in the loop, even on a cold numba cache (a first boot compiles for
+        # seconds); reported in the "started" event
+        from flightsw.warmup import warm_up
         try:
-            warm["warm_up_s"] = round(warm_up(), 3)
+            warm["warm_up_s"] = round(warm_up(cfg), 3)
         except Exception as exc:          # noqa: BLE001 - never fatal: the loop compiles lazily then
             warm["warm_up_error"] = repr(exc)
     warm["numba"] = jitstats.summary()       # compiled here vs loaded from NUMBA_CACHE_DIR (install-time cache)

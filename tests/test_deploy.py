@@ -235,8 +235,9 @@ import ctypes, sys
 libc = ctypes.CDLL(None, use_errno=True)
 if libc.prctl(65, 1, 0, 0, 0) != 0:             # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN (Linux >= 6.3)
     sys.exit(77)
-from flightsw.bench.cycle import warm_up
-warm_up()
+from flightsw.bench.cycle import rig_config
+from flightsw.warmup import warm_up
+warm_up(rig_config("/nonexistent/link.key", 1, 2, "/nonexistent/logs"))
 """
 
 

@@ -8,8 +8,9 @@
   owned by NAME when that account exists) unless it exists.
 - ``render-unit SRC DST --prefix DIR --etc DIR``: the unit with ExecStart= and --config pointing
   at this install.
-- ``warm-up``: compiles every flight kernel into ``$NUMBA_CACHE_DIR`` (the service's own
-  warm-up, :func:`flightsw.bench.cycle.warm_up`) and prints :func:`flightsw.jitstats.summary`
+- ``warm-up [--config FILE]``: compiles every kernel of FILE's tasks (default: the shipped
+  config/flightsw.yaml's) into ``$NUMBA_CACHE_DIR`` (the service's own warm-up,
+  :func:`flightsw.warmup.warm_up`) and prints :func:`flightsw.jitstats.summary`
   as JSON. ``warm-up --expect-cached`` exits 1 when anything was compiled (the cache did not
   serve a fresh process, as the service's first start would be).
 - ``bench --config FILE [--user NAME]``: is the machine ready for the bench? The CAN interface
@@ -105,17 +106,19 @@ def render_unit(src: Path, dst: Path, prefix: str, etc: str) -> int:
 
 # ---- warm-up -------------------------------------------------------------------------------------
 
-def warm_up(expect_cached: bool) -> int:
+def warm_up(expect_cached: bool, config: str | None = None) -> int:
     import flightsw
     from flightsw import jitstats
-    from flightsw.bench.cycle import warm_up as service_warm_up
+    from flightsw.config import load_flight_config
+    from flightsw.warmup import warm_up as service_warm_up
     # numba keys its cache by the source file's path: the kernels must be those the service
     # imports (the venv's site-packages), not a checkout that happens to be the current directory
     if not Path(flightsw.__file__).resolve().is_relative_to(Path(sys.prefix).resolve()):
         print(f"FAILED: flightsw imported from {flightsw.__file__}, not from this venv ({sys.prefix}): "
               f"run from another directory", file=sys.stderr)
         return 1
-    seconds = service_warm_up()
+    cfg = load_flight_config(config or str(Path(__file__).resolve().parents[1] / "config" / "flightsw.yaml"))
+    seconds = service_warm_up(cfg)
     s = jitstats.summary()
     s["warm_up_s"] = round(seconds, 3)
     print(json.dumps(s))
@@ -251,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--etc", default=DEFAULT_ETC)
     w = sub.add_parser("warm-up")
     w.add_argument("--expect-cached", action="store_true")
+    w.add_argument("--config", help="the service's YAML file (default: the shipped config/flightsw.yaml)")
     c = sub.add_parser("bench")
     c.add_argument("--config", required=True)
     c.add_argument("--user")
@@ -260,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "render-unit":
         return render_unit(args.src, args.dst, args.prefix, args.etc)
     if args.cmd == "warm-up":
-        return warm_up(args.expect_cached)
+        return warm_up(args.expect_cached, args.config)
     return bench(args.config, args.user)
 
 

@@ -36,13 +36,31 @@ TASK_ORDER = ("link_in", "controller", "fault_injection", "command_conversion", 
               "link_out")
 
 
+def rig_config(key_file, flight_port: int, ground_port: int, log_dir):
+    """The SIL-like flight config the rig runs (4 emulated drives, velocity commands, link on)."""
+    from flightsw.config import FlightConfig, build
+    from flightsw.configschema import to_dict
+    d = to_dict(FlightConfig())
+    d.pop("source")
+    d["scheduler"].update({"base_period_s": 0.1, "clock": "lockstep", "policy": "other", "mlockall": False,
+                           "cpu_affinity": [],
+                           "rate_groups": [{"name": "control", "divisor": 1, "offset": 0, "budget_s": 0.05,
+                                            "tasks": list(TASK_ORDER[:5])},
+                                           {"name": "io", "divisor": 1, "offset": 0, "budget_s": 0.05,
+                                            "tasks": list(TASK_ORDER[5:])}]})
+    d["link"].update({"enabled": True, "bind_port": flight_port, "ground_port": ground_port,
+                      "key_file": str(key_file), "max_age_s": 60.0})
+    d["telemetry"]["port"] = 0
+    d["logging"].update({"dir": str(log_dir), "record_capacity": 1 << 16})
+    d["can"].update({"channel": f"rwhil-bench-{os.getpid()}", "emulator": "builtin"})
+    return build(FlightConfig, d, "<bench cycle>")
+
+
 class Rig:
     """The flight topology plus its test equipment (sender, emulator, telemetry sink)."""
 
     def __init__(self):
         from flightsw.clock import LockstepClock
-        from flightsw.config import FlightConfig, build
-        from flightsw.configschema import to_dict
         from flightsw.link import wire
         from flightsw.link.auth import load_key_file, write_key_file
         from flightsw.netutil import free_udp_port
@@ -52,20 +70,7 @@ class Rig:
         key = self.tmp / "link.key"
         write_key_file(key)
         flight_port, self.ground_port = free_udp_port(), free_udp_port()
-        d = to_dict(FlightConfig())
-        d.pop("source")
-        d["scheduler"].update({"base_period_s": 0.1, "clock": "lockstep", "policy": "other", "mlockall": False,
-                               "cpu_affinity": [],
-                               "rate_groups": [{"name": "control", "divisor": 1, "offset": 0, "budget_s": 0.05,
-                                                "tasks": list(TASK_ORDER[:5])},
-                                               {"name": "io", "divisor": 1, "offset": 0, "budget_s": 0.05,
-                                                "tasks": list(TASK_ORDER[5:])}]})
-        d["link"].update({"enabled": True, "bind_port": flight_port, "ground_port": self.ground_port,
-                          "key_file": str(key), "max_age_s": 60.0})
-        d["telemetry"]["port"] = 0
-        d["logging"].update({"dir": str(self.tmp / "logs"), "record_capacity": 1 << 16})
-        d["can"].update({"channel": f"rwhil-bench-{os.getpid()}", "emulator": "builtin"})
-        cfg = build(FlightConfig, d, "<bench cycle>")
+        cfg = rig_config(key, flight_port, self.ground_port, self.tmp / "logs")
         self.clock = LockstepClock.manual(0.0)
         self.topo = topology.build(cfg, self.clock, None)
         self.tasks = [self.topo.tasks[n] for n in TASK_ORDER]
@@ -127,23 +132,6 @@ class Rig:
         self.rx.close()
         import shutil
         shutil.rmtree(self.tmp, ignore_errors=True)
-
-
-def warm_up(cycles: int = 5) -> float:
-    """Compile every kernel of the flight cycle (numba JIT, cached on disk) by running a few
-    cycles of a throwaway copy of the full topology: its own virtual CAN bus and emulated
-    drives, its own loopback link, a temporary log folder, all removed afterwards. The service
-    calls it before READY=1 so that no compilation ever happens inside the loop (on a cold
-    cache that takes seconds). Returns the wall time it took."""
-    t0 = time.perf_counter()
-    rig = Rig()
-    try:
-        for _ in range(cycles):
-            rig.send()
-            rig.cycle()
-    finally:
-        rig.close()
-    return time.perf_counter() - t0
 
 
 def _warm_rig(cycles: int = 50) -> Rig:

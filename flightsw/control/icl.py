@@ -66,7 +66,7 @@ Time-varying health (issue 17, journal case 5; both off by default):
 
 Kernels are ``@njit(cache=True, _nrt=False)``: with numba's reference-counted runtime on, the
 dispatcher mallocs one MemInfo per array argument per call (measured with
-flightsw/bench/alloc.py: 1 allocation per array); without it, a call allocates nothing. The
+the benchmarks' allocation counter: 1 allocation per array); without it, a call allocates nothing. The
 kernels never create arrays, so they do not need the runtime.
 
 Model effects (ControllerConfig.effects), sign conventions:

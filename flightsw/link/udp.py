@@ -24,7 +24,7 @@ real length), ``poll`` and ``send``, called from numba kernels through ctypes wi
 buffers: Python's ``recvfrom_into`` would build an address tuple and strings per datagram,
 ``select``/``poll`` a list per call. Everything a valid packet touches is preallocated, so
 ``poll()`` allocates nothing (``tests/link/test_alloc.py`` proves it with
-:mod:`flightsw.bench.alloc`).
+the benchmarks' allocation counter).
 
 Rejections are counted by reason (``counters()`` -> dict, read outside the cycle). The
 source allow-list (``link.allow_sources``: ``"host"`` or ``"host:port"``, IPv4 literals or names

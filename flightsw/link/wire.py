@@ -266,7 +266,7 @@ def sha256_into(data, n, out, st, w, blk, k, h0):
 
 # ----------------------------------------------------------------------------------------
 # raw pointers: a numba call boxes each *array* argument into an NRT MemInfo (one malloc
-# per array per call, measured with flightsw.bench.alloc); an int address costs nothing.
+# per array per call, measured with the benchmarks' allocation counter); an int address costs nothing.
 # Hot-path kernels therefore take addresses of preallocated buffers and view them with
 # numba.carray. The caller keeps the arrays alive (and never rebinds them).
 # ----------------------------------------------------------------------------------------

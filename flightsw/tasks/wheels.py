@@ -134,6 +134,25 @@ class _ClockAdapter:
         self.kind = getattr(clock, "kind", None)     # "lockstep": safe_stop will not wait on it
 
 
+def driver_from_config(cfg, bus, clock, pump=None) -> Epos4Driver:
+    """The EPOS4 master as ``cfg.wheels`` sets it up, on ``bus`` (not brought up); the wheel
+    task's builder and the service's warm-up (:mod:`flightsw.warmup`) share it."""
+    w = cfg.wheels
+    period = cfg.scheduler.base_period_s
+    for g in cfg.scheduler.rate_groups:
+        if "wheels" in g.tasks:
+            period = cfg.scheduler.base_period_s * g.divisor
+    return Epos4Driver(
+        bus, w.node_ids, clock, directions=w.directions, mode=w.command_mode,
+        torque_constant_Nm_per_A=w.torque_constant_Nm_per_A, max_current_A=w.max_current_A,
+        max_speed_rad_s=w.max_speed_rad_s, rated_torque_Nm=w.rated_torque_Nm,
+        quick_stop_decel_rad_s2=w.quick_stop_decel_rad_s2,
+        heartbeat_producer_ms=w.heartbeat_producer_ms, master_heartbeat_ms=w.master_heartbeat_ms,
+        consumer_heartbeat_ms=w.consumer_heartbeat_ms, master_id=w.master_node_id,
+        cycle_period_s=period, bringup_timeout_s=w.bringup_timeout_s,
+        max_fault_resets=w.max_fault_resets, pump=pump)
+
+
 def build(cfg, ports, ctx):
     import can
 
@@ -155,19 +174,7 @@ def build(cfg, ports, ctx):
             emulator = Epos4Emulator.builtin(ebus, w.node_ids, clock)
         else:
             emulator = Epos4Emulator.from_file(ebus, w.node_ids, clock, c.emulator)
-    period = cfg.scheduler.base_period_s
-    for g in cfg.scheduler.rate_groups:
-        if "wheels" in g.tasks:
-            period = cfg.scheduler.base_period_s * g.divisor
-    driver = Epos4Driver(
-        bus, w.node_ids, clock, directions=w.directions, mode=w.command_mode,
-        torque_constant_Nm_per_A=w.torque_constant_Nm_per_A, max_current_A=w.max_current_A,
-        max_speed_rad_s=w.max_speed_rad_s, rated_torque_Nm=w.rated_torque_Nm,
-        quick_stop_decel_rad_s2=w.quick_stop_decel_rad_s2,
-        heartbeat_producer_ms=w.heartbeat_producer_ms, master_heartbeat_ms=w.master_heartbeat_ms,
-        consumer_heartbeat_ms=w.consumer_heartbeat_ms, master_id=w.master_node_id,
-        cycle_period_s=period, bringup_timeout_s=w.bringup_timeout_s,
-        max_fault_resets=w.max_fault_resets, pump=emulator.poll if emulator is not None else None)
+    driver = driver_from_config(cfg, bus, clock, pump=emulator.poll if emulator is not None else None)
     driver.bring_up()
     ctx.can_bus = bus
     ctx.wheel_driver = driver

@@ -1,0 +1,134 @@
+"""JIT warm-up of the flight kernels, before ``READY=1`` (``scheduler.warm_up``).
+
+:func:`warm_up` compiles (or loads from the numba cache) every kernel the configured tasks
+call in the loop, so that no compilation ever happens inside it: a first boot on a cold cache
+compiles for seconds. It calls each kernel once, with the argument types the loop gives it,
+by building the configured tasks with their own builders (or the objects they are made of) on
+a private set of ports filled with small plausible inputs, and stepping them a few times:
+
+- ``controller``, ``fault_injection``, ``command_conversion``: their builders, as the topology
+  calls them (ICL, MRP, plausibility, fault and command kernels);
+- ``wheels``: the EPOS4 master as the wheel task's builder configures it
+  (:func:`flightsw.tasks.wheels.driver_from_config`) on a bus object that drops what it is
+  given and receives nothing (no CAN interface is opened, nothing is brought up), inside a
+  wheel task without a recorder (cyclic, publish and log-row kernels); with an in-process
+  emulator configured, its wheel physics kernel too;
+- ``link_in`` / ``link_out``: a flight endpoint on an ephemeral loopback port (not the
+  configured one) with an all-zero key held in memory (no key file is read or written), whose
+  send descriptor is -1 so that nothing can leave it (receive, publish, wait, telemetry fill,
+  HMAC seal and send kernels).
+
+No CAN bus, emulator, key file, log folder or temporary directory is made; the ports are
+dropped and the endpoint closed before it returns. Tasks it does not know (``flight_log`` has
+no kernel) are skipped. The service reports the time it took and :func:`flightsw.jitstats.summary`
+in its ``started`` event; ``tools/install-target`` runs it to fill the cache.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+
+class _DiscardBus:
+    """What the warm-up's EPOS4 master sends into: takes every frame, never receives one."""
+
+    def send(self, msg, timeout=None) -> None:
+        return None
+
+    def recv(self, timeout=None):
+        return None
+
+    def shutdown(self) -> None:
+        return None
+
+
+def _configured_tasks(cfg) -> list[str]:
+    return [name for g in cfg.scheduler.rate_groups for name in g.tasks]
+
+
+def _fill_inputs(ports) -> None:
+    """A valid, plausible estimate with the orbit path on, all wheels up, a small torque."""
+    e = ports.estimate
+    e.valid = True
+    e.omega_BN_B[:] = [0.001, 0.002, -0.001]
+    e.sigma_RN[0] = 0.1
+    e.sigma_BN[:] = [0.05, -0.02, 0.1]
+    e.r_hat_N[:] = [0.6, 0.0, 0.8]
+    e.mean_motion_rad_s = 1.1e-3
+    ports.wheel_state.available[:] = True
+    ports.wheel_state.speed_rad_s[:] = 100.0
+    ports.torque_cmd.u_Nm[:] = 0.001
+    ports.torque_applied.u_Nm[:] = 0.001
+
+
+def _link_endpoint(cfg):
+    from flightsw.link.auth import Key, KeyRing
+    from flightsw.link.udp import FlightEndpoint
+    lc = dataclasses.replace(cfg.link, bind_host="127.0.0.1", bind_port=0, ground_host="127.0.0.1")
+    ep = FlightEndpoint(lc, KeyRing(Key(key_id=1, secret=bytes(32)), source="<warm-up>"))
+    ep._tx_fd = -1              # every send fails (counted in the endpoint's own tx_errors)
+    return ep
+
+
+def _warm_link_kernels(ep, link_in) -> None:
+    """The receive-side kernels a quiet link never reaches (an estimate arrived; lockstep wait)."""
+    from flightsw.link.udp import M_MODE, _wait_readable, getf, geti
+    from flightsw.tasks.link import _I_MEAN_MOTION, _publish
+    _publish(link_in._p_staging, link_in._p_dst)
+    getf(ep._p_staging, _I_MEAN_MOTION)
+    geti(ep._p_meta, M_MODE)
+    _wait_readable(ep._p, 0.0)
+
+
+def warm_up(cfg, cycles: int = 5) -> float:
+    """Compile (or load) every kernel of ``cfg``'s tasks by stepping private copies of them
+    ``cycles`` times, then once in safe mode; returns the wall time it took (s)."""
+    from flightsw.topology import BuildContext, Ports
+
+    t0 = time.perf_counter()
+    names = _configured_tasks(cfg)
+    ports = Ports(len(cfg.controller.spin_axes))
+    _fill_inputs(ports)
+    ctx = BuildContext(config=cfg, clock=None, log=None, system=ports.system)
+    steps = []
+    link_in = None
+    try:
+        if "link_in" in names or "link_out" in names:
+            ctx.link = ep = _link_endpoint(cfg)
+            ctx.closers.append(ep.close)
+            from flightsw.tasks import link as link_tasks
+            if "link_in" in names:
+                link_in = link_tasks.build_link_in(cfg, ports, ctx)
+        for name in names:
+            if name in ("controller", "fault_injection", "command_conversion"):
+                import importlib
+                steps.append(importlib.import_module(f"flightsw.tasks.{name}").build(cfg, ports, None))
+            elif name == "wheels":
+                from flightsw.tasks.wheels import WheelTask, driver_from_config
+                w = cfg.wheels
+                driver = driver_from_config(cfg, _DiscardBus(), time.monotonic)
+                steps.append(WheelTask(driver, ports.drive_cmd, ports.wheel_state, None, w.command_mode,
+                                       w.torque_constant_Nm_per_A, calibration=w.calibration))
+                if cfg.can.emulator is not None:
+                    from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth
+                    ph = WheelPhysics(WheelTruth.ec60_flat())
+                    ph.set_command("velocity", 10.0)
+                    ph.advance(0.01)
+                    _ = (ph.speed_rad_s, ph.measured_speed_rad_s, ph.hall_speed_rad_s, ph.current_A)
+            elif name == "link_out":
+                from flightsw.tasks.link import LinkOutTask
+                steps.append(LinkOutTask(ctx.link, ports, None))
+        period_s = cfg.scheduler.base_period_s
+        if link_in is not None:
+            link_in.step(0.0)               # poll a quiet socket (receive kernels)
+            _warm_link_kernels(ctx.link, link_in)
+            _fill_inputs(ports)
+        for k in range(1, cycles + 1):
+            for task in steps:
+                task.step(k * period_s)
+        ports.system.safe_mode = True        # the held path of every task
+        for task in steps:
+            task.step((cycles + 1) * period_s)
+    finally:
+        ctx.close_all()
+    return time.perf_counter() - t0
