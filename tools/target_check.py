@@ -10,7 +10,8 @@
   at this install.
 - ``warm-up [--config FILE]``: compiles every kernel of FILE's tasks (default: the shipped
   config/flightsw.yaml's) into ``$NUMBA_CACHE_DIR`` (the service's own warm-up,
-  :func:`flightsw.warmup.warm_up`) and prints :func:`flightsw.jitstats.summary`
+  :func:`flightsw.warmup.warm_up`; with real drives configured, also as with
+  ``can.emulator: builtin``, so that the emulated dry run starts from the cache too) and prints :func:`flightsw.jitstats.summary`
   as JSON. ``warm-up --expect-cached`` exits 1 when anything was compiled (the cache did not
   serve a fresh process, as the service's first start would be).
 - ``bench --config FILE [--user NAME]``: is the machine ready for the bench? The CAN interface
@@ -119,6 +120,11 @@ def warm_up(expect_cached: bool, config: str | None = None) -> int:
         return 1
     cfg = load_flight_config(config or str(Path(__file__).resolve().parents[1] / "config" / "flightsw.yaml"))
     seconds = service_warm_up(cfg)
+    if cfg.can.emulator is None:
+        # the same install also runs with emulated drives (``can.emulator: builtin``, the dry run
+        # without hardware): the cache holds their physics kernels too
+        import dataclasses
+        seconds += service_warm_up(dataclasses.replace(cfg, can=dataclasses.replace(cfg.can, emulator="builtin")))
     s = jitstats.summary()
     s["warm_up_s"] = round(seconds, 3)
     print(json.dumps(s))
