@@ -45,6 +45,7 @@ from flightsw import telemetry as ftlm
 from flightsw import jitstats
 from flightsw.clock import LockstepClock, WallClock
 from flightsw.config import ConfigError, emulated_hardware, load_flight_config
+from flightsw.configschema import load_or_report
 from flightsw.ports import SystemStatePayload
 from flightsw.scheduler import build_scheduler, setup_realtime
 from flightsw.sdnotify import Notifier
@@ -249,10 +250,8 @@ def main(argv: list[str]) -> int:
     if args.duration is not None and not args.duration > 0:
         print(f"error: --duration: must be > 0, got {args.duration}", file=sys.stderr)
         return 2
-    try:
-        cfg = load_flight_config(args.config, require_hardware=True)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
+    cfg = load_or_report(load_flight_config, args.config, require_hardware=True)
+    if cfg is None:
         return 2
 
     log = flog.configure(cfg.logging.level)
@@ -266,12 +265,12 @@ def main(argv: list[str]) -> int:
 
     warm = {}
     if cfg.scheduler.warm_up:
-        # JIT warm-up on a throwaway topology, before anything of ours moves: no compilation in
-        # the loop, even on a cold numba cache (a first boot compiles for seconds); reported in
-        # the "started" event
-        from flightsw.bench.cycle import warm_up
+        # JIT warm-up of the configured tasks' kernels, before anything of ours moves: no
+        # compilation in the loop, even on a cold numba cache (a first boot compiles for
+        # seconds); reported in the "started" event
+        from flightsw.warmup import warm_up
         try:
-            warm["warm_up_s"] = round(warm_up(), 3)
+            warm["warm_up_s"] = round(warm_up(cfg), 3)
         except Exception as exc:          # noqa: BLE001 - never fatal: the loop compiles lazily then
             warm["warm_up_error"] = repr(exc)
     warm["numba"] = jitstats.summary()       # compiled here vs loaded from NUMBA_CACHE_DIR (install-time cache)
