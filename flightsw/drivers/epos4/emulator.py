@@ -937,15 +937,7 @@ class Epos4Emulator:
     # -- the loop
     def poll(self) -> None:
         now = self.clock.now()
-        if not self._started:
-            self._started = True
-            for n in self.nodes.values():
-                n.t_phys = now
-                n.boot()
-        for n in self.nodes.values():
-            n.advance_to(now)
-        if self.events:
-            self._apply_due_events(now)
+        self._advance(now)
         while True:
             msg = self.bus.recv(timeout=0)
             if msg is None:
