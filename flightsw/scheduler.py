@@ -1,13 +1,23 @@
 """The fixed-rate scheduler: one thread, one base tick, rate groups, absolute deadlines.
 
-Three small pieces, after F Prime's ``Svc/RateGroupDriver`` and ``Svc/ActiveRateGroup``:
+Three small pieces, after F Prime's ``Svc/RateGroupDriver`` and ``Svc/ActiveRateGroup``, plus
+the mode manager they report to:
 
-- the *driver* (:class:`Scheduler`) waits for tick ``k`` due at ``t0 + k*T`` (absolute: there
-  is no accumulated ``t += T``, so no drift over any run length) and hands the tick to every
-  rate group whose schedule it hits;
-- a *rate group* (:class:`RateGroup`) runs every ``divisor`` base ticks at tick ``offset`` and
-  calls its members' ``step(t_s)`` in the declared order;
-- members are tasks (``flightsw.ports.Task``): nothing else about them is the scheduler's business.
+- the *driver* (:class:`RateGroupDriver`) owns the schedule: tick ``k`` is due at
+  ``t0 + k*T`` (absolute: there is no accumulated ``t += T``, so no drift over any run
+  length); :meth:`RateGroupDriver.run_tick` counts missed ticks and hands the tick to every
+  rate group whose ``divisor`` / ``offset`` it hits;
+- a *rate group* (:class:`RateGroup`) runs every ``divisor`` base ticks at tick ``offset``,
+  calls its members' ``step(t_s)`` in the declared order and keeps its perf counters and
+  slips; members are tasks (``flightsw.ports.Task``): nothing else about them is the
+  scheduler's business;
+- the *mode manager* (:class:`flightsw.modes.ModeManager`) owns ``SystemStatePayload``: a task
+  that raises is reported to it and it decides the rest (safe mode, counting, every task's
+  ``enter_safe()``).
+
+:class:`Scheduler` is the driver run by the one thread: it waits on the clock for each due
+time, stops at a tick boundary on request, manages the garbage collector around the loop and
+calls the service's slack hook between ticks.
 
 Late ticks: when the clock is already past tick ``k+1`` on arrival, the ticks in between are
 counted in ``missed_ticks`` and only the newest tick is run (once, never a burst of replays);
@@ -19,16 +29,19 @@ it still set at the next start (the previous run never finished, e.g. interrupte
 slip. Execution over ``budget_s`` (the group's from the config; a task's own ``budget_s``
 attribute) counts an overrun in that perf counter.
 
-Task exceptions never leave the wheels on a stale command: the exception is counted
-(``SystemStatePayload.task_exceptions``), the system enters safe mode (``safe_mode``,
-``safe_reason = REASON_TASK_EXCEPTION``, ``safe_entries`` once per entry), every task's
-``enter_safe()`` is called, and the traceback is logged once per task (later exceptions of
-the same task are only counted). The remaining tasks of the tick still run.
+Task exceptions never leave the wheels on a stale command: the exception is counted (the
+scheduler's ``task_exceptions`` and, through the mode manager,
+``SystemStatePayload.task_exceptions``), the mode manager enters safe mode
+(``REASON_TASK_EXCEPTION``, ``safe_entries`` once per entry) and calls every task's
+``enter_safe()`` once per entry, and the traceback is logged once per task (later exceptions
+of the same task are only counted). The remaining tasks of the tick still run.
 
 Hot path: no allocation per tick (asserted in tests with the benchmarks' allocation counter).
 Loops over members are ``while`` loops over small-int indices (a ``for`` loop allocates an
 iterator object), counters are floats, times are floats from ``time.monotonic`` /
-``time.perf_counter``. Nothing is logged per tick.
+``time.perf_counter``. Nothing is logged per tick. The one per-tick hook, ``on_tick(late_s)``
+(start latency of the tick; ``None`` in flight), is where a benchmark installs its trace
+(:class:`flightsw.bench.scheduler.LatencyTrace`).
 
 Perf counters: ``"tick: interval"``, per group ``"<group>: latency"`` (actual start -
 scheduled start, in the clock's time: real seconds on the wall clock, simulation seconds in
@@ -48,10 +61,9 @@ import gc
 import os
 import resource
 import time
-import traceback
-from array import array
 
 from flightsw.configschema import ConfigError
+from flightsw.modes import ModeManager
 from flightsw.perf import PerfCounter, PerfSet
 from flightsw.ports import SystemStatePayload
 
@@ -60,7 +72,7 @@ class RateGroup:
     """Runs its members every ``divisor`` base ticks, at tick ``offset``, in declared order."""
 
     __slots__ = ("name", "divisor", "offset", "budget_s", "tasks", "task_perf", "cycle", "latency",
-                 "next_k", "active", "slips", "runs", "_n")
+                 "next_k", "active", "slips", "runs", "on_task_failed", "_n")
 
     def __init__(self, name: str, tasks, divisor: int = 1, offset: int = 0, budget_s: float = 0.0,
                  perf: PerfSet | None = None):
@@ -81,64 +93,160 @@ class RateGroup:
         self.cycle = perf.add(f"{name}: cycle", "elapsed", budget_s)
         self.task_perf = tuple(perf.add(f"{t.name}: cycle", "elapsed", float(getattr(t, "budget_s", 0.0) or 0.0))
                                for t in self.tasks)
-        self.next_k = self.offset
+        self.next_k = self.offset     # the base tick of this group's next run (float)
         self.active = False
         self.slips = 0.0
         self.runs = 0.0
+        self.on_task_failed = None    # (task, exc) -> None, set by the driver; None: the exception propagates
         self._n = len(self.tasks)
 
+    def run(self, t_s: float, latency_s: float) -> None:
+        """One run of the members at tick time ``t_s``, started ``latency_s`` after this group's due time."""
+        if self.active:
+            self.slips += 1.0
+        self.active = True
+        self.runs += 1.0
+        self.latency.record(latency_s)
+        self.cycle.begin()
+        tasks = self.tasks
+        perfs = self.task_perf
+        j = 0
+        n = self._n
+        while j < n:
+            p = perfs[j]
+            p.begin()
+            try:
+                tasks[j].step(t_s)
+            except Exception as exc:       # noqa: BLE001 - any task failure -> the driver's handler
+                if self.on_task_failed is None:
+                    raise
+                self.on_task_failed(tasks[j], exc)
+            p.end()
+            j += 1
+        self.cycle.end()
+        self.active = False
 
-class Scheduler:
-    """The rate-group driver and the tick loop. See the module docstring."""
+
+class RateGroupDriver:
+    """The schedule: tick ``k`` due at ``t0 + k*T``, divided among rate groups by divisor/offset.
+
+    :meth:`run_tick` runs the current tick once the clock is at or past its due time; it does
+    not wait (the :class:`Scheduler` does). ``on_tick(late_s)``, when set, is called once per
+    tick with the tick's start latency (a benchmark's trace; not used in flight).
+    """
 
     def __init__(self, clock, base_period_s: float, groups: list[RateGroup] | None = None,
-                 system: SystemStatePayload | None = None, log=None, perf: PerfSet | None = None,
-                 on_slack=None, gc_gen0_in_slack: bool = False, trace_capacity: int = 0):
+                 perf: PerfSet | None = None, on_tick=None):
         if not base_period_s > 0.0:
             raise ValueError(f"base period must be > 0, got {base_period_s}")
         self.clock = clock
         self.T = float(base_period_s)
         self.perf = perf if perf is not None else PerfSet()
-        self.tick_interval = self.perf.add("tick: interval", "interval")
+        self.tick_interval: PerfCounter = self.perf.add("tick: interval", "interval")
+        self.on_tick = on_tick
         self.groups: tuple[RateGroup, ...] = ()
         self._ng = 0
-        for g in groups or ():
-            self.add_group(g)
-        self.system = system if system is not None else SystemStatePayload()
-        self.log = log
-        self.on_slack = on_slack
-        self.gc_gen0_in_slack = bool(gc_gen0_in_slack)
         self.t0 = 0.0
         self.k = 0.0                 # index of the next tick to run (float: exact to 2**53)
         self.t_s = 0.0               # time of the last tick run
         self.ticks = 0.0
         self.missed_ticks = 0.0
-        self.task_exceptions = 0
-        self.waiting = False         # True while a lockstep wait timed out (simulation stalled)
         self.started = False
-        self._stop = False
-        self._logged_failures: set[str] = set()
-        self._trace_on = trace_capacity > 0
-        self.trace = array("d", bytes(8 * trace_capacity))      # bench: start latency per tick
-        self._trace_idx = list(range(trace_capacity))           # preallocated ints: next() allocates nothing
-        self._trace_it = iter(self._trace_idx)
-        self.trace_len = 0.0          # float: an int above 256 would allocate per tick
+        for g in groups or ():
+            self.add_group(g)
 
     # ---- construction -------------------------------------------------------------------
     def add_group(self, group: RateGroup) -> RateGroup:
         if any(g.name == group.name for g in self.groups):
             raise ValueError(f"duplicate rate group {group.name!r}")
+        group.on_task_failed = self._task_failed
         self.groups = self.groups + (group,)
         self._ng = len(self.groups)
         return group
 
     def group(self, name: str, tasks, divisor: int = 1, offset: int = 0, budget_s: float = 0.0) -> RateGroup:
-        """Create and add a rate group sharing this scheduler's perf set."""
+        """Create and add a rate group sharing this driver's perf set."""
         return self.add_group(RateGroup(name, tasks, divisor, offset, budget_s, self.perf))
 
     @property
     def tasks(self) -> list:
         return [t for g in self.groups for t in g.tasks]
+
+    def start(self, t0_s: float | None = None) -> None:
+        """Fix t0 (tick 0 is due at t0)."""
+        self.t0 = float(self.clock.now() if t0_s is None else t0_s)
+        self.k = 0.0
+        self.started = True
+
+    # ---- the tick (no allocation) ----------------------------------------------------------
+    def run_tick(self) -> None:
+        """Run tick ``k`` now (the clock must be at or past its due time), then advance ``k``."""
+        T = self.T
+        k = self.k
+        due = self.t0 + k * T
+        late = self.clock.now() - due
+        if late >= T:
+            m = late // T
+            k += m
+            self.missed_ticks += m
+            due = self.t0 + k * T
+            late -= m * T
+        self.tick_interval.tick()
+        if self.on_tick is not None:
+            self.on_tick(late)
+        self.ticks += 1.0
+        self.t_s = due
+        groups = self.groups
+        i = 0
+        n = self._ng
+        while i < n:
+            g = groups[i]
+            if k >= g.next_k:
+                g.run(due, self.clock.now() - (self.t0 + g.next_k * T))
+                nk = g.next_k + g.divisor
+                while nk <= k:
+                    nk += g.divisor
+                g.next_k = nk
+            i += 1
+        self.k = k + 1.0
+
+    def _task_failed(self, task, exc: BaseException) -> None:
+        raise exc
+
+
+class Scheduler(RateGroupDriver):
+    """The rate-group driver run by the one thread, reporting to a mode manager. See the module docstring.
+
+    ``modes``: the :class:`~flightsw.modes.ModeManager` of the task graph (the topology's
+    ``ctx.modes``); without one a manager is made for ``system`` (or a new payload). Every
+    rate group's members are registered with it as the group is added.
+    """
+
+    def __init__(self, clock, base_period_s: float, groups: list[RateGroup] | None = None,
+                 system: SystemStatePayload | None = None, log=None, perf: PerfSet | None = None,
+                 on_slack=None, gc_gen0_in_slack: bool = False, on_tick=None,
+                 modes: ModeManager | None = None):
+        if modes is None:
+            modes = ModeManager(system, log)
+        elif system is not None and system is not modes.system:
+            raise ValueError("Scheduler: system is not the mode manager's system")
+        self.modes = modes           # before the groups are added: they register with it
+        self.log = log
+        self.on_slack = on_slack
+        self.gc_gen0_in_slack = bool(gc_gen0_in_slack)
+        self.task_exceptions = 0
+        self.waiting = False         # True while a lockstep wait timed out (simulation stalled)
+        self._stop = False
+        super().__init__(clock, base_period_s, groups, perf, on_tick)
+
+    def add_group(self, group: RateGroup) -> RateGroup:
+        super().add_group(group)
+        self.modes.register(group.tasks)
+        return group
+
+    @property
+    def system(self) -> SystemStatePayload:
+        return self.modes.system
 
     # ---- control ------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -154,13 +262,7 @@ class Scheduler:
 
     @property
     def mode(self) -> str:
-        return "safe" if self.system.safe_mode else "nominal"
-
-    def start(self, t0_s: float | None = None) -> None:
-        """Fix t0 (tick 0 is due at t0); called by run() unless done before."""
-        self.t0 = float(self.clock.now() if t0_s is None else t0_s)
-        self.k = 0.0
-        self.started = True
+        return self.modes.mode
 
     # ---- the cycle (no allocation) -------------------------------------------------------
     def step(self) -> bool:
@@ -173,108 +275,10 @@ class Scheduler:
         self.run_tick()
         return True
 
-    def run_tick(self) -> None:
-        """Run tick ``k`` now (the clock must be at or past its due time), then advance ``k``."""
-        T = self.T
-        k = self.k
-        due = self.t0 + k * T
-        late = self.clock.now() - due
-        if late >= T:
-            m = late // T
-            k += m
-            self.missed_ticks += m
-            due = self.t0 + k * T
-            late -= m * T
-        self.tick_interval.tick()
-        if self._trace_on:
-            try:
-                self.trace[next(self._trace_it)] = late
-                self.trace_len += 1.0
-            except StopIteration:
-                self._trace_on = False
-        self.ticks += 1.0
-        self.t_s = due
-        groups = self.groups
-        i = 0
-        n = self._ng
-        while i < n:
-            g = groups[i]
-            if k >= g.next_k:
-                self._run_group(g, due)
-                nk = g.next_k + g.divisor
-                while nk <= k:
-                    nk += g.divisor
-                g.next_k = nk
-            i += 1
-        self.k = k + 1.0
-
-    def _run_group(self, g: RateGroup, t_s: float) -> None:
-        if g.active:
-            g.slips += 1.0
-        g.active = True
-        g.runs += 1.0
-        g.latency.record(self.clock.now() - (self.t0 + g.next_k * self.T))
-        g.cycle.begin()
-        tasks = g.tasks
-        perfs = g.task_perf
-        j = 0
-        n = g._n
-        while j < n:
-            p = perfs[j]
-            p.begin()
-            try:
-                tasks[j].step(t_s)
-            except Exception as exc:       # noqa: BLE001 - any task failure -> safe mode
-                self._task_failed(tasks[j], exc)
-            p.end()
-            j += 1
-        g.cycle.end()
-        g.active = False
-
     # ---- failures (outside the steady state) ---------------------------------------------
     def _task_failed(self, task, exc: BaseException) -> None:
-        sysst = self.system
         self.task_exceptions += 1
-        sysst.task_exceptions += 1
-        entered = not sysst.safe_mode
-        sysst.safe_mode = True
-        sysst.safe_reason = SystemStatePayload.REASON_TASK_EXCEPTION
-        if entered:
-            sysst.safe_entries += 1
-        name = getattr(task, "name", repr(task))
-        if name not in self._logged_failures:
-            self._logged_failures.add(name)
-            if self.log is not None:
-                self.log.error("task_exception", task=name, t_s=self.t_s, error=repr(exc),
-                               traceback="".join(traceback.format_exception(exc)),
-                               safe_entries=sysst.safe_entries,
-                               note="logged once per task; later exceptions are only counted")
-        self.enter_safe_all(reason=SystemStatePayload.REASON_TASK_EXCEPTION)
-
-    def enter_safe_all(self, reason: int = SystemStatePayload.REASON_SHUTDOWN) -> None:
-        """Put every task in its safe state (idempotent). Sets the system's safe mode.
-
-        ``safe_entries`` counts entries caused by faults; a shutdown (REASON_SHUTDOWN) is not one.
-        """
-        sysst = self.system
-        if not sysst.safe_mode:
-            sysst.safe_mode = True
-            sysst.safe_reason = reason
-            if reason != SystemStatePayload.REASON_SHUTDOWN:
-                sysst.safe_entries += 1
-        for t in self.tasks:
-            fn = getattr(t, "enter_safe", None)
-            if fn is None:
-                continue
-            try:
-                fn()
-            except Exception as exc:       # noqa: BLE001
-                key = f"{getattr(t, 'name', t)}.enter_safe"
-                if key not in self._logged_failures:
-                    self._logged_failures.add(key)
-                    if self.log is not None:
-                        self.log.error("enter_safe_failed", task=getattr(t, "name", repr(t)), error=repr(exc),
-                                       traceback="".join(traceback.format_exception(exc)))
+        self.modes.task_failed(task, exc, self.t_s)
 
     # ---- the loop -----------------------------------------------------------------------
     def run(self, max_ticks: float | None = None, duration_s: float | None = None, manage_gc: bool = True) -> None:
@@ -341,14 +345,16 @@ class Scheduler:
 
 
 def build_scheduler(cfg, tasks_by_name: dict, clock, system=None, log=None, on_slack=None,
-                    trace_capacity: int = 0, members: dict | None = None) -> Scheduler:
+                    members: dict | None = None, modes: ModeManager | None = None,
+                    on_tick=None) -> Scheduler:
     """A scheduler from a SchedulerConfig and the built tasks (by name).
 
     ``members`` (rate group name -> tasks in run order, from the topology) includes the extra
     tasks builders brought along; without it each group runs the tasks its config lists.
+    ``modes``: the topology's mode manager (``ctx.modes``), shared with the tasks that ask it.
     """
     s = Scheduler(clock, cfg.base_period_s, system=system, log=log, on_slack=on_slack,
-                  gc_gen0_in_slack=cfg.gc_gen0_in_slack, trace_capacity=trace_capacity)
+                  gc_gen0_in_slack=cfg.gc_gen0_in_slack, on_tick=on_tick, modes=modes)
     for g in cfg.rate_groups:
         tasks = members[g.name] if members and g.name in members else [tasks_by_name[n] for n in g.tasks]
         s.group(g.name, tasks, g.divisor, g.offset, g.budget_s)
@@ -415,4 +421,4 @@ def current_policy() -> str:
     return {os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR", os.SCHED_OTHER: "SCHED_OTHER"}.get(p, str(p))
 
 
-__all__ = ["RateGroup", "Scheduler", "build_scheduler", "setup_realtime", "current_policy", "time"]
+__all__ = ["RateGroup", "RateGroupDriver", "Scheduler", "build_scheduler", "setup_realtime", "current_policy", "time"]

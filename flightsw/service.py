@@ -46,7 +46,6 @@ from flightsw import jitstats
 from flightsw.clock import LockstepClock, WallClock
 from flightsw.config import ConfigError, emulated_hardware, load_flight_config
 from flightsw.configschema import load_or_report
-from flightsw.ports import SystemStatePayload
 from flightsw.scheduler import build_scheduler, setup_realtime
 from flightsw.sdnotify import Notifier
 
@@ -63,7 +62,7 @@ class Service:
         self.notifier = notifier
         self.duration_s = duration_s
         self.sched = build_scheduler(cfg.scheduler, topo.tasks, clock, system=topo.ports.system, log=log,
-                                     on_slack=self._slack, members=topo.members)
+                                     on_slack=self._slack, members=topo.members, modes=topo.ctx.modes)
         # tasks that report timing (link_out) read the scheduler's counters outside the cycle
         topo.ctx.extras["scheduler"] = self.sched
         for task in topo.tasks.values():
@@ -204,7 +203,7 @@ class Service:
 
     def shutdown(self) -> None:
         self.notifier.stopping("stopping: wheels to safe state")
-        self.sched.enter_safe_all(reason=SystemStatePayload.REASON_SHUTDOWN)
+        self.sched.modes.shutdown()
         self.log.info("safe_state", reason="shutdown",
                       tasks=[t.name for t in self.sched.tasks if hasattr(t, "enter_safe")])
         for err in self.topo.ctx.close_all():

@@ -22,6 +22,7 @@ import importlib
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from flightsw.modes import ModeManager
 from flightsw.ports import (ControllerTelemetryPayload, DriveCommandPayload, EstimatePayload,
                             SystemStatePayload, TorquePayload, WheelStatePayload)
 
@@ -71,7 +72,7 @@ class Ports:
         self.torque_applied = TorquePayload(n_wheels)      # fault_injection -> command_conversion
         self.drive_cmd = DriveCommandPayload(n_wheels)     # command_conversion -> wheels
         self.controller_tlm = ControllerTelemetryPayload(n_wheels)   # controller -> link_out
-        self.system = SystemStatePayload()                 # everyone reads; scheduler writes safe mode
+        self.system = SystemStatePayload()                 # everyone reads; the mode manager writes
 
 
 @dataclass
@@ -80,6 +81,7 @@ class BuildContext:
     clock: Any
     log: Any
     system: SystemStatePayload
+    modes: Any = None                 # the ModeManager of `system` (made here if not given)
     recorders: list = field(default_factory=list)
     closers: list = field(default_factory=list)
     can_bus: Any = None
@@ -88,6 +90,10 @@ class BuildContext:
     # tasks a builder brings along (e.g. the in-process EPOS4 emulator after the wheel task):
     # the topology runs them right after the task whose builder appended them
     extra_tasks: list = field(default_factory=list)
+
+    def __post_init__(self):
+        if self.modes is None:
+            self.modes = ModeManager(self.system, self.log)
 
     def close_all(self) -> list[str]:
         """Run the closers, last built first; returns the errors (a close never stops the others)."""
@@ -143,7 +149,8 @@ def build(cfg, clock, log=None, ports: Ports | None = None) -> Topology:
     """Build every task the config's rate groups list; wire them through one Ports."""
     n = len(cfg.controller.spin_axes)
     ports = ports if ports is not None else Ports(n)
-    ctx = BuildContext(config=cfg, clock=clock, log=log, system=ports.system)
+    ctx = BuildContext(config=cfg, clock=clock, log=log, system=ports.system,
+                       modes=ModeManager(ports.system, log))
     tasks: dict = {}
     members: dict = {}
     try:

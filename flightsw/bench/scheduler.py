@@ -7,7 +7,8 @@ duration at the same period, policy and priority (and CPU when ``--cpu`` is give
 one JSON object:
 
 - ``latency_median_us`` / ``latency_p99_us`` / ``latency_max_us``: start latency of every
-  tick (actual start - ``t0 + k*T``), exact samples (a preallocated trace, not the histogram);
+  tick (actual start - ``t0 + k*T``), exact samples (a preallocated :class:`LatencyTrace`
+  installed as the scheduler's ``on_tick`` hook, not the histogram);
 - ``cyclictest_p99_us`` (+ median, max) from cyclictest's 1 µs histogram, or null and
   ``cyclictest_reason`` when it is not installed or failed; ``p99_ratio`` = ours / cyclictest's;
 - ``allocations_per_cycle``: heap allocations per tick of the scheduler core with an empty
@@ -27,6 +28,8 @@ import subprocess
 import sys
 import time
 
+from array import array
+
 import numpy as np
 
 from flightsw.bench.alloc import allocations_per_cycle
@@ -34,6 +37,32 @@ from flightsw.clock import LockstepClock, WallClock
 from flightsw.scheduler import Scheduler, current_policy, setup_realtime
 
 PERIOD_S = 0.01
+
+
+class LatencyTrace:
+    """The scheduler's ``on_tick`` hook for the benchmark: every tick's start latency, exactly.
+
+    Preallocated; ``record`` allocates nothing (the slot indices are preallocated ints, the
+    count is a float: an int above 256 would allocate per tick); full: further ticks are dropped.
+    """
+
+    def __init__(self, capacity: int):
+        self.samples = array("d", bytes(8 * capacity))
+        self._idx = list(range(capacity))
+        self._it = iter(self._idx)
+        self._on = capacity > 0
+        self.n = 0.0
+
+    def record(self, late_s: float) -> None:
+        if self._on:
+            try:
+                self.samples[next(self._it)] = late_s
+                self.n += 1.0
+            except StopIteration:
+                self._on = False
+
+    def values(self) -> np.ndarray:
+        return np.asarray(self.samples[:int(self.n)])
 
 
 # ---- allocation factories (zero-argument step callables) ---------------------------------
@@ -167,10 +196,11 @@ def run_bench(seconds: float, policy: str = "fifo", priority: int = 80, cpu: int
 
     n = int(seconds / PERIOD_S) + 10
     clock = WallClock()
-    sched = Scheduler(clock, PERIOD_S, trace_capacity=n)
+    trace = LatencyTrace(n)
+    sched = Scheduler(clock, PERIOD_S, on_tick=trace.record)
     sched.group("empty", [], 1, 0, PERIOD_S)
     sched.run(duration_s=seconds)
-    lat = np.asarray(sched.trace[:int(sched.trace_len)]) * 1e6
+    lat = trace.values() * 1e6
     m = max(1, len(lat) // 10)
     result.update({
         "ticks": int(sched.ticks), "missed_ticks": int(sched.missed_ticks),

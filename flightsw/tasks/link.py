@@ -2,11 +2,11 @@
 
 ``link_in`` (first in the control group): drains the UDP endpoint (``ctx.link``), copies the
 newest valid estimate into ``ports.estimate``, and watches staleness: no valid estimate for
-more than ``link.stale_after_periods`` control periods sets ``ports.system.safe_mode`` with
-``REASON_STALE_ESTIMATE`` (logged once, ``safe_entries`` counted, ``estimate.valid`` False; the
+more than ``link.stale_after_periods`` control periods asks the mode manager (``ctx.modes``) for
+safe mode with ``REASON_STALE_ESTIMATE`` (logged once, ``safe_entries`` counted, ``estimate.valid`` False; the
 downstream tasks read ``system.safe_mode`` and hold the wheels), and leaves it after
-``link.recover_after_packets`` further valid packets. Safe mode entered for another reason
-is never cleared here.
+``link.recover_after_packets`` further valid packets (``request_nominal``). Safe mode entered for
+another reason is never cleared (:mod:`flightsw.modes`).
 
 ``link_out`` (in the wheel group): fills the endpoint's preallocated telemetry packet from the
 ports and sends it. The timing summary fields come from the scheduler's perf counters once
@@ -95,11 +95,12 @@ def _publish(p_staging, p_dst):
 class LinkInTask:
     name = "link_in"
 
-    def __init__(self, ep: FlightEndpoint, estimate, system: SystemStatePayload, period_s: float,
+    def __init__(self, ep: FlightEndpoint, estimate, modes, period_s: float,
                  stale_after_periods: float, recover_after_packets: int, log=None):
         self.ep = ep
         self.estimate = estimate
-        self.system = system
+        self.modes = modes                 # flightsw.modes.ModeManager: the one writer of the system state
+        self.system = modes.system
         self.stale_after_s = stale_after_periods * period_s
         self.recover_after = recover_after_packets
         self.log = log
@@ -148,11 +149,7 @@ class LinkInTask:
         self.recovery_count = 0
         self.stale_entries += 1
         self.estimate.valid = False
-        s = self.system
-        if not s.safe_mode:
-            s.safe_mode = True
-            s.safe_reason = SystemStatePayload.REASON_STALE_ESTIMATE
-            s.safe_entries += 1
+        self.modes.request_safe(SystemStatePayload.REASON_STALE_ESTIMATE)
         if self.log is not None:
             self.log.warning("safe_mode_entered", reason="stale_estimate", t_s=t_s,
                              since_valid_s=t_s - ref, stale_after_s=self.stale_after_s)
@@ -160,10 +157,7 @@ class LinkInTask:
     def _recover(self, t_s: float) -> None:
         self.stale = False
         self.recoveries += 1
-        s = self.system
-        if s.safe_mode and s.safe_reason == SystemStatePayload.REASON_STALE_ESTIMATE:
-            s.safe_mode = False
-            s.safe_reason = SystemStatePayload.REASON_NONE
+        self.modes.request_nominal(SystemStatePayload.REASON_STALE_ESTIMATE)
         if self.log is not None:
             self.log.info("safe_mode_left", reason="estimates_recovered", t_s=t_s,
                           valid_packets=self.recovery_count)
@@ -171,7 +165,7 @@ class LinkInTask:
 
 def build_link_in(cfg, ports, ctx) -> LinkInTask:
     ep = endpoint(cfg, ctx)
-    return LinkInTask(ep, ports.estimate, ports.system, control_period_s(cfg, "link_in"),
+    return LinkInTask(ep, ports.estimate, ctx.modes, control_period_s(cfg, "link_in"),
                       cfg.link.stale_after_periods, cfg.link.recover_after_packets,
                       getattr(ctx, "log", None))
 
