@@ -182,6 +182,43 @@ def test_raising_task_enters_safe_mode_counted_and_logged_once():
     assert s.timing_summary()["mode"] == "safe"
 
 
+def test_on_tick_hook_gets_every_tick_start_latency():
+    """The bench's trace is a hook: one call per tick run, with that tick's start latency."""
+    from flightsw.bench.scheduler import LatencyTrace
+    T = 0.1
+    clock = LockstepClock.manual(auto=True)
+    trace = LatencyTrace(8)
+    seen = []
+
+    class Slow:
+        name = "slow"
+
+        def step(self, t_s):
+            seen.append(t_s)
+            if len(seen) == 5:
+                clock.advance_to(t_s + 3.5 * T)     # the next tick starts at 0.75 s: ticks 5, 6 missed
+
+    s = Scheduler(clock, T, on_tick=trace.record)
+    s.group("g", [Slow()], 1, 0)
+    s.run(max_ticks=10)
+    assert s.ticks == 10 and trace.n == 8                        # full after 8 samples, no error
+    assert trace.values() == pytest.approx([0, 0, 0, 0, 0, 0.5 * T, 0, 0], abs=1e-12)
+    assert Scheduler(clock, T).on_tick is None                   # flight: no hook
+
+
+def test_driver_and_group_without_handler_propagate_task_exceptions():
+    """Only the Scheduler turns a task exception into safe mode; the bare pieces re-raise it."""
+    from flightsw.scheduler import RateGroup, RateGroupDriver
+    clock = LockstepClock.manual(auto=True)
+    d = RateGroupDriver(clock, 0.1)
+    d.group("g", [RaiseTask()])
+    d.start()
+    with pytest.raises(RuntimeError, match="injected failure"):
+        d.run_tick()
+    with pytest.raises(RuntimeError, match="injected failure"):
+        RateGroup("solo", [RaiseTask()]).run(0.0, 0.0)
+
+
 def test_stop_request_ends_at_tick_boundary():
     clock = LockstepClock.manual(auto=True)
     s = Scheduler(clock, 0.1)
@@ -207,7 +244,8 @@ def test_stop_request_ends_at_tick_boundary():
     assert s.ticks == 3
 
 
-@pytest.mark.parametrize("factory", ["alloc_factory", "alloc_factory_tasks", "alloc_factory_service"])
+@pytest.mark.parametrize("factory", ["alloc_factory", "alloc_factory_tasks", "alloc_factory_service",
+                                     "alloc_factory_trace"])
 def test_zero_allocations_per_tick(factory):
     r = allocations_per_cycle(f"flightsw.bench.scheduler:{factory}")
     assert r["allocations_per_cycle"] is not None, r

@@ -83,6 +83,15 @@ def alloc_factory():
     return _manual_stepper(s, clock)
 
 
+def alloc_factory_trace():
+    """The scheduler core with the benchmark's LatencyTrace installed as on_tick (what run_bench measures)."""
+    clock = LockstepClock.manual()
+    trace = LatencyTrace(1_000_000)
+    s = Scheduler(clock, PERIOD_S, on_tick=trace.record)
+    s.group("empty", [], 1, 0, PERIOD_S)
+    return _manual_stepper(s, clock)
+
+
 def alloc_factory_tasks():
     """Two rate groups (divisors 1 and 2) with idle tasks: member loops and counters per task."""
     from flightsw.tasks.testing import IdleTask
