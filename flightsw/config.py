@@ -33,6 +33,10 @@ class RateGroupConfig:
             raise ValueError(f"offset: must be < divisor ({self.divisor}), got {self.offset}")
 
 
+# the control chain, in the order its period is looked up (SchedulerConfig.control_period_s)
+CONTROL_CHAIN = ("controller", "link_in", "fault_injection", "command_conversion", "flight_log")
+
+
 @dataclass(frozen=True)
 class SchedulerConfig:
     """Flight core: the fixed-rate scheduler and its real-time set-up."""
@@ -58,6 +62,24 @@ class SchedulerConfig:
         RateGroupConfig(name="io", divisor=1, offset=0, tasks=("wheels", "link_out"),
                         budget_s=0.01),
     )
+
+    def period_of(self, task: str) -> float | None:
+        """Period (s) of the rate group that runs ``task``; None when no rate group lists it."""
+        for g in self.rate_groups:
+            if task in g.tasks:
+                return self.base_period_s * g.divisor
+        return None
+
+    @property
+    def control_period_s(self) -> float:
+        """THE control period (s), the one definition every task, the MIL loop and the warm-up use:
+        the period of the rate group that runs ``controller``; without a controller, that of the
+        first of the control chain's other tasks the rate groups list; else the base period."""
+        for task in CONTROL_CHAIN:
+            p = self.period_of(task)
+            if p is not None:
+                return p
+        return self.base_period_s
 
     def validate(self):
         ncpu = os.cpu_count() or 1

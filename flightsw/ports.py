@@ -40,7 +40,9 @@ class EstimatePayload:
     def __init__(self):
         self.t_sample_s = 0.0
         self.t_publish_s = 0.0
-        self.seq = 0
+        # wire sequence number of the estimate (link_in copies it in place: a Python int above
+        # 256 assigned per cycle would be a heap allocation); 0: none yet
+        self.seq = np.zeros(1, dtype=np.int64)
         self.valid = False
         self.mode = 0                     # guidance mode word (0 inertial, 1 nadir, ...)
         self.omega_BN_B = np.zeros(3)
@@ -55,7 +57,9 @@ class EstimatePayload:
 
 
 class WheelStatePayload:
-    """Wheel task -> controller, link_out: measured wheel states in SI, spin-sign corrected."""
+    """Wheel task -> controller, command conversion, flight_log, link_out: measured wheel states
+    in SI, spin-sign corrected; ``available`` False: node lost, faulted or not yet heard from
+    (command conversion zeroes that wheel's command)."""
     __slots__ = ("n", "t_sample_s", "t_publish_s", "speed_rad_s", "current_A", "statusword",
                  "available", "age_s")
 
@@ -121,6 +125,23 @@ class ControllerTelemetryPayload:
         self.sigma_BR = np.zeros(3)
         self.u_d_Nm = np.zeros(3)
         self.steps = 0
+
+
+class TimingPayload:
+    """Scheduler -> link_out: the timing figures every telemetry packet carries.
+
+    ``controller_cycle`` is the scheduler's perf counter of the controller task (the scheduler
+    writes its ``last`` / ``max`` every control tick; None: no scheduler or no controller, the
+    figures are 0); the service puts it here once the scheduler is built. The other fields are
+    refreshed by the service once per flush period, outside the cycle (floats: no allocation).
+    """
+    __slots__ = ("controller_cycle", "latency_p99_us", "missed_ticks", "overruns")
+
+    def __init__(self):
+        self.controller_cycle = None
+        self.latency_p99_us = 0.0
+        self.missed_ticks = 0.0
+        self.overruns = 0.0
 
 
 class SystemStatePayload:

@@ -51,6 +51,28 @@ from flightsw.scheduler import build_scheduler, setup_realtime
 from flightsw.sdnotify import Notifier
 
 
+def connect_timing(timing, sched) -> None:
+    """Make the timing port (:class:`flightsw.ports.TimingPayload`, read by link_out) the
+    scheduler's: the controller task's perf counter, then a first refresh (outside the cycle)."""
+    timing.controller_cycle = sched.perf.counters.get("controller: cycle")
+    refresh_timing(timing, sched)
+
+
+def refresh_timing(timing, sched) -> None:
+    """Outside the cycle, once per flush period: p99 start latency (the first rate group's),
+    missed ticks, overruns summed over every perf counter."""
+    lat = None
+    overruns = 0.0
+    for name, c in sched.perf.counters.items():
+        if name.endswith(": latency") and lat is None:
+            lat = c
+        overruns += float(getattr(c, "overruns", 0) or 0)
+    if lat is not None and lat.count:
+        timing.latency_p99_us = float(lat.percentile(0.99)) * 1e6
+    timing.missed_ticks = float(getattr(sched, "missed_ticks", 0.0))
+    timing.overruns = overruns
+
+
 class Service:
     def __init__(self, cfg, clock, topo, log, notifier: Notifier, duration_s: float | None = None,
                  parent_pid: int | None = None):
@@ -64,12 +86,8 @@ class Service:
         self.duration_s = duration_s
         self.sched = build_scheduler(cfg.scheduler, topo.tasks, clock, system=topo.ports.system, log=log,
                                      on_slack=self._slack, members=topo.members)
-        # tasks that report timing (link_out) read the scheduler's counters outside the cycle
-        topo.ctx.extras["scheduler"] = self.sched
-        for task in topo.tasks.values():
-            attach = getattr(task, "attach_scheduler", None)
-            if attach is not None:
-                attach(self.sched)
+        # the timing port (read by link_out): the controller's perf counter, refreshed outside the cycle
+        connect_timing(topo.ports.timing, self.sched)
         self._link = topo.ctx.link
         t = cfg.telemetry
         self.telemetry = ftlm.TimingTelemetry(t.host, t.port, t.period_s)
@@ -130,6 +148,7 @@ class Service:
             self._next_wd = now + self._wd_interval
         if now >= self._next_flush:
             self._next_flush = now + self.cfg.logging.flush_period_s
+            refresh_timing(self.topo.ports.timing, self.sched)
             for err in self.topo.ctx.flush_recorders():
                 self.log.error("recorder_flush_failed", error=err)
         if now >= self._next_tlm:
@@ -209,6 +228,7 @@ class Service:
                       tasks=[t.name for t in self.sched.tasks if hasattr(t, "enter_safe")])
         for err in self.topo.ctx.close_all():
             self.log.error("close_failed", error=err)
+        refresh_timing(self.topo.ports.timing, self.sched)
         for err in self.topo.ctx.flush_recorders():
             self.log.error("recorder_flush_failed", error=err)
         self.emit_summary(final=True)

@@ -3,6 +3,11 @@
 ``build(cfg, clock, log)`` creates one :class:`Ports` (one instance of every payload of
 :mod:`flightsw.ports`, sized for the N wheels of the config), one :class:`BuildContext`, then
 every task named in ``cfg.scheduler.rate_groups`` through its builder, in declared order.
+Every task graph is built here: the service (all configured tasks), the MIL loop and the
+ground's copy of the controller in SIL (``tasks=CONTROL_LAW_TASKS``), the bench cycle rig, the
+allocation factories of :mod:`flightsw.bench.factories` (one task each) and the warm-up
+(``link=`` an endpoint that sends nothing). ``tasks=`` builds a subset of the configured
+tasks, still in the rate groups' order.
 
 A builder is ``build(cfg: FlightConfig, ports: Ports, ctx: BuildContext) -> Task`` found by
 name in :data:`TASK_BUILDERS` (``"module:function"``, imported lazily, so a config that
@@ -10,20 +15,21 @@ only lists existing tasks runs even while other task modules are still being wri
 registered at run time with :func:`register_task` (tests). Tasks never look each other up;
 they receive the ports they read and write from their builder.
 
-The context carries what builders share: the config, the clock, the logger, the system
-state, ``recorders`` (objects with ``flush()``, flushed by the service once per second
-outside the cycle), ``closers`` (zero-argument callables run at shutdown, last built first),
-and free slots that builders fill (``can_bus``, ``link``: a link endpoint with
-``wait_for_time`` becomes the lockstep clock's time source).
+:data:`PORT_MAP` is the whole truth of what flows between tasks: for each port (attribute of
+:class:`Ports`), its payload class, the tasks that write it and the tasks that read it
+(``tests/test_topology.py`` checks every task against it). The control period every task
+uses is ``cfg.scheduler.control_period_s`` (:mod:`flightsw.config`).
+
+The context carries what builders share, as declared fields only (see :class:`BuildContext`).
 """
 from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from flightsw.ports import (ControllerTelemetryPayload, DriveCommandPayload, EstimatePayload,
-                            SystemStatePayload, TorquePayload, WheelStatePayload)
+                            SystemStatePayload, TimingPayload, TorquePayload, WheelStatePayload)
 
 TASK_BUILDERS: dict[str, str] = {
     "link_in": "flightsw.tasks.link:build_link_in",
@@ -60,31 +66,89 @@ def known_task_names() -> set[str]:
     return set(TASK_BUILDERS) | set(_RUNTIME_BUILDERS)
 
 
+# the tasks that run the control law, in the service's order: what the MIL loop steps and the
+# ground's copy of the controller in SIL (ground/mil.py, ground/sil.py)
+CONTROL_LAW_TASKS = ("controller", "fault_injection", "command_conversion")
+
+
+@dataclass(frozen=True)
+class Port:
+    """One payload between tasks: who writes it, who reads it (task names)."""
+    payload: type
+    sized: bool                      # constructed with the number of wheels
+    writers: tuple[str, ...]
+    readers: tuple[str, ...]
+    note: str = ""
+
+
+# Port name -> declaration: THE port map. Nothing else flows between tasks. In MIL (and the
+# ground's controller copy in SIL) the ground loop writes ``estimate`` and ``wheel_state`` in
+# place of link_in and wheels.
+PORT_MAP: dict[str, Port] = {
+    "estimate": Port(EstimatePayload, False, writers=("link_in",),
+                     readers=("controller", "flight_log", "link_out"),
+                     note="the newest valid estimate, its time and wire sequence (seq)"),
+    "wheel_state": Port(WheelStatePayload, True, writers=("wheels",),
+                        readers=("controller", "command_conversion", "flight_log", "link_out"),
+                        note="speeds (controller; command conversion's friction model), availability "
+                             "(command conversion zeroes an unavailable wheel's command)"),
+    "torque_cmd": Port(TorquePayload, True, writers=("controller",),
+                       readers=("fault_injection", "flight_log", "link_out")),
+    "torque_applied": Port(TorquePayload, True, writers=("fault_injection",),
+                           readers=("command_conversion", "flight_log", "link_out")),
+    "drive_cmd": Port(DriveCommandPayload, True, writers=("command_conversion",),
+                      readers=("wheels", "flight_log", "link_out")),
+    "controller_tlm": Port(ControllerTelemetryPayload, True, writers=("controller",),
+                           readers=("flight_log", "link_out")),
+    "timing": Port(TimingPayload, False, writers=("scheduler",),
+                   readers=("link_out",),
+                   note="the controller's perf counter and the service's once-per-flush figures"),
+    "system": Port(SystemStatePayload, False, writers=("scheduler", "link_in"),
+                   readers=("controller", "flight_log", "link_out"),
+                   note="safe mode: link_in enters it on a stale estimate, the scheduler on a task "
+                        "exception and at shutdown"),
+}
+
+
 class Ports:
-    """One instance of every payload, wired between the tasks by the builders."""
+    """One instance of every payload of :data:`PORT_MAP`, wired between the tasks by the builders."""
+
+    estimate: EstimatePayload
+    wheel_state: WheelStatePayload
+    torque_cmd: TorquePayload
+    torque_applied: TorquePayload
+    drive_cmd: DriveCommandPayload
+    controller_tlm: ControllerTelemetryPayload
+    timing: TimingPayload
+    system: SystemStatePayload
 
     def __init__(self, n_wheels: int):
         self.n = n_wheels
-        self.estimate = EstimatePayload()                  # link_in -> controller
-        self.wheel_state = WheelStatePayload(n_wheels)     # wheels -> controller, link_out
-        self.torque_cmd = TorquePayload(n_wheels)          # controller -> fault_injection
-        self.torque_applied = TorquePayload(n_wheels)      # fault_injection -> command_conversion
-        self.drive_cmd = DriveCommandPayload(n_wheels)     # command_conversion -> wheels
-        self.controller_tlm = ControllerTelemetryPayload(n_wheels)   # controller -> link_out
-        self.system = SystemStatePayload()                 # everyone reads; scheduler writes safe mode
+        for name, port in PORT_MAP.items():
+            setattr(self, name, port.payload(n_wheels) if port.sized else port.payload())
 
 
-@dataclass
+@dataclass(slots=True)
 class BuildContext:
-    config: Any
-    clock: Any
-    log: Any
-    system: SystemStatePayload
+    """What the builders share: declared fields only (a builder that needs another one adds it here)."""
+    config: Any                      # the FlightConfig being built
+    clock: Any                       # the scheduler's clock (None: the warm-up and the factories)
+    log: Any                         # structlog logger; None: tasks log nothing
+    system: SystemStatePayload       # = ports.system
+    # objects with flush(), flushed by the service once per flush period, outside the cycle
+    # (flight_log's and the wheel task's Recorder, link_out's rejection report)
     recorders: list = field(default_factory=list)
+    # zero-argument callables run at shutdown, last built first (close_all)
     closers: list = field(default_factory=list)
-    can_bus: Any = None
+    # the flight UDP endpoint (flightsw.link.udp.FlightEndpoint), made by whichever link builder
+    # runs first (or given to build(link=...)); its wait_for_time makes it the lockstep clock's
+    # time source
     link: Any = None
-    extras: dict = field(default_factory=dict)
+    # set by the wheel task's builder: its python-can bus, its EPOS4 master (Epos4Driver) and
+    # the in-process emulator (Epos4Emulator; None: real or out-of-process drives)
+    can_bus: Any = None
+    wheel_driver: Any = None
+    emulator: Any = None
     # tasks a builder brings along (e.g. the in-process EPOS4 emulator after the wheel task):
     # the topology runs them right after the task whose builder appended them
     extra_tasks: list = field(default_factory=list)
@@ -139,17 +203,29 @@ class Topology:
     members: dict = field(default_factory=dict)   # rate group name -> its tasks, in run order
 
 
-def build(cfg, clock, log=None, ports: Ports | None = None) -> Topology:
-    """Build every task the config's rate groups list; wire them through one Ports."""
+def build(cfg, clock, log=None, ports: Ports | None = None, tasks: Sequence[str] | None = None,
+          link=None) -> Topology:
+    """Build the tasks the config's rate groups list (``tasks``: only these, a subset of the
+    configured ones, still in the groups' order) and wire them through one Ports. ``link``: a
+    flight endpoint the link builders use instead of opening their own (the warm-up's)."""
     n = len(cfg.controller.spin_axes)
+    configured = [name for g in cfg.scheduler.rate_groups for name in g.tasks]
+    if tasks is not None:
+        missing = [name for name in tasks if name not in configured]
+        if missing:
+            raise TopologyError(f"task(s) {', '.join(map(repr, missing))} not in scheduler.rate_groups "
+                                f"(configured: {', '.join(configured) or 'none'})")
+        wanted = set(tasks)
     ports = ports if ports is not None else Ports(n)
-    ctx = BuildContext(config=cfg, clock=clock, log=log, system=ports.system)
-    tasks: dict = {}
+    ctx = BuildContext(config=cfg, clock=clock, log=log, system=ports.system, link=link)
+    built: dict = {}
     members: dict = {}
     try:
         for g in cfg.scheduler.rate_groups:
             members[g.name] = group = []
             for name in g.tasks:
+                if tasks is not None and name not in wanted:
+                    continue
                 builder = _resolve(name)
                 task = builder(cfg, ports, ctx)
                 if not callable(getattr(task, "step", None)):
@@ -159,16 +235,16 @@ def build(cfg, clock, log=None, ports: Ports | None = None) -> Topology:
                         task.name = name
                     except AttributeError:
                         raise TopologyError(f"task {name!r}: task.name is {getattr(task, 'name', None)!r}") from None
-                tasks[name] = task
+                built[name] = task
                 group.append(task)
                 while ctx.extra_tasks:
                     extra = ctx.extra_tasks.pop(0)
                     ename = getattr(extra, "name", None) or f"{name}_extra"
-                    if ename in tasks:
+                    if ename in built:
                         raise TopologyError(f"task {name!r} brought a task named {ename!r}, which exists already")
-                    tasks[ename] = extra
+                    built[ename] = extra
                     group.append(extra)
     except BaseException:
         ctx.close_all()
         raise
-    return Topology(ports=ports, ctx=ctx, tasks=tasks, members=members)
+    return Topology(ports=ports, ctx=ctx, tasks=built, members=members)

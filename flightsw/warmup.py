@@ -6,17 +6,18 @@ compiles for seconds. It calls each kernel once, with the argument types the loo
 by building the configured tasks with their own builders (or the objects they are made of) on
 a private set of ports filled with small plausible inputs, and stepping them a few times:
 
-- ``controller``, ``fault_injection``, ``command_conversion``: their builders, as the topology
-  calls them (ICL, MRP, plausibility, fault and command kernels);
+- ``controller``, ``fault_injection``, ``command_conversion``: built by
+  :func:`flightsw.topology.build` (``tasks=`` the configured ones), as for the service (ICL,
+  MRP, plausibility, fault and command kernels);
 - ``wheels``: the EPOS4 master as the wheel task's builder configures it
   (:func:`flightsw.tasks.wheels.driver_from_config`) on a bus object that drops what it is
   given and receives nothing (no CAN interface is opened, nothing is brought up), inside a
   wheel task without a recorder (cyclic, publish and log-row kernels); with an in-process
   emulator configured, its wheel physics kernel too;
-- ``link_in`` / ``link_out``: a flight endpoint on an ephemeral loopback port (not the
-  configured one) with an all-zero key held in memory (no key file is read or written), whose
-  send descriptor is -1 so that nothing can leave it (receive, publish, wait, telemetry fill,
-  HMAC seal and send kernels).
+- ``link_in`` / ``link_out``: built by the topology too, on a flight endpoint it is given
+  (``link=``): an ephemeral loopback port (not the configured one) with an all-zero key held
+  in memory (no key file is read or written), whose send descriptor is -1 so that nothing can
+  leave it (receive, publish, wait, telemetry fill, HMAC seal and send kernels).
 
 No CAN bus, emulator, key file, log folder or temporary directory is made; the ports are
 dropped and the endpoint closed before it returns. Tasks it does not know (``flight_log`` has
@@ -80,48 +81,53 @@ def _warm_link_kernels(ep, link_in) -> None:
     _wait_readable(ep._p, 0.0)
 
 
+# built through the topology (link_in and link_out on the warm-up's endpoint)
+_BUILT = ("link_in", "controller", "fault_injection", "command_conversion", "link_out")
+
+
+def _wheel_task(cfg, ports):
+    """The wheel task on a bus that drops everything (its builder would open the configured bus
+    and bring the drives up); with an in-process emulator configured, its physics kernel too."""
+    from flightsw.tasks.wheels import WheelTask, driver_from_config
+    w = cfg.wheels
+    driver = driver_from_config(cfg, _DiscardBus(), time.monotonic)
+    task = WheelTask(driver, ports.drive_cmd, ports.wheel_state, None, w.command_mode,
+                     w.torque_constant_Nm_per_A, calibration=w.calibration)
+    if cfg.can.emulator is not None:
+        from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth
+        ph = WheelPhysics(WheelTruth.ec60_flat())
+        ph.set_command("velocity", 10.0)
+        ph.advance(0.01)
+        _ = (ph.speed_rad_s, ph.measured_speed_rad_s, ph.hall_speed_rad_s, ph.current_A)
+    return task
+
+
 def warm_up(cfg, cycles: int = 5) -> float:
     """Compile (or load) every kernel of ``cfg``'s tasks by stepping private copies of them
     ``cycles`` times, then once in safe mode; returns the wall time it took (s)."""
-    from flightsw.topology import BuildContext, Ports
+    from flightsw import topology
 
     t0 = time.perf_counter()
     names = _configured_tasks(cfg)
-    ports = Ports(len(cfg.controller.spin_axes))
+    ports = topology.Ports(len(cfg.controller.spin_axes))
     _fill_inputs(ports)
-    ctx = BuildContext(config=cfg, clock=None, log=None, system=ports.system)
-    steps = []
-    link_in = None
+    ep = _link_endpoint(cfg) if ("link_in" in names or "link_out" in names) else None
+    topo = None
     try:
-        if "link_in" in names or "link_out" in names:
-            ctx.link = ep = _link_endpoint(cfg)
-            ctx.closers.append(ep.close)
-            from flightsw.tasks import link as link_tasks
-            if "link_in" in names:
-                link_in = link_tasks.build_link_in(cfg, ports, ctx)
+        # the tasks whose builders open nothing (the link ones on the warm-up's endpoint): built
+        # by the topology, as the service builds them
+        topo = topology.build(cfg, None, None, ports=ports, tasks=[n for n in names if n in _BUILT], link=ep)
+        link_in = topo.tasks.get("link_in")
+        steps = []
         for name in names:
-            if name in ("controller", "fault_injection", "command_conversion"):
-                import importlib
-                steps.append(importlib.import_module(f"flightsw.tasks.{name}").build(cfg, ports, None))
-            elif name == "wheels":
-                from flightsw.tasks.wheels import WheelTask, driver_from_config
-                w = cfg.wheels
-                driver = driver_from_config(cfg, _DiscardBus(), time.monotonic)
-                steps.append(WheelTask(driver, ports.drive_cmd, ports.wheel_state, None, w.command_mode,
-                                       w.torque_constant_Nm_per_A, calibration=w.calibration))
-                if cfg.can.emulator is not None:
-                    from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth
-                    ph = WheelPhysics(WheelTruth.ec60_flat())
-                    ph.set_command("velocity", 10.0)
-                    ph.advance(0.01)
-                    _ = (ph.speed_rad_s, ph.measured_speed_rad_s, ph.hall_speed_rad_s, ph.current_A)
-            elif name == "link_out":
-                from flightsw.tasks.link import LinkOutTask
-                steps.append(LinkOutTask(ctx.link, ports, None))
-        period_s = cfg.scheduler.base_period_s
+            if name == "wheels":
+                steps.append(_wheel_task(cfg, ports))
+            elif name in topo.tasks and name != "link_in":
+                steps.append(topo.tasks[name])
+        period_s = cfg.scheduler.control_period_s
         if link_in is not None:
             link_in.step(0.0)               # poll a quiet socket (receive kernels)
-            _warm_link_kernels(ctx.link, link_in)
+            _warm_link_kernels(ep, link_in)
             _fill_inputs(ports)
         for k in range(1, cycles + 1):
             for task in steps:
@@ -130,5 +136,8 @@ def warm_up(cfg, cycles: int = 5) -> float:
         for task in steps:
             task.step((cycles + 1) * period_s)
     finally:
-        ctx.close_all()
+        if topo is not None:
+            topo.ctx.close_all()
+        if ep is not None:
+            ep.close()
     return time.perf_counter() - t0

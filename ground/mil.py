@@ -1,8 +1,9 @@
 """Model-in-the-loop: the flight tasks and the truth model in one process, lock-step.
 
 The SAME task code the service runs (``flightsw.tasks.controller``, ``fault_injection``,
-``command_conversion``, built through their ``build(cfg, ports, ctx)``) is stepped once per
-control period, in the service's order, on ports of :mod:`flightsw.ports`; the link task is
+``command_conversion``, built by the service's topology, ``flightsw.topology.build`` with
+``tasks=CONTROL_LAW_TASKS``) is stepped once per control period
+(``cfg.scheduler.control_period_s``), in the service's order, on the topology's ports; the link task is
 replaced by a direct copy of the truth into the estimate and wheel-state ports (perfect
 state knowledge, no delay: "link-equivalent"). Then the truth is propagated over the period
 with the torques the wheels actually deliver.
@@ -33,7 +34,6 @@ the period, so friction and sticking show up in it.
 """
 from __future__ import annotations
 
-import importlib
 import math
 import sys
 import time
@@ -42,30 +42,12 @@ from types import SimpleNamespace
 import numpy as np
 import structlog
 
-from flightsw.ports import (ControllerTelemetryPayload, DriveCommandPayload, EstimatePayload,
-                            SystemStatePayload, TorquePayload, WheelStatePayload)
+from flightsw import topology
 from ground.dynamics import Propagator
 from ground.effects import TruthEffects
 from ground.guidance import Guidance
 from ground.orbit import orbit_rv
 from ground.timeseries import TimeSeries
-
-TASK_ORDER = ("controller", "fault_injection", "command_conversion")
-
-
-class MilPorts:
-    """The ports the control rate group's tasks use (same payload classes as the service)."""
-
-    def __init__(self, n: int):
-        self.n = n
-        self.estimate = EstimatePayload()
-        self.wheel_state = WheelStatePayload(n)
-        self.torque_cmd = TorquePayload(n)
-        self.torque_applied = TorquePayload(n)
-        self.drive_cmd = DriveCommandPayload(n)
-        self.controller_tlm = ControllerTelemetryPayload(n)
-        self.system = SystemStatePayload()
-
 
 class SimClock:
     """Simulation time, advanced by the MIL loop (``now()`` is what tasks may read)."""
@@ -85,21 +67,6 @@ class SimClock:
 
     def clear_stop(self) -> None:
         pass
-
-
-def make_context(cfg, ports: MilPorts, clock):
-    log = structlog.get_logger("groundsim.mil")
-    return SimpleNamespace(config=cfg, clock=clock, log=log, logger=log, system=ports.system,
-                           recorders=[], closers=[], extra_tasks=[], extras={}, can_bus=None,
-                           link=None)
-
-
-def build_tasks(cfg, ports, ctx):
-    tasks = []
-    for name in TASK_ORDER:
-        mod = importlib.import_module(f"flightsw.tasks.{name}")
-        tasks.append(mod.build(cfg, ports, ctx))
-    return tasks
 
 
 class Progress:
@@ -180,13 +147,13 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
     sat = sc.satellite
     n = sat.n_wheels
     cfg = sc.flight
-    dt = sc.file.control_period_s
+    dt = cfg.scheduler.control_period_s
     steps = int(round(sc.file.duration_s / dt))
-    ports = MilPorts(n)
     clock = SimClock()
-    ctx = make_context(cfg, ports, clock)
-    tasks = build_tasks(cfg, ports, ctx)
-    fault_task = tasks[1]
+    topo = topology.build(cfg, clock, structlog.get_logger("groundsim.mil"), tasks=topology.CONTROL_LAW_TASKS)
+    ports = topo.ports
+    ctl_task, fi_task, cc_task = (topo.tasks[name] for name in topology.CONTROL_LAW_TASKS)
+    fault_task = fi_task
 
     prop = Propagator(sat.J(), sat.G(), sat.wheels.inertia_kg_m2, sat.initial_state(),
                       max_step_s=sc.file.max_step_s)
@@ -215,7 +182,6 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
     x = prop.x
     prog = Progress(label or sc.file.name, sc.file.duration_s, enabled=(False if quiet else progress))
     t0 = time.perf_counter()
-    ctl_task, fi_task, cc_task = tasks
     seq = 0
     for k in range(steps + 1):
         t = k * dt
@@ -225,7 +191,7 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
         effects.update(prop, r_N)
         # link-equivalent: truth -> ports
         seq += 1
-        est.t_sample_s = t; est.t_publish_s = t; est.seq = seq; est.mode = guid.mode
+        est.t_sample_s = t; est.t_publish_s = t; est.seq[0] = seq; est.mode = guid.mode
         est.omega_BN_B[:] = x[0:3]
         est.sigma_BN[:] = x[3:6]
         est.sigma_RN[:] = guid.sigma_RN
@@ -263,8 +229,9 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
             prog.update(t)
     wall = time.perf_counter() - t0
     prog.done()
-    for fn in reversed(ctx.closers):
-        fn()
+    errors = topo.ctx.close_all()
+    if errors:
+        raise RuntimeError("closing the control-law tasks: " + "; ".join(errors))
     return MilResult(ts=ts, wall_time_s=wall, realtime_ratio=sc.file.duration_s / wall,
                      switch_times_s=guid.switch_times_s, prop=prop, phi_exposed=phi_src is not None)
 

@@ -53,8 +53,10 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import structlog
 import yaml
 
+from flightsw import topology
 from flightsw.configschema import to_dict
 from flightsw.link.auth import write_key_file
 from flightsw.netutil import free_udp_port
@@ -62,7 +64,7 @@ from ground.dynamics import Propagator
 from ground.effects import TruthEffects
 from ground.guidance import Guidance
 from ground.link_client import FlightLink
-from ground.mil import MilPorts, Progress, SimClock, build_tasks, make_context, phi_of
+from ground.mil import Progress, SimClock, phi_of
 from ground.orbit import orbit_rv
 from ground.timeseries import TimeSeries
 
@@ -538,10 +540,9 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, 
     estimator = make_estimator(opts.estimator, sc, opts.seed, dt)
 
     # the ground's copy of the flight's control tasks (HIL-a drive, HIL-c parallel check)
-    gports = MilPorts(n)
-    gctx = make_context(cfg, gports, SimClock())
-    gtasks = build_tasks(cfg, gports, gctx)
-    g_ctl, g_fi, g_cc = gtasks
+    gtopo = topology.build(cfg, SimClock(), structlog.get_logger("groundsim.mil"), tasks=topology.CONTROL_LAW_TASKS)
+    gports = gtopo.ports
+    g_ctl, g_fi, g_cc = (gtopo.tasks[name] for name in topology.CONTROL_LAW_TASKS)
     phi_src = phi_of(g_fi, n)
     gports.wheel_state.available[:] = True
     gports.wheel_state.age_s[:] = 0.0

@@ -18,13 +18,17 @@ drive commands (DESIGN section 2).
 DriveCommandPayload.torque_Nm carries the motor torque on the wheel (-tau) in both modes, so that
 current_A = torque_Nm / K_t before the deadband term. A wheel whose TorquePayload.enabled is
 False gets enabled False, zero current, and its velocity command is held (not integrated).
-J_RW, K_t and the limits come from cfg.wheels (the drive side), dt from the control period.
+J_RW, K_t and the limits come from cfg.wheels (the drive side), dt from the control period
+(``cfg.scheduler.control_period_s``).
 
 A wheel the wheel task reports unavailable (``WheelStatePayload.available`` False: node lost,
 faulted, not yet heard from) has its command zeroed: it is converted as if u were 0 (velocity
 command held, zero current), while ``enabled`` is left to the fault path, so the drive is
 commanded normally again as soon as it is back. The controller is not told: its ICL sees the
-commanded u produce nothing and drives that wheel's health estimate towards 0.
+commanded u produce nothing and drives that wheel's health estimate towards 0. Availability
+comes through ``ports.wheel_state`` (wheels -> command_conversion in the topology's port map);
+the EPOS4 driver's own supervision, which puts no set-point on the bus for a node it sees lost
+or faulted in that same cycle, is inside the wheel task and no second source of it.
 """
 from __future__ import annotations
 
@@ -149,9 +153,9 @@ class CommandConversionTask:
         self.law = law
         self.inp = ports.torque_applied
         self.out = ports.drive_cmd
-        ws = getattr(ports, "wheel_state", None)
-        self._available = ws.available if ws is not None else np.ones(law.n, dtype=np.bool_)
-        self._speed = ws.speed_rad_s if ws is not None else np.zeros(law.n)
+        ws = ports.wheel_state                    # declared in topology.PORT_MAP
+        self._available = ws.available
+        self._speed = ws.speed_rad_s
         self._u = np.zeros(law.n)          # u with unavailable wheels zeroed
         self._avail_f = np.ones(law.n)     # the mask as float64 (a bool x float ufunc would buffer-cast)
         self.out.mode = (DriveCommandPayload.MODE_VELOCITY if law.mode == "velocity"
@@ -172,9 +176,8 @@ class CommandConversionTask:
 
 
 def build(cfg, ports, ctx) -> CommandConversionTask:
-    from flightsw.tasks.controller import control_period_s
     w = cfg.wheels
-    law = CommandConverter(cfg.command.mode, control_period_s(cfg, "command_conversion"),
+    law = CommandConverter(cfg.command.mode, cfg.scheduler.control_period_s,
                            w.rotor_inertia_kg_m2, w.torque_constant_Nm_per_A, w.max_torque_Nm,
                            w.max_speed_rad_s, w.max_current_A, cfg.command.deadband_compensation_A,
                            cfg.controller.bias_speeds_rad_s,

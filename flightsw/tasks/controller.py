@@ -80,13 +80,6 @@ def max_body_acceleration_rad_s2(cfg_controller) -> float:
     return float(np.linalg.norm(np.linalg.inv(J), 2) * cfg_controller.max_torque_Nm * len(cfg_controller.spin_axes))
 
 
-def control_period_s(cfg, task: str = "controller", default: float = 0.1) -> float:
-    for g in cfg.scheduler.rate_groups:
-        if task in g.tasks:
-            return cfg.scheduler.base_period_s * g.divisor
-    return default
-
-
 class ControllerTask:
     name = "controller"
 
@@ -192,7 +185,7 @@ def build(cfg, ports, ctx) -> ControllerTask:
     c = cfg.controller
     params = ICLParams.from_config(c)
     log = getattr(ctx, "log", None) if ctx is not None else None
-    task = ControllerTask(ICLController(params, dt_s=control_period_s(cfg)), ports,
+    task = ControllerTask(ICLController(params, dt_s=cfg.scheduler.control_period_s), ports,
                           a_max_rad_s2=max_body_acceleration_rad_s2(c), margin=c.plausibility_margin,
                           rate_floor_rad_s=c.plausibility_rate_floor_rad_s,
                           attitude_floor_rad=c.plausibility_attitude_floor_rad, log=log)

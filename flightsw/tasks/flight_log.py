@@ -35,16 +35,15 @@ def columns(n: int) -> list[str]:
 class FlightLogTask:
     name = "flight_log"
 
-    def __init__(self, ports, recorder: Recorder, seq_source: np.ndarray | None = None):
+    def __init__(self, ports, recorder: Recorder):
         n = ports.n
         self.p = ports
         self.rec = recorder
         self.row = np.zeros(len(recorder.columns))
         r = self.row
-        # the wire sequence number of the newest estimate (the link endpoint's int64 metadata,
-        # a 1-element view; EstimatePayload.seq is not updated in the cycle: big ints allocate)
+        # the wire sequence number of the estimate (EstimatePayload.seq: int64[1], written by link_in)
         self._seq_dst = r[2:3]
-        self._seq_src = seq_source if seq_source is not None else np.zeros(1, dtype=np.int64)
+        self._seq_src = ports.estimate.seq
         b = 19
         vec = [  # (destination view, source array), views made once
             (r[7:10], ports.estimate.omega_BN_B), (r[10:13], ports.estimate.sigma_BN),
@@ -95,10 +94,4 @@ def build(cfg, ports, ctx) -> FlightLogTask:
     rec = Recorder(cfg.logging.dir, "telemetry", columns(ports.n), capacity=cfg.logging.record_capacity)
     ctx.recorders.append(rec)
     ctx.closers.append(rec.close)
-    seq = None
-    link = getattr(ctx, "link", None)
-    meta = getattr(link, "meta", None)
-    if meta is not None:
-        from flightsw.link.udp import M_SEQ
-        seq = meta[M_SEQ:M_SEQ + 1]
-    return FlightLogTask(ports, rec, seq)
+    return FlightLogTask(ports, rec)

@@ -1,18 +1,19 @@
 """link_in and link_out: the flight tasks on either side of the cycle.
 
 ``link_in`` (first in the control group): drains the UDP endpoint (``ctx.link``), copies the
-newest valid estimate into ``ports.estimate``, and watches staleness: no valid estimate for
-more than ``link.stale_after_periods`` control periods sets ``ports.system.safe_mode`` with
+newest valid estimate into ``ports.estimate`` (with its wire sequence number, ``seq``, an
+int64[1] copied in place), and watches staleness: no valid estimate for
+more than ``link.stale_after_periods`` control periods (``cfg.scheduler.control_period_s``) sets ``ports.system.safe_mode`` with
 ``REASON_STALE_ESTIMATE`` (logged once, ``safe_entries`` counted, ``estimate.valid`` False; the
 downstream tasks read ``system.safe_mode`` and hold the wheels), and leaves it after
 ``link.recover_after_packets`` further valid packets. Safe mode entered for another reason
 is never cleared here.
 
 ``link_out`` (in the wheel group): fills the endpoint's preallocated telemetry packet from the
-ports and sends it. The timing summary fields come from the scheduler's perf counters once
-:meth:`LinkOutTask.attach_scheduler` has been called (the service does it after building the
-scheduler; until then they are zero); the slow parts (p99) are refreshed once per second by
-a recorder, outside the cycle.
+ports (and only from them: the estimate's time and sequence, wheel state, torques, drive
+commands, controller telemetry, system state, and the timing port ``ports.timing``, which the
+service connects to the scheduler's perf counters and refreshes outside the cycle; zero until
+then) and sends it.
 
 The endpoint locks onto one ground (see :mod:`flightsw.link.udp`); the builder sets the
 lock's release to the staleness time and hands it the log (``ground_locked`` events);
@@ -21,9 +22,6 @@ once per flush, with the locked ground's address.
 
 Both builders share one endpoint: whichever runs first creates it and stores it in
 ``ctx.link`` (the topology hands it to the lockstep clock), and registers its close.
-
-Note: ``ports.estimate.seq`` is not updated per cycle (a Python int above 256 is a heap
-allocation); the wire sequence of the newest estimate is ``ctx.link.meta[M_SEQ]`` (int64).
 """
 from __future__ import annotations
 
@@ -42,7 +40,7 @@ _I_MEAN_MOTION = wire.E_MEAN_MOTION - wire.E_T_SIM     # staging index of the me
 
 
 def endpoint(cfg, ctx) -> FlightEndpoint:
-    ep = getattr(ctx, "link", None)
+    ep = ctx.link
     if ep is not None:
         return ep
     lc = cfg.link
@@ -57,11 +55,11 @@ def endpoint(cfg, ctx) -> FlightEndpoint:
         raise ConfigError(cfg.source or None, "link.bind_port",
                           f"cannot open {lc.bind_host}:{lc.bind_port}: {e.strerror}") from None
     ctx.link = ep
-    log = getattr(ctx, "log", None)
+    log = ctx.log
     ep.log = log
     # a locked ground silent for the staleness time may be replaced (a restarted ground gets back
     # in); before that, another authenticated sender is rejected as "other_ground"
-    ep.set_release_after(lc.stale_after_periods * control_period_s(cfg, "link_in"))
+    ep.set_release_after(lc.stale_after_periods * cfg.scheduler.control_period_s)
 
     def close():
         if log is not None:
@@ -69,13 +67,6 @@ def endpoint(cfg, ctx) -> FlightEndpoint:
         ep.close()
     ctx.closers.append(close)
     return ep
-
-
-def control_period_s(cfg, task: str = "link_in") -> float:
-    for g in cfg.scheduler.rate_groups:
-        if task in g.tasks:
-            return g.divisor * cfg.scheduler.base_period_s
-    return cfg.scheduler.base_period_s
 
 
 @njit(cache=True)
@@ -118,6 +109,7 @@ class LinkInTask:
         self._p_dst = self._dst.ctypes.data
         self._p_staging = ep._p_staging
         self._p_meta = ep._p_meta
+        self._seq_src = ep.meta[M_SEQ:M_SEQ + 1]     # int64 view: the newest estimate's wire sequence
 
     def step(self, t_s: float) -> None:
         self.ep.poll()
@@ -129,6 +121,7 @@ class LinkInTask:
             est.t_sample_s = _publish(self._p_staging, self._p_dst)
             est.mean_motion_rad_s = getf(self._p_staging, _I_MEAN_MOTION)
             est.mode = geti(self._p_meta, M_MODE)
+            np.copyto(est.seq, self._seq_src)
             est.t_publish_s = t_s
             self.last_valid_t = t_s
             if self.stale:
@@ -171,24 +164,24 @@ class LinkInTask:
 
 def build_link_in(cfg, ports, ctx) -> LinkInTask:
     ep = endpoint(cfg, ctx)
-    return LinkInTask(ep, ports.estimate, ports.system, control_period_s(cfg, "link_in"),
+    return LinkInTask(ep, ports.estimate, ports.system, cfg.scheduler.control_period_s,
                       cfg.link.stale_after_periods, cfg.link.recover_after_packets,
-                      getattr(ctx, "log", None))
+                      ctx.log)
 
 
-# source arrays of a telemetry packet, in the order of _fill's address table
-_SRC = ("speed", "current", "tcmd", "tapp", "vcmd", "ccmd", "theta", "resid", "sigma_br", "avail")
+# source arrays of a telemetry packet (all of them ports), in the order of _fill's address table
+_SRC = ("speed", "current", "tcmd", "tapp", "vcmd", "ccmd", "theta", "resid", "sigma_br", "avail", "seq")
 
 
 @njit(cache=True)
 def _fill(p_tx, p_src, n, t_sim, t_flight, lam, safe, reason, exec_last, exec_max, lat_p99,
-          missed, overruns, safe_entries, p_meta, p_counts):
+          missed, overruns, safe_entries, p_counts):
     b = carray(wire.p_u8(p_tx), wire.TELEMETRY_SIZE)
     f = carray(wire.p_f64(p_tx), wire.TELEMETRY_SIZE // 8)
-    src = carray(wire.p_i64(p_src), 10)
-    meta = carray(wire.p_i64(p_meta), 8)
+    src = carray(wire.p_i64(p_src), 11)
     counts = carray(wire.p_i64(p_counts), wire.N_REASONS)
     avail = carray(wire.p_u8(src[9]), n)
+    seq = carray(wire.p_i64(src[10]), 1)
     f[wire.T_T_SIM] = t_sim
     f[wire.T_T_FLIGHT] = t_flight
     wire.put_u16(b, wire.TB_N, n)
@@ -217,24 +210,12 @@ def _fill(p_tx, p_src, n, t_sim, t_flight, lam, safe, reason, exec_last, exec_ma
     f[wire.T_LAT_P99] = lat_p99
     wire.put_u32(b, wire.TB_MISSED, np.int64(min(max(missed, 0.0), 4294967295.0)))
     wire.put_u32(b, wire.TB_OVERRUNS, np.int64(min(max(overruns, 0.0), 4294967295.0)))
-    wire.put_u64(b, wire.TB_EST_SEQ, meta[M_SEQ])
+    wire.put_u64(b, wire.TB_EST_SEQ, seq[0])
     wire.put_u32(b, wire.TB_SAFE_ENTRIES, safe_entries)
     rej = 0
     for i in range(1, wire.N_REASONS):
         rej += counts[i]
     wire.put_u32(b, wire.TB_REJECTED, rej)
-
-
-class TimingSummary:
-    """Timing figures carried in each telemetry packet (floats, refreshed outside the cycle)."""
-    __slots__ = ("ctrl_exec_last_us", "ctrl_exec_max_us", "latency_p99_us", "missed_ticks", "overruns")
-
-    def __init__(self):
-        self.ctrl_exec_last_us = 0.0
-        self.ctrl_exec_max_us = 0.0
-        self.latency_p99_us = 0.0
-        self.missed_ticks = 0.0
-        self.overruns = 0.0
 
 
 class LinkOutTask:
@@ -244,59 +225,26 @@ class LinkOutTask:
         self.ep = ep
         self.ports = ports
         self.ctx = ctx
-        self.timing = TimingSummary()
-        self._ctrl = None          # PerfCounter "controller: cycle" once attached
         self._reported_rejects = 0
         self._reported_other = 0
-        self._sched = None
         self.n = ports.wheel_state.n
         if self.n > wire.N_MAX:
             raise ConfigError(None, "controller.spin_axes", f"the link carries at most {wire.N_MAX} wheels")
         ws, tl = ports.wheel_state, ports.controller_tlm
         arrays = (ws.speed_rad_s, ws.current_A, ports.torque_cmd.u_Nm, ports.torque_applied.u_Nm,
                   ports.drive_cmd.velocity_rad_s, ports.drive_cmd.current_A, tl.theta_hat,
-                  tl.residual_Nm, tl.sigma_BR, ws.available)
+                  tl.residual_Nm, tl.sigma_BR, ws.available, ports.estimate.seq)
         for name, a in zip(_SRC, arrays):
-            want = (np.bool_ if name == "avail" else np.float64)
-            size = 3 if name in ("resid", "sigma_br") else self.n
+            want = {"avail": np.bool_, "seq": np.int64}.get(name, np.float64)
+            size = 3 if name in ("resid", "sigma_br") else (1 if name == "seq" else self.n)
             if a.dtype != want or a.size != size:
                 raise ValueError(f"link_out: port array {name} must be {np.dtype(want).name}[{size}]")
         self._src, self._keep = _addresses(*arrays)
         self._p_src = self._src.ctypes.data
         self._p_tx = ep.tx_address
-        self._p_meta = ep._p_meta
         self._p_counts = ep.counts.ctypes.data
 
-    def attach_scheduler(self, scheduler) -> None:
-        """Give link_out the scheduler's perf counters (call outside the cycle)."""
-        self._sched = scheduler
-        self._ctrl = scheduler.perf.counters.get("controller: cycle")
-        self.refresh_timing()
-
-    def refresh_timing(self) -> None:
-        """Once per second, outside the cycle: p99 latency, missed ticks, overruns."""
-        s = self._sched
-        if s is None and self.ctx is not None:
-            s = getattr(self.ctx, "extras", {}).get("scheduler")
-            if s is not None:
-                self.attach_scheduler(s)
-                return
-        if s is None:
-            return
-        tm = self.timing
-        lat = None
-        overruns = 0.0
-        for name, c in s.perf.counters.items():
-            if name.endswith(": latency") and lat is None:
-                lat = c
-            overruns += float(getattr(c, "overruns", 0) or 0)
-        if lat is not None and lat.count:
-            tm.latency_p99_us = float(lat.percentile(0.99)) * 1e6
-        tm.missed_ticks = float(getattr(s, "missed_ticks", 0.0))
-        tm.overruns = overruns
-
-    def flush(self) -> None:          # recorder protocol: called once per second by the service
-        self.refresh_timing()
+    def flush(self) -> None:          # recorder protocol: called once per flush period by the service
         rej = self.ep.rejected_total()
         if rej != self._reported_rejects:          # report new rejections, at most once per flush
             self._reported_rejects = rej
@@ -311,16 +259,14 @@ class LinkOutTask:
 
     def step(self, t_s: float) -> None:
         p = self.ports
-        tm = self.timing
-        c = self._ctrl
-        if c is not None:
-            tm.ctrl_exec_last_us = c.last * 1e6
-            tm.ctrl_exec_max_us = c.max * 1e6
+        tm = p.timing
+        c = tm.controller_cycle            # the controller's execution time, last / max
+        exec_last = c.last * 1e6 if c is not None else 0.0
+        exec_max = c.max * 1e6 if c is not None else 0.0
         sysst = p.system
         _fill(self._p_tx, self._p_src, self.n, p.estimate.t_sample_s, t_s, p.controller_tlm.lambda_min,
-              sysst.safe_mode, sysst.safe_reason, tm.ctrl_exec_last_us, tm.ctrl_exec_max_us,
-              tm.latency_p99_us, tm.missed_ticks, tm.overruns, sysst.safe_entries, self._p_meta,
-              self._p_counts)
+              sysst.safe_mode, sysst.safe_reason, exec_last, exec_max,
+              tm.latency_p99_us, tm.missed_ticks, tm.overruns, sysst.safe_entries, self._p_counts)
         self.ep.send_telemetry(wire.FLAG_SAFE_MODE if sysst.safe_mode else 0)
 
 

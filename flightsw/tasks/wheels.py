@@ -138,10 +138,7 @@ def driver_from_config(cfg, bus, clock, pump=None) -> Epos4Driver:
     """The EPOS4 master as ``cfg.wheels`` sets it up, on ``bus`` (not brought up); the wheel
     task's builder and the service's warm-up (:mod:`flightsw.warmup`) share it."""
     w = cfg.wheels
-    period = cfg.scheduler.base_period_s
-    for g in cfg.scheduler.rate_groups:
-        if "wheels" in g.tasks:
-            period = cfg.scheduler.base_period_s * g.divisor
+    period = cfg.scheduler.period_of("wheels") or cfg.scheduler.base_period_s
     return Epos4Driver(
         bus, w.node_ids, clock, directions=w.directions, mode=w.command_mode,
         torque_constant_Nm_per_A=w.torque_constant_Nm_per_A, max_current_A=w.max_current_A,

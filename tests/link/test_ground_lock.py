@@ -17,7 +17,7 @@ import time
 import pytest
 
 from flightsw.config import FlightConfig, LinkConfig
-from flightsw.tasks.link import build_link_in, build_link_out, control_period_s
+from flightsw.tasks.link import build_link_in, build_link_out
 from flightsw.topology import BuildContext, Ports
 from ground.link_client import FlightLink
 from linkkit import forge
@@ -65,7 +65,7 @@ def _drain(ep, li, t, expected_total):
 
 def test_sender_far_ahead_in_sequence_does_not_lock_out_the_ground(rig):
     cfg, ports, li, ctx, g1, g2, log = rig
-    ep, T = ctx.link, control_period_s(cfg)
+    ep, T = ctx.link, cfg.scheduler.control_period_s
     secret = g1.keys.current.secret
     ahead = int((time.time() + 1000.0) * 1e6)        # ~1000 s of microseconds ahead
     total = 0
@@ -89,7 +89,7 @@ def test_sender_far_ahead_in_sequence_does_not_lock_out_the_ground(rig):
 
 def test_second_ground_is_rejected_and_reported_then_takes_over_after_silence(rig):
     cfg, ports, li, ctx, g1, g2, log = rig
-    ep, T = ctx.link, control_period_s(cfg)
+    ep, T = ctx.link, cfg.scheduler.control_period_s
     # while both grounds send, a descheduled test thread must not look like g1's silence
     ep.set_release_after(30.0)
     total = 0

@@ -9,6 +9,7 @@ import numpy as np
 from flightsw.clock import LockstepClock
 from flightsw.config import FlightConfig, LinkConfig
 from flightsw.scheduler import Scheduler
+from flightsw.service import connect_timing
 from flightsw.tasks.link import build_link_in, build_link_out
 from flightsw.topology import BuildContext, Ports
 from ground.link_client import FlightLink
@@ -36,7 +37,7 @@ def test_lockstep_ticks_follow_packet_time(keyring):
             sum(range(200))
     sched.group("control", [li, Controller()], divisor=2, offset=0)
     sched.group("wheels", [lo], divisor=1, offset=0)
-    lo.attach_scheduler(sched)
+    connect_timing(ports.timing, sched)     # what the service does once the scheduler is built
     got = []
     errors = []
 

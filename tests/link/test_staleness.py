@@ -8,7 +8,7 @@ import pytest
 
 from flightsw.config import FlightConfig, LinkConfig
 from flightsw.ports import SystemStatePayload
-from flightsw.tasks.link import build_link_in, build_link_out, control_period_s
+from flightsw.tasks.link import build_link_in, build_link_out
 from flightsw.topology import BuildContext, Ports
 from ground.link_client import FlightLink
 
@@ -50,7 +50,7 @@ def rig(keyring):
 
 def test_stale_estimate_enters_safe_mode_once_and_recovers(rig):
     cfg, ports, li, send, log = rig
-    T = control_period_s(cfg)
+    T = cfg.scheduler.control_period_s
     assert T == pytest.approx(cfg.scheduler.base_period_s * 2)      # the default control group
     stale_s = cfg.link.stale_after_periods * T
     sysst = ports.system
@@ -86,7 +86,7 @@ def test_stale_estimate_enters_safe_mode_once_and_recovers(rig):
 
 def test_no_estimate_at_all_is_stale(rig):
     cfg, ports, li, send, log = rig
-    T = control_period_s(cfg)
+    T = cfg.scheduler.control_period_s
     for j in range(6):
         li.step(100.0 + j * T)
     assert ports.system.safe_mode and ports.system.safe_entries == 1
@@ -94,7 +94,7 @@ def test_no_estimate_at_all_is_stale(rig):
 
 def test_other_safe_mode_reasons_are_not_cleared(rig):
     cfg, ports, li, send, log = rig
-    T = control_period_s(cfg)
+    T = cfg.scheduler.control_period_s
     ports.system.safe_mode = True
     ports.system.safe_reason = SystemStatePayload.REASON_TASK_EXCEPTION
     for j in range(10):
@@ -110,7 +110,7 @@ def test_invalid_packets_do_not_keep_the_link_alive(rig, keyring):
     import os
     from linkkit import forge
     cfg, ports, li, send, log = rig
-    T = control_period_s(cfg)
+    T = cfg.scheduler.control_period_s
     ep = li.ep
     import socket
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

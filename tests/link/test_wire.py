@@ -105,14 +105,14 @@ def test_telemetry_round_trip_through_link_out(keyring, tmp_path):
         ports.system.safe_mode = True
         ports.system.safe_reason = 2
         ports.system.safe_entries = 1
-        lo.timing.latency_p99_us = 123.5
-        lo.timing.missed_ticks = 7.0
-        lo.timing.overruns = 2.0
+        ports.timing.latency_p99_us = 123.5       # the timing port (the service writes it)
+        ports.timing.missed_ticks = 7.0
+        ports.timing.overruns = 2.0
         lo.step(0.1)
         t = gl.receive(2.0)
         assert t is not None, gl.counters()
         assert t.t_sim_s == 42.0 and t.t_flight_s == 0.1 and t.n == 4
-        assert t.estimate_seq == seq
+        assert t.estimate_seq == seq == ports.estimate.seq[0]     # through the estimate port
         np.testing.assert_array_equal(t.speed_rad_s, ws.speed_rad_s)
         np.testing.assert_array_equal(t.current_A, ws.current_A)
         np.testing.assert_array_equal(t.torque_cmd_Nm, ports.torque_cmd.u_Nm)

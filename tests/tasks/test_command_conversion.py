@@ -1,7 +1,7 @@
 import numpy as np
 
 from flightsw.config import CommandConfig, FlightConfig
-from flightsw.ports import DriveCommandPayload, TorquePayload
+from flightsw.ports import DriveCommandPayload
 from flightsw.tasks.command_conversion import CommandConverter, build
 
 
@@ -55,10 +55,9 @@ def test_disabled_wheel_holds_velocity_and_zero_current():
 
 
 def test_task_uses_wheels_config():
-    class P:
-        pass
-    p = P()
-    p.torque_applied, p.drive_cmd = TorquePayload(4), DriveCommandPayload(4)
+    from flightsw.topology import Ports
+    p = Ports(4)
+    p.wheel_state.available[:] = True
     cfg = FlightConfig(command=CommandConfig(mode="current"))
     t = build(cfg, p, None)
     p.torque_applied.u_Nm[:] = [0.0525, 0, 0, 0]

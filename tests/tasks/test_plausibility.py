@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 
 import ground.mil as mil
+from flightsw import topology
+from flightsw.tasks import controller
 from flightsw.tasks.controller import (IMPLAUSIBLE_ATTITUDE, IMPLAUSIBLE_RATE, PLAUSIBLE,
                                        max_body_acceleration_rad_s2, plausibility)
 from ground.scenario import load_scenario
@@ -47,16 +49,16 @@ def _run(monkeypatch, burst: bool, margin: float | None = None):
             sc.flight.controller, plausibility_margin=margin))
         sc = dataclasses.replace(sc, flight=flight)
     holder = {}
-    real_build = mil.build_tasks
 
-    def build(cfg, ports, ctx):
-        tasks = real_build(cfg, ports, ctx)
-        holder["task"] = tasks[0]
-        if burst:
-            tasks = (BurstController(tasks[0], ports), *tasks[1:])
-        return tasks
-    monkeypatch.setattr(mil, "build_tasks", build)
-    r = mil.run_mil(sc, quiet=True)
+    def build(cfg, ports, ctx):          # the real builder, through the topology MIL builds with
+        task = controller.build(cfg, ports, ctx)
+        holder["task"] = task
+        return BurstController(task, ports) if burst else task
+    topology.register_task("controller", build)
+    try:
+        r = mil.run_mil(sc, quiet=True)
+    finally:
+        topology.unregister_task("controller")
     n = sc.satellite.n_wheels
     th = np.column_stack([r.ts.col(f"theta_hat{i + 1}") for i in range(n)])
     return th[-1], holder["task"]
