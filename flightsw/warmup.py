@@ -132,7 +132,7 @@ def warm_up(cfg, cycles: int = 5) -> float:
         for k in range(1, cycles + 1):
             for task in steps:
                 task.step(k * period_s)
-        ctx.modes.request_safe(ports.system.REASON_STALE_ESTIMATE)    # the held path of every task
+        topo.ctx.modes.request_safe(ports.system.REASON_STALE_ESTIMATE)    # the held path of every task
         for task in steps:
             task.step((cycles + 1) * period_s)
     finally:

@@ -145,7 +145,7 @@ def test_scheduler_rejects_a_system_that_is_not_its_managers():
 def link_rig(tmp_path):
     from flightsw.config import FlightConfig, LinkConfig
     from flightsw.link.auth import write_key_file
-    from flightsw.tasks.link import build_link_in, control_period_s
+    from flightsw.tasks.link import build_link_in
     from flightsw.topology import BuildContext, Ports
     from ground.link_client import FlightLink
 
@@ -160,7 +160,7 @@ def link_rig(tmp_path):
     ctx = BuildContext(config=cfg, clock=None, log=log, system=ports.system, modes=modes)
     li = build_link_in(cfg, ports, ctx)
     gl.flight_addr = ("127.0.0.1", ctx.link.port)
-    T = control_period_s(cfg)
+    T = cfg.scheduler.control_period_s
     sent = {"on": True}
 
     class Ground:                      # runs first in the tick: the estimate for this tick is on the wire
