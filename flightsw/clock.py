@@ -1,9 +1,21 @@
-"""The scheduler's two clocks: the monotonic wall clock and the external (lockstep) clock.
+"""Every clock of the project, for two concepts: real time, and simulation time that
+something other than the clock moves.
 
-Both expose ``now() -> float`` (seconds) and ``wait_until(t_s) -> bool`` (True once the clock
-has reached ``t_s``; False on a timeout or a stop request). The scheduler computes absolute
-deadlines ``t0 + k*T`` and asks the clock to wait for them; tasks only ever receive the tick
-time ``t_s`` and cannot tell which clock runs them.
+- Real time: :class:`WallClock` (``time.monotonic``).
+- Simulation time: :class:`ManualClock` (its owner sets or advances it: tests, the MIL loop,
+  the ground's controller copy in SIL, the benches, ``flightsw wheels --sim``);
+  :class:`SyncClock`, a manual clock the emulated drives advance one SYNC period per SYNC
+  they see (drives in a process of their own under a lockstep flight);
+  :class:`LockstepClock`, the flight scheduler's simulation time, announced by an external
+  source (the ground, through the link) that the scheduler waits for.
+
+Every clock has ``now() -> float`` (seconds) and ``kind`` ("wall", "manual", "sync",
+"lockstep": the EPOS4 driver does not wait on a "lockstep" clock in safe stop). The clocks a
+scheduler can run on (wall, lockstep, manual) also have ``wait_until(t_s) -> bool`` (True once
+the clock has reached ``t_s``; False on a timeout or a stop request), ``request_stop()`` and
+``clear_stop()``. The scheduler computes absolute deadlines ``t0 + k*T`` and asks the clock to
+wait for them; tasks only ever receive the tick time ``t_s`` and cannot tell which clock runs
+them.
 
 Times are Python floats (``time.monotonic()``), not ``monotonic_ns()``: ints above 256 are new
 heap objects, floats come from the free list, so waiting allocates nothing.
@@ -25,6 +37,9 @@ heap objects, floats come from the free list, so waiting allocates nothing.
   it from the packets' simulation time. ``LockstepClock.manual()`` is a source-less variant
   for tests: ``advance_to(t)`` moves time, or ``auto=True`` makes every wait succeed
   immediately (simulation as fast as possible).
+- :class:`ManualClock`: ``t_s`` is the time; ``advance(dt_s)`` or setting ``t_s`` moves it,
+  and ``wait_until(t_s)`` jumps to ``t_s`` at once (a loop that owns simulation time, e.g. MIL,
+  runs a scheduler on it).
 """
 from __future__ import annotations
 
@@ -148,3 +163,47 @@ class LockstepClock:
 
     def clear_stop(self) -> None:
         self._stop = False
+
+
+class ManualClock:
+    """Simulation time its owner moves (tests, MIL, benches): ``t_s``, ``advance(dt_s)``."""
+
+    kind = "manual"
+
+    def __init__(self, t_s: float = 0.0):
+        self.t_s = t_s
+
+    def now(self) -> float:
+        return self.t_s
+
+    def advance(self, dt_s: float) -> None:
+        self.t_s += dt_s
+
+    def wait_until(self, t_s: float) -> bool:
+        self.t_s = t_s
+        return True
+
+    def request_stop(self) -> None:
+        pass
+
+    def clear_stop(self) -> None:
+        pass
+
+
+class SyncClock(ManualClock):
+    """The drives' time in a process of their own under a lockstep flight: the SYNC period
+    times the SYNCs seen (the first SYNC is t = 0), moved by :meth:`on_sync`. Simulation time
+    moves as fast as the flight's lockstep ticks, and stops when the master stops sending SYNC
+    (as the flight's lockstep clock does): every timer of the drives (heartbeats, consumer
+    timeouts, scheduled faults) runs on the same time base as the in-process emulator's."""
+
+    kind = "sync"
+
+    def __init__(self, period_s: float):
+        super().__init__(0.0)
+        self.period_s = float(period_s)
+        self.syncs = 0
+
+    def on_sync(self) -> None:
+        self.syncs += 1
+        self.t_s = (self.syncs - 1) * self.period_s

@@ -173,7 +173,7 @@ def _table(rows) -> str:
 
 def scan_main(argv) -> int:
     from flightsw.configschema import load_or_report
-    from flightsw.drivers.epos4.emulator import WallClock
+    from flightsw.clock import WallClock
     ap = argparse.ArgumentParser(prog="flightsw wheels scan")
     ap.add_argument("--config")
     ap.add_argument("--json", action="store_true")
@@ -241,7 +241,7 @@ def torque_profile(t: np.ndarray, sign: float) -> np.ndarray:
 
 def run_test(cfg, profile: str, out_dir, period_s: float = 0.01, time_constant_s: float = 0.05,
              duration_s: float | None = None) -> dict:
-    from flightsw.drivers.epos4.emulator import ManualClock, WallClock
+    from flightsw.clock import ManualClock, WallClock
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     w = cfg.wheels

@@ -67,24 +67,9 @@ class MilPorts:
         self.system = SystemStatePayload()
 
 
-class SimClock:
-    """Simulation time, advanced by the MIL loop (``now()`` is what tasks may read)."""
-
-    def __init__(self):
-        self.t_s = 0.0
-
-    def now(self) -> float:
-        return self.t_s
-
-    def wait_until(self, t_s: float) -> bool:
-        self.t_s = t_s
-        return True
-
-    def request_stop(self) -> None:
-        pass
-
-    def clear_stop(self) -> None:
-        pass
+# Simulation time, advanced by the MIL loop (``now()`` is what tasks may read): the manual clock
+# (imported here, next to its users, under the name ground.sil also imports).
+from flightsw.clock import ManualClock as SimClock  # noqa: E402
 
 
 def make_context(cfg, ports: MilPorts, clock):

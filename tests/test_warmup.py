@@ -74,7 +74,7 @@ def test_after_warm_up_the_flight_cycle_compiles_nothing():
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert res["accepted"] >= 50                   # the cycles really ran the link-in path
-    for kernel in ("flightsw.drivers.epos4.driver._cycle_kernel", "flightsw.link.udp._drain",
+    for kernel in ("flightsw.drivers.epos4.cyclic._cycle_kernel", "flightsw.link.udp._drain",
                    "flightsw.link.udp._seal_send", "flightsw.tasks.link._fill", "flightsw.tasks.link._publish",
                    "flightsw.drivers.epos4.physics._advance_kernel"):
         assert kernel in res["warmed"], res["warmed"]

@@ -26,7 +26,7 @@ def test_scan_default_finds_all_nodes(capsys):
 
 
 def test_scan_silenced_node_reported_missing(tmp_path):
-    from flightsw.drivers.epos4.emulator import WallClock
+    from flightsw.clock import WallClock
     cfg = load_flight_config(_cfg(tmp_path, preset="ec60_flat"))
     clock = WallClock()
     bus, emu = wheels_cli._open(cfg, clock)

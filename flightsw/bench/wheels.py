@@ -28,7 +28,8 @@ IDS = (1, 2, 3, 4)
 
 def _setup(channel="bench-wheels"):
     from flightsw.drivers.epos4.driver import Epos4Driver
-    from flightsw.drivers.epos4.emulator import Epos4Emulator, ManualClock
+    from flightsw.clock import ManualClock
+    from flightsw.drivers.epos4.emulator import Epos4Emulator
     clk = ManualClock(0.0)
     eb = can.Bus(interface="virtual", channel=channel)
     mb = can.Bus(interface="virtual", channel=channel)

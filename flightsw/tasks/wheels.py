@@ -124,16 +124,6 @@ class WheelTask:
         self.driver.safe_stopping = True
 
 
-def _now_of(clock):
-    return clock.now if hasattr(clock, "now") else clock
-
-
-class _ClockAdapter:
-    def __init__(self, clock):
-        self.now = _now_of(clock)
-        self.kind = getattr(clock, "kind", None)     # "lockstep": safe_stop will not wait on it
-
-
 def driver_from_config(cfg, bus, clock, pump=None) -> Epos4Driver:
     """The EPOS4 master as ``cfg.wheels`` sets it up, on ``bus`` (not brought up); the wheel
     task's builder and the service's warm-up (:mod:`flightsw.warmup`) share it."""
@@ -159,7 +149,7 @@ def build(cfg, ports, ctx):
     from flightsw.drivers.epos4.emulator import Epos4Emulator
 
     w, c = cfg.wheels, cfg.can
-    clock = _ClockAdapter(ctx.clock)
+    clock = ctx.clock                   # a flightsw.clock clock (its kind: lockstep or not)
     kwargs = {"channel": c.channel}
     if c.interface != "virtual":
         kwargs["bitrate"] = c.bitrate

@@ -4,7 +4,7 @@ import types
 import numpy as np
 
 from flightsw.config import FlightConfig, LoggingConfig, CanConfig
-from flightsw.drivers.epos4.emulator import ManualClock
+from flightsw.clock import ManualClock
 from flightsw.ports import DriveCommandPayload, SystemStatePayload, WheelStatePayload
 from flightsw.tasks import wheels
 

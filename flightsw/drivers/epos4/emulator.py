@@ -26,177 +26,31 @@ emulator as a task right after the wheel task (``name = "emulator"``, ``step(t_s
 
 Fault injection: :meth:`set_silent`, :meth:`send_emcy`, :meth:`inject_fault`,
 :meth:`set_overcurrent_trip` / :meth:`trip_overcurrent`, :meth:`bus_off`.
+
+Elsewhere: the truth file and the truth log (:mod:`truth`, re-exported here), the clocks
+(:mod:`flightsw.clock`), the command line (:mod:`emulator_cli`; ``python -m`` on this module
+runs it).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import struct
 import threading
-import time
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Literal, Optional
+from typing import Optional
 
 import can
-import numpy as np
 
-from flightsw.configschema import ConfigError, build, read_yaml, rng
+from flightsw.clock import ManualClock, SyncClock, WallClock  # noqa: F401 (also imported from here)
+from flightsw.configschema import ConfigError
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, sdo
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.sdo_server import SdoServer
 from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth, P_QSD
+from flightsw.drivers.epos4.truth import (EffectSpec, EmulatorTruthConfig, FaultEventConfig,  # noqa: F401
+                                          NodeTruthConfig, TruthLog, load_truth, read_truth_log,
+                                          truth_from_config)
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
-
-
-class ManualClock:
-    """A clock the caller sets (simulation time / tests)."""
-
-    def __init__(self, t_s: float = 0.0):
-        self.t_s = t_s
-
-    def now(self) -> float:
-        return self.t_s
-
-    def advance(self, dt_s: float) -> None:
-        self.t_s += dt_s
-
-
-class WallClock:
-    def now(self) -> float:
-        return time.monotonic()
-
-
-class SyncClock:
-    """The drives' time in a process of their own under a lockstep flight: the SYNC period
-    times the SYNCs seen (the first SYNC is t = 0). Simulation time moves as fast as the
-    flight's lockstep ticks, and stops when the master stops sending SYNC (as the flight's
-    lockstep clock does): every timer of the drives (heartbeats, consumer timeouts,
-    scheduled faults) runs on the same time base as the in-process emulator's."""
-
-    kind = "sync"
-
-    def __init__(self, period_s: float):
-        self.period_s = float(period_s)
-        self.syncs = 0
-
-    def now(self) -> float:
-        return (self.syncs - 1) * self.period_s if self.syncs else 0.0
-
-    def on_sync(self) -> None:
-        self.syncs += 1
-
-
-# ---- truth file --------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class EffectSpec:
-    name: str
-    parameters: dict[str, float] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class NodeTruthConfig:
-    node_id: int = field(metadata=rng(ge=1, le=127))
-    preset: Optional[Literal["ec60_flat", "ec60_flat_faithful", "ideal"]] = None     # None: the file's preset
-    effects: tuple[EffectSpec, ...] = ()
-    parameters: dict[str, float] = field(default_factory=dict)   # WheelTruth fields by name
-    initial_speed_rad_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class FaultEventConfig:
-    """A fault the emulator injects by itself when its clock reaches ``at_s`` (scenario tests).
-
-    kinds: ``silent`` (the node neither receives nor sends: a cut cable), ``fault`` (EMCY
-    ``code`` and Fault state; ``persistent`` refuses fault reset), ``overcurrent`` (trip,
-    EMCY 0x2310), ``bus_off`` (for ``duration_s``), ``recover`` (silent off, persistent cause
-    cleared).
-
-    Physically induced wheel failures (issue 10; they act on the wheel and drive, never on the
-    command, and send no EMCY unless a real EPOS4 would):
-    ``torque_constant_loss`` (winding / magnet fault: the motor makes ``fraction`` of the
-    nominal torque per ampere; the drive does not know), ``current_limit`` (the output current
-    limit becomes ``limit_A``, as a write of 0x3001:02 would set it; the drive shows
-    statusword bit 11 "internal limit active" while it clips), ``drag`` (a brake: Coulomb
-    ``torque_Nm`` plus ``coefficient_Nm_s_per_rad`` · Ω against the motion, on top of the
-    friction), ``power_stage_off`` (the power stage is disabled, as by the STO input: state
-    Switch on disabled without the voltage bit, no EMCY, the wheel coasts; it refuses to
-    switch on until ``recover``).
-    """
-    at_s: float = field(metadata=rng(ge=0))
-    node_id: int = field(metadata=rng(ge=1, le=127))
-    kind: Literal["silent", "fault", "overcurrent", "bus_off", "recover",
-                  "torque_constant_loss", "current_limit", "drag", "power_stage_off"]
-    code: int = field(default=0x1000, metadata=rng(ge=0, le=0xFFFF))
-    persistent: bool = False
-    duration_s: float = field(default=1.0, metadata=rng(gt=0))
-    fraction: float = field(default=1.0, metadata=rng(ge=0, le=10))        # torque_constant_loss
-    limit_A: float = field(default=5.0, metadata=rng(ge=0))                 # current_limit
-    torque_Nm: float = field(default=0.0, metadata=rng(ge=0))               # drag
-    coefficient_Nm_s_per_rad: float = field(default=0.0, metadata=rng(ge=0))   # drag
-
-
-@dataclass(frozen=True)
-class EmulatorTruthConfig:
-    """The emulator's own truth (never given to the flight software).
-
-    ``truth_log``: a CSV the emulator writes (relative paths: to the working directory), one
-    row per SYNC: ``t_s`` and per node ``tau_body_N`` (mean torque the wheel put on the body,
-    −J Ω̇, over the SYNC period, N·m), ``tau_motor_N`` (mean motor-torque reaction −s K_t i),
-    ``omega_N`` (true rotor speed, rad/s), ``scale_N`` (torque per ampere relative to nominal),
-    ``ilim_N`` (output current limit, A), ``state_N`` (CiA 402 state number).
-    """
-    preset: Literal["ec60_flat", "ec60_flat_faithful", "ideal"] = "ec60_flat"
-    effects: tuple[EffectSpec, ...] = ()          # for every node
-    parameters: dict[str, float] = field(default_factory=dict)
-    nodes: tuple[NodeTruthConfig, ...] = ()
-    events: tuple[FaultEventConfig, ...] = ()     # faults injected at given times
-    seed: int = 0
-    dt_s: float = field(default=1e-3, metadata=rng(gt=0, le=1e-3))
-    truth_log: Optional[str] = None
-
-
-def _truth_from(preset, effects, params, file, path) -> WheelTruth:
-    base = {"ec60_flat": WheelTruth.ec60_flat, "ec60_flat_faithful": WheelTruth.ec60_flat_faithful}.get(
-        preset, WheelTruth)()
-    known = {f.name for f in dataclasses.fields(WheelTruth)}
-    for k in params:
-        if k not in known:
-            raise ConfigError(file, f"{path}parameters.{k}", f"unknown wheel parameter (known: {', '.join(sorted(known))})")
-    try:
-        base = dataclasses.replace(base, **params)
-        return WheelTruth.from_effects(base, [{"name": e.name, "parameters": e.parameters} for e in effects])
-    except ValueError as e:
-        raise ConfigError(file, path.rstrip(".") or "effects", str(e)) from None
-
-
-def load_truth(path, node_ids) -> tuple[dict[int, WheelTruth], dict[int, float], EmulatorTruthConfig]:
-    """Read an emulator truth YAML: (truth per node, initial speed per node, config)."""
-    cfg = build(EmulatorTruthConfig, read_yaml(path), path)
-    return truth_from_config(cfg, node_ids, path)
-
-
-def truth_from_config(cfg: EmulatorTruthConfig, node_ids, file=None):
-    by_node = {}
-    for i, n in enumerate(cfg.nodes):
-        if n.node_id in by_node:
-            raise ConfigError(file, f"nodes[{i}].node_id", f"duplicate node id {n.node_id}")
-        if n.node_id not in node_ids:
-            raise ConfigError(file, f"nodes[{i}].node_id", f"node {n.node_id} is not on the bus {list(node_ids)}")
-        by_node[n.node_id] = (i, n)
-    truths, speeds = {}, {}
-    for nid in node_ids:
-        if nid in by_node:
-            i, n = by_node[nid]
-            truths[nid] = _truth_from(n.preset or cfg.preset, cfg.effects + n.effects,
-                                      {**cfg.parameters, **n.parameters}, file, f"nodes[{i}].")
-            speeds[nid] = n.initial_speed_rad_s
-        else:
-            truths[nid] = _truth_from(cfg.preset, cfg.effects, cfg.parameters, file, "")
-            speeds[nid] = 0.0
-    return truths, speeds, cfg
 
 
 # ---- one node ----------------------------------------------------------------------------
@@ -755,70 +609,6 @@ def _clip_i32(v: int) -> int:
     return max(-2 ** 31, min(2 ** 31 - 1, v))
 
 
-# ---- the truth log -----------------------------------------------------------------------
-
-class TruthLog:
-    """What each wheel really did, one row per SYNC (see EmulatorTruthConfig.truth_log).
-
-    Rows go to a preallocated block, written to the CSV when it is full and at close()."""
-
-    FIELDS = ("tau_body", "tau_motor", "omega", "scale", "ilim", "state")
-    BLOCK = 1024
-
-    def __init__(self, path, node_ids):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.node_ids = list(node_ids)
-        n = len(self.node_ids)
-        self.columns = ["t_s"] + [f"{f}_{nid}" for f in self.FIELDS for nid in self.node_ids]
-        self._buf = np.zeros((self.BLOCK, 1 + len(self.FIELDS) * n))
-        self._rows = 0
-        self._d = np.zeros(3)
-        self._fh = open(self.path, "w")
-        self._fh.write(",".join(self.columns) + "\n")
-
-    def record(self, t_s: float, nodes) -> None:
-        row = self._buf[self._rows]
-        row[0] = t_s
-        n = len(self.node_ids)
-        for j, nid in enumerate(self.node_ids):
-            nd = nodes[nid]
-            ph = nd.physics
-            ph.take_delivered(self._d)
-            row[1 + j] = self._d[0]
-            row[1 + n + j] = self._d[1]
-            row[1 + 2 * n + j] = ph.speed_rad_s
-            row[1 + 3 * n + j] = ph.torque_scale
-            row[1 + 4 * n + j] = ph.current_limit_A
-            row[1 + 5 * n + j] = float(int(nd.state))
-        self._rows += 1
-        if self._rows == self.BLOCK:
-            self.flush()
-
-    def flush(self) -> None:
-        if self._rows and not self._fh.closed:
-            np.savetxt(self._fh, self._buf[:self._rows], delimiter=",", fmt="%.9g")
-            self._fh.flush()
-        self._rows = 0
-
-    def close(self) -> None:
-        if not self._fh.closed:
-            self.flush()
-            self._fh.close()
-
-
-def read_truth_log(path) -> dict:
-    """The truth log as {column: array}."""
-    with open(path) as fh:
-        cols = fh.readline().strip().split(",")
-        body = fh.read()
-    if not body.strip():                     # header only (e.g. the process was killed before a flush)
-        return {c: np.zeros(0) for c in cols}
-    import io
-    data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2)
-    return {c: data[:, k] for k, c in enumerate(cols)}
-
-
 _HISTORY_LEN = max(s for i, s in od.BY_KEY if i == od.ERROR_HISTORY)      # entries of 0x1003
 # what 0x1010 "save" keeps: every writable parameter, not the commands (controlword, targets)
 # nor the error history
@@ -1090,114 +880,12 @@ class Epos4Emulator:
         return self.nodes[node_id].state
 
 
-# ---- its own process ---------------------------------------------------------------------
-
-class _MonotonicClock:
-    kind = "wall"
-
-    @staticmethod
-    def now() -> float:
-        return time.monotonic()
-
-
-def _stop_with_parent(parent_pid: int, stop: threading.Event, period_s: float = 0.5) -> None:
-    """Set ``stop`` once ``parent_pid`` is no longer our parent (it died; we were re-parented)."""
-    import os
-
-    def watch():
-        while not stop.wait(period_s):
-            if os.getppid() != parent_pid:
-                stop.set()
-    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
-
+# ---- its own process: flightsw.drivers.epos4.emulator_cli ----------------------------------
 
 def main(argv=None) -> int:
-    """``python -m flightsw.drivers.epos4.emulator --interface socketcan --channel vcan0``.
-
-    Serves emulated EPOS4 drives on a bus shared between processes (SocketCAN/vcan, a USB
-    adapter in loopback, python-can-remote's ``remote`` interface to a
-    :mod:`flightsw.drivers.epos4.bushub` on loopback: ``--interface remote --channel
-    ws://127.0.0.1:PORT/``), until SIGINT / SIGTERM; on the wall clock, or with ``--clock sync``
-    on the master's SYNCs (a lockstep flight service). The flight service then runs with
-    ``can.emulator: null`` and the same interface.
-    """
-    import argparse
-    import signal
-    import sys
-
-    ap = argparse.ArgumentParser(prog="python -m flightsw.drivers.epos4.emulator")
-    ap.add_argument("--interface", default="socketcan", help="python-can interface (default socketcan)")
-    ap.add_argument("--channel", default="vcan0")
-    ap.add_argument("--bitrate", type=int, default=None)
-    ap.add_argument("--nodes", type=int, nargs="+", default=[1, 2, 3, 4])
-    ap.add_argument("--truth", default=None, help="emulator truth YAML (default: EC 60 flat, builtin effects)")
-    ap.add_argument("--clock", default="wall", choices=["wall", "sync"],
-                    help="wall: real time; sync: time moves one --sync-period-s per SYNC (a lockstep "
-                         "flight service: the drives follow its simulation time)")
-    ap.add_argument("--sync-period-s", type=float, default=0.05,
-                    help="with --clock sync: the master's SYNC period (the wheel task's period)")
-    ap.add_argument("--parent-pid", type=int, default=None,
-                    help="stop when this process is gone (the SIL runner that started us)")
-    ap.add_argument("--serve", default=None, metavar="HOST:PORT",
-                    help="be the bus too: a python-can-remote server on HOST:PORT (port 0: a free one) in "
-                         "front of an in-process channel the drives sit on; the flight service then uses "
-                         "can.interface: remote, can.channel: ws://HOST:PORT/ (printed on stdout)")
-    args = ap.parse_args(argv)
-    if args.sync_period_s <= 0:
-        print(f"error: --sync-period-s: must be > 0, got {args.sync_period_s}", file=sys.stderr)
-        return 2
-    kw = {"channel": args.channel}
-    if args.bitrate:
-        kw["bitrate"] = args.bitrate
-    server = None
-    if args.serve is not None:
-        from can_remote.server import RemoteServer
-        host, _, port = args.serve.rpartition(":")
-        try:
-            port_n = int(port)
-        except ValueError:
-            print(f"error: --serve: expected HOST:PORT, got {args.serve!r}", file=sys.stderr)
-            return 2
-        local = f"rwhil-emulator-{id(ap)}"
-        try:
-            server = RemoteServer(host or "127.0.0.1", port_n, interface="rwhil_inproc", channel=local)
-        except OSError as e:
-            print(f"error: --serve {args.serve}: {e.strerror}", file=sys.stderr)
-            return 2
-        threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.2}, daemon=True).start()
-        args.interface, kw = "rwhil_inproc", {"channel": local}
-        print(f"ws://{host or '127.0.0.1'}:{server.server_port}/", flush=True)
-    try:
-        bus = can.Bus(interface=args.interface, **kw)
-    except Exception as exc:          # noqa: BLE001 - any backend error: say which bus failed
-        print(f"error: cannot open CAN bus {args.interface}:{args.channel}: {exc}", file=sys.stderr)
-        return 2
-    clock = _MonotonicClock() if args.clock == "wall" else SyncClock(args.sync_period_s)
-    try:
-        emu = (Epos4Emulator.from_file(bus, args.nodes, clock, args.truth) if args.truth
-               else Epos4Emulator.builtin(bus, args.nodes, clock))
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        bus.shutdown()
-        return 2
-    stop = lambda *_: emu._stop.set()   # noqa: E731
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    if args.parent_pid is not None:
-        _stop_with_parent(args.parent_pid, emu._stop)
-    print(f"emulating EPOS4 nodes {args.nodes} on {args.interface}:{args.channel} ({args.clock} clock)",
-          file=sys.stderr, flush=True)
-    try:
-        if args.clock == "sync":
-            emu.run_on_sync()
-        else:
-            emu.run_forever()
-    finally:
-        emu.close()
-        if server is not None:
-            server.shutdown()
-            server.server_close()
-    return 0
+    """``python -m flightsw.drivers.epos4.emulator``: see :func:`emulator_cli.main`."""
+    from flightsw.drivers.epos4.emulator_cli import main as cli_main
+    return cli_main(argv)
 
 
 if __name__ == "__main__":
