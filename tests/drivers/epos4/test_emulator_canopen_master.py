@@ -387,6 +387,21 @@ def test_pdo_read_save_every_pdo_then_402_enable_pv_ramp_and_back(master):
 
 # ---- exact times: manual clock, raw frames ---------------------------------------------------
 
+@pytest.fixture
+def manual():
+    """The emulator serving NODE on a manual clock (first poll done) and a raw master bus:
+    ``(master_bus, emulator, clock)``."""
+    ch = "t-" + uuid.uuid4().hex
+    eb, mb = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    clk = ManualClock(0.0)
+    emu = Epos4Emulator.builtin(eb, [NODE], clk)
+    try:
+        emu.poll()
+        yield mb, emu, clk
+    finally:
+        eb.shutdown(); mb.shutdown()
+
+
 def _raw_sdo(bus, emu, data: bytes, others=None) -> bytes:
     """One SDO request, its reply; frames seen before the reply go to ``others``."""
     bus.send(can.Message(arbitration_id=0x600 + NODE, data=data, is_extended_id=False))
@@ -400,163 +415,142 @@ def _raw_sdo(bus, emu, data: bytes, others=None) -> bytes:
             others.append(m)
 
 
-def test_tpdo_inhibit_time_holds_events_then_sends_the_latest():
-    ch = "t-" + uuid.uuid4().hex
-    eb, mb = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
-    clk = ManualClock(0.0)
-    emu = Epos4Emulator.builtin(eb, [NODE], clk)
+def test_tpdo_inhibit_time_holds_events_then_sends_the_latest(manual):
+    mb, emu, clk = manual
     seen = []
-    try:
-        emu.poll()
-        w = lambda i, s, fmt, v: _raw_sdo(mb, emu, bytes([{1: 0x2F, 2: 0x2B, 4: 0x23}[struct.calcsize(fmt)]])  # noqa: E731
-                                          + struct.pack("<HB", i, s) + struct.pack(fmt, v).ljust(4, b"\0"), seen)
-        assert w(0x1800, 3, "<H", 500)[0] == 0x80               # PDO valid: inhibit time refused
-        assert w(0x1800, 1, "<I", 0x80000180 + NODE)[0] == 0x60
-        assert w(0x1800, 3, "<H", 500)[0] == 0x60               # 50 ms
-        assert w(0x1800, 1, "<I", 0x180 + NODE)[0] == 0x60
-        mb.send(can.Message(arbitration_id=0, data=[1, NODE], is_extended_id=False))   # NMT start
-        emu.poll()
-        frames = []
+    w = lambda i, s, fmt, v: _raw_sdo(mb, emu, bytes([{1: 0x2F, 2: 0x2B, 4: 0x23}[struct.calcsize(fmt)]])  # noqa: E731
+                                      + struct.pack("<HB", i, s) + struct.pack(fmt, v).ljust(4, b"\0"), seen)
+    assert w(0x1800, 3, "<H", 500)[0] == 0x80               # PDO valid: inhibit time refused
+    assert w(0x1800, 1, "<I", 0x80000180 + NODE)[0] == 0x60
+    assert w(0x1800, 3, "<H", 500)[0] == 0x60               # 50 ms
+    assert w(0x1800, 1, "<I", 0x180 + NODE)[0] == 0x60
+    mb.send(can.Message(arbitration_id=0, data=[1, NODE], is_extended_id=False))   # NMT start
+    emu.poll()
+    frames = []
 
-        def drain():
-            while (m := mb.recv(timeout=0)) is not None:
-                seen.append(m)
-            for m in seen:
-                if m.arbitration_id == 0x180 + NODE:
-                    frames.append((clk.t_s, int.from_bytes(m.data[:2], "little")))
-            seen.clear()
-
-        drain()
-        assert len(frames) == 1                                  # on entering OPERATIONAL
-        frames.clear()
-        clk.advance(0.1)
-        for cw in (0x06, 0x07, 0x0F):                           # three statusword changes, 2 ms apart
-            w(0x6040, 0, "<H", cw)
-            clk.advance(0.002)
-            emu.poll()
-        drain()
-        assert len(frames) == 1 and frames[0][1] & 0x6F == 0x21     # the first: ready to switch on
-        for _ in range(40):                                      # 40 ms later: still held
-            clk.advance(0.001)
-            emu.poll()
-            drain()
-        assert len(frames) == 1
-        for _ in range(20):
-            clk.advance(0.001)
-            emu.poll()
-            drain()
-        assert len(frames) == 2
-        assert frames[1][0] - 0.1 == pytest.approx(0.05, abs=0.0015)   # at the inhibit time
-        assert frames[1][1] & 0x6F == 0x27                       # the latest: operation enabled
-    finally:
-        eb.shutdown(); mb.shutdown()
-
-
-def test_pv_ramp_manual_clock_matches_0x6083_and_halt_uses_0x6084():
-    ch = "t-" + uuid.uuid4().hex
-    eb, mb = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
-    clk = ManualClock(0.0)
-    emu = Epos4Emulator.builtin(eb, [NODE], clk)
-    try:
-        emu.poll()
-        w = lambda i, s, fmt, v: _raw_sdo(mb, emu, bytes([{1: 0x2F, 2: 0x2B, 4: 0x23}[struct.calcsize(fmt)]])  # noqa: E731
-                                          + struct.pack("<HB", i, s) + struct.pack(fmt, v).ljust(4, b"\0"))
-        assert w(0x6060, 0, "<b", 3)[0] == 0x60
-        assert w(0x6083, 0, "<I", 1500)[0] == 0x60
-        assert w(0x6084, 0, "<I", 6000)[0] == 0x60
-        for cw in (0x06, 0x07, 0x0F):
-            assert w(0x6040, 0, "<H", cw)[0] == 0x60
-        assert emu.state(NODE) == State.OPERATION_ENABLED
-        assert w(0x60FF, 0, "<i", 2000)[0] == 0x60
-        t, v = [], []
-        for _ in range(120):                                     # 50 ms steps: the ramp is sub-stepped
-            clk.advance(0.05)
-            emu.poll()
-            t.append(clk.t_s)
-            v.append(emu.speed_rad_s(NODE) * 60 / (2 * math.pi))
-        t, v = np.array(t), np.array(v)
-        sel = (v > 300) & (v < 1700)
-        s_up = np.polyfit(t[sel], v[sel], 1)[0]
-        assert s_up == pytest.approx(1500, rel=0.02)
-        assert v[-1] == pytest.approx(2000, abs=20)
-        # CSV for comparison would jump: the first 50 ms of the ramp moved at most 1500 * 0.05 rpm
-        assert v[0] < 1500 * 0.05 + 5
-        # halt (controlword bit 8): down to 0 at the profile deceleration
-        assert w(0x6040, 0, "<H", 0x010F)[0] == 0x60
-        t, v = [], []
-        for _ in range(20):
-            clk.advance(0.05)
-            emu.poll()
-            t.append(clk.t_s)
-            v.append(emu.speed_rad_s(NODE) * 60 / (2 * math.pi))
-        t, v = np.array(t), np.array(v)
-        sel = (v > 300) & (v < 1700)
-        assert np.polyfit(t[sel], v[sel], 1)[0] == pytest.approx(-6000, rel=0.03)
-        assert abs(v[-1]) < 20
-    finally:
-        eb.shutdown(); mb.shutdown()
-
-
-def test_sdo_segment_protocol_errors_and_cob_ids_of_sync_and_emcy():
-    ch = "t-" + uuid.uuid4().hex
-    eb, mb = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
-    clk = ManualClock(0.0)
-    emu = Epos4Emulator.builtin(eb, [NODE], clk)
-    seen = []
-    try:
-        emu.poll()
-        req = lambda *b: _raw_sdo(mb, emu, bytes(b).ljust(8, b"\0"), seen)    # noqa: E731
-        code = lambda r: (r[0], struct.unpack_from("<I", r, 4)[0])             # noqa: E731
-        # upload 0x1009 (15 bytes): initiate says the size, segments toggle 0, 1, 0
-        r = req(0x40, 0x09, 0x10, 0x00)
-        assert r[0] == 0x41 and struct.unpack_from("<I", r, 4)[0] == 15
-        r0, r1 = req(0x60), req(0x70)
-        assert r0[0] == 0x00 and r1[0] == 0x10                  # 7 bytes each, not the last
-        assert code(req(0x70)) == (0x80, 0x05030000)             # the toggle did not alternate
-        assert code(req(0x60)) == (0x80, 0x05040001)             # no transfer any more
-        # download: a segment without an initiate; a client abort ends a transfer
-        assert code(req(0x00, 1, 2, 3)) == (0x80, 0x05040001)
-        assert req(0x21, 0x17, 0x10, 0x00, 2, 0, 0, 0)[0] == 0x60       # 0x1017, 2 bytes announced
-        assert code(req(0x10, 0x2C, 0x01)) == (0x80, 0x05030000)         # first segment must be t = 0
-        assert req(0x21, 0x17, 0x10, 0x00, 2, 0, 0, 0)[0] == 0x60
-        assert req(0x0B, 0x2C, 0x01)[0] == 0x20                          # n = 5, last: 300 ms
-        assert emu.node(NODE).od[(0x1017, 0)] == 300
-        assert req(0x21, 0x17, 0x10, 0x00, 2, 0, 0, 0)[0] == 0x60
-        mb.send(can.Message(arbitration_id=0x600 + NODE, data=b"\x80" + bytes(7),
-                            is_extended_id=False))                       # client abort: no reply
-        emu.poll()
-        assert code(req(0x0B, 0x2C, 0x01)) == (0x80, 0x05040001)
-        assert code(req(0xC6, 0x17, 0x10, 0x00, 2, 0, 0, 0)) == (0x80, 0x05040001)   # block download
-        assert code(req(0xA4, 0x08, 0x10, 0x00, 127, 0, 0, 0)) == (0x80, 0x05040001)  # block upload
-        # 0x1005: the node takes SYNC on the COB-ID it holds
-        assert code(req(0x23, 0x00, 0x18, 0x02, 1, 0, 0, 0)) == (0x80, 0x06070012)   # 4 bytes to a u8
-        assert code(req(0x2B, 0x00, 0x18, 0x01, 0, 0)) == (0x80, 0x06070013)         # 2 bytes to a u32
-        assert req(0x2F, 0x00, 0x18, 0x02, 1)[0] == 0x60                 # TxPDO1 every SYNC
-        mb.send(can.Message(arbitration_id=0, data=[1, NODE], is_extended_id=False))
-        emu.poll()
-        assert req(0x23, 0x05, 0x10, 0x00, 0x90, 0, 0, 0)[0] == 0x60
-        seen.clear()
-
-        def tpdo1_after_sync(cob):
-            mb.send(can.Message(arbitration_id=cob, data=b"", is_extended_id=False))
-            emu.poll()
-            while (m := mb.recv(timeout=0)) is not None:
-                seen.append(m)
-            n = sum(m.arbitration_id == 0x180 + NODE for m in seen)
-            seen.clear()
-            return n
-
-        assert tpdo1_after_sync(0x080) == 0 and tpdo1_after_sync(0x090) == 1
-        # 0x1014: EMCY on the COB-ID it holds; not while bit 31 is set; no change while valid
-        assert code(req(0x23, 0x14, 0x10, 0x00, 0x95, 0, 0, 0)) == (0x80, 0x06090030)
-        assert req(0x23, 0x14, 0x10, 0x00, 0x95, 0, 0, 0x80)[0] == 0x60
-        emu.send_emcy(NODE, 0x1000)
-        assert req(0x23, 0x14, 0x10, 0x00, 0x95, 0, 0, 0)[0] == 0x60
-        emu.send_emcy(NODE, 0x1000)
+    def drain():
         while (m := mb.recv(timeout=0)) is not None:
             seen.append(m)
-        emcys = [m.arbitration_id for m in seen if len(m.data) == 8 and m.data[:2] == b"\x00\x10"]
-        assert emcys == [0x95]
-        assert req(0x40, 0x03, 0x10, 0x00)[4] == 2                       # both EMCYs in the history
-    finally:
-        eb.shutdown(); mb.shutdown()
+        for m in seen:
+            if m.arbitration_id == 0x180 + NODE:
+                frames.append((clk.t_s, int.from_bytes(m.data[:2], "little")))
+        seen.clear()
+
+    drain()
+    assert len(frames) == 1                                  # on entering OPERATIONAL
+    frames.clear()
+    clk.advance(0.1)
+    for cw in (0x06, 0x07, 0x0F):                           # three statusword changes, 2 ms apart
+        w(0x6040, 0, "<H", cw)
+        clk.advance(0.002)
+        emu.poll()
+    drain()
+    assert len(frames) == 1 and frames[0][1] & 0x6F == 0x21     # the first: ready to switch on
+    for _ in range(40):                                      # 40 ms later: still held
+        clk.advance(0.001)
+        emu.poll()
+        drain()
+    assert len(frames) == 1
+    for _ in range(20):
+        clk.advance(0.001)
+        emu.poll()
+        drain()
+    assert len(frames) == 2
+    assert frames[1][0] - 0.1 == pytest.approx(0.05, abs=0.0015)   # at the inhibit time
+    assert frames[1][1] & 0x6F == 0x27                       # the latest: operation enabled
+
+
+def test_pv_ramp_manual_clock_matches_0x6083_and_halt_uses_0x6084(manual):
+    mb, emu, clk = manual
+    w = lambda i, s, fmt, v: _raw_sdo(mb, emu, bytes([{1: 0x2F, 2: 0x2B, 4: 0x23}[struct.calcsize(fmt)]])  # noqa: E731
+                                      + struct.pack("<HB", i, s) + struct.pack(fmt, v).ljust(4, b"\0"))
+    assert w(0x6060, 0, "<b", 3)[0] == 0x60
+    assert w(0x6083, 0, "<I", 1500)[0] == 0x60
+    assert w(0x6084, 0, "<I", 6000)[0] == 0x60
+    for cw in (0x06, 0x07, 0x0F):
+        assert w(0x6040, 0, "<H", cw)[0] == 0x60
+    assert emu.state(NODE) == State.OPERATION_ENABLED
+    assert w(0x60FF, 0, "<i", 2000)[0] == 0x60
+    t, v = [], []
+    for _ in range(120):                                     # 50 ms steps: the ramp is sub-stepped
+        clk.advance(0.05)
+        emu.poll()
+        t.append(clk.t_s)
+        v.append(emu.speed_rad_s(NODE) * 60 / (2 * math.pi))
+    t, v = np.array(t), np.array(v)
+    sel = (v > 300) & (v < 1700)
+    s_up = np.polyfit(t[sel], v[sel], 1)[0]
+    assert s_up == pytest.approx(1500, rel=0.02)
+    assert v[-1] == pytest.approx(2000, abs=20)
+    # CSV for comparison would jump: the first 50 ms of the ramp moved at most 1500 * 0.05 rpm
+    assert v[0] < 1500 * 0.05 + 5
+    # halt (controlword bit 8): down to 0 at the profile deceleration
+    assert w(0x6040, 0, "<H", 0x010F)[0] == 0x60
+    t, v = [], []
+    for _ in range(20):
+        clk.advance(0.05)
+        emu.poll()
+        t.append(clk.t_s)
+        v.append(emu.speed_rad_s(NODE) * 60 / (2 * math.pi))
+    t, v = np.array(t), np.array(v)
+    sel = (v > 300) & (v < 1700)
+    assert np.polyfit(t[sel], v[sel], 1)[0] == pytest.approx(-6000, rel=0.03)
+    assert abs(v[-1]) < 20
+
+
+def test_sdo_segment_protocol_errors_and_cob_ids_of_sync_and_emcy(manual):
+    mb, emu, _ = manual
+    seen = []
+    req = lambda *b: _raw_sdo(mb, emu, bytes(b).ljust(8, b"\0"), seen)    # noqa: E731
+    code = lambda r: (r[0], struct.unpack_from("<I", r, 4)[0])             # noqa: E731
+    # upload 0x1009 (15 bytes): initiate says the size, segments toggle 0, 1, 0
+    r = req(0x40, 0x09, 0x10, 0x00)
+    assert r[0] == 0x41 and struct.unpack_from("<I", r, 4)[0] == 15
+    r0, r1 = req(0x60), req(0x70)
+    assert r0[0] == 0x00 and r1[0] == 0x10                  # 7 bytes each, not the last
+    assert code(req(0x70)) == (0x80, 0x05030000)             # the toggle did not alternate
+    assert code(req(0x60)) == (0x80, 0x05040001)             # no transfer any more
+    # download: a segment without an initiate; a client abort ends a transfer
+    assert code(req(0x00, 1, 2, 3)) == (0x80, 0x05040001)
+    assert req(0x21, 0x17, 0x10, 0x00, 2, 0, 0, 0)[0] == 0x60       # 0x1017, 2 bytes announced
+    assert code(req(0x10, 0x2C, 0x01)) == (0x80, 0x05030000)         # first segment must be t = 0
+    assert req(0x21, 0x17, 0x10, 0x00, 2, 0, 0, 0)[0] == 0x60
+    assert req(0x0B, 0x2C, 0x01)[0] == 0x20                          # n = 5, last: 300 ms
+    assert emu.node(NODE).od[(0x1017, 0)] == 300
+    assert req(0x21, 0x17, 0x10, 0x00, 2, 0, 0, 0)[0] == 0x60
+    mb.send(can.Message(arbitration_id=0x600 + NODE, data=b"\x80" + bytes(7),
+                        is_extended_id=False))                       # client abort: no reply
+    emu.poll()
+    assert code(req(0x0B, 0x2C, 0x01)) == (0x80, 0x05040001)
+    assert code(req(0xC6, 0x17, 0x10, 0x00, 2, 0, 0, 0)) == (0x80, 0x05040001)   # block download
+    assert code(req(0xA4, 0x08, 0x10, 0x00, 127, 0, 0, 0)) == (0x80, 0x05040001)  # block upload
+    # 0x1005: the node takes SYNC on the COB-ID it holds
+    assert code(req(0x23, 0x00, 0x18, 0x02, 1, 0, 0, 0)) == (0x80, 0x06070012)   # 4 bytes to a u8
+    assert code(req(0x2B, 0x00, 0x18, 0x01, 0, 0)) == (0x80, 0x06070013)         # 2 bytes to a u32
+    assert req(0x2F, 0x00, 0x18, 0x02, 1)[0] == 0x60                 # TxPDO1 every SYNC
+    mb.send(can.Message(arbitration_id=0, data=[1, NODE], is_extended_id=False))
+    emu.poll()
+    assert req(0x23, 0x05, 0x10, 0x00, 0x90, 0, 0, 0)[0] == 0x60
+    seen.clear()
+
+    def tpdo1_after_sync(cob):
+        mb.send(can.Message(arbitration_id=cob, data=b"", is_extended_id=False))
+        emu.poll()
+        while (m := mb.recv(timeout=0)) is not None:
+            seen.append(m)
+        n = sum(m.arbitration_id == 0x180 + NODE for m in seen)
+        seen.clear()
+        return n
+
+    assert tpdo1_after_sync(0x080) == 0 and tpdo1_after_sync(0x090) == 1
+    # 0x1014: EMCY on the COB-ID it holds; not while bit 31 is set; no change while valid
+    assert code(req(0x23, 0x14, 0x10, 0x00, 0x95, 0, 0, 0)) == (0x80, 0x06090030)
+    assert req(0x23, 0x14, 0x10, 0x00, 0x95, 0, 0, 0x80)[0] == 0x60
+    emu.send_emcy(NODE, 0x1000)
+    assert req(0x23, 0x14, 0x10, 0x00, 0x95, 0, 0, 0)[0] == 0x60
+    emu.send_emcy(NODE, 0x1000)
+    while (m := mb.recv(timeout=0)) is not None:
+        seen.append(m)
+    emcys = [m.arbitration_id for m in seen if len(m.data) == 8 and m.data[:2] == b"\x00\x10"]
+    assert emcys == [0x95]
+    assert req(0x40, 0x03, 0x10, 0x00)[4] == 2                       # both EMCYs in the history

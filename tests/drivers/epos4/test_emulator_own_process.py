@@ -17,15 +17,11 @@ import time
 import can
 import numpy as np
 
+from flightsw.clock import WallClock
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.driver import Epos4Driver
 
 HB_MS = 50
-
-
-class _Wall:
-    def now(self):
-        return time.monotonic()
 
 
 def _wait_for_line(stream, text, timeout_s=60.0):
@@ -73,7 +69,7 @@ def test_emulator_serve_driver_reaches_operation_enabled():
         assert url.startswith("ws://127.0.0.1:"), url
         assert _wait_for_line(p.stderr, "emulating EPOS4")
         bus = can.Bus(interface="remote", channel=url)
-        _run_enabled(bus, [1, 2], _Wall())
+        _run_enabled(bus, [1, 2], WallClock())
     finally:
         if bus is not None:
             bus.shutdown()
@@ -92,7 +88,7 @@ def test_drives_process_killed_on_the_hub_nodes_lost():
                                 "--channel", url, "--nodes", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         assert _wait_for_line(emu.stderr, "emulating EPOS4")
         bus = can.Bus(interface="remote", channel=url)
-        clock = _Wall()
+        clock = WallClock()
         drv = _run_enabled(bus, [3], clock)
         emu.kill()
         emu.wait(10.0)
