@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     t = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.2}, daemon=True)
     t.start()
     if args.parent_pid is not None:
-        from flightsw.drivers.epos4.emulator import _stop_with_parent
+        from flightsw.drivers.epos4.emulator_cli import _stop_with_parent
         _stop_with_parent(args.parent_pid, stop)
     print(f"ws://{args.host}:{server.server_port}/", flush=True)
     stop.wait()
