@@ -3,7 +3,7 @@ something other than the clock moves.
 
 - Real time: :class:`WallClock` (``time.monotonic``).
 - Simulation time: :class:`ManualClock` (its owner sets or advances it: tests, the MIL loop,
-  the ground's controller copy in SIL, the benches, ``flightsw wheels --sim``);
+  the ground's controller copy in SIL, the benches, ``flightsw wheels test`` on emulated drives);
   :class:`SyncClock`, a manual clock the emulated drives advance one SYNC period per SYNC
   they see (drives in a process of their own under a lockstep flight);
   :class:`LockstepClock`, the flight scheduler's simulation time, announced by an external
