@@ -5,7 +5,7 @@
 every task named in ``cfg.scheduler.rate_groups`` through its builder, in declared order.
 Every task graph is built here: the service (all configured tasks), the MIL loop and the
 ground's copy of the controller in SIL (``tasks=CONTROL_LAW_TASKS``), the bench cycle rig, the
-allocation factories of :mod:`flightsw.bench.factories` (one task each) and the warm-up
+bench's allocation factories (one task each) and the warm-up
 (``link=`` an endpoint that sends nothing). ``tasks=`` builds a subset of the configured
 tasks, still in the rate groups' order.
 
