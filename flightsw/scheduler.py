@@ -41,7 +41,7 @@ Loops over members are ``while`` loops over small-int indices (a ``for`` loop al
 iterator object), counters are floats, times are floats from ``time.monotonic`` /
 ``time.perf_counter``. Nothing is logged per tick. The one per-tick hook, ``on_tick(late_s)``
 (start latency of the tick; ``None`` in flight), is where a benchmark installs its trace
-(:class:`flightsw.bench.scheduler.LatencyTrace`).
+(the scheduler benchmark's ``LatencyTrace``).
 
 Perf counters: ``"tick: interval"``, per group ``"<group>: latency"`` (actual start -
 scheduled start, in the clock's time: real seconds on the wall clock, simulation seconds in

@@ -12,7 +12,7 @@ Two halves on one state (this module allocates it, and is what other code import
 
 Unit conversion happens here only: rad/s <-> rpm, A <-> mA, N·m <-> per mille of 0x6076.
 
-Allocations (``flightsw bench wheels --json``): our code allocates nothing per cycle
+Allocations (the ``bench wheels --json`` command): our code allocates nothing per cycle
 (``allocations_per_cycle_own_code`` 0, measured on a replay bus of pre-built Messages; the
 wheel task's step too). What remains is python-can's: a Message per received frame (at least
 4 heap blocks for the constructor; the virtual bus deep-copies one per receiver in send(),
