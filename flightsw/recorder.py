@@ -87,12 +87,18 @@ class Recorder:
         if self._fh is None:
             self._open()
         start = (self._head - n) % self.capacity
-        idx = [(start + k) % self.capacity for k in range(n)]
-        block = self._buf[idx].copy()
+        # the committed rows in order (at most two contiguous pieces of the ring), as Python
+        # floats: tolist() converts in C, and repr of a Python float is what repr(float(v)) of
+        # the numpy value gave (the shortest round-trip form), so the file is the same
+        end = start + n
+        if end <= self.capacity:
+            rows = self._buf[start:end].tolist()
+        else:
+            rows = self._buf[start:].tolist() + self._buf[:end - self.capacity].tolist()
         self._count = 0
-        lines = [",".join(repr(float(v)) for v in r) for r in block]
-        if lines:
-            self._fh.write("\n".join(lines) + "\n")
+        if rows:
+            join = ",".join
+            self._fh.write("\n".join([join(map(repr, r)) for r in rows]) + "\n")
         self._fh.flush()
         os.fsync(self._fh.fileno())
         self.rows_written += n

@@ -45,9 +45,11 @@ from flightsw.configschema import ConfigError, build, read_yaml, rng
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, sdo
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.sdo_server import SdoServer
-from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth, P_QSD
+from flightsw.drivers.epos4.physics import DeliveredRows, WheelPhysics, WheelTruth, P_QSD
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
+_Message = can.Message
+_new_message = can.Message.__new__
 
 
 class ManualClock:
@@ -772,6 +774,9 @@ class TruthLog:
         n = len(self.node_ids)
         self.columns = ["t_s"] + [f"{f}_{nid}" for f in self.FIELDS for nid in self.node_ids]
         self._buf = np.zeros((self.BLOCK, 1 + len(self.FIELDS) * n))
+        self._buf_addr = self._buf.ctypes.data
+        self._row_bytes = self._buf.strides[0]
+        self._delivered: Optional[DeliveredRows] = None
         self._rows = 0
         self._d = np.zeros(3)
         self._fh = open(self.path, "w")
@@ -781,16 +786,13 @@ class TruthLog:
         row = self._buf[self._rows]
         row[0] = t_s
         n = len(self.node_ids)
+        wheels = [nodes[nid].physics for nid in self.node_ids]
+        if self._delivered is None or list(self._delivered.wheels) != wheels:
+            self._delivered = DeliveredRows(wheels)
+        # take_delivered, speed, torque scale, current limit of every wheel: one numba call
+        self._delivered.fill(self._buf_addr + self._rows * self._row_bytes)
         for j, nid in enumerate(self.node_ids):
-            nd = nodes[nid]
-            ph = nd.physics
-            ph.take_delivered(self._d)
-            row[1 + j] = self._d[0]
-            row[1 + n + j] = self._d[1]
-            row[1 + 2 * n + j] = ph.speed_rad_s
-            row[1 + 3 * n + j] = ph.torque_scale
-            row[1 + 4 * n + j] = ph.current_limit_A
-            row[1 + 5 * n + j] = float(int(nd.state))
+            row[1 + 5 * n + j] = float(int(nodes[nid].state))
         self._rows += 1
         if self._rows == self.BLOCK:
             self.flush()
@@ -929,8 +931,24 @@ class Epos4Emulator:
             self.events_applied.append((now, ev.node_id, ev.kind))
 
     def _send(self, cob_id: int, data: bytes):
+        # a Message filled through its slots: can.Message()'s argument checks were a third of
+        # the cost of a TxPDO (a fresh one per frame: fault injection may send from another
+        # thread than the emulator's loop)
+        m = _new_message(_Message)
+        m.timestamp = 0.0
+        m.arbitration_id = cob_id
+        m.is_extended_id = False
+        m.is_remote_frame = False
+        m.is_error_frame = False
+        m.channel = None
+        m.dlc = len(data)
+        m.data = bytearray(data)
+        m.is_fd = False
+        m.is_rx = True
+        m.bitrate_switch = False
+        m.error_state_indicator = False
         try:
-            self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+            self.bus.send(m)
         except can.CanError:
             self.counters["send_errors"] += 1
 

@@ -79,6 +79,18 @@ class InProcessBus(can.BusABC):
             if bus._waiting:              # a receiver blocked in recv(timeout > 0)
                 bus._ready.set()
 
+    def recv(self, timeout: Optional[float] = None) -> Optional[can.Message]:
+        """BusABC.recv, with a fast path for a frame already queued on a bus without filters
+        (each of the SIL's ~13 frames per SYNC otherwise pays BusABC.recv's timing, filter and
+        logging calls; ``Received:`` is then not logged at python-can's level 9)."""
+        if self._filters is None:
+            try:
+                return self._queue.popleft()
+            except IndexError:
+                if timeout == 0:
+                    return None
+        return super().recv(timeout)
+
     def _recv_internal(self, timeout: Optional[float]):
         q = self._queue
         if q:

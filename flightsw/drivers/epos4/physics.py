@@ -94,7 +94,9 @@ from dataclasses import dataclass
 from typing import Iterable, Mapping, Optional
 
 import numpy as np
-from numba import njit
+from numba import carray, njit, types
+
+from flightsw.nbptr import p_f64 as _p_f64, p_i64 as _p_i64, ptr_intrinsic
 
 MODE_VELOCITY = 0
 MODE_CURRENT = 1
@@ -461,6 +463,18 @@ def _advance_kernel(s, p, delay, rng, n_steps):
         s[S_TBODY] = tb_sum / n_steps
 
 
+_p_u64 = ptr_intrinsic(types.uint64)
+
+
+@njit(cache=True)
+def _advance_at(a_s, a_p, a_delay, nbuf, a_rng, n_steps):
+    """:func:`_advance_kernel` on buffers given by address (state, params, the (nbuf, 2) delay
+    ring, the rng word): a numba call with array arguments boxes each array (a heap allocation
+    and most of the call's cost at one SYNC's 50 steps); int arguments cost nothing."""
+    _advance_kernel(carray(_p_f64(a_s), N_STATE), carray(_p_f64(a_p), N_PARAMS),
+                    carray(_p_f64(a_delay), (nbuf, 2)), carray(_p_u64(a_rng), 1), n_steps)
+
+
 class WheelPhysics:
     """One wheel + drive, stepped at ``dt_s``; readouts in SI. No allocation per advance()."""
 
@@ -482,7 +496,14 @@ class WheelPhysics:
         self._s[S_MODE] = MODE_DISABLED
         self._delay[:, 0] = MODE_DISABLED
         self._residual_s = 0.0
+        self._bind()
         _advance_kernel(self._s, self._p, self._delay, self._rng, 0)   # load/compile now, not mid-run
+        _advance_at(*self._addr, 0)
+
+    def _bind(self) -> None:
+        """advance() reaches the buffers by address: call again after rebinding one."""
+        self._addr = (self._s.ctypes.data, self._p.ctypes.data, self._delay.ctypes.data,
+                      self._delay.shape[0], self._rng.ctypes.data)
 
     # -- commands
     def set_command(self, mode, value_SI: float) -> None:
@@ -506,7 +527,8 @@ class WheelPhysics:
         n = int(total / self.dt_s + 1e-9)
         self._residual_s = total - n * self.dt_s
         if n > 0:
-            _advance_kernel(self._s, self._p, self._delay, self._rng, n)
+            a = self._addr
+            _advance_at(a[0], a[1], a[2], a[3], a[4], n)
 
     # -- readouts
     @property
@@ -603,6 +625,49 @@ class WheelPhysics:
 
 
 @njit(cache=True)
+def _take_delivered_row_at(a_tab, n, a_row):
+    """For each of n wheels (a_tab: int64 (n, 2) of state and parameter addresses), what
+    :meth:`WheelPhysics.take_delivered` gives, plus the speed, torque scale and current limit,
+    into the truth-log row at a_row: row[1 + k n + j] for k = tau_body, tau_motor, omega,
+    scale, ilim. One call per SYNC for all the wheels."""
+    tab = carray(_p_i64(a_tab), (n, 2))
+    row = carray(_p_f64(a_row), 1 + 5 * n)
+    for j in range(n):
+        s = carray(_p_f64(tab[j, 0]), N_STATE)
+        p = carray(_p_f64(tab[j, 1]), N_PARAMS)
+        d = s[S_ACC_T]
+        if d > 0.0:
+            row[1 + j] = s[S_TB_ACC] / d
+            row[1 + n + j] = s[S_TM_ACC] / d
+        else:
+            row[1 + j] = 0.0
+            row[1 + n + j] = 0.0
+        s[S_TB_ACC] = 0.0
+        s[S_TM_ACC] = 0.0
+        s[S_ACC_T] = 0.0
+        row[1 + 2 * n + j] = s[S_OMEGA]
+        row[1 + 3 * n + j] = p[P_SCALE]
+        row[1 + 4 * n + j] = p[P_ILIM]
+
+
+class DeliveredRows:
+    """The truth log's per-SYNC row for a fixed list of wheels in one numba call (by address):
+    ``fill(row)`` writes row[1 : 1 + 5 n] as n :meth:`WheelPhysics.take_delivered` calls and the
+    readouts would. ``row`` must be a C-contiguous float64 row of at least 1 + 5 n values."""
+
+    def __init__(self, wheels):
+        self.wheels = tuple(wheels)
+        self.n = len(self.wheels)
+        self._tab = np.array([[w._s.ctypes.data, w._p.ctypes.data] for w in self.wheels], dtype=np.int64)
+        self._keep = tuple((w._s, w._p) for w in self.wheels)
+        self._a_tab = self._tab.ctypes.data
+        _take_delivered_row_at(self._a_tab, 0, self._tab.ctypes.data)     # load/compile now
+
+    def fill(self, row_addr: int) -> None:
+        _take_delivered_row_at(self._a_tab, self.n, row_addr)
+
+
+@njit(cache=True)
 def _simulate_kernel(s, p, delay, rng, mode, t_s, command, steps_between, out_v, out_i):
     n = t_s.shape[0]
     for k in range(n):
@@ -645,6 +710,7 @@ def simulate_log(truth: WheelTruth, mode, t_s, command, dt_s: float = 1e-3, seed
         nd = int(round(truth.transport_delay_s / step))
         ph._p[P_NDELAY] = nd
         ph._delay = np.zeros((nd + 1, 2))
+        ph._bind()
     ph._delay[:, 0] = m
     ph._s[S_MODE] = m
     out_v = np.empty_like(t)
