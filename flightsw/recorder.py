@@ -18,6 +18,28 @@ from typing import Sequence
 import numpy as np
 
 
+def _format_rows(block: np.ndarray) -> str:
+    """The rows as CSV lines, each value as ``repr(float(v))`` (the shortest round-trip form).
+
+    Formatting is the flush's whole cost, and about 40 % of a log's values repeat the row
+    before in the same column (flags, states, held commands): only values whose bits differ
+    from the row above are formatted, the others reuse the string above (identical bits,
+    identical text; -0.0 and NaN payloads included). tolist() converts to Python floats in C."""
+    rows, cols = block.shape
+    bits = block.view(np.int64)
+    changed = np.empty((rows, cols), dtype=bool)
+    changed[0] = True
+    np.not_equal(bits[1:], bits[:-1], out=changed[1:])
+    flat = changed.ravel()
+    text = np.empty(rows * cols, dtype=object)
+    text[flat] = list(map(repr, block.ravel()[flat].tolist()))
+    src = np.where(changed, np.arange(rows)[:, None], 0)       # the row each value's text is on
+    np.maximum.accumulate(src, axis=0, out=src)
+    grid = text.reshape(rows, cols)[src, np.arange(cols)]
+    join = ",".join
+    return "\n".join([join(r) for r in grid.tolist()])
+
+
 class Recorder:
     def __init__(self, directory, stem: str, columns: Sequence[str], capacity: int = 256):
         if capacity < 1:
@@ -87,18 +109,14 @@ class Recorder:
         if self._fh is None:
             self._open()
         start = (self._head - n) % self.capacity
-        # the committed rows in order (at most two contiguous pieces of the ring), as Python
-        # floats: tolist() converts in C, and repr of a Python float is what repr(float(v)) of
-        # the numpy value gave (the shortest round-trip form), so the file is the same
         end = start + n
         if end <= self.capacity:
-            rows = self._buf[start:end].tolist()
+            block = self._buf[start:end]
         else:
-            rows = self._buf[start:].tolist() + self._buf[:end - self.capacity].tolist()
+            block = np.concatenate((self._buf[start:], self._buf[:end - self.capacity]))
         self._count = 0
-        if rows:
-            join = ",".join
-            self._fh.write("\n".join([join(map(repr, r)) for r in rows]) + "\n")
+        if n:
+            self._fh.write(_format_rows(block) + "\n")
         self._fh.flush()
         os.fsync(self._fh.fileno())
         self.rows_written += n

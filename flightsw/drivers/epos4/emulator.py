@@ -45,7 +45,8 @@ from flightsw.configschema import ConfigError, build, read_yaml, rng
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, sdo
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.sdo_server import SdoServer
-from flightsw.drivers.epos4.physics import DeliveredRows, WheelPhysics, WheelTruth, P_QSD
+from flightsw.drivers.epos4.physics import (DeliveredRows, WheelPhysics, WheelTruth, P_QSD, S_ILIM_ACTIVE,
+                                            S_OMEGA, S_OMEGA_H, S_OMEGA_R)
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 _Message = can.Message
@@ -274,8 +275,9 @@ class _Node:
             if self.pv_active and self.pv_ref_rad_s != self.pv_target_rad_s:
                 self._advance_profile(dt)
             else:
-                w0 = self.physics.speed_rad_s
-                self.physics.advance(dt)
+                ph = self.physics
+                w0 = ph._s.item(S_OMEGA)
+                ph.advance(dt)
                 self._integrate_position(w0, dt)
             self.t_phys = now
         if self.state == State.FAULT_REACTION_ACTIVE and abs(self.physics.speed_rad_s) < 0.5:
@@ -289,7 +291,7 @@ class _Node:
     def _integrate_position(self, w0_rad_s: float, dt: float):
         """0x6064: Hall increments, 6 x pole pairs per revolution (trapezoid of the rotor speed)."""
         inc_per_rad = od.HALL_INCREMENTS_PER_POLE_PAIR * self.od[(od.MOTOR_DATA, 3)] / (2.0 * math.pi)
-        self.position_inc += 0.5 * (w0_rad_s + self.physics.speed_rad_s) * dt * inc_per_rad
+        self.position_inc += 0.5 * (w0_rad_s + self.physics._s.item(S_OMEGA)) * dt * inc_per_rad
 
     def _advance_profile(self, dt: float):
         """Profile velocity mode: the reference ramps at 0x6083 (away from 0) / 0x6084 (towards
@@ -318,17 +320,23 @@ class _Node:
 
     def update_readouts(self):
         p = self.physics
+        s = p._s
         o = self.od
-        # float() first: round() of a numpy scalar is several times slower than of a float
-        o[_K_VEL_AVG] = _clip_i32(round(float(p.measured_speed_rad_s) * RPM_PER_RAD_S))
-        o[_K_VEL] = _clip_i32(round(float(p.hall_speed_rad_s) * RPM_PER_RAD_S))
-        i_mA = _clip_i32(round(float(p.current_A) * 1000.0))
+        # Python floats first (ndarray.item): round() of a numpy scalar is several times slower;
+        # the clip to i32 inline (the readouts run for every node at every SYNC)
+        v = round(s.item(S_OMEGA_R) * RPM_PER_RAD_S)
+        o[_K_VEL_AVG] = v if -2147483648 <= v <= 2147483647 else _clip_i32(v)
+        v = round(s.item(S_OMEGA_H) * RPM_PER_RAD_S)
+        o[_K_VEL] = v if -2147483648 <= v <= 2147483647 else _clip_i32(v)
+        i_mA = round(float(p.current_A) * 1000.0)
+        if not -2147483648 <= i_mA <= 2147483647:
+            i_mA = _clip_i32(i_mA)
         o[_K_CUR_AVG] = i_mA
         o[_K_CUR] = i_mA
         rated = o[_K_RATED] * 1e-6
         kt = o[_K_KT] * 1e-6
         o[_K_TORQUE] = max(-32768, min(32767, round(i_mA * 1e-3 * kt / rated * 1000.0)))
-        la = p.current_limit_active and self.state == State.OPERATION_ENABLED
+        la = s.item(S_ILIM_ACTIVE) != 0.0 and self.state == State.OPERATION_ENABLED
         if la != self.limit_active:
             self.limit_active = la
             self._update_statusword()
@@ -658,13 +666,52 @@ class _Node:
     def on_sync(self):
         if self.nmt != nmt.OPERATIONAL:
             return
-        for n in range(4):
-            d = self.rpdo_pending[n]
-            if d is not None and not self.od[(od.RPDO_COMM + n, 1)] & 0x80000000:
-                self.rpdo_pending[n] = None
-                self._apply_rpdo(n, d)
+        pend = self.rpdo_pending
+        if pend[0] is not None or pend[1] is not None or pend[2] is not None or pend[3] is not None:
+            for n in range(4):
+                d = pend[n]
+                if d is not None and not self.od[_K_RPDO_COB[n]] & 0x80000000:
+                    pend[n] = None
+                    self._apply_rpdo(n, d)
         self.update_readouts()
-        self._send_tpdos(event=False)
+        self._send_sync_tpdos()
+
+    def _sync_tpdo_plan(self) -> tuple:
+        """The TxPDOs a SYNC may send: (n, COB-ID, transmission type, compiled map or None), for
+        the valid ones of type 1..240. Kept with the compiled mappings (``_pdo_maps``, dropped by
+        every SDO request and by reset communication / reset node: the only ways the
+        communication parameters or the mappings change)."""
+        plan = self._pdo_maps.get(_SYNC_PLAN)
+        if plan is None:
+            rows = []
+            for n in range(4):
+                cob = self.od[(od.TPDO_COMM + n, 1)]
+                tt = self.od[(od.TPDO_COMM + n, 2)]
+                if cob & 0x80000000 or not 1 <= tt <= 240:
+                    continue
+                rows.append((n, cob, tt, self._compiled_map(od.TPDO_MAP + n)))
+            plan = tuple(rows)
+            self._pdo_maps[_SYNC_PLAN] = plan
+        return plan
+
+    def _send_sync_tpdos(self):
+        """``_send_tpdos(event=False)`` on the cached plan (the same frames in the same order)."""
+        counts = self.sync_count
+        odict = self.od
+        for n, cob, tt, c in self._sync_tpdo_plan():
+            k = counts[n] + 1
+            if k < tt:
+                counts[n] = k
+                continue
+            counts[n] = 0
+            if c is None:
+                self._send_tpdo(n, cob)
+                continue
+            keys, st, _, pos = c
+            if pos:
+                self.update_position()
+            if self.on_bus:
+                self.emu._send(cob & 0x7FF, st.pack(*[odict[k] for k in keys]))
 
     def _send_tpdos(self, event: bool):
         for n in range(4):
@@ -751,6 +798,8 @@ class _Node:
 _K_VEL_AVG, _K_VEL = (od.VELOCITY_ACTUAL_AVG, 1), (od.VELOCITY_ACTUAL, 0)
 _K_CUR_AVG, _K_CUR = (od.CURRENT_ACTUAL, 1), (od.CURRENT_ACTUAL, 2)
 _K_RATED, _K_KT, _K_TORQUE = (od.MOTOR_RATED_TORQUE, 0), (od.MOTOR_DATA, 5), (od.TORQUE_ACTUAL, 0)
+_K_RPDO_COB = tuple((od.RPDO_COMM + n, 1) for n in range(4))
+_SYNC_PLAN = "sync TxPDO plan"            # its key in _Node._pdo_maps (the map indices are ints)
 
 
 def _clip_i32(v: int) -> int:
