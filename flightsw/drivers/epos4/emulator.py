@@ -848,7 +848,10 @@ class TruthLog:
 
     def flush(self) -> None:
         if self._rows and not self._fh.closed:
-            np.savetxt(self._fh, self._buf[:self._rows], delimiter=",", fmt="%.9g")
+            # what np.savetxt(fmt="%.9g", delimiter=",") writes, in one % operation for the block
+            cols = self._buf.shape[1]
+            line = ",".join(["%.9g"] * cols) + "\n"
+            self._fh.write((line * self._rows) % tuple(self._buf[:self._rows].ravel().tolist()))
             self._fh.flush()
         self._rows = 0
 
