@@ -475,6 +475,11 @@ def _advance_at(a_s, a_p, a_delay, nbuf, a_rng, n_steps):
                     carray(_p_f64(a_delay), (nbuf, 2)), carray(_p_u64(a_rng), 1), n_steps)
 
 
+@njit(cache=True)
+def _gauss_at(a_rng):
+    return _gauss(carray(_p_u64(a_rng), 1))
+
+
 class WheelPhysics:
     """One wheel + drive, stepped at ``dt_s``; readouts in SI. No allocation per advance()."""
 
@@ -499,6 +504,8 @@ class WheelPhysics:
         self._bind()
         _advance_kernel(self._s, self._p, self._delay, self._rng, 0)   # load/compile now, not mid-run
         _advance_at(*self._addr, 0)
+        if self._p[P_INOISE] > 0.0 and self._p[P_TAUC] <= 0.0:
+            _gauss_at.compile((types.int64,))     # the readout's noise draw: load/compile now too
 
     def _bind(self) -> None:
         """advance() reaches the buffers by address: call again after rebinding one."""
@@ -553,7 +560,7 @@ class WheelPhysics:
             return self._s[S_IAVG]            # sampled with noise by the current loop, averaged
         sd = self._p[P_INOISE]
         if sd > 0.0:
-            return self._s[S_I] + sd * _gauss(self._rng)
+            return self._s[S_I] + sd * _gauss_at(self._addr[4])     # (by address: no array boxed)
         return self._s[S_I]
 
     @property
