@@ -18,6 +18,28 @@ from typing import Sequence
 import numpy as np
 
 
+def _format_rows(block: np.ndarray) -> str:
+    """The rows as CSV lines, each value as ``repr(float(v))`` (the shortest round-trip form).
+
+    Formatting is the flush's whole cost, and about 40 % of a log's values repeat the row
+    before in the same column (flags, states, held commands): only values whose bits differ
+    from the row above are formatted, the others reuse the string above (identical bits,
+    identical text; -0.0 and NaN payloads included). tolist() converts to Python floats in C."""
+    rows, cols = block.shape
+    bits = block.view(np.int64)
+    changed = np.empty((rows, cols), dtype=bool)
+    changed[0] = True
+    np.not_equal(bits[1:], bits[:-1], out=changed[1:])
+    flat = changed.ravel()
+    text = np.empty(rows * cols, dtype=object)
+    text[flat] = list(map(repr, block.ravel()[flat].tolist()))
+    src = np.where(changed, np.arange(rows)[:, None], 0)       # the row each value's text is on
+    np.maximum.accumulate(src, axis=0, out=src)
+    grid = text.reshape(rows, cols)[src, np.arange(cols)]
+    join = ",".join
+    return "\n".join([join(r) for r in grid.tolist()])
+
+
 class Recorder:
     def __init__(self, directory, stem: str, columns: Sequence[str], capacity: int = 256):
         if capacity < 1:
@@ -87,12 +109,14 @@ class Recorder:
         if self._fh is None:
             self._open()
         start = (self._head - n) % self.capacity
-        idx = [(start + k) % self.capacity for k in range(n)]
-        block = self._buf[idx].copy()
+        end = start + n
+        if end <= self.capacity:
+            block = self._buf[start:end]
+        else:
+            block = np.concatenate((self._buf[start:], self._buf[:end - self.capacity]))
         self._count = 0
-        lines = [",".join(repr(float(v)) for v in r) for r in block]
-        if lines:
-            self._fh.write("\n".join(lines) + "\n")
+        if n:
+            self._fh.write(_format_rows(block) + "\n")
         self._fh.flush()
         os.fsync(self._fh.fileno())
         self.rows_written += n

@@ -15,7 +15,7 @@ from typing import Literal, Optional
 import numpy as np
 
 from flightsw.configschema import ConfigError, build, read_yaml, rng
-from flightsw.drivers.epos4.physics import WheelTruth
+from flightsw.drivers.epos4.physics import DeliveredRows, WheelTruth
 
 
 # ---- truth file --------------------------------------------------------------------------
@@ -147,6 +147,9 @@ class TruthLog:
         n = len(self.node_ids)
         self.columns = ["t_s"] + [f"{f}_{nid}" for f in self.FIELDS for nid in self.node_ids]
         self._buf = np.zeros((self.BLOCK, 1 + len(self.FIELDS) * n))
+        self._buf_addr = self._buf.ctypes.data
+        self._row_bytes = self._buf.strides[0]
+        self._delivered: Optional[DeliveredRows] = None
         self._rows = 0
         self._d = np.zeros(3)
         self._fh = open(self.path, "w")
@@ -156,23 +159,23 @@ class TruthLog:
         row = self._buf[self._rows]
         row[0] = t_s
         n = len(self.node_ids)
+        wheels = [nodes[nid].physics for nid in self.node_ids]
+        if self._delivered is None or list(self._delivered.wheels) != wheels:
+            self._delivered = DeliveredRows(wheels)
+        # take_delivered, speed, torque scale, current limit of every wheel: one numba call
+        self._delivered.fill(self._buf_addr + self._rows * self._row_bytes)
         for j, nid in enumerate(self.node_ids):
-            nd = nodes[nid]
-            ph = nd.physics
-            ph.take_delivered(self._d)
-            row[1 + j] = self._d[0]
-            row[1 + n + j] = self._d[1]
-            row[1 + 2 * n + j] = ph.speed_rad_s
-            row[1 + 3 * n + j] = ph.torque_scale
-            row[1 + 4 * n + j] = ph.current_limit_A
-            row[1 + 5 * n + j] = float(int(nd.state))
+            row[1 + 5 * n + j] = float(int(nodes[nid].state))
         self._rows += 1
         if self._rows == self.BLOCK:
             self.flush()
 
     def flush(self) -> None:
         if self._rows and not self._fh.closed:
-            np.savetxt(self._fh, self._buf[:self._rows], delimiter=",", fmt="%.9g")
+            # what np.savetxt(fmt="%.9g", delimiter=",") writes, in one % operation for the block
+            cols = self._buf.shape[1]
+            line = ",".join(["%.9g"] * cols) + "\n"
+            self._fh.write((line * self._rows) % tuple(self._buf[:self._rows].ravel().tolist()))
             self._fh.flush()
         self._rows = 0
 
@@ -189,5 +192,6 @@ def read_truth_log(path) -> dict:
         body = fh.read()
     if not body.strip():                     # header only (e.g. the process was killed before a flush)
         return {c: np.zeros(0) for c in cols}
+    import io
     data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2)
     return {c: data[:, k] for k, c in enumerate(cols)}
