@@ -104,10 +104,11 @@ PORT_MAP: dict[str, Port] = {
     "timing": Port(TimingPayload, False, writers=("scheduler",),
                    readers=("link_out",),
                    note="the controller's perf counter and the service's once-per-flush figures"),
-    "system": Port(SystemStatePayload, False, writers=("scheduler", "link_in"),
+    "system": Port(SystemStatePayload, False, writers=("modes",),
                    readers=("controller", "flight_log", "link_out"),
-                   note="safe mode: link_in enters it on a stale estimate, the scheduler on a task "
-                        "exception and at shutdown"),
+                   note="safe mode, written only by the mode manager (flightsw.modes, ctx.modes): "
+                        "link_in asks it on a stale estimate, the scheduler on a task exception "
+                        "and at shutdown"),
 }
 
 

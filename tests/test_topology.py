@@ -21,7 +21,7 @@ from flightsw import topology
 from flightsw.config import FlightConfig
 from flightsw.topology import PORT_MAP
 
-NON_TASK_WRITERS = {"scheduler"}      # the scheduler (and the service for it) writes system, timing
+NON_TASK_WRITERS = {"scheduler", "modes"}   # the service writes timing for the scheduler; the mode manager writes system
 
 
 def test_port_map_declares_every_port_and_payload():
