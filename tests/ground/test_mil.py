@@ -30,6 +30,7 @@ def _metrics(name, **kw):
 
 @pytest.fixture(scope="module")
 def case1():
+    """(scenario, run, metrics) of journal case 1: one MIL run shared by this module's tests."""
     return _metrics("journal-case1")
 
 
@@ -45,12 +46,11 @@ def test_case1_identifies_failed_wheel_by_1600_s(case1):
     assert th3[t >= 1600.0].max() < 0.05
 
 
-def test_case1_table3_metrics_beat_the_journal():
+def test_case1_table3_metrics_beat_the_journal(case1):
     """The journal's table 3 for case 1 (DESIGN section 3): degraded 1.38 %, max torque on the
     degraded wheel 6.46 % of the non-adaptive controller's; with theta_hat bounded to [0, 1]."""
-    sc = load_scenario("journal-case1")
+    sc, r, _ = case1                     # the module's one case-1 run; the baseline is its own
     from ground.scenario import with_controller
-    r = run_mil(sc, quiet=True)
     base = run_mil(with_controller(sc, gamma=0.0, k_icl=0.0), quiet=True)
     m = compute_metrics(r.ts, sc.controller.lambda_bar, sc.file.metrics.settle_s, r.switch_times_s,
                         sc.file.duration_s, baseline=base.ts, max_torque_Nm=sc.satellite.wheels.max_torque_Nm)
