@@ -237,6 +237,22 @@ def _die_with_parent(parent_pid: int) -> None:
         sys.exit(1)
 
 
+def _bringup_failure(cfg, exc: BaseException) -> str:
+    """The operator's message for a start-up the hardware refused (exit 2, no traceback): the
+    drives' bring-up error, or what is wrong with the CAN interface and the command that fixes
+    it (:func:`flightsw.wheels_cli.can_interface_problem`), else the OS's own error."""
+    from flightsw.config import runs_wheels
+    from flightsw.drivers.epos4.driver import BringUpError
+    from flightsw.wheels_cli import can_interface_problem
+    c = cfg.can
+    if isinstance(exc, BringUpError):
+        return f"wheels: the drives did not come up (can.interface {c.interface}, can.channel {c.channel}): {exc}"
+    problem = can_interface_problem(c.interface, c.channel, c.bitrate) if runs_wheels(cfg) else None
+    if problem is not None:
+        return f"can: {problem} ({type(exc).__name__}: {exc})"
+    return f"start-up failed: {type(exc).__name__}: {exc}"
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="flightsw run", description="run the flight service")
     ap.add_argument("--config", required=True, help="the service's YAML file")
@@ -275,7 +291,10 @@ def main(argv: list[str]) -> int:
             warm["warm_up_error"] = repr(exc)
     warm["numba"] = jitstats.summary()       # compiled here vs loaded from NUMBA_CACHE_DIR (install-time cache)
 
+    from can import CanError
+
     from flightsw import topology
+    from flightsw.drivers.epos4.driver import BringUpError
     try:
         topo = topology.build(cfg, clock, log)
     except topology.TopologyError as e:
@@ -285,6 +304,11 @@ def main(argv: list[str]) -> int:
     except ConfigError as e:          # a builder found a bad or missing setting (e.g. a key file)
         print(f"error: {e}", file=sys.stderr)
         log.error("startup_failed", error=str(e))
+        return 2
+    except (OSError, CanError, BringUpError) as e:    # the CAN bus did not open, the drives did not come up
+        msg = f"{args.config}: {_bringup_failure(cfg, e)}"
+        print(f"error: {msg}", file=sys.stderr)
+        log.error("startup_failed", error=msg)
         return 2
     if lockstep:
         src = topo.ctx.link
