@@ -14,7 +14,12 @@ Engines: a local process pool with ``--workers`` processes (default: all cores);
 ``DIR/run-K/`` (metrics.json, timeseries.csv, plots, as ``groundsim run``); when DIR already
 holds run K's record it says whether the two agree (MIL runs are reproduced exactly).
 
-Exit codes: 0 all runs on disk, 1 stopped before the end, 2 bad SPEC / arguments.
+Needs the ``campaign`` extra (``pip install '.[campaign]'``: pyarrow for the tables, Dask for
+``--scheduler``); without pyarrow it exits 2 saying so before any run (``--only K`` writes no
+table and runs without it).
+
+Exit codes: 0 all runs on disk, 1 stopped before the end, 2 bad SPEC / arguments / the
+``campaign`` extra not installed.
 """
 from __future__ import annotations
 
@@ -49,6 +54,18 @@ def finish(out: Path, camp, store, engine_desc: str, wall_s: float | None, plots
     files = make_plots(out, camp, recs) if plots else []
     write_summary(out, camp, recs, engine_desc, wall_s, files)
     return {"records": recs, "rates": criterion_rates(camp, recs)}
+
+
+def missing_extra() -> str | None:
+    """Why a campaign cannot write its results here (None: it can). pyarrow (the Parquet and
+    CSV tables) is the ``campaign`` extra, not a dependency of the flight software or of the
+    other ground tools; ``--only K`` writes no table and does without it."""
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        return ("the campaign's results table needs pyarrow, which is not installed: "
+                "pip install '.[campaign]' (from the source tree; 'rwhil[campaign]' from an index)")
+    return None
 
 
 def run_only(camp, out: Path, k: int, no_plots: bool) -> int:
@@ -108,6 +125,10 @@ def main(argv: list[str]) -> int:
     out = Path(args.out)
     if args.only is not None:
         return run_only(camp, out, args.only, args.no_plots)
+    problem = missing_extra()
+    if problem is not None:               # before any run: the tables are written at the end
+        print(f"groundsim campaign: error: {problem}", file=sys.stderr)
+        return 2
 
     from ground.campaign.engine import DaskEngine, LocalEngine, Progress, execute, jobqueue_cluster
     from ground.campaign.store import RunStore
