@@ -48,6 +48,7 @@ from ground.dynamics import Propagator
 from ground.effects import TruthEffects
 from ground.guidance import Guidance
 from ground.orbit import orbit_rv
+from ground.plant_step import PlantStep
 from ground.timeseries import TimeSeries
 
 TASK_ORDER = ("controller", "fault_injection", "command_conversion")
@@ -201,12 +202,10 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
     mean_motion = sc.file.orbit.mean_motion_rad_s
     r_N = np.zeros(3); v_N = np.zeros(3)
     ts = TimeSeries(n, steps + 1)
-    Om_prev = np.zeros(n)
-    u_body = np.zeros(n)
+    plant = PlantStep(prop, sat.wheels.inertia_kg_m2, cfg.wheels.torque_constant_Nm_per_A, dt, velocity_mode)
+    u_body = plant.u_body
     phi_rec = np.ones(n)
     phi_src = phi_of(fault_task, n)
-    Kt = cfg.wheels.torque_constant_Nm_per_A
-    jrw = sat.wheels.inertia_kg_m2
     est = ports.estimate; ws = ports.wheel_state; dc = ports.drive_cmd; tlm = ports.controller_tlm
     tc = ports.torque_cmd; ta = ports.torque_applied
     ws.available[:] = True
@@ -247,18 +246,9 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
                   phi_rec, tlm.lambda_min, 1.0 if tlm.icl_active else 0.0, tlm.residual_Nm)
         if k == steps:
             break
-        # wheel model -> motor torque on the body, held over the period
-        if velocity_mode:
-            np.subtract(dc.velocity_rad_s, x[6:], out=prop.m)
-            prop.m *= -jrw / dt
-        else:
-            np.multiply(dc.current_A, -Kt, out=prop.m)
-        if not dc.enabled.all():
-            prop.m[~dc.enabled] = 0.0
-        Om_prev[:] = x[6:]
-        prop.step(dt)
-        np.subtract(x[6:], Om_prev, out=u_body)
-        u_body *= -jrw / dt
+        # wheel model -> motor torque on the body, held over the period; the truth over it
+        plant.motor_torque_from(dc)
+        plant.propagate()
         if (k & 255) == 0:
             prog.update(t)
     wall = time.perf_counter() - t0
