@@ -64,6 +64,7 @@ from ground.guidance import Guidance
 from ground.link_client import FlightLink
 from ground.mil import MilPorts, Progress, SimClock, build_tasks, make_context, phi_of
 from ground.orbit import orbit_rv
+from ground.plant_step import PlantStep
 from ground.timeseries import TimeSeries
 
 WHEEL_FEEDBACK = ("commanded", "measured-speed", "measured-current", "observer")
@@ -519,11 +520,12 @@ def _last_event_s(truth_yaml) -> float | None:
 
 
 def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, ground_port):
+    """Start-up of the run (the truth, guidance, the estimator, the ground's copy of the control
+    tasks, the records), then :class:`SilLoop`: the periods, then its :meth:`SilLoop.finish`."""
     sat = sc.satellite
     cfg = sc.flight
     jrw = sat.wheels.inertia_kg_m2
     Kt = cfg.wheels.torque_constant_Nm_per_A
-    max_speed = sat.wheels.max_speed_rad_s
     prop = Propagator(sat.J(), sat.G(), jrw, sat.initial_state(), max_step_s=sc.file.max_step_s)
     effects = TruthEffects(sc.file.truth_effects, n)
     effects.install(prop)
@@ -532,9 +534,6 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, 
         prop.coul[:] = 0.0          # the drive's velocity loop absorbs friction (as in MIL)
         prop.visc[:] = 0.0
     guid = Guidance(sc.file.schedule)
-    el = sc.file.orbit.elements()
-    mean_motion = sc.file.orbit.mean_motion_rad_s       # the orbit, for the controller's gravity-gradient model
-    r_N = np.zeros(3); v_N = np.zeros(3)
     estimator = make_estimator(opts.estimator, sc, opts.seed, dt)
 
     # the ground's copy of the flight's control tasks (HIL-a drive, HIL-c parallel check)
@@ -550,71 +549,184 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, 
     ts = TimeSeries(n, steps + 1)
     extra_names = [f"{c}{i + 1}" for c in EXTRA_COLUMNS_PER_WHEEL for i in range(n)] + list(EXTRA_COLUMNS)
     extra = np.full((steps + 1, len(extra_names)), np.nan)
-    u_body = np.zeros(n); Om_prev = np.zeros(n); phi_rec = np.ones(n)
-    meas_prev = None
-    dOm_filt = np.zeros(n)
-    observer = make_observer(opts, cfg, n, dt) if opts.wheel_feedback == "observer" else None
-    obs_corr = np.zeros(n); obs_pred = np.zeros(n); obs_started = False
-    prev_tlm = None
-    seqs_rx: list[int] = []
-    est_seqs: list[int] = []
-    answer_lat = []
-    x = prop.x
-    prog = Progress(f"{sc.file.name} ({'sil' if opts.flight is None else 'hil'}, step {opts.hil_step})",
-                    duration, enabled=(False if opts.quiet else None))
-    t0 = time.perf_counter()
-    last = None
-    realtime = opts.pacing == "realtime"
-    t_wall0 = time.monotonic()
-    live = LiveView(opts.live, opts.live_rate_hz, n) if opts.live else None
-    flight_rc = None                      # the service's exit code if it died under us
-    for k in range(steps + 1):
+    run = SilLoop(sc, opts, link, proc, n, dt, steps, duration,
+                  PlantStep(prop, jrw, Kt, dt, velocity_mode), effects, guid, estimator,
+                  gports, (g_ctl, g_fi, g_cc), phi_src, ts, extra)
+    run.run()
+    return run.finish(out, extra_names, host, flight_port, ground_port)
+
+
+class SilLoop:
+    """The periods of one SIL/HIL run, one method per step (set up by :func:`_loop`).
+
+    :meth:`run` is the loop; one control period t_k = k dt:
+
+    1. :meth:`flight_exited`: a dead service ends the loop (its records so far are the report);
+    2. :meth:`ground_step`: orbit, guidance, the truth effects, the estimator at t_k;
+    3. :meth:`exchange`: ESTIMATE(t_k) to the flight and its TELEMETRY(t_k) back (lockstep:
+       wait for it, ``answer_timeout_s`` at most; real time: the newest before the next period);
+    4. :meth:`ground_copy_step`: the ground's copy of the control tasks on the inputs the
+       flight's controller had (HIL-a: it drives; HIL-c: the parallel check du, dtheta);
+    5. :meth:`record`: the time-series row and the extra columns of t_k;
+    6. :meth:`wheel_torque`: the wheel feedback (``opts.wheel_feedback``) -> motor torque on
+       the body over [t_k, t_k+1); then :meth:`ground.plant_step.PlantStep.propagate`;
+    7. a diverged simulation is a :class:`SilError`.
+
+    :meth:`finish` is the shutdown: the service stopped in order, the emulator's truth metrics,
+    the result namespace; a run that never heard from the flight is a :class:`SilError` naming
+    the addresses.
+    """
+
+    def __init__(self, sc, opts, link, proc, n, dt, steps, duration, plant, effects, guid, estimator,
+                 gports, gtasks, phi_src, ts, extra):
+        self.sc = sc
+        self.opts = opts
+        self.link = link
+        self.proc = proc
+        self.n = n
+        self.dt = dt
+        self.steps = steps
+        self.duration = duration
+        self.plant = plant
+        self.prop = plant.prop
+        self.x = plant.prop.x
+        self.effects = effects
+        self.guid = guid
+        self.estimator = estimator
+        self.gports = gports
+        self.g_ctl, self.g_fi, self.g_cc = gtasks
+        self.phi_src = phi_src
+        self.ts = ts
+        self.extra = extra
+        sat = sc.satellite
+        self.jrw = sat.wheels.inertia_kg_m2
+        self.Kt = sc.flight.wheels.torque_constant_Nm_per_A
+        self.max_speed = sat.wheels.max_speed_rad_s
+        self.velocity_mode = plant.velocity_mode
+        self.el = sc.file.orbit.elements()
+        self.mean_motion = sc.file.orbit.mean_motion_rad_s   # the orbit, for the controller's gravity-gradient model
+        self.r_N = np.zeros(3); self.v_N = np.zeros(3)
+        self.w_hat = estimator.omega_BN_B; self.s_hat = estimator.sigma_BN
+        self.phi_rec = np.ones(n)
+        # wheel feedback state: measured-speed (previous measurement, filtered derivative),
+        # observer (the filter, its prediction and correction)
+        self.meas_prev = None
+        self.dOm_filt = np.zeros(n)
+        self.observer = make_observer(opts, sc.flight, n, dt) if opts.wheel_feedback == "observer" else None
+        self.obs_corr = np.zeros(n); self.obs_pred = np.zeros(n); self.obs_started = False
+        # the link's record
+        self.prev_tlm = None                  # the newest telemetry older than the period (lockstep)
+        self.last = None                      # the telemetry the last period used
+        self.seqs_rx: list[int] = []
+        self.est_seqs: list[int] = []
+        self.answer_lat = []
+        self.t_send = 0.0
+        self.du = 0.0
+        self.dth = 0.0
+        self.f_u = self.f_ua = self.f_th = None
+        self.prog = Progress(f"{sc.file.name} ({'sil' if opts.flight is None else 'hil'}, step {opts.hil_step})",
+                             duration, enabled=(False if opts.quiet else None))
+        self.realtime = opts.pacing == "realtime"
+        self.live = LiveView(opts.live, opts.live_rate_hz, n) if opts.live else None
+        self.flight_rc = None                 # the service's exit code if it died under us
+        self.t0 = time.perf_counter()
+        self.t_wall0 = time.monotonic()
+
+    # ---- the loop -----------------------------------------------------------------------
+    def run(self) -> None:
+        dt = self.dt
+        for k in range(self.steps + 1):
+            if self.flight_exited():
+                break
+            t = k * dt
+            self.ground_step(t)
+            tlm = self.exchange(k, t)
+            if self.flight_rc is not None:
+                break
+            if tlm is None:                   # real time, nothing heard from the flight yet
+                self.prop.step(dt)
+                continue
+            self.answer_lat.append(time.perf_counter() - self.t_send)
+            self.last = tlm
+            if self.live is not None:
+                self.live.maybe_send(t, tlm, self.x, self.w_hat, self.s_hat, self.guid)
+            ground_drives = self.opts.hil_step == "a" or t < self.opts.takeover_s
+            self.ground_copy_step(k, t, tlm)
+            self.record(k, t, tlm, ground_drives)
+            if k == self.steps:
+                break
+            if not self.wheel_torque(k, t, tlm, ground_drives):
+                continue                      # (the observer's first period: already propagated)
+            self.plant.propagate()
+            if (k & 63) == 0:
+                self.prog.update(t)
+            self.check_diverged(t)
+
+    def flight_exited(self) -> bool:
+        proc = self.proc
         if proc is not None and proc.proc.poll() is not None:
-            flight_rc = proc.proc.returncode
-            break
-        t = k * dt
-        orbit_rv(t, el, r_N, v_N)
-        guid.update(t, r_N, v_N)
-        effects.update(prop, r_N)
-        estimator.update(t, x, r_N)
-        w_hat = estimator.omega_BN_B; s_hat = estimator.sigma_BN
-        if realtime:                          # absolute wall deadlines: t_wall0 + k dt
-            rem = t_wall0 + t - time.monotonic()
+            self.flight_rc = proc.proc.returncode
+            return True
+        return False
+
+    # ---- 2. the ground at t_k -----------------------------------------------------------
+    def ground_step(self, t: float) -> None:
+        orbit_rv(t, self.el, self.r_N, self.v_N)
+        self.guid.update(t, self.r_N, self.v_N)
+        self.effects.update(self.prop, self.r_N)
+        self.estimator.update(t, self.x, self.r_N)
+        self.w_hat = self.estimator.omega_BN_B; self.s_hat = self.estimator.sigma_BN
+
+    # ---- 3. the link --------------------------------------------------------------------
+    def exchange(self, k: int, t: float):
+        """Send ESTIMATE(t), return the telemetry that answers it: None with ``flight_rc`` set
+        (the flight died while we waited) or, under real-time pacing, None when nothing has
+        arrived yet."""
+        guid = self.guid
+        r_N = self.r_N
+        if self.realtime:                     # absolute wall deadlines: t_wall0 + k dt
+            rem = self.t_wall0 + t - time.monotonic()
             if rem > 0:
                 time.sleep(rem)
-        t_send = time.perf_counter()
-        seq = link.send_estimate(t, w_hat, s_hat, guid.sigma_RN, guid.omega_RN_R, guid.domega_RN_R,
-                                 guid.mode, lockstep=not realtime, r_hat_N=r_N / np.linalg.norm(r_N),
-                                 mean_motion_rad_s=mean_motion)
-        est_seqs.append(seq)
+        self.t_send = time.perf_counter()
+        seq = self.link.send_estimate(t, self.w_hat, self.s_hat, guid.sigma_RN, guid.omega_RN_R, guid.domega_RN_R,
+                                      guid.mode, lockstep=not self.realtime, r_hat_N=r_N / np.linalg.norm(r_N),
+                                      mean_motion_rad_s=self.mean_motion)
+        self.est_seqs.append(seq)
+        if self.realtime:
+            return self._receive_realtime(t)
+        return self._receive_lockstep(t)
+
+    def _receive_realtime(self, t: float):
+        # the newest telemetry that arrives before the next period (the flight ticks on
+        # its own clock; at least one packet answers each period unless it is in trouble)
+        link, proc = self.link, self.proc
         tlm = None
-        if realtime:
-            # the newest telemetry that arrives before the next period (the flight ticks on
-            # its own clock; at least one packet answers each period unless it is in trouble)
-            until = t_wall0 + t + 0.9 * dt
-            while True:
-                p = link.receive(min(max(until - time.monotonic(), 0.0), FLIGHT_POLL_S))
-                if p is None:
-                    if time.monotonic() < until and (proc is None or proc.alive()):
-                        continue
-                    break
-                seqs_rx.append(p.header.seq)
-                tlm = p
-            if tlm is None:
-                tlm = last
-            if tlm is None:
-                if time.monotonic() - t_wall0 > opts.answer_timeout_s:
-                    raise SilError("flight service sent no telemetry (real-time pacing)")
-                continue_without = True
-            else:
-                continue_without = False
+        until = self.t_wall0 + t + 0.9 * self.dt
+        while True:
+            p = link.receive(min(max(until - time.monotonic(), 0.0), FLIGHT_POLL_S))
+            if p is None:
+                if time.monotonic() < until and (proc is None or proc.alive()):
+                    continue
+                break
+            self.seqs_rx.append(p.header.seq)
+            tlm = p
+        if tlm is None:
+            tlm = self.last
+        if tlm is None and time.monotonic() - self.t_wall0 > self.opts.answer_timeout_s:
+            raise SilError("flight service sent no telemetry (real-time pacing)")
+        return tlm
+
+    def _receive_lockstep(self, t: float):
+        # the packet of this period; older ones (the wheel tick's) are kept as prev_tlm
+        link, proc, opts = self.link, self.proc, self.opts
         deadline = time.monotonic() + opts.answer_timeout_s
-        while tlm is None and not realtime:
+        while True:
             rem = deadline - time.monotonic()
             p = link.receive(min(rem, FLIGHT_POLL_S)) if rem > 0 else None
             if p is None and proc is not None and proc.proc.poll() is not None:
-                flight_rc = proc.proc.returncode     # the flight died: report what we have
-                break
+                self.flight_rc = proc.proc.returncode     # the flight died: report what we have
+                return None
             if p is None and rem > FLIGHT_POLL_S:
                 continue
             if p is None:
@@ -628,40 +740,40 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, 
                     time.sleep(1.0)
                     msg += f"; its stacks are in {proc.stderr_path}"
                 raise SilError(msg)
-            seqs_rx.append(p.header.seq)
+            self.seqs_rx.append(p.header.seq)
             if p.t_flight_s >= t - 1e-6:
-                tlm = p
-            else:
-                prev_tlm = p
-        if flight_rc is not None:
-            break
-        if realtime and continue_without:
-            prop.step(dt)
-            continue
-        answer_lat.append(time.perf_counter() - t_send)
-        last = tlm
-        if live is not None:
-            live.maybe_send(t, tlm, x, w_hat, s_hat, guid)
-        # ground copy of the control tasks, on the inputs the flight controller had at t:
-        # the estimate just sent and the wheel speeds published by the previous wheel tick
+                return p
+            self.prev_tlm = p
+
+    # ---- 4. the ground's copy of the control tasks --------------------------------------
+    def ground_copy_step(self, k: int, t: float, tlm) -> None:
+        """On the inputs the flight controller had at t: the estimate just sent and the wheel
+        speeds published by the previous wheel tick; du, dtheta against the flight's answer."""
+        n, gports, guid = self.n, self.gports, self.guid
         ge = gports.estimate
         ge.t_sample_s = t; ge.seq = k; ge.mode = guid.mode
-        ge.omega_BN_B[:] = w_hat; ge.sigma_BN[:] = s_hat
+        ge.omega_BN_B[:] = self.w_hat; ge.sigma_BN[:] = self.s_hat
         ge.sigma_RN[:] = guid.sigma_RN; ge.omega_RN_R[:] = guid.omega_RN_R; ge.domega_RN_R[:] = guid.domega_RN_R
-        if opts.hil_step == "a":
-            gports.wheel_state.speed_rad_s[:] = x[6:]
-        elif prev_tlm is not None:
-            gports.wheel_state.speed_rad_s[:] = prev_tlm.speed_rad_s[:n]
+        if self.opts.hil_step == "a":
+            gports.wheel_state.speed_rad_s[:] = self.x[6:]
+        elif self.prev_tlm is not None:
+            gports.wheel_state.speed_rad_s[:] = self.prev_tlm.speed_rad_s[:n]
         else:
             gports.wheel_state.speed_rad_s[:] = tlm.speed_rad_s[:n]
-        g_ctl.step(t); g_fi.step(t); g_cc.step(t)
-        f_u = np.asarray(tlm.torque_cmd_Nm[:n]); f_ua = np.asarray(tlm.torque_applied_Nm[:n])
-        f_th = np.asarray(tlm.theta_hat[:n])
-        du = float(np.max(np.abs(gports.torque_cmd.u_Nm - f_u)))
-        dth = float(np.max(np.abs(g_ctl_theta(gports) - f_th)))
-        ground_drives = opts.hil_step == "a" or t < opts.takeover_s
-        if phi_src is not None:
-            phi_rec[:] = phi_src
+        self.g_ctl.step(t); self.g_fi.step(t); self.g_cc.step(t)
+        self.f_u = np.asarray(tlm.torque_cmd_Nm[:n]); self.f_ua = np.asarray(tlm.torque_applied_Nm[:n])
+        self.f_th = np.asarray(tlm.theta_hat[:n])
+        self.du = float(np.max(np.abs(gports.torque_cmd.u_Nm - self.f_u)))
+        self.dth = float(np.max(np.abs(g_ctl_theta(gports) - self.f_th)))
+
+    # ---- 5. the records -----------------------------------------------------------------
+    def record(self, k: int, t: float, tlm, ground_drives: bool) -> None:
+        """The time-series row (what drives the simulation: the ground's copy or the flight)
+        and the extra columns (measured wheels, estimation errors, timing, the parallel check)."""
+        n, gports, x, phi_rec = self.n, self.gports, self.x, self.phi_rec
+        f_u, f_th = self.f_u, self.f_th
+        if self.phi_src is not None:
+            phi_rec[:] = self.phi_src
         if k > 0:      # a wheel reported unavailable delivers nothing: its truth health is 0
             for i in range(n):      # (tick 0 answers before any wheel was heard from)
                 if not tlm.available[i]:
@@ -671,70 +783,71 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, 
         sig_br = gports.controller_tlm.sigma_BR if ground_drives else np.asarray(tlm.sigma_BR)
         lam = gports.controller_tlm.lambda_min if ground_drives else tlm.lambda_min
         resid = gports.controller_tlm.residual_Nm if ground_drives else np.asarray(tlm.residual_Nm)
-        ts.record(t, float(guid.mode), x, np.ascontiguousarray(sig_br, dtype=float), guid.sigma_RN,
-                  np.ascontiguousarray(u_cmd_rec, dtype=float), u_body, np.ascontiguousarray(th_rec, dtype=float),
-                  phi_rec, float(lam), 1.0 if lam >= sc.controller.lambda_bar else 0.0,
+        ts = self.ts
+        ts.record(t, float(self.guid.mode), x, np.ascontiguousarray(sig_br, dtype=float), self.guid.sigma_RN,
+                  np.ascontiguousarray(u_cmd_rec, dtype=float), self.plant.u_body,
+                  np.ascontiguousarray(th_rec, dtype=float),
+                  phi_rec, float(lam), 1.0 if lam >= self.sc.controller.lambda_bar else 0.0,
                   np.ascontiguousarray(resid, dtype=float))
-        row = extra[ts.rows - 1]          # the record just made (real-time pacing may skip periods)
+        row = self.extra[ts.rows - 1]     # the record just made (real-time pacing may skip periods)
         row[0:n] = tlm.speed_rad_s[:n]
         row[n:2 * n] = tlm.velocity_cmd_rad_s[:n]
         row[2 * n:3 * n] = tlm.current_A[:n]
-        row[3 * n:4 * n] = gports.torque_applied.u_Nm if ground_drives else f_ua
+        row[3 * n:4 * n] = gports.torque_applied.u_Nm if ground_drives else self.f_ua
         b = 4 * n
-        row[b] = _attitude_error_deg(s_hat, x[3:6])
-        row[b + 1] = float(np.linalg.norm(w_hat - x[0:3]))
+        row[b] = _attitude_error_deg(self.s_hat, x[3:6])
+        row[b + 1] = float(np.linalg.norm(self.w_hat - x[0:3]))
         row[b + 2] = tlm.ctrl_exec_last_us
         row[b + 3] = float(tlm.safe_mode)
-        row[b + 4] = du
-        row[b + 5] = dth
+        row[b + 4] = self.du
+        row[b + 5] = self.dth
         row[b + 6] = float(sum(1 << i for i, a in enumerate(tlm.available) if a))
-        if k == steps:
-            break
-        # wheel feedback -> motor torque on the body over [t, t + dt)
+
+    # ---- 6. the wheels on the body ------------------------------------------------------
+    def wheel_torque(self, k: int, t: float, tlm, ground_drives: bool) -> bool:
+        """``prop.m`` over [t, t + dt) from the wheel feedback; the wheel speeds of the truth
+        where the feedback measures them. False: the period is already propagated (the
+        observer has not heard from every wheel yet: nothing to observe)."""
+        n, dt, jrw, Kt, x, opts = self.n, self.dt, self.jrw, self.Kt, self.x, self.opts
+        prop = self.prop
         meas = np.asarray(tlm.speed_rad_s[:n], dtype=float)
         if ground_drives:
-            if velocity_mode:
-                np.subtract(gports.drive_cmd.velocity_rad_s, x[6:], out=prop.m)
-                prop.m *= -jrw / dt
-            else:
-                np.multiply(gports.drive_cmd.current_A, -Kt, out=prop.m)
-            if not gports.drive_cmd.enabled.all():
-                prop.m[~gports.drive_cmd.enabled] = 0.0
+            self.plant.motor_torque_from(self.gports.drive_cmd)
         elif opts.wheel_feedback == "commanded":
-            if velocity_mode:
-                cmd = np.clip(np.asarray(tlm.velocity_cmd_rad_s[:n], float), -max_speed, max_speed)
+            if self.velocity_mode:
+                cmd = np.clip(np.asarray(tlm.velocity_cmd_rad_s[:n], float), -self.max_speed, self.max_speed)
                 prop.m[:] = -jrw * (cmd - x[6:]) / dt
             else:
                 prop.m[:] = -Kt * np.asarray(tlm.current_cmd_A[:n], float)
         elif opts.wheel_feedback == "measured-speed":
-            if meas_prev is not None:
-                raw = (meas - meas_prev) / dt
+            if self.meas_prev is not None:
+                raw = (meas - self.meas_prev) / dt
                 a = dt / (opts.speed_filter_s + dt)
-                dOm_filt += a * (raw - dOm_filt)
-            prop.m[:] = -jrw * dOm_filt
+                self.dOm_filt += a * (raw - self.dOm_filt)
+            prop.m[:] = -jrw * self.dOm_filt
             x[6:] = meas
         elif opts.wheel_feedback == "observer":
             # Omega and Omega_dot from the wheel observer (consistent with the reported speed)
-            cmd = tlm.velocity_cmd_rad_s[:n] if velocity_mode else tlm.current_cmd_A[:n]
-            if not obs_started and not (k > 0 and all(tlm.available[:n])):
+            observer = self.observer
+            cmd = tlm.velocity_cmd_rad_s[:n] if self.velocity_mode else tlm.current_cmd_A[:n]
+            if not self.obs_started and not (k > 0 and all(tlm.available[:n])):
                 prop.m[:] = 0.0               # no wheel heard from yet: nothing to observe
-                meas_prev = meas
-                Om_prev[:] = x[6:]
-                prop.step(dt)
-                u_body[:] = 0.0
-                continue
+                self.meas_prev = meas
+                self.plant.propagate()
+                self.plant.u_body[:] = 0.0
+                return False
             observer.update(t, meas, np.asarray(tlm.current_A[:n], float), np.asarray(cmd, float))
             # momentum-consistent: the correction the measurement made to the wheel speed
             # (the observer's speed now minus its prediction one period ago) is torque the
             # wheel delivered and the body has not felt yet; it goes into this period's body
             # torque, so the body's momentum change sums to the wheels' (no drift from
             # prediction errors: the sum telescopes to -J_RW (Omega_hat_end - Omega_hat_0))
-            if obs_started:
-                np.subtract(observer.omega_rad_s, obs_pred, out=obs_corr)
-            obs_started = True
-            prop.m[:] = -jrw * (observer.domega_rad_s2 + obs_corr / dt)
+            if self.obs_started:
+                np.subtract(observer.omega_rad_s, self.obs_pred, out=self.obs_corr)
+            self.obs_started = True
+            prop.m[:] = -jrw * (observer.domega_rad_s2 + self.obs_corr / dt)
             x[6:] = observer.omega_rad_s
-            obs_pred[:] = observer.omega_rad_s + dt * observer.domega_rad_s2
+            self.obs_pred[:] = observer.omega_rad_s + dt * observer.domega_rad_s2
         else:  # measured-current: motor torque on the wheel K_t I, its reaction on the body
             prop.m[:] = -Kt * np.asarray(tlm.current_A[:n], float)
             x[6:] = meas
@@ -743,60 +856,69 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, 
         for i in range(n):
             if not tlm.available[i]:
                 prop.m[i] = 0.0
-        meas_prev = meas
-        Om_prev[:] = x[6:]
-        prop.step(dt)
-        np.subtract(x[6:], Om_prev, out=u_body)
-        u_body *= -jrw / dt
-        if (k & 63) == 0:
-            prog.update(t)
+        self.meas_prev = meas
+        return True
+
+    def check_diverged(self, t: float) -> None:
+        x = self.x
         if not np.all(np.isfinite(x)) or float(np.linalg.norm(x[0:3])) > 10.0:
-            prog.done()
+            self.prog.done()
             raise SilError(f"the simulation diverged at t = {t:.1f} s (|omega| = "
                            f"{float(np.linalg.norm(x[0:3])):.3g} rad/s) with wheel feedback "
-                           f"{opts.wheel_feedback!r}")
-    wall = time.perf_counter() - t0
-    prog.done()
-    if live is not None:
-        live.close()
-    if ts.rows == 0 and flight_rc is None:
-        raise SilError(f"no telemetry from the flight service at {host}:{flight_port}; it sends to its "
-                       f"link.ground_port, which must be this run's --listen port ({ground_port})")
-    # orderly stop of the service; its final records and counters
-    rc = None
-    events = []
-    if proc is not None:
-        rc = proc.stop()                  # (already exited: its code)
-        events = proc.events()
-    eff = None
-    eff_extra = {}
-    if opts.flight is None and opts.emulator is not None:
-        u_ctl = np.column_stack([ts.col(f"u_cmd{i + 1}_Nm") for i in range(n)])     # the controller's u
-        t_col = ts.col("time_s")
-        eff = effectiveness_true(out / "flight" / TRUTH_LOG, t_col, u_ctl,
-                                 sat.wheels.max_torque_Nm, node_ids=cfg.wheels.node_ids)
-        # the same from the last scheduled emulator event to the end (better conditioned when
-        # the last 600 s hold only torques near the command resolution), and the RMS command
-        t_ev = _last_event_s(out / "flight" / "emulator_truth.yaml")
-        in_last = t_col > t_col[-1] - 600.0
-        eff_extra = {
-            "effectiveness_true_after_events": (effectiveness_true(
-                out / "flight" / TRUTH_LOG, t_col, u_ctl, sat.wheels.max_torque_Nm,
-                window_s=float(t_col[-1] - t_ev), node_ids=cfg.wheels.node_ids)
-                if t_ev is not None and t_ev < t_col[-1] else None),
-            "effectiveness_true_after_events_from_s": t_ev,
-            "command_rms_last_600_s_Nm": [float(v) for v in np.sqrt(np.mean(u_ctl[in_last] ** 2, axis=0))]}
-    status = "completed" if flight_rc is None else "flight_exited"
-    if flight_rc is not None:             # an error, not progress: said even with --quiet
-        print(f"groundsim: flight service exited with code {flight_rc} at t = {ts.rows * dt - dt if ts.rows else 0.0:.1f} s "
-              f"of {duration:.0f} s; stderr: {proc.stderr_tail(4)}", file=sys.stderr, flush=True)
-    return SimpleNamespace(ts=ts, extra=extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
-                           effectiveness_true=eff, effectiveness_extra=eff_extra,
-                           realtime_ratio=duration / wall, switch_times_s=guid.switch_times_s,
-                           link_counters=link.counters(), last_tlm=last, telemetry_seqs=seqs_rx, flight_exit_code=rc,
-                           flight_events=events, est_seqs=est_seqs, answer_latency_s=np.array(answer_lat),
-                           work=out / "flight", estimator=estimator.name, opts=opts, status=status,
-                           flight_stderr=proc.stderr_tail(6) if proc is not None and flight_rc is not None else "")
+                           f"{self.opts.wheel_feedback!r}")
+
+    # ---- the shutdown -------------------------------------------------------------------
+    def finish(self, out: Path, extra_names: list[str], host: str, flight_port: int,
+               ground_port: int) -> SimpleNamespace:
+        """After the loop: the service stopped in order (its exit code, final events), the
+        emulator's truth metrics, the result. ``host``, ``flight_port``, ``ground_port`` name
+        the link in the error of a run that never heard from the flight."""
+        opts, ts, proc, n, dt = self.opts, self.ts, self.proc, self.n, self.dt
+        flight_rc, duration = self.flight_rc, self.duration
+        sat, cfg = self.sc.satellite, self.sc.flight
+        wall = time.perf_counter() - self.t0
+        self.prog.done()
+        if self.live is not None:
+            self.live.close()
+        if ts.rows == 0 and flight_rc is None:
+            raise SilError(f"no telemetry from the flight service at {host}:{flight_port}; it sends to its "
+                           f"link.ground_port, which must be this run's --listen port ({ground_port})")
+        # orderly stop of the service; its final records and counters
+        rc = None
+        events = []
+        if proc is not None:
+            rc = proc.stop()                  # (already exited: its code)
+            events = proc.events()
+        eff = None
+        eff_extra = {}
+        if opts.flight is None and opts.emulator is not None:
+            u_ctl = np.column_stack([ts.col(f"u_cmd{i + 1}_Nm") for i in range(n)])     # the controller's u
+            t_col = ts.col("time_s")
+            eff = effectiveness_true(out / "flight" / TRUTH_LOG, t_col, u_ctl,
+                                     sat.wheels.max_torque_Nm, node_ids=cfg.wheels.node_ids)
+            # the same from the last scheduled emulator event to the end (better conditioned when
+            # the last 600 s hold only torques near the command resolution), and the RMS command
+            t_ev = _last_event_s(out / "flight" / "emulator_truth.yaml")
+            in_last = t_col > t_col[-1] - 600.0
+            eff_extra = {
+                "effectiveness_true_after_events": (effectiveness_true(
+                    out / "flight" / TRUTH_LOG, t_col, u_ctl, sat.wheels.max_torque_Nm,
+                    window_s=float(t_col[-1] - t_ev), node_ids=cfg.wheels.node_ids)
+                    if t_ev is not None and t_ev < t_col[-1] else None),
+                "effectiveness_true_after_events_from_s": t_ev,
+                "command_rms_last_600_s_Nm": [float(v) for v in np.sqrt(np.mean(u_ctl[in_last] ** 2, axis=0))]}
+        status = "completed" if flight_rc is None else "flight_exited"
+        if flight_rc is not None:             # an error, not progress: said even with --quiet
+            print(f"groundsim: flight service exited with code {flight_rc} at t = {ts.rows * dt - dt if ts.rows else 0.0:.1f} s "
+                  f"of {duration:.0f} s; stderr: {proc.stderr_tail(4)}", file=sys.stderr, flush=True)
+        return SimpleNamespace(ts=ts, extra=self.extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
+                               effectiveness_true=eff, effectiveness_extra=eff_extra,
+                               realtime_ratio=duration / wall, switch_times_s=self.guid.switch_times_s,
+                               link_counters=self.link.counters(), last_tlm=self.last, telemetry_seqs=self.seqs_rx,
+                               flight_exit_code=rc, flight_events=events, est_seqs=self.est_seqs,
+                               answer_latency_s=np.array(self.answer_lat),
+                               work=out / "flight", estimator=self.estimator.name, opts=opts, status=status,
+                               flight_stderr=proc.stderr_tail(6) if proc is not None and flight_rc is not None else "")
 
 
 def make_observer(opts, cfg, n: int, dt: float):

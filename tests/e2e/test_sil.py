@@ -270,3 +270,34 @@ def test_wheel_node_lost_mid_run(tmp_path):
     assert th[k_end, i_w] < th[k_200, i_w] - 0.02, (th[k_200, i_w], th[k_end, i_w])
     healthy = [i for i in range(th.shape[1]) if i != i_w]
     assert np.all(np.abs(th[k_end, healthy] - 1.0) < 0.2), th[k_end]
+
+
+# --------------------------------------------------------------------------------------------
+# 4. the run's error paths (ground.sil.SilLoop and run_sil): a SilError that says what
+#    happened, never a NameError (issue 13, item 6); the run against nothing is
+#    tests/e2e/test_process_exits.py::test_no_telemetry_at_all_is_a_clear_error
+# --------------------------------------------------------------------------------------------
+
+def test_flight_that_fails_to_start_is_a_sil_error_with_its_reason(tmp_path, monkeypatch):
+    """The service child exits at start-up (its CAN interface does not exist: exit 2): the
+    ground says so with the child's own message, leaves no child behind and writes no report."""
+    import psutil
+    import uuid
+
+    import ground.sil as sil
+    name = "rwcan" + uuid.uuid4().hex[:6]
+    real = sil.flight_config
+
+    def broken(*a, **kw):
+        d = real(*a, **kw)
+        d["can"].update({"interface": "socketcan", "channel": name, "emulator": None})
+        d["scheduler"]["warm_up"] = False
+        return d
+    monkeypatch.setattr(sil, "flight_config", broken)
+    with pytest.raises(sil.SilError) as ei:
+        sil.run_sil(shortened("paper-hil", 5.0), tmp_path / "out", sil.SilOptions(quiet=True, estimator="truth"))
+    msg = str(ei.value)
+    assert msg.startswith("flightsw exited with code 2 before READY=1"), msg
+    assert f"CAN interface {name!r} does not exist" in msg
+    assert psutil.Process().children(recursive=True) == []
+    assert not (tmp_path / "out" / "metrics.json").exists()
