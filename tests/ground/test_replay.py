@@ -80,27 +80,36 @@ def profile():
     return t, u
 
 
-def test_output_layout_and_first_row_is_the_initial_state(tmp_path, profile):
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory, profile):
+    """(header, table) of OUT.csv for the profile, through main() as the console script runs it."""
+    tmp = tmp_path_factory.mktemp("replay")
     t, u = profile
-    rc, out = run_main(tmp_path, write_torques(tmp_path / "in.csv", t, u))
+    rc, out = run_main(tmp, write_torques(tmp / "in.csv", t, u))
     assert rc == 0
-    header, got = read_out(out)
+    return read_out(out)
+
+
+def satellite():
+    sat = load_satellite(SAT)
+    return sat, sat.J(), sat.G(), sat.wheels.inertia_kg_m2
+
+
+def test_output_layout_and_first_row_is_the_initial_state(profile, replayed):
+    t, u = profile
+    header, got = replayed
     assert header == ["time_s", "wx_rad_s", "wy_rad_s", "wz_rad_s", "mrp1", "mrp2", "mrp3"] + [
         f"Omega{i + 1}_rad_s" for i in range(N)]
     assert got.shape == (t.size, 7 + N)
     np.testing.assert_array_equal(got[:, 0], t)                 # at each input time, exactly
-    sat = load_satellite(SAT)
-    np.testing.assert_array_equal(got[0, 1:], sat.initial_state())
+    np.testing.assert_array_equal(got[0, 1:], satellite()[0].initial_state())
 
 
-def test_agrees_with_dop853_restarted_at_every_row(tmp_path, profile):
+def test_agrees_with_dop853_restarted_at_every_row(profile, replayed):
     from scipy.integrate import solve_ivp
     t, u = profile
-    rc, out = run_main(tmp_path, write_torques(tmp_path / "in.csv", t, u))
-    assert rc == 0
-    got = read_out(out)[1][:, 1:]
-    sat = load_satellite(SAT)
-    J, G, jrw = sat.J(), sat.G(), sat.wheels.inertia_kg_m2
+    got = replayed[1][:, 1:]
+    sat, J, G, jrw = satellite()
     x = sat.initial_state()
     ref = [x.copy()]
     for k in range(1, t.size):
@@ -116,13 +125,10 @@ def test_agrees_with_dop853_restarted_at_every_row(tmp_path, profile):
     assert np.max(np.abs(got - ref) / scale) < 1e-10
 
 
-def test_wheel_speeds_follow_the_held_torques_exactly_and_momentum_is_conserved(tmp_path, profile):
+def test_wheel_speeds_follow_the_held_torques_exactly_and_momentum_is_conserved(profile, replayed):
     t, u = profile
-    rc, out = run_main(tmp_path, write_torques(tmp_path / "in.csv", t, u))
-    assert rc == 0
-    got = read_out(out)[1][:, 1:]
-    sat = load_satellite(SAT)
-    J, G, jrw = sat.J(), sat.G(), sat.wheels.inertia_kg_m2
+    got = replayed[1][:, 1:]
+    sat, J, G, jrw = satellite()
     Om0 = sat.initial_state()[6:]
     closed = Om0 - np.vstack([np.zeros(N), np.cumsum(u[:-1] * np.diff(t)[:, None], axis=0)]) / jrw
     assert np.abs(closed).max() > 10.0              # the wheels did move
@@ -132,10 +138,9 @@ def test_wheel_speeds_follow_the_held_torques_exactly_and_momentum_is_conserved(
         assert np.linalg.norm(momentum_N(row, J, G, jrw) - H0) < 1e-10 * np.linalg.norm(H0)
 
 
-def test_a_rows_torques_act_only_until_the_next_row(tmp_path, profile):
+def test_a_rows_torques_act_only_until_the_next_row(tmp_path, profile, replayed):
     t, u = profile
-    _, out_a = run_main(tmp_path, write_torques(tmp_path / "a.csv", t, u), out=tmp_path / "a-out.csv")
-    a = read_out(out_a)[1]
+    a = replayed[1]
     u2 = u.copy()
     u2[-1] = -5e-3                                   # the last row's torques: nothing after them
     _, out_b = run_main(tmp_path, write_torques(tmp_path / "b.csv", t, u2), out=tmp_path / "b-out.csv")
@@ -152,8 +157,7 @@ def test_a_rows_torques_act_only_until_the_next_row(tmp_path, profile):
 def test_sub_steps_are_equal_and_no_longer_than_max_step(profile):
     """replay() against a plain RK4 written here with ceil(dt / h) equal sub-steps per row."""
     t, u = profile
-    sat = load_satellite(SAT)
-    J, G, jrw = sat.J(), sat.G(), sat.wheels.inertia_kg_m2
+    sat, J, G, jrw = satellite()
     for h in (0.01, 0.05):
         got = rp.replay(sat, t, u, max_step_s=h)
         x = sat.initial_state()
