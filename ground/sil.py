@@ -752,7 +752,7 @@ class SilLoop:
         speeds published by the previous wheel tick; du, dtheta against the flight's answer."""
         n, gports, guid = self.n, self.gports, self.guid
         ge = gports.estimate
-        ge.t_sample_s = t; ge.seq = k; ge.mode = guid.mode
+        ge.t_sample_s = t; ge.seq[0] = k; ge.mode = guid.mode
         ge.omega_BN_B[:] = self.w_hat; ge.sigma_BN[:] = self.s_hat
         ge.sigma_RN[:] = guid.sigma_RN; ge.omega_RN_R[:] = guid.omega_RN_R; ge.domega_RN_R[:] = guid.domega_RN_R
         if self.opts.hil_step == "a":

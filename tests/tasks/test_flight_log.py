@@ -113,15 +113,14 @@ def test_columns_are_the_documented_ones_in_order(n):
 
 
 def test_one_row_per_period_each_value_the_ports_content(tmp_path):
-    link = FakeLink()
-    task, ports, ctx = make(tmp_path, link=link)
+    task, ports, ctx = make(tmp_path)
     rng = np.random.default_rng(13)
     periods = 40
     want = []
     for k in range(periods):
         t = 0.1 * k + 1000.0
         row = fill(ports, rng, k)
-        link.meta[link.m_seq] = 7 * k + 3              # the newest estimate's wire sequence
+        ports.estimate.seq[0] = 7 * k + 3              # the newest estimate's wire sequence (link_in's port)
         task.step(t)
         row.update(record=float(k), time_s=t, estimate_seq=float(7 * k + 3))
         want.append(row)
@@ -138,14 +137,16 @@ def test_one_row_per_period_each_value_the_ports_content(tmp_path):
             assert got[name] == v, (k, name, got[name], v)      # exact: the CSV round-trips floats
 
 
-def test_without_a_link_the_estimate_seq_is_0(tmp_path):
-    task, ports, ctx = make(tmp_path)
-    ports.estimate.seq = 99              # not the wire sequence: the log does not read this field
+def test_the_estimate_seq_is_the_ports_not_the_links(tmp_path):
+    link = FakeLink()
+    link.meta[link.m_seq] = 99           # the endpoint's private metadata: the log must not read it
+    task, ports, ctx = make(tmp_path, link=link)
     for k in range(3):
+        ports.estimate.seq[0] = 5 + k
         task.step(0.1 * k)
     ctx.flush_recorders()
     header, data = read_log(one_file(tmp_path))
-    assert list(data[:, header.index("estimate_seq")]) == [0.0, 0.0, 0.0]
+    assert list(data[:, header.index("estimate_seq")]) == [5.0, 6.0, 7.0]
 
 
 def test_flush_writes_every_committed_row_and_records_have_no_gaps(tmp_path):
