@@ -6,7 +6,7 @@ loop) and its ``stopped`` event; ``tools/install-target`` compiles the cache at 
 and then checks, in a fresh process, that a warm-up compiles nothing. Counted from numba's
 own per-dispatcher counters (``Dispatcher._cache_hits`` / ``_cache_misses``: a miss is a
 compilation) over every dispatcher reachable as a module attribute (all kernels of this
-project are module-level ``@njit``). Called outside the cycle only.
+project are module-level ``@kernel`` functions, see flightsw/kernels.py). Called outside the cycle only.
 """
 from __future__ import annotations
 

@@ -1,20 +1,40 @@
-"""Raw pointers for allocation-free numba kernels: one place for the trick the hot paths share.
+"""Raw addresses in kernels: for memory that is not a numpy array a kernel can be given.
 
-A numba call boxes each *array* argument into a runtime MemInfo (one heap allocation per
-array per call, measured with the benchmarks' allocation counter), while an int argument costs
-nothing. Hot-path kernels therefore take the data addresses of preallocated buffers and view
-them with ``numba.carray(p_f64(addr), n)``. The caller keeps the arrays alive and never
-rebinds them (write with ``np.copyto`` / slice assignment, never ``x = new_array``).
+The project's rule (``docs/hotpath.md``, :mod:`flightsw.kernels`): kernels take plain numpy
+arrays; with the project's kernel options a call with array arguments allocates nothing. An
+address (a Python int) viewed inside the kernel with ``numba.carray(p_f64(addr), n)`` is
+used only where the memory is not such an array:
+
+- a C library call's buffers: the link's socket arena (:mod:`flightsw.link.udp`), whose
+  regions ``recvfrom``/``poll``/``send`` read and write through pointers;
+- a CAN frame's payload (a python-can ``Message.data`` bytearray, written in place by the
+  EPOS4 driver's cyclic kernel, ``flightsw.drivers.epos4.driver._buffer_address``);
+- memory handed over by address to a kernel in another module, e.g. the MAC scratch of
+  :class:`flightsw.link.wire.MacScratch`.
+
+Older kernels (the wheel task, the link tasks, the EPOS4 driver) also reach numpy arrays
+through int64 tables of addresses (:func:`addresses`), from before the kernels ran without
+numba's runtime; the idiom for new code is the array argument.
+
+The caller keeps the memory alive and never rebinds it (write with ``np.copyto`` / slice
+assignment, never ``x = new_array``); :func:`addresses` returns the arrays for that purpose.
+Under ``NUMBA_DISABLE_JIT=1`` the casts return ctypes pointers, which ``numba.carray`` also
+accepts in plain Python, so these kernels still run uncompiled.
 """
 from __future__ import annotations
 
+import ctypes
+
 import numpy as np
-from numba import types
-from numba.extending import intrinsic
+
+from flightsw.kernels import JIT
 
 
 def ptr_intrinsic(nbtype):
     """An intrinsic turning an int64 address into a ``CPointer(nbtype)`` inside a kernel."""
+    from numba import types
+    from numba.extending import intrinsic
+
     @intrinsic
     def _cast(typingctx, addr):
         ptr_t = types.CPointer(nbtype)
@@ -26,15 +46,37 @@ def ptr_intrinsic(nbtype):
     return _cast
 
 
-p_u8 = ptr_intrinsic(types.uint8)
-p_u16 = ptr_intrinsic(types.uint16)
-p_i64 = ptr_intrinsic(types.int64)
-p_f64 = ptr_intrinsic(types.float64)
+def _ctypes_cast(ctype):
+    """Plain-Python twin of :func:`ptr_intrinsic`: address -> ctypes pointer."""
+    ptr_t = ctypes.POINTER(ctype)
+
+    def _cast(addr):
+        return ctypes.cast(int(addr), ptr_t)
+    return _cast
+
+
+if JIT:
+    from numba import types as _t
+    p_u8 = ptr_intrinsic(_t.uint8)
+    p_u16 = ptr_intrinsic(_t.uint16)
+    p_i64 = ptr_intrinsic(_t.int64)
+    p_f64 = ptr_intrinsic(_t.float64)
+else:
+    p_u8 = _ctypes_cast(ctypes.c_uint8)
+    p_u16 = _ctypes_cast(ctypes.c_uint16)
+    p_i64 = _ctypes_cast(ctypes.c_int64)
+    p_f64 = _ctypes_cast(ctypes.c_double)
 
 
 def addresses(*arrays) -> tuple[np.ndarray, tuple]:
-    """(int64 array of the arrays' data addresses, the arrays: keep this tuple alive)."""
-    for a in arrays:
+    """(int64 array of the arrays' data addresses, the arrays: keep this tuple alive).
+
+    Every array must be a C-contiguous numpy array (a kernel views it as flat memory).
+    """
+    for i, a in enumerate(arrays):
+        if not isinstance(a, np.ndarray):
+            raise TypeError(f"address table: entry {i} is a {type(a).__name__}, not a numpy array")
         if not a.flags.c_contiguous:
             raise ValueError("address table: arrays must be C-contiguous")
     return np.array([a.ctypes.data for a in arrays], np.int64), arrays
+

@@ -34,16 +34,16 @@ Wheel imbalance (:mod:`ground.effects`): an additive body torque
 so its work is counted in ``work[1]`` and H_N is not constant while it acts. With it on, the
 sub-step is also kept below 0.2 rad of rotor angle (RK4 on a turning torque).
 
-All kernels are numba ``@njit(cache=True)`` loops over preallocated float64 arrays; nothing
+All kernels are numba ``@kernel`` loops over preallocated float64 arrays; nothing
 is allocated per call (``Propagator.step`` is the per-period entry point).
 """
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 
-@njit(cache=True)
+@kernel
 def mrp_to_dcm(s, C):
     """[BN] from sigma_BN into C (3x3): C = I + (8 S^2 - 4 (1 - s.s) S) / (1 + s.s)^2, S = s×."""
     ss = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
@@ -60,7 +60,7 @@ def mrp_to_dcm(s, C):
     C[2, 1] -= 4.0 * a * s[0] / d
 
 
-@njit(cache=True)
+@kernel
 def _deriv(x, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, out, psi, imb_cos, imb_sin, use_imb):
     """out[0:6+nw] = x_dot; out[6+nw] = wheel power; out[7+nw] = external power.
     use_imb: add the imbalance torque at the rotor angles psi (see the module docstring)."""
@@ -137,7 +137,7 @@ def _deriv(x, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, out, psi, imb_cos, i
     out[7 + nw] = w0 * d0 + w1 * d1 + w2 * d2
 
 
-@njit(cache=True)
+@kernel
 def propagate(x, m, J, Jinv, G, jrw, coul, visc, dist, gg, h, nsub, work, scr):
     """Advance x in place by nsub RK4 sub-steps of h with the motor torques m held.
 
@@ -151,7 +151,7 @@ def propagate(x, m, J, Jinv, G, jrw, coul, visc, dist, gg, h, nsub, work, scr):
                         scr[0], scr, scr, False, scr)
 
 
-@njit(cache=True)
+@kernel
 def propagate_imbalance(x, m, J, Jinv, G, jrw, coul, visc, dist, gg, h, nsub, work, scr,
                         psi, imb_cos, imb_sin, use_imb, pscr):
     """:func:`propagate` with the rotor angles psi (advanced in place when use_imb) and the
@@ -213,7 +213,7 @@ def propagate_imbalance(x, m, J, Jinv, G, jrw, coul, visc, dist, gg, h, nsub, wo
             x[3] = -x[3] / ss; x[4] = -x[4] / ss; x[5] = -x[5] / ss
 
 
-@njit(cache=True)
+@kernel
 def _fix_stuck(x0, xt, nw, m, coul):
     for i in range(nw):
         c = coul[i]

@@ -49,7 +49,7 @@ from typing import Any, Literal, Optional
 
 import numpy as np
 
-from numba import njit
+from flightsw.kernels import kernel
 
 from flightsw.configschema import rng
 
@@ -128,7 +128,7 @@ class TruthEffectConfig:
             raise ValueError(f"wheel: {self.name} is per wheel: give the wheel (1-based)")
 
 
-@njit(cache=True)
+@kernel
 def _gg_update(r_N, mu, gg):
     r = math.sqrt(r_N[0] * r_N[0] + r_N[1] * r_N[1] + r_N[2] * r_N[2])
     gg[0] = 3.0 * mu / (r * r * r)

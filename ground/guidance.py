@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 from flightsw.configschema import rng
 
@@ -30,7 +30,7 @@ class ScheduleSegment:
     mode: Literal["inertial", "nadir"]
 
 
-@njit(cache=True)
+@kernel
 def dcm_to_mrp(C, s):
     """MRP (|s| <= 1) of the DCM C via the Shepperd quaternion."""
     tr = C[0, 0] + C[1, 1] + C[2, 2]
@@ -57,7 +57,7 @@ def dcm_to_mrp(C, s):
     s[0] = q1 / (1.0 + q0); s[1] = q2 / (1.0 + q0); s[2] = q3 / (1.0 + q0)
 
 
-@njit(cache=True)
+@kernel
 def nadir_reference(r_N, v_N, C_RN, sigma_RN, omega_RN_R, domega_RN_R):
     """Nadir frame from r, v: fills C_RN (rows o1, o2, o3), sigma_RN, omega_RN_R, domega_RN_R."""
     r = math.sqrt(r_N[0] ** 2 + r_N[1] ** 2 + r_N[2] ** 2)

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 from flightsw.configschema import rng
 
@@ -37,7 +37,7 @@ class OrbitConfig:
         return math.sqrt(self.mu_m3_s2 / self.a_m ** 3)
 
 
-@njit(cache=True)
+@kernel
 def orbit_rv(t, el, r_N, v_N):
     """Position and velocity at time t (s) into r_N, v_N. el = OrbitConfig.elements()."""
     a = el[0]; e = el[1]; inc = el[2]; argp = el[3]; raan = el[4]; nu0 = el[5]; mu = el[6]

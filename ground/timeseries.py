@@ -16,7 +16,7 @@ from pathlib import Path
 from contextlib import contextmanager
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 
 # One policy for every output file (reports, CSVs, logs, plots): 0644 masked by the umask,
@@ -66,7 +66,7 @@ def columns(n: int) -> list[str]:
     return c
 
 
-@njit(cache=True)
+@kernel
 def _record(rec, k, t, mode, x, sigma_BR, sigma_RN, u_cmd, u_body, theta_hat, phi, lam, icl, residual):
     n = u_cmd.shape[0]
     row = rec[k]

@@ -72,10 +72,10 @@ Time-varying health (issue 17, journal case 5; both off by default):
   a health change shows in the residual of the attitude torques and opens the gate again.
   ref = 0 (default): g = 1 always.
 
-Kernels are ``@njit(cache=True, _nrt=False)``: with numba's reference-counted runtime on, the
-dispatcher mallocs one MemInfo per array argument per call (measured with
-the benchmarks' allocation counter: 1 allocation per array); without it, a call allocates nothing. The
-kernels never create arrays, so they do not need the runtime.
+Kernels are ``@kernel`` (:mod:`flightsw.kernels`, ``docs/hotpath.md``) on plain arrays: they run
+without numba's reference-counted runtime, so a call allocates nothing (with it on, the
+dispatcher mallocs one MemInfo per array argument per call). The kernels never create arrays.
+The parameter vector and the state buffer are declared once each (``PAR``, ``BUF`` below).
 
 Model effects (ControllerConfig.effects), sign conventions:
 - The friction torque on wheel i opposes its spin: tau_f,wheel = -(c_i sign(Omega_i) + b_i Omega_i).
@@ -95,10 +95,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from flightsw.control.mrp import (mrp_B_into, mrp_Bdot_into, mrp_Binv_into, mrp_C_into,
                                   mrp_subtract_into)
+from flightsw.kernels import Layout, kernel
 
 SUPPORTED_EFFECTS = {
     "coulomb_friction": ("torque_Nm",),
@@ -208,53 +208,76 @@ def null_space_projector(G: np.ndarray) -> np.ndarray:
 
 
 # ---- layout of the parameter vector and the state buffer ----------------------------------------
+# One declaration per buffer (flightsw.kernels.Layout): each line names a field and its shape
+# (n = wheels) and defines the constant the kernels index the offset table ``L`` with
+# (L = PAR.offsets(n=n) followed by BUF.offsets(n=n)).
 
-def _layout(n: int):
-    """Offsets into ``par`` (P_*) and ``buf`` (B_*); the same table is given to the kernel."""
-    sizes_par = [("J", 9), ("Jinv", 9), ("G", 3 * n), ("Jrw", 1), ("umax", 1), ("K", 1),
-                 ("alpha", 1), ("beta", 1), ("gamma", 1), ("kicl", 1), ("lbar", 1), ("thmin", 1),
-                 ("thmax", 1), ("trunc", 1), ("treset", 1), ("rk2", 1), ("kns", 1), ("bias", n),
-                 ("Pns", n * n), ("coul", n), ("visc", n), ("gg", 1), ("tc", 3), ("dt", 1)]
-    sizes_buf = [("om", 3), ("sig", 3), ("Om", n), ("sRN", 3), ("wRN", 3), ("dwRN", 3),
-                 ("rhat", 3), ("u", n), ("ud", 3), ("th", n), ("res", 3), ("sBR", 3),
-                 ("SYY", n * n), ("SYU", n), ("lam", 1), ("omp", 3), ("fp", 3), ("dp", 3),
-                 ("up", n), ("tp", 1), ("havep", 1), ("tres", 1), ("frozen", 1),
-                 ("scr", 3 * 16), ("jac", n * n), ("tmpn", 4 * n)]
-    sizes_par += [("tforget", 1), ("nexa", 1), ("nexw", 1), ("nexv", n)]        # issue 17
-    sizes_buf += [("latch", 1)]                                                    # issue 17
-    sizes_par += [("nexref", 1)]                   # issue 17: residual-gated excitation
-    sizes_buf += [("nexg", 1), ("nexr", 1)]
-    out = {}
-    for prefix, sizes in (("P_", sizes_par), ("B_", sizes_buf)):
-        off = 0
-        for name, sz in sizes:
-            out[prefix + name] = off
-            off += sz
-        out[prefix + "size"] = off
-    return out
+PAR = Layout("icl parameters")
+P_J = PAR.field("J", 9)
+P_Jinv = PAR.field("Jinv", 9)
+P_G = PAR.field("G", (3, "n"))
+P_Jrw = PAR.field("Jrw")
+P_umax = PAR.field("umax")
+P_K = PAR.field("K")
+P_alpha = PAR.field("alpha")
+P_beta = PAR.field("beta")
+P_gamma = PAR.field("gamma")
+P_kicl = PAR.field("kicl")
+P_lbar = PAR.field("lbar")
+P_thmin = PAR.field("thmin")
+P_thmax = PAR.field("thmax")
+P_trunc = PAR.field("trunc")
+P_treset = PAR.field("treset")
+P_rk2 = PAR.field("rk2")
+P_kns = PAR.field("kns")
+P_bias = PAR.field("bias", "n")
+P_Pns = PAR.field("Pns", ("n", "n"))
+P_coul = PAR.field("coul", "n")
+P_visc = PAR.field("visc", "n")
+P_gg = PAR.field("gg")
+P_tc = PAR.field("tc", 3)
+P_dt = PAR.field("dt")
+P_tforget = PAR.field("tforget")                # issue 17: forgetting, null-motion excitation
+P_nexa = PAR.field("nexa")
+P_nexw = PAR.field("nexw")
+P_nexv = PAR.field("nexv", "n")
+P_nexref = PAR.field("nexref")                  # issue 17: residual-gated excitation
 
-
-_KEYS = ["P_J", "P_Jinv", "P_G", "P_Jrw", "P_umax", "P_K", "P_alpha", "P_beta", "P_gamma",
-         "P_kicl", "P_lbar", "P_thmin", "P_thmax", "P_trunc", "P_treset", "P_rk2", "P_kns",
-         "P_bias", "P_Pns", "P_coul", "P_visc", "P_gg", "P_tc", "P_dt",
-         "B_om", "B_sig", "B_Om", "B_sRN", "B_wRN", "B_dwRN", "B_rhat", "B_u", "B_ud", "B_th",
-         "B_res", "B_sBR", "B_SYY", "B_SYU", "B_lam", "B_omp", "B_fp", "B_dp", "B_up", "B_tp",
-         "B_havep", "B_tres", "B_frozen", "B_scr", "B_jac", "B_tmpn"]
-(P_J, P_Jinv, P_G, P_Jrw, P_umax, P_K, P_alpha, P_beta, P_gamma, P_kicl, P_lbar, P_thmin,
- P_thmax, P_trunc, P_treset, P_rk2, P_kns, P_bias, P_Pns, P_coul, P_visc, P_gg, P_tc, P_dt,
- B_om, B_sig, B_Om, B_sRN, B_wRN, B_dwRN, B_rhat, B_u, B_ud, B_th, B_res, B_sBR, B_SYY, B_SYU,
- B_lam, B_omp, B_fp, B_dp, B_up, B_tp, B_havep, B_tres, B_frozen, B_scr, B_jac,
- B_tmpn) = range(len(_KEYS))
-# issue 17 (forgetting, null-motion excitation, the latched ICL switch)
-_KEYS += ["P_tforget", "P_nexa", "P_nexw", "P_nexv", "B_latch"]
-P_tforget, P_nexa, P_nexw, P_nexv, B_latch = range(len(_KEYS) - 5, len(_KEYS))
-_KEYS += ["P_nexref", "B_nexg", "B_nexr"]
-P_nexref, B_nexg, B_nexr = range(len(_KEYS) - 3, len(_KEYS))
+BUF = Layout("icl state", first_index=len(PAR))
+B_om = BUF.field("om", 3)
+B_sig = BUF.field("sig", 3)
+B_Om = BUF.field("Om", "n")
+B_sRN = BUF.field("sRN", 3)
+B_wRN = BUF.field("wRN", 3)
+B_dwRN = BUF.field("dwRN", 3)
+B_rhat = BUF.field("rhat", 3)
+B_u = BUF.field("u", "n")
+B_ud = BUF.field("ud", 3)
+B_th = BUF.field("th", "n")
+B_res = BUF.field("res", 3)
+B_sBR = BUF.field("sBR", 3)
+B_SYY = BUF.field("SYY", ("n", "n"))
+B_SYU = BUF.field("SYU", "n")
+B_lam = BUF.field("lam")
+B_omp = BUF.field("omp", 3)
+B_fp = BUF.field("fp", 3)
+B_dp = BUF.field("dp", 3)
+B_up = BUF.field("up", "n")
+B_tp = BUF.field("tp")
+B_havep = BUF.field("havep")
+B_tres = BUF.field("tres")
+B_frozen = BUF.field("frozen")
+B_scr = BUF.field("scr", 3 * 16)
+B_jac = BUF.field("jac", ("n", "n"))
+B_tmpn = BUF.field("tmpn", (4, "n"))
+B_latch = BUF.field("latch")                    # issue 17: the latched ICL switch
+B_nexg = BUF.field("nexg")                      # issue 17: residual gate
+B_nexr = BUF.field("nexr")
 
 
 # ---- kernels ------------------------------------------------------------------------------------
 
-@njit(cache=True, _nrt=False)
+@kernel
 def sym_eig_min(A, n, work):
     """Smallest eigenvalue of the symmetric n x n matrix A (flat, row-major), cyclic Jacobi.
 
@@ -302,7 +325,7 @@ def sym_eig_min(A, n, work):
     return m
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def alloc_pinv_apply(G, th, n, ud, out):
     """out (n) = (G diag(th))^+ ud via A^T (A A^T)^-1 ud; damped when A A^T is near singular.
 
@@ -357,7 +380,7 @@ def alloc_pinv_apply(G, th, n, ud, out):
     return guard
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def null_project(G, th, n, x, v, tmp):
     """x <- x - A^+ (A x), A = G diag(th): the part of x in the null space of the ESTIMATED
     effective array (P_G when th = 1), in place; v (3) and tmp (n) are scratch."""
@@ -371,7 +394,7 @@ def null_project(G, th, n, x, v, tmp):
         x[i] -= tmp[i]
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _known_torque(par, L, n, om, Om, rhat, mean_motion, out):
     """Body torque of the configured effects (friction reactions, gravity gradient, constant)."""
     G = par[L[P_G]:L[P_G] + 3 * n]
@@ -404,7 +427,7 @@ def _known_torque(par, L, n, om, Om, rhat, mean_motion, out):
         out[2] += k * (r0 * j1 - r1 * j0)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
     """One controller step on the state buffer. Returns lambda_min (float)."""
     om = buf[L[B_om]:L[B_om] + 3]
@@ -674,14 +697,15 @@ class ICLController:
         self.params = p
         self.n = n
         self.dt_s = float(dt_s)
-        lay = _layout(n)
-        self._L = np.array([lay[k] for k in _KEYS], dtype=np.int64)
-        par = np.zeros(lay["P_size"])
-        L = {k: lay[k] for k in _KEYS}
+        self._L = np.concatenate((PAR.offsets(n=n), BUF.offsets(n=n)))
+        par = PAR.allocate(n=n)
 
-        def put(key, arr):
+        def put(key, arr):                     # key: "P_<field>"
+            v = PAR.view(par, key[2:], n=n).reshape(-1)
             a = np.asarray(arr, dtype=np.float64).ravel()
-            par[L[key]:L[key] + a.size] = a
+            if a.size != v.size:
+                raise ValueError(f"{key}: {a.size} values for a field of {v.size}")
+            v[:] = a
 
         put("P_J", J)
         put("P_Jinv", np.linalg.inv(J))
@@ -714,12 +738,14 @@ class ICLController:
         put("P_nexv", null_excitation_vector(G) if p.null_excitation_rad_s > 0 else np.zeros(n))
         put("P_nexref", p.null_excitation_residual_ref_Nm)
         self._par = par
-        self._buf = np.zeros(lay["B_size"])
+        self._buf = BUF.allocate(n=n)
         self._W = np.zeros((4, 3, 3))
         buf = self._buf
 
-        def view(key, size):
-            return buf[L[key]:L[key] + size]
+        def view(key, size):                   # key: "B_<field>"; the field's flat view
+            v = BUF.view(buf, key[2:], n=n).reshape(-1)
+            assert v.size == size
+            return v
 
         self.omega_BN_B = view("B_om", 3)
         self.sigma_BN = view("B_sig", 3)
@@ -736,9 +762,9 @@ class ICLController:
         self.S_YY = view("B_SYY", n * n).reshape(n, n)
         self.S_YU = view("B_SYU", n)
         self.excitation_gain = view("B_nexg", 1)      # issue 17: the misfit gain of the last step
-        self._i_havep = L["B_havep"]
-        self._i_tres = L["B_tres"]
-        self._i_frozen = L["B_frozen"]
+        self._i_havep = BUF.offset("havep", n=n)
+        self._i_tres = BUF.offset("tres", n=n)
+        self._i_frozen = BUF.offset("frozen", n=n)
         self._lambda_bar = float(p.lambda_bar)
         self._latching = p.icl_forgetting_s > 0.0
         self.mean_motion = 0.0

@@ -1,6 +1,6 @@
 """Modified Rodrigues parameters (MRP): the algebra the ICL controller needs (DESIGN section 2).
 
-Kernels (``@njit(cache=True)``) write into caller-provided arrays and allocate nothing; the
+Kernels (``@kernel``) write into caller-provided arrays and allocate nothing; the
 thin Python wrappers (``B``, ``Bdot``, ...) allocate their result and are for tests, tools
 and set-up code, never for a hot path.
 
@@ -16,10 +16,10 @@ Conventions:
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def mrp_B_into(s, out):
     """out (3x3) = B(s)."""
     s1 = s[0]
@@ -37,7 +37,7 @@ def mrp_B_into(s, out):
     out[2, 2] = a + 2.0 * s3 * s3
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def mrp_Bdot_into(s, sd, out):
     """out (3x3) = dB/dt for sigma = s, sigma_dot = sd (exact)."""
     d = s[0] * sd[0] + s[1] * sd[1] + s[2] * sd[2]
@@ -54,7 +54,7 @@ def mrp_Bdot_into(s, sd, out):
     out[2, 1] += 2.0 * sd[0]
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def mrp_Binv_into(s, out):
     """out (3x3) = B(s)^-1 = B(s)^T / (1 + s.s)^2."""
     q = 1.0 + s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
@@ -68,7 +68,7 @@ def mrp_Binv_into(s, out):
         out[i, i] *= k
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def mrp_C_into(s, out):
     """out (3x3) = C(s) = I + [8 [s x]^2 - 4 (1 - s.s) [s x]] / (1 + s.s)^2."""
     ss = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
@@ -88,7 +88,7 @@ def mrp_C_into(s, out):
     out[2, 1] -= c * (s[0]) * k
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def mrp_shadow_into(s, out):
     """out = shadow set of s if s.s > 1, else s (out may be s). Returns 1 if switched, else 0."""
     ss = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
@@ -104,7 +104,7 @@ def mrp_shadow_into(s, out):
     return 0
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def mrp_subtract_into(s, sd, out):
     """out = s (-) sd, the MRP of B relative to R for s = sigma_BN, sd = sigma_RN, shadow-switched.
 

@@ -43,18 +43,19 @@ import socket
 import time
 
 import numpy as np
-from numba import carray, njit, types
+from numba import carray
 
+from flightsw.kernels import Layout, extern, kernel
 from flightsw.link import wire
 from flightsw.link.auth import KeyRing
 
-# libc calls by symbol name (resolved in-process; pointer arguments passed as intp, which
-# is the same register class on x86_64 and aarch64). ExternalFunction keeps the kernels cacheable.
-_c_recvfrom = types.ExternalFunction(
-    "recvfrom", types.intp(types.int32, types.uintp, types.uintp, types.int32, types.uintp, types.uintp))
-_c_poll = types.ExternalFunction("poll", types.int32(types.uintp, types.uintp, types.int32))
-_c_send = types.ExternalFunction("send", types.intp(types.int32, types.uintp, types.uintp, types.int32))
-_c_clock_gettime = types.ExternalFunction("clock_gettime", types.int32(types.int32, types.uintp))
+# libc calls by symbol name (resolved in-process; pointer arguments passed as uintp addresses,
+# the same register class on x86_64 and aarch64). flightsw.kernels.extern keeps the kernels
+# cacheable (and gives the ctypes function under NUMBA_DISABLE_JIT=1).
+_c_recvfrom = extern("recvfrom", "intp", "int32", "uintp", "uintp", "int32", "uintp", "uintp")
+_c_poll = extern("poll", "int32", "uintp", "uintp", "int32")
+_c_send = extern("send", "intp", "int32", "uintp", "uintp", "int32")
+_c_clock_gettime = extern("clock_gettime", "int32", "int32", "uintp")
 CLOCK_MONOTONIC = 1
 
 MSG_DONTWAIT = 0x40
@@ -86,37 +87,40 @@ L_CHANGES = 3      # times the lock was taken (first ground, or a takeover after
 L_OTHER = 4        # authenticated packets rejected as another ground's (== counts[R_OTHER_GROUND])
 L_SIZE = 8
 
-# The endpoint's arena (one uint8 array, 8-byte aligned regions; byte offsets):
-A_RX = 0                              # receive buffer u8[MAX_DATAGRAM]
-A_ADDR = A_RX + wire.MAX_DATAGRAM     # struct sockaddr_in u8[16]
-A_ALEN = A_ADDR + 16                  # socklen_t (u32) + pad
-A_PFD = A_ALEN + 8                    # struct pollfd[2] {int fd; short events, revents}
-A_KEYS = A_PFD + 16                   # int64[3]: current id, previous id, previous accepted
-A_MID = A_KEYS + 32                   # int64[2, 16] key midstates
-A_REPLAY = A_MID + 256                # int64[1] highest accepted sequence
-A_MAC = A_REPLAY + 8                  # MAC scratch (wire.MAC_SIZE)
-A_COUNTS = A_MAC + wire.MAC_SIZE      # int64[N_REASONS]
+# The endpoint's arena: one uint8 array, the C calls' buffers and the link state, declared once
+# (flightsw.kernels.Layout: fields 8-byte aligned; each A_* is the field's byte offset, the
+# kernels reach it at p + A_*; FlightEndpoint views it through ARENA.view).
 N_STAGING = 24                        # >= wire.E_N_STAGED (20: t_sim, 15 state floats, r_hat_N, mean motion)
 assert N_STAGING >= wire.E_N_STAGED
-A_STAGING = A_COUNTS + 8 * 16         # float64[N_STAGING] newest estimate
-A_META = A_STAGING + 8 * N_STAGING    # int64[M_SIZE]
-A_ALLOW_IP = A_META + 8 * M_SIZE      # u8[MAX_ALLOW, 4]
-A_ALLOW_PORT = A_ALLOW_IP + 4 * MAX_ALLOW     # int64[MAX_ALLOW] (0: any port)
-A_LOCK = A_ALLOW_PORT + 8 * MAX_ALLOW  # int64[L_SIZE] the ground locked onto
-A_LOCKF = A_LOCK + 8 * 8              # float64[2]: wall time of its last valid packet, release after
-A_TS = A_LOCKF + 16                   # struct timespec (the per-poll time budget)
-A_TX = A_TS + 16                      # outgoing telemetry u8[TELEMETRY_SIZE]
-A_SLOTS = A_TX + wire.TELEMETRY_SIZE  # int64[replay_window]
+ARENA = Layout("udp arena", kind="bytes", align=8)
+A_RX = ARENA.field("rx", wire.MAX_DATAGRAM, np.uint8)      # receive buffer
+A_ADDR = ARENA.field("addr", 16, np.uint8)                 # struct sockaddr_in of the sender
+A_ALEN = ARENA.field("alen", 1, np.int64)                  # socklen_t in the low bytes (little-endian)
+A_PFD = ARENA.field("pfd", 16, np.uint8)                   # struct pollfd[2] {int fd; short events, revents}
+A_KEYS = ARENA.field("keys", 3, np.int64)                  # current id, previous id, previous accepted
+A_MID = ARENA.field("mid", (2, 16), np.int64)              # key midstates
+A_REPLAY = ARENA.field("replay", 1, np.int64)              # highest accepted sequence
+A_MAC = ARENA.field("mac", wire.MAC_SIZE, np.uint8)        # MAC scratch (wire.MacScratch)
+A_COUNTS = ARENA.field("counts", wire.N_REASONS, np.int64)  # rejections by reason (OK first)
+A_STAGING = ARENA.field("staging", N_STAGING, np.float64)  # newest estimate
+A_META = ARENA.field("meta", M_SIZE, np.int64)             # M_* slots
+A_ALLOW_IP = ARENA.field("allow_ip", (MAX_ALLOW, 4), np.uint8)
+A_ALLOW_PORT = ARENA.field("allow_port", MAX_ALLOW, np.int64)   # 0: any port
+A_LOCK = ARENA.field("lock", L_SIZE, np.int64)             # L_* slots: the ground locked onto
+A_LOCKF = ARENA.field("lockf", 2, np.float64)              # wall time of its last valid packet, release after
+A_TS = ARENA.field("ts", 2, np.int64)                      # struct timespec (the per-poll time budget)
+A_TX = ARENA.field("tx", wire.TELEMETRY_SIZE, np.uint8)    # outgoing telemetry
+A_SLOTS = ARENA.field("slots", "W", np.int64)              # replay window (W = link.replay_window)
 
 
-@njit(cache=True)
+@kernel
 def _mono_ns(p):
     ts = carray(wire.p_i64(p + A_TS), 2)
     _c_clock_gettime(CLOCK_MONOTONIC, p + A_TS)
     return ts[0] * 1000000000 + ts[1]
 
 
-@njit(cache=True)
+@kernel
 def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n, budget_ns):
     """Read at most max_n datagrams from fd, and (budget_ns > 0) for at most about budget_ns."""
     rx = carray(wire.p_u8(p + A_RX), wire.MAX_DATAGRAM)
@@ -204,7 +208,7 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n, budget_ns):
     return got
 
 
-@njit(cache=True, nogil=True)        # releases the GIL while blocked in poll()
+@kernel(nogil=True)        # releases the GIL while blocked in poll()
 def _wait_readable(p, timeout_s):
     ms = int(timeout_s * 1000.0) + 1
     if ms < 0:
@@ -212,7 +216,7 @@ def _wait_readable(p, timeout_s):
     return _c_poll(p + A_PFD, 2, ms)
 
 
-@njit(cache=True)
+@kernel
 def _seal_send(fd, pbuf, n, ptype, key_id, flags, ts, pmid, pmac, pmeta):
     """Seal the packet at pbuf (sequence from meta[M_TX_SEQ], then incremented) and send it."""
     meta = carray(wire.p_i64(pmeta), M_SIZE)
@@ -226,19 +230,19 @@ def _seal_send(fd, pbuf, n, ptype, key_id, flags, ts, pmid, pmac, pmeta):
     return False
 
 
-@njit(cache=True)
+@kernel
 def getf(p, i):
     """float64 at address p, index i (a Python float: no allocation)."""
     return carray(wire.p_f64(p), i + 1)[i]
 
 
-@njit(cache=True)
+@kernel
 def getif(p, i):
     """int64 at address p, index i, as a float (no allocation, whatever its size)."""
     return float(carray(wire.p_i64(p), i + 1)[i])
 
 
-@njit(cache=True)
+@kernel
 def geti(p, i):
     return carray(wire.p_i64(p), i + 1)[i]
 
@@ -297,19 +301,18 @@ class FlightEndpoint:
         self._tx_fd = self.tx_sock.fileno()
         W = int(link_cfg.replay_window)
         self._nslots = W
-        self._arena = np.zeros(A_SLOTS + 8 * W, np.uint8)
+        self._arena = ARENA.allocate(W=W)
         ar = self._arena
-        assert ar.ctypes.data % 8 == 0
         self._p = ar.ctypes.data
 
-        def view(off, nbytes, dtype=np.uint8):
-            return ar[off:off + nbytes].view(dtype)
-        self._rx = view(A_RX, wire.MAX_DATAGRAM)
-        view(A_ALLOW_IP, 4 * MAX_ALLOW).reshape(MAX_ALLOW, 4)[:len(ips)] = ips
-        view(A_ALLOW_PORT, 8 * MAX_ALLOW, np.int64)[:len(ports)] = ports
+        def view(name):
+            return ARENA.view(ar, name, W=W)
+        self._rx = view("rx")
+        view("allow_ip")[:len(ips)] = ips
+        view("allow_port")[:len(ports)] = ports
         self._n_allow = len(link_cfg.allow_sources)
-        self._keys = view(A_KEYS, 24, np.int64)
-        self._mid = view(A_MID, 256, np.int64).reshape(2, 16)
+        self._keys = view("keys")
+        self._mid = view("mid")
         self._mid[0] = wire.key_midstates(keys.current.secret)
         self._keys[0] = keys.current.key_id
         if keys.previous is not None:
@@ -318,34 +321,34 @@ class FlightEndpoint:
         self._keys[2] = 1 if keys.previous_valid() else 0
         self._prev_until = (keys.previous.until_s if keys.previous is not None and
                             keys.previous.until_s is not None else float("inf"))
-        self._replay = view(A_REPLAY, 8, np.int64)
+        self._replay = view("replay")
         self._replay[0] = -1
-        self._slots = view(A_SLOTS, 8 * W, np.int64)
+        self._slots = view("slots")
         self._slots[:] = -1
-        self._mac = wire.MacScratch(view(A_MAC, wire.MAC_SIZE))
+        self._mac = wire.MacScratch(view("mac"))
         self._p_mid = self._p + A_MID
         self._p_mac = self._p + A_MAC
         self._p_meta = self._p + A_META
         self._p_tx = self._p + A_TX
         self._p_staging = self._p + A_STAGING
-        self.counts = view(A_COUNTS, 8 * wire.N_REASONS, np.int64)
-        self.lock = view(A_LOCK, 8 * L_SIZE, np.int64)
-        self._lockf = view(A_LOCKF, 16, np.float64)
+        self.counts = view("counts")
+        self.lock = view("lock")
+        self._lockf = view("lockf")
         # a ground silent this long (wall s) may be replaced by another; the link task sets it to
         # its staleness time (an estimate that old sends the flight to safe mode anyway)
         self._lockf[1] = 0.3
         self._lock_changes = 0.0       # L_CHANGES handled (a float: comparing never allocates)
         self._p_lock = self._p + A_LOCK
         # t_sim, omega, sigma, sigma_R, omega_R, domega_R, r_hat_N, mean_motion (wire E_* - 4)
-        self.staging = view(A_STAGING, 8 * N_STAGING, np.float64)
-        self.meta = view(A_META, 8 * M_SIZE, np.int64)
+        self.staging = view("staging")
+        self.meta = view("meta")
         self.meta[M_TX_SEQ] = time.time_ns() // 1000
-        pfd = view(A_PFD, 16)
+        pfd = view("pfd")
         pfd[:4] = np.frombuffer(np.int32(self._ground_fd).tobytes(), np.uint8)
         pfd[4] = POLLIN
         pfd[8:12] = np.frombuffer(np.int32(self._fd).tobytes(), np.uint8)
         pfd[12] = POLLIN
-        self._tx = view(A_TX, wire.TELEMETRY_SIZE)
+        self._tx = view("tx")
         self._txf = self._tx.view(np.float64)
         self._key_id = keys.current.key_id
         self.sim_time_s = -1.0          # newest valid simulation time (-1: none yet)

@@ -57,7 +57,8 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
-from numba import carray, njit, types
+from numba import carray, types
+from flightsw.kernels import kernel
 
 MAGIC = 0x4B4C5752
 VERSION = 2
@@ -168,12 +169,12 @@ _H0 = np.array([0x6a09e667, 0xbb67ae85, 0x3c6ef372, 0xa54ff53a,
 _M32 = 0xFFFFFFFF
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _rotr(x, n):
     return ((x >> n) | (x << (32 - n))) & 0xFFFFFFFF
 
 
-@njit(cache=True)
+@kernel
 def _compress(st, data, off, w, k):
     """One SHA-256 block: st (int64[8], words < 2^32) updated from data[off:off+64]."""
     for i in range(16):
@@ -209,7 +210,7 @@ def _compress(st, data, off, w, k):
     st[7] = (st[7] + h) & 0xFFFFFFFF
 
 
-@njit(cache=True)
+@kernel
 def _sha256_tail(st, data, off, n, prefix_len, out, out_off, w, blk, k):
     """Continue a SHA-256 whose state st already absorbed prefix_len bytes (multiple of 64)
     over data[off:off+n]; write the 32-byte digest to out[out_off:]."""
@@ -238,7 +239,7 @@ def _sha256_tail(st, data, off, n, prefix_len, out, out_off, w, blk, k):
         out[out_off + 4 * i + 3] = v & 0xFF
 
 
-@njit(cache=True)
+@kernel
 def hmac_into(mid, slot, data, n, out, out_off, scratch_st, w, blk, dig, k):
     """HMAC-SHA256 of data[0:n] with the key midstates mid[slot] (int64[16]: inner 8, outer 8)."""
     for i in range(8):
@@ -249,7 +250,7 @@ def hmac_into(mid, slot, data, n, out, out_off, scratch_st, w, blk, dig, k):
     _sha256_tail(scratch_st, dig, 0, 32, 64, out, out_off, w, blk, k)
 
 
-@njit(cache=True)
+@kernel
 def sha256_midstate(block64, out8, w, k, h0):
     """State after compressing one 64-byte block from the initial hash value."""
     for i in range(8):
@@ -257,7 +258,7 @@ def sha256_midstate(block64, out8, w, k, h0):
     _compress(out8, block64, 0, w, k)
 
 
-@njit(cache=True)
+@kernel
 def sha256_into(data, n, out, st, w, blk, k, h0):
     for i in range(8):
         st[i] = h0[i]
@@ -302,7 +303,7 @@ class MacScratch:
         self.h0 = _H0.copy()
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _mac_views(pmac):
     st = carray(p_i64(pmac + MAC_ST), 8)
     w = carray(p_i64(pmac + MAC_W), 64)
@@ -343,36 +344,36 @@ def hmac_sha256_numba(key: bytes, data: bytes) -> bytes:
 # ----------------------------------------------------------------------------------------
 # little-endian integer access on uint8 buffers (numba)
 # ----------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _rd_u16(b, o):
     return np.int64(b[o]) | (np.int64(b[o + 1]) << 8)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _rd_u32(b, o):
     return np.int64(b[o]) | (np.int64(b[o + 1]) << 8) | (np.int64(b[o + 2]) << 16) | \
         (np.int64(b[o + 3]) << 24)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _rd_u64(b, o):
     # sequence numbers are kept below 2^63 by construction (an int64 holds them)
     return _rd_u32(b, o) | (_rd_u32(b, o + 4) << 32)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _wr_u16(b, o, v):
     b[o] = v & 0xFF
     b[o + 1] = (v >> 8) & 0xFF
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _wr_u32(b, o, v):
     for i in range(4):
         b[o + i] = (v >> (8 * i)) & 0xFF
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _wr_u64(b, o, v):
     for i in range(8):
         b[o + i] = (v >> (8 * i)) & 0xFF
@@ -381,7 +382,7 @@ def _wr_u64(b, o, v):
 # ----------------------------------------------------------------------------------------
 # flight hot path: validate an ESTIMATE in place, seal (header + tag) an outgoing packet
 # ----------------------------------------------------------------------------------------
-@njit(cache=True)
+@kernel
 def check_estimate(b, f, n, keys, mid, replay, slots, now_s, max_age_s,
                    st, w, blk, dig, tag, k):
     """Validate the datagram b[0:n] (f: the same bytes as float64) as an ESTIMATE.
@@ -398,7 +399,7 @@ def check_estimate(b, f, n, keys, mid, replay, slots, now_s, max_age_s,
     return check_sequence(_rd_u64(b, 16), replay, slots, now_s, max_age_s)
 
 
-@njit(cache=True)
+@kernel
 def check_estimate_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, tag, k):
     """Every check of :func:`check_estimate` that needs no per-sender state: size, header, key,
     MAC, NaN/Inf, ranges, timestamp age. Returns OK or a reason code."""
@@ -458,7 +459,7 @@ def check_estimate_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, t
     return OK
 
 
-@njit(cache=True)
+@kernel
 def check_sequence(seq, replay, slots, now_s, max_age_s):
     """The replay window of one sender: OK (and the window updated), R_AHEAD, R_OLD or R_REPLAY.
 
@@ -484,7 +485,7 @@ def check_sequence(seq, replay, slots, now_s, max_age_s):
     return OK
 
 
-@njit(cache=True)
+@kernel
 def seal(b, f, n, ptype, key_id, flags, seq, ts, mid, st, w, blk, dig, k):
     """Write the header of the packet b[0:n] (payload already in place) and its tag."""
     _wr_u32(b, 0, MAGIC)
@@ -497,7 +498,7 @@ def seal(b, f, n, ptype, key_id, flags, seq, ts, mid, st, w, blk, dig, k):
     hmac_into(mid, 0, b, n - 32, b, n - 32, st, w, blk, dig, k)
 
 
-@njit(cache=True)
+@kernel
 def check_estimate_at(pbuf, n, pkeys, pmid, preplay, pslots, nslots, now_s, max_age_s, pmac):
     """check_estimate on raw addresses (buffer of >= 232 bytes, 8-byte aligned)."""
     b = carray(p_u8(pbuf), 232)
@@ -510,7 +511,7 @@ def check_estimate_at(pbuf, n, pkeys, pmid, preplay, pslots, nslots, now_s, max_
     return check_estimate(b, f, n, keys, mid, replay, slots, now_s, max_age_s, st, w, blk, dig, tag, k)
 
 
-@njit(cache=True)
+@kernel
 def seal_at(pbuf, n, ptype, key_id, flags, seq, ts, pmid, pmac):
     """seal on raw addresses (buffer of n bytes, 8-byte aligned; midstates row 0 signs)."""
     b = carray(p_u8(pbuf), n)
@@ -520,27 +521,27 @@ def seal_at(pbuf, n, ptype, key_id, flags, seq, ts, pmid, pmac):
     seal(b, f, n, ptype, key_id, flags, seq, ts, mid, st, w, blk, dig, k)
 
 
-@njit(cache=True)
+@kernel
 def put_u16(b, o, v):
     _wr_u16(b, o, v)
 
 
-@njit(cache=True)
+@kernel
 def put_u32(b, o, v):
     _wr_u32(b, o, v)
 
 
-@njit(cache=True)
+@kernel
 def put_u64(b, o, v):
     _wr_u64(b, o, v)
 
 
-@njit(cache=True)
+@kernel
 def get_u32(b, o):
     return _rd_u32(b, o)
 
 
-@njit(cache=True)
+@kernel
 def get_u64(b, o):
     return _rd_u64(b, o)
 

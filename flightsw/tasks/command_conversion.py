@@ -29,7 +29,7 @@ commanded u produce nothing and drives that wheel's health estimate towards 0.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 from flightsw.ports import DriveCommandPayload
 
@@ -39,7 +39,7 @@ from flightsw.ports import DriveCommandPayload
 REST_SPEED_RAD_S = 0.5
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def convert_kernel(u, en, par, vel, cur, tq, en_out, speed):
     """par: [mode(0 vel, 1 cur), dt, J_rw, K_t, umax, wmax, imax, deadband_A, inverse(0 sign,
     1 model), smoothing_A, coulomb_Nm, viscous_Nm_s_per_rad]; speed: measured wheel speeds."""

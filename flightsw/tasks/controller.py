@@ -30,7 +30,7 @@ otherwise the mean motion handed to the law is 0 (term off).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 import math
 
@@ -42,7 +42,7 @@ IMPLAUSIBLE_RATE = 1
 IMPLAUSIBLE_ATTITUDE = 2
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def body_from_inertial(sigma_BN, v_N, C, out_B):
     """out_B = C(sigma_BN) v_N (C: 3x3 scratch); allocation-free."""
     mrp_C_into(sigma_BN, C)
@@ -50,7 +50,7 @@ def body_from_inertial(sigma_BN, v_N, C, out_B):
         out_B[i] = C[i, 0] * v_N[0] + C[i, 1] * v_N[1] + C[i, 2] * v_N[2]
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def plausibility(omega, sigma, omega_last, sigma_last, dt_s, period_s, a_max, margin, rate_floor, att_floor,
                  scratch):
     """PLAUSIBLE, IMPLAUSIBLE_RATE or IMPLAUSIBLE_ATTITUDE of (omega, sigma) against the last

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 KINDS = {"constant": 0, "step": 1, "ramp": 2, "log_decay": 3, "intermittent": 4, "stuck": 5,
          "disabled": 6}
@@ -55,7 +55,7 @@ def phi_closed_form(kind: str, value: float, start_s: float, duration_s: float, 
     raise ValueError(kind)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def fault_kernel(prof, t, u_in, en_in, u_out, en_out, phi):
     """prof rows: [wheel0, kind, value, start, duration, period]."""
     n = u_in.shape[0]

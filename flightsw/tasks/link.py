@@ -30,7 +30,8 @@ from __future__ import annotations
 import numpy as np
 
 from flightsw.nbptr import addresses as _addresses
-from numba import carray, njit
+from numba import carray
+from flightsw.kernels import kernel
 
 from flightsw.configschema import ConfigError
 from flightsw.link import wire
@@ -78,7 +79,7 @@ def control_period_s(cfg, task: str = "link_in") -> float:
     return cfg.scheduler.base_period_s
 
 
-@njit(cache=True)
+@kernel
 def _publish(p_staging, p_dst):
     """Copy the newest estimate (staging) into the EstimatePayload arrays (omega_BN_B, sigma_BN,
     sigma_RN, omega_RN_R, domega_RN_R, r_hat_N: staging 1..18); returns t_sim. The mean motion
@@ -180,7 +181,7 @@ def build_link_in(cfg, ports, ctx) -> LinkInTask:
 _SRC = ("speed", "current", "tcmd", "tapp", "vcmd", "ccmd", "theta", "resid", "sigma_br", "avail")
 
 
-@njit(cache=True)
+@kernel
 def _fill(p_tx, p_src, n, t_sim, t_flight, lam, safe, reason, exec_last, exec_max, lat_p99,
           missed, overruns, safe_entries, p_meta, p_counts):
     b = carray(wire.p_u8(p_tx), wire.TELEMETRY_SIZE)

@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from numba import carray, njit
+from numba import carray
+from flightsw.kernels import kernel
 
 from flightsw.drivers.epos4.driver import Epos4Driver, _addresses, _p_f64, _p_i64
 from flightsw.recorder import Recorder
 
 
-@njit(cache=True)
+@kernel
 def _log_kernel(p_tab, n, fill, t_prev, scale):
     """Stage the previous step's log row (time, command, measured), then remember this command."""
     tab_i = carray(_p_i64(p_tab), 5)

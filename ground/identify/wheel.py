@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 from ground.identify.engine import Term
 
@@ -47,14 +47,14 @@ P_INDEX = {
 OFF = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
 
 
-@njit(cache=True)
+@kernel
 def _cum(t, c, out):
     out[0] = 0.0
     for k in range(1, t.size):
         out[k] = out[k - 1] + c[k - 1] * (t[k] - t[k - 1])
 
 
-@njit(cache=True)
+@kernel
 def _C(tau, t, c, cc, k):
     """∫_{t0}^{tau} of the held command, searching from index k (monotone); returns (C, k)."""
     n = t.size
@@ -67,7 +67,7 @@ def _C(tau, t, c, cc, k):
     return cc[k] + c[k] * (tau - t[k]), k
 
 
-@njit(cache=True)
+@kernel
 def _current_mode_step(om, T, tau_c, b, J, h):
     """One substep of J·Ω̇ = T − τ_c·sign(Ω) − b·Ω with T held: exact for the Coulomb part
     (the zero crossing is located and the friction sign switched there; a wheel whose
@@ -91,7 +91,7 @@ def _current_mode_step(om, T, tau_c, b, J, h):
     return om
 
 
-@njit(cache=True)
+@kernel
 def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, vel_out, cur_out):
     n = t.size
     tau_c = p[0]

@@ -46,7 +46,8 @@ from typing import Callable, Optional, Sequence
 
 import can
 import numpy as np
-from numba import carray, njit
+from numba import carray
+from flightsw.kernels import kernel
 
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, pdo, sdo
 from flightsw.drivers.epos4.cia402 import State
@@ -101,7 +102,7 @@ _STATE_OF_LOW = tuple(int(cia402.decode(b)) for b in range(256))
 _GARBAGE_STATES = (int(State.UNKNOWN), int(State.NOT_READY_TO_SWITCH_ON))
 
 
-@njit(cache=True)
+@kernel
 def _cycle_kernel(p_tab, n, t, hb_limit, reset_interval, max_resets, safe, sending, mode,
                   kt, rated, vmax):
     tab = carray(_p_i64(p_tab), N_TAB)
@@ -190,7 +191,7 @@ def _cycle_kernel(p_tab, n, t, hb_limit, reset_interval, max_resets, safe, sendi
     return flags
 
 
-@njit(cache=True)
+@kernel
 def _publish_kernel(p_tab, p_dst, n, t):
     tab = carray(_p_i64(p_tab), N_TAB)
     dst = carray(_p_i64(p_dst), 6)

@@ -94,7 +94,7 @@ from dataclasses import dataclass
 from typing import Iterable, Mapping, Optional
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 MODE_VELOCITY = 0
 MODE_CURRENT = 1
@@ -257,7 +257,7 @@ class WheelTruth:
         return p
 
 
-@njit(cache=True)
+@kernel
 def _next_u64(rng):
     # splitmix64 on a one-element uint64 array (deterministic, allocation-free)
     rng[0] = rng[0] + np.uint64(0x9E3779B97F4A7C15)
@@ -267,14 +267,14 @@ def _next_u64(rng):
     return z ^ (z >> np.uint64(31))
 
 
-@njit(cache=True)
+@kernel
 def _gauss(rng):
     u1 = (float(_next_u64(rng) >> np.uint64(11)) + 1.0) * (1.0 / 9007199254740992.0)
     u2 = float(_next_u64(rng) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
-@njit(cache=True)
+@kernel
 def _edge_pos(p, k, delta, poles):
     """Angle (mechanical rad) of Hall edge k: k·Δ plus the fixed error of its sensor edge."""
     j = k % N_HALL_EDGES
@@ -283,7 +283,7 @@ def _edge_pos(p, k, delta, poles):
     return k * delta + p[P_E0 + j] / poles
 
 
-@njit(cache=True)
+@kernel
 def _hall_edges(s, p, a0, a1, t0, dt):
     """Edges crossed while the rotor turned from a0 to a1 during [t0, t0 + dt]; updates the
     edge-timing speed S_HALL_W (nominal edge spacing over the time between two edges in the
@@ -324,7 +324,7 @@ def _hall_edges(s, p, a0, a1, t0, dt):
     return w
 
 
-@njit(cache=True)
+@kernel
 def _advance_kernel(s, p, delay, rng, n_steps):
     """Advance one wheel by n_steps of p[P_DT]. s: state, p: params, delay: command ring."""
     dt = p[P_DT]
@@ -602,7 +602,7 @@ class WheelPhysics:
         s[S_ACC_T] = 0.0
 
 
-@njit(cache=True)
+@kernel
 def _simulate_kernel(s, p, delay, rng, mode, t_s, command, steps_between, out_v, out_i):
     n = t_s.shape[0]
     for k in range(n):
