@@ -43,7 +43,7 @@ import socket
 import time
 
 import numpy as np
-from numba import carray
+from flightsw.nbptr import carray
 
 from flightsw.kernels import Layout, extern, kernel
 from flightsw.link import wire

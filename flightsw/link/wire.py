@@ -57,8 +57,9 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
-from numba import carray, types
+
 from flightsw.kernels import kernel
+from flightsw.nbptr import carray
 
 MAGIC = 0x4B4C5752
 VERSION = 2
@@ -266,10 +267,9 @@ def sha256_into(data, n, out, st, w, blk, k, h0):
 
 
 # ----------------------------------------------------------------------------------------
-# raw pointers: a numba call boxes each *array* argument into an NRT MemInfo (one malloc
-# per array per call, measured with the benchmarks' allocation counter); an int address costs nothing.
-# Hot-path kernels therefore take addresses of preallocated buffers and view them with
-# numba.carray. The caller keeps the arrays alive (and never rebinds them).
+# raw addresses (flightsw/nbptr.py says when they are used): the MAC scratch and the packet
+# buffers handed over by address, viewed with nbptr.carray. The caller keeps the memory alive
+# (and never rebinds it).
 # ----------------------------------------------------------------------------------------
 from flightsw.nbptr import p_f64, p_i64, p_u8  # noqa: E402,F401  (re-exported: udp.py, tasks/link.py)
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from flightsw.nbptr import addresses as _addresses
-from numba import carray
+from flightsw.nbptr import carray
 from flightsw.kernels import kernel
 
 from flightsw.configschema import ConfigError

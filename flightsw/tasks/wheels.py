@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from numba import carray
+from flightsw.nbptr import carray
 from flightsw.kernels import kernel
 
 from flightsw.drivers.epos4.driver import Epos4Driver, _addresses, _p_f64, _p_i64

@@ -12,7 +12,9 @@ import numpy as np
 from flightsw.config import FlightConfig, LinkConfig
 from flightsw.link import wire
 from flightsw.link.auth import Key, KeyRing, write_key_file
-from numba import carray, njit, types
+from flightsw.nbptr import carray
+
+from flightsw.kernels import extern, kernel
 
 from flightsw.link.udp import A_KEYS, A_MID, A_REPLAY, A_RX, A_SLOTS, M_SIZE, M_TX_SEQ, FlightEndpoint, _seal_send
 
@@ -89,10 +91,10 @@ def decode_factory():
     return step
 
 
-_c_recv = types.ExternalFunction("recv", types.intp(types.int32, types.uintp, types.uintp, types.int32))
+_c_recv = extern("recv", "intp", "int32", "uintp", "uintp", "int32")
 
 
-@njit(cache=True)
+@kernel
 def _sink_recv(fd, p, n, expect):
     return _c_recv(fd, p, n, 0) == expect
 
@@ -112,7 +114,7 @@ class _Sink:
         return _sink_recv(self.fd, self.p, 4096, wire.TELEMETRY_SIZE)
 
 
-@njit(cache=True)
+@kernel
 def _reseal(p_rx, p_seq, ts, p_mid, p_mac):
     """The sender's side of decode_factory: next sequence number, sealed with key id 7 (the
     wire constants are compiled in: numba's cache follows this file's mtime, not wire.py's)."""

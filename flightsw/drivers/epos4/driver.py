@@ -46,7 +46,7 @@ from typing import Callable, Optional, Sequence
 
 import can
 import numpy as np
-from numba import carray
+from flightsw.nbptr import carray
 from flightsw.kernels import kernel
 
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, pdo, sdo
