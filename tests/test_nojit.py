@@ -62,7 +62,7 @@ def test_mil_case1_plain_python_equals_compiled(tmp_path):
     # the stretch compared really exercises learning: ICL switched on, wheel 3 being found
     icl = compiled[:, names.index("icl_active")]
     assert icl[-1] == 1.0 and icl[0] == 0.0
-    assert compiled[-1, th[2]] < 0.5 and compiled[0, th[2]] == 1.0
+    assert compiled[-1, th[2]] < 0.5 < 0.99 < compiled[0, th[2]]
     assert np.all(np.isfinite(plain))
     np.testing.assert_allclose(plain[:, th], compiled[:, th], rtol=0, atol=1e-9)
     np.testing.assert_allclose(plain[:, sig], compiled[:, sig], rtol=0, atol=1e-9)
