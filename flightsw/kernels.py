@@ -37,7 +37,6 @@ and :func:`extern` a ctypes function, so every law can be stepped through in a d
 from __future__ import annotations
 
 import ctypes
-import os
 
 import numpy as np
 
