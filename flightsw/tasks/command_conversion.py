@@ -33,7 +33,7 @@ or faulted in that same cycle, is inside the wheel task and no second source of 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from flightsw.kernels import kernel
 
 from flightsw.ports import DriveCommandPayload
 
@@ -43,7 +43,7 @@ from flightsw.ports import DriveCommandPayload
 REST_SPEED_RAD_S = 0.5
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def convert_kernel(u, en, par, vel, cur, tq, en_out, speed):
     """par: [mode(0 vel, 1 cur), dt, J_rw, K_t, umax, wmax, imax, deadband_A, inverse(0 sign,
     1 model), smoothing_A, coulomb_Nm, viscous_Nm_s_per_rad]; speed: measured wheel speeds."""

@@ -28,12 +28,12 @@ from typing import Callable, Optional
 
 import can
 import numpy as np
-from numba import carray, njit
 
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, pdo, sdo
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.sync import SYNC_COB_ID
-from flightsw.nbptr import addresses as _addresses, p_f64 as _p_f64, p_i64 as _p_i64, p_u8 as _p_u8, p_u16 as _p_u16
+from flightsw.kernels import kernel
+from flightsw.nbptr import carray, addresses as _addresses, p_f64 as _p_f64, p_i64 as _p_i64, p_u8 as _p_u8, p_u16 as _p_u16
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 _S_U16 = struct.Struct("<H")
@@ -90,7 +90,7 @@ _STATE_OF_LOW = tuple(int(cia402.decode(b)) for b in range(256))
 _GARBAGE_STATES = (int(State.UNKNOWN), int(State.NOT_READY_TO_SWITCH_ON))
 
 
-@njit(cache=True)
+@kernel
 def _cycle_kernel(p_tab, n, t, hb_limit, reset_interval, max_resets, safe, sending, mode,
                   kt, rated, vmax):
     tab = carray(_p_i64(p_tab), N_TAB)
@@ -179,7 +179,7 @@ def _cycle_kernel(p_tab, n, t, hb_limit, reset_interval, max_resets, safe, sendi
     return flags
 
 
-@njit(cache=True)
+@kernel
 def _publish_kernel(p_tab, p_dst, n, t):
     tab = carray(_p_i64(p_tab), N_TAB)
     dst = carray(_p_i64(p_dst), 6)

@@ -94,9 +94,10 @@ from dataclasses import dataclass
 from typing import Iterable, Mapping, Optional
 
 import numpy as np
-from numba import carray, njit, types
+from numba import types
 
-from flightsw.nbptr import p_f64 as _p_f64, p_i64 as _p_i64, ptr_intrinsic
+from flightsw.kernels import kernel
+from flightsw.nbptr import carray, p_f64 as _p_f64, p_i64 as _p_i64, ptr_intrinsic
 
 MODE_VELOCITY = 0
 MODE_CURRENT = 1
@@ -259,7 +260,7 @@ class WheelTruth:
         return p
 
 
-@njit(cache=True)
+@kernel
 def _next_u64(rng):
     # splitmix64 on a one-element uint64 array (deterministic, allocation-free)
     rng[0] = rng[0] + np.uint64(0x9E3779B97F4A7C15)
@@ -269,14 +270,14 @@ def _next_u64(rng):
     return z ^ (z >> np.uint64(31))
 
 
-@njit(cache=True)
+@kernel
 def _gauss(rng):
     u1 = (float(_next_u64(rng) >> np.uint64(11)) + 1.0) * (1.0 / 9007199254740992.0)
     u2 = float(_next_u64(rng) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
-@njit(cache=True)
+@kernel
 def _edge_pos(p, k, delta, poles):
     """Angle (mechanical rad) of Hall edge k: k·Δ plus the fixed error of its sensor edge."""
     j = k % N_HALL_EDGES
@@ -285,7 +286,7 @@ def _edge_pos(p, k, delta, poles):
     return k * delta + p[P_E0 + j] / poles
 
 
-@njit(cache=True)
+@kernel
 def _hall_edges(s, p, a0, a1, t0, dt):
     """Edges crossed while the rotor turned from a0 to a1 during [t0, t0 + dt]; updates the
     edge-timing speed S_HALL_W (nominal edge spacing over the time between two edges in the
@@ -326,7 +327,7 @@ def _hall_edges(s, p, a0, a1, t0, dt):
     return w
 
 
-@njit(cache=True)
+@kernel
 def _advance_kernel(s, p, delay, rng, n_steps):
     """Advance one wheel by n_steps of p[P_DT]. s: state, p: params, delay: command ring."""
     dt = p[P_DT]
@@ -466,7 +467,7 @@ def _advance_kernel(s, p, delay, rng, n_steps):
 _p_u64 = ptr_intrinsic(types.uint64)
 
 
-@njit(cache=True)
+@kernel
 def _advance_at(a_s, a_p, a_delay, nbuf, a_rng, n_steps):
     """:func:`_advance_kernel` on buffers given by address (state, params, the (nbuf, 2) delay
     ring, the rng word): a numba call with array arguments boxes each array (a heap allocation
@@ -475,7 +476,7 @@ def _advance_at(a_s, a_p, a_delay, nbuf, a_rng, n_steps):
                     carray(_p_f64(a_delay), (nbuf, 2)), carray(_p_u64(a_rng), 1), n_steps)
 
 
-@njit(cache=True)
+@kernel
 def _gauss_at(a_rng):
     return _gauss(carray(_p_u64(a_rng), 1))
 
@@ -631,7 +632,7 @@ class WheelPhysics:
         s[S_ACC_T] = 0.0
 
 
-@njit(cache=True)
+@kernel
 def _take_delivered_row_at(a_tab, n, a_row):
     """For each of n wheels (a_tab: int64 (n, 2) of state and parameter addresses), what
     :meth:`WheelPhysics.take_delivered` gives, plus the speed, torque scale and current limit,
@@ -674,7 +675,7 @@ class DeliveredRows:
         _take_delivered_row_at(self._a_tab, self.n, row_addr)
 
 
-@njit(cache=True)
+@kernel
 def _simulate_kernel(s, p, delay, rng, mode, t_s, command, steps_between, out_v, out_i):
     n = t_s.shape[0]
     for k in range(n):
