@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Literal, Optional, Union
 
 from flightsw.configschema import ConfigError, build, load, read_yaml, rng
+from flightsw.effects import effects
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -219,7 +220,8 @@ class WheelsConfig:
 
 @dataclass(frozen=True)
 class EffectConfig:
-    """A model effect known to the controller (see the identification issue's names).
+    """A model effect known to the controller: a name and parameter keys of the effect table
+    (flightsw/effects.py, layer ``controller``; checked by ControllerConfig.validate).
 
     Parameter values are numbers, or a list of numbers (``constant_torque`` {torque_Nm: [x, y, z]}).
     ``wheel`` null on a friction effect means every wheel.
@@ -274,10 +276,11 @@ class ControllerConfig:
             raise ValueError("theta_min: must be below theta_max")
         if not self.theta_min <= self.theta_init <= self.theta_max:
             raise ValueError("theta_init: must lie in [theta_min, theta_max]")
-        # the effects the controller can model, with their required parameters
-        known = {"coulomb_friction": {"torque_Nm": 1}, "viscous_friction": {"coefficient_Nm_s_per_rad": 1},
-                 "gravity_gradient": {}, "constant_torque": {"torque_Nm": 3}}
-        optional = {"gravity_gradient": {"scale": 1}}
+        # the effects the controller can model (flightsw/effects.py, layer "controller"): their
+        # required and optional parameters, each with its size (1: a number, 3: a list)
+        table = effects("controller")
+        known = {n: {k: e.param(k).size for k in e.required("controller")} for n, e in table.items()}
+        optional = {n: {k: e.param(k).size for k in e.optional("controller")} for n, e in table.items()}
         for i, e in enumerate(self.effects):
             if e.name not in known:
                 raise ValueError(f"effects[{i}].name: the controller does not model {e.name!r} "

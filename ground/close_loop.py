@@ -39,15 +39,17 @@ import yaml
 
 from flightsw.config import EffectConfig
 from flightsw.configschema import ConfigError
+from flightsw.effects import EFFECTS
 
 MATTERS_PCT = 0.5          # percentage points of healthy-wheel error
 
 
 # effects that change the controller's model itself (its G and J), not its effect list
-MODEL_EFFECTS = ("axis_misalignment", "inertia_error")
-# effects no controller model takes: a wheel imbalance turns at the spin rate (5–60 Hz), far
-# above the control rate; it stays in the model file but not in the controller's effects
-NOT_CONTROLLER_EFFECTS = ("wheel_imbalance",)
+MODEL_EFFECTS = tuple(n for n, e in EFFECTS.items() if e.controller_via is not None)
+# effects no controller model takes (e.g. a wheel imbalance turns at the spin rate, 5–60 Hz, far
+# above the control rate): they stay in the model file but not in the controller's effects
+NOT_CONTROLLER_EFFECTS = tuple(n for n, e in EFFECTS.items()
+                               if "controller" not in e.layers and e.controller_via is None)
 
 
 def _controller_model(ctl, found) -> dict:
@@ -92,9 +94,11 @@ def _truth_as_controller_effects(truth) -> tuple[EffectConfig, ...]:
     for e in truth:
         if e.name in MODEL_EFFECTS or e.name in NOT_CONTROLLER_EFFECTS:
             continue
-        p = dict(e.parameters)
-        if e.name == "gravity_gradient":
-            p = {"scale": 1.0}
+        # a key the controller takes and the truth does not (gravity_gradient's scale): the
+        # truth's value is the table's default (the physical torque)
+        d = EFFECTS[e.name]
+        p = {**{k: d.param(k).default for k in d.accepted("controller")
+                if k not in d.accepted("truth")}, **dict(e.parameters)}
         p = {k: (tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v))
              for k, v in p.items()}
         out.append(EffectConfig(name=e.name, wheel=e.wheel, parameters=p))

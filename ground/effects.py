@@ -1,6 +1,7 @@
 """Truth-model effects, switched on per scenario (off by default).
 
-Names and parameter keys are shared with the identification issue::
+Names, parameter keys and units are the effect table's (:data:`flightsw.effects.EFFECTS`,
+layer ``truth``; the same table the identification, the emulator and the controller use)::
 
     - name: gravity_gradient                       # 3 mu / r^3  o x J o, o = r_hat in body
     - name: constant_torque                        # body-fixed torque
@@ -52,21 +53,19 @@ import numpy as np
 from numba import njit
 
 from flightsw.configschema import rng
+from flightsw.effects import EFFECTS, effects, names
 
 MU_EARTH_M3_S2 = 3.986004418e14
 
-EFFECT_KEYS = {
-    "gravity_gradient": {},
-    "constant_torque": {"torque_Nm": "vec3"},
-    "coulomb_friction": {"torque_Nm": "nonneg"},
-    "viscous_friction": {"coefficient_Nm_s_per_rad": "nonneg"},
-    "axis_misalignment": {"spin_axis_B": "vec3"},      # per wheel: the true spin axis (normalised)
-    "inertia_error": {"delta_J_kg_m2": "sym3"},        # J_true = J (satellite file) + ΔJ
-    "wheel_imbalance": {"static_kg_m": "nonneg", "dynamic_kg_m2": "nonneg"},
-}
-# keys that may be left out (default 0): the imbalance's phase and the wheel's position
-OPTIONAL_KEYS = {"wheel_imbalance": {"phase_rad": "num", "position_m": "vec3"}}
-PER_WHEEL_ONLY = ("axis_misalignment", "wheel_imbalance")
+# from the table: required keys -> value kind, keys that may be left out (default: the table's,
+# 0 for the imbalance's phase and the wheel's position), and the wheel rule per effect
+_TRUTH = effects("truth")
+EFFECT_KEYS = {n: {k: e.param(k).kind for k in e.required("truth")} for n, e in _TRUTH.items()}
+OPTIONAL_KEYS = {n: {k: e.param(k).kind for k in e.optional("truth")}
+                 for n, e in _TRUTH.items() if e.optional("truth")}
+PER_WHEEL_ONLY = tuple(n for n, e in _TRUTH.items() if e.wheel == "one")
+SPACECRAFT_WIDE = tuple(n for n, e in _TRUTH.items() if e.wheel == "none")
+TruthEffectName = Literal[names("truth")]
 
 
 def perp_basis(s):
@@ -83,8 +82,7 @@ def perp_basis(s):
 
 @dataclass(frozen=True)
 class TruthEffectConfig:
-    name: Literal["gravity_gradient", "constant_torque", "coulomb_friction", "viscous_friction",
-                  "axis_misalignment", "inertia_error", "wheel_imbalance"]
+    name: TruthEffectName
     wheel: Optional[int] = field(default=None, metadata=rng(ge=1))
     parameters: dict[str, Any] = field(default_factory=dict)
 
@@ -110,19 +108,18 @@ class TruthEffectConfig:
                     raise ValueError(f"parameters.{k}: must be a 3x3 list of finite numbers, got {v!r}")
                 if any(abs(v[i][j] - v[j][i]) > 1e-12 for i in range(3) for j in range(3)):
                     raise ValueError(f"parameters.{k}: must be symmetric")
-            elif kind == "vec3":
+            elif kind in ("vec3", "direction"):
                 if (not isinstance(v, (list, tuple)) or len(v) != 3 or not all(num(e) for e in v)):
                     raise ValueError(f"parameters.{k}: must be a list of 3 finite numbers, got {v!r}")
-                if self.name == "axis_misalignment" and sum(e * e for e in v) < 1e-12:
+                if kind == "direction" and sum(e * e for e in v) < 1e-12:
                     raise ValueError(f"parameters.{k}: must be a nonzero direction")
-            elif kind == "num":
+            elif kind == "real":
                 if not num(v):
                     raise ValueError(f"parameters.{k}: must be a finite number, got {v!r}")
             else:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                     raise ValueError(f"parameters.{k}: must be a finite number >= 0, got {v!r}")
-        if self.wheel is not None and self.name in ("gravity_gradient", "constant_torque",
-                                                    "inertia_error"):
+        if self.wheel is not None and self.name in SPACECRAFT_WIDE:
             raise ValueError(f"wheel: {self.name} is a spacecraft-wide effect (no wheel)")
         if self.wheel is None and self.name in PER_WHEEL_ONLY:
             raise ValueError(f"wheel: {self.name} is per wheel: give the wheel (1-based)")
@@ -171,9 +168,12 @@ class TruthEffects:
                 self.delta_J += np.array(e.parameters["delta_J_kg_m2"], dtype=float)
             elif e.name == "wheel_imbalance":
                 p = e.parameters
+                d = EFFECTS["wheel_imbalance"]
                 self._imbalance.append((e.wheel - 1, float(p["static_kg_m"]),
-                                        float(p["dynamic_kg_m2"]), float(p.get("phase_rad", 0.0)),
-                                        np.array(p.get("position_m", [0.0, 0.0, 0.0]), dtype=float)))
+                                        float(p["dynamic_kg_m2"]),
+                                        float(p.get("phase_rad", d.param("phase_rad").default)),
+                                        np.array(p.get("position_m", d.param("position_m").default),
+                                                 dtype=float)))
 
     def imbalance_columns(self, G):
         """(imb_cos, imb_sin) for the spin axes G (3×N): U_d Ω² e(ψ + φ) + r × U_s Ω² e(ψ + φ)

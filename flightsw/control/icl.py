@@ -77,7 +77,8 @@ dispatcher mallocs one MemInfo per array argument per call (measured with
 the benchmarks' allocation counter: 1 allocation per array); without it, a call allocates nothing. The
 kernels never create arrays, so they do not need the runtime.
 
-Model effects (ControllerConfig.effects), sign conventions:
+Model effects (ControllerConfig.effects; names, keys and units from flightsw/effects.py, layer
+"controller"), sign conventions:
 - The friction torque on wheel i opposes its spin: tau_f,wheel = -(c_i sign(Omega_i) + b_i Omega_i).
   Its reaction on the body is along the wheel's spin axis: d = sum_i s_i (c_i sign(Omega_i) +
   b_i Omega_i). (With u = -J_RW Omega_dot, a wheel then delivers phi u + c sign(Omega) + b Omega.)
@@ -99,13 +100,10 @@ from numba import njit
 
 from flightsw.control.mrp import (mrp_B_into, mrp_Bdot_into, mrp_Binv_into, mrp_C_into,
                                   mrp_subtract_into)
+from flightsw.effects import EFFECTS as EFFECT_TABLE, names as effect_names
 
-SUPPORTED_EFFECTS = {
-    "coulomb_friction": ("torque_Nm",),
-    "viscous_friction": ("coefficient_Nm_s_per_rad",),
-    "gravity_gradient": (),
-    "constant_torque": ("torque_Nm",),
-}
+# the effects the law models (flightsw/effects.py, layer "controller") -> their required keys
+SUPPORTED_EFFECTS = {n: EFFECT_TABLE[n].required("controller") for n in effect_names("controller")}
 
 
 @dataclass(frozen=True)
@@ -167,7 +165,7 @@ class ICLParams:
                 for w in wheels:
                     visc[w] += float(p["coefficient_Nm_s_per_rad"])
             elif e.name == "gravity_gradient":
-                gg += float(p.get("scale", 1.0))
+                gg += float(p.get("scale", EFFECT_TABLE["gravity_gradient"].param("scale").default))
             elif e.name == "constant_torque":
                 tc += np.asarray(p["torque_Nm"], dtype=np.float64).reshape(3)
         return ICLParams(

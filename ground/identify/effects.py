@@ -1,9 +1,10 @@
 """The candidate-effects library: every effect `groundsim identify` can look for.
 
-One table, two levels. Each effect has a name, its parameter keys (the same names and keys
-as the EPOS4 emulator's ``WheelTruth.from_effects``, the ground truth model's effects and
-``flightsw.config.EffectConfig``), the level it belongs to, whether it is per wheel, and how
-it enters the model:
+The names, keys and units are the table's (:data:`flightsw.effects.EFFECTS`, layers
+``identify_wheel`` and ``identify_spacecraft``: the same table the truth model
+(ground/effects.py), the EPOS4 emulator's ``WheelTruth.from_effects`` and
+``flightsw.config.EffectConfig`` use). This module gives each its level's view: the level it
+belongs to, whether it is per wheel, and how it enters the model:
 
 * ``linear``: a regressor column in a linear least-squares problem (spacecraft level: the
   ICL regression ΔJω + 𝒰 = 𝒴θ + Σ regressor·parameter);
@@ -42,6 +43,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from flightsw.effects import EFFECTS, Effect, effects
+
 
 @dataclass(frozen=True)
 class EffectDef:
@@ -51,49 +54,30 @@ class EffectDef:
     per_wheel: bool
     kind: str                      # "linear" | "term"
     modes: tuple[str, ...] = ("velocity", "current")   # wheel level: command modes it applies to
-    vector_key: str | None = None  # a key whose value is a 3-vector (constant_torque)
-    unit: str = ""
+    vector_key: str | None = None  # a key whose value is a 3-vector or a 3×3 matrix
+    units: tuple[str, ...] = ()    # one per key (SI; "" dimensionless)
     doc: str = ""
 
 
-WHEEL_EFFECTS: dict[str, EffectDef] = {e.name: e for e in (
-    EffectDef("coulomb_friction", ("torque_Nm",), "wheel", True, "term", unit="N·m",
-              doc="friction −τ_c·sign(Ω) on the wheel"),
-    EffectDef("viscous_friction", ("coefficient_Nm_s_per_rad",), "wheel", True, "term",
-              unit="N·m·s/rad", doc="friction −b·Ω on the wheel"),
-    EffectDef("current_deadband", ("width_A",), "wheel", True, "term", modes=("current",),
-              unit="A", doc="no current for |I_cmd| ≤ w, I_cmd − sign(I_cmd)·w beyond"),
-    EffectDef("transport_delay", ("delay_s",), "wheel", True, "term", unit="s",
-              doc="the command is applied d seconds late"),
-    EffectDef("speed_filter", ("time_constant_s",), "wheel", True, "term", unit="s",
-              doc="reported speed = first-order low-pass of the true speed"),
-    EffectDef("torque_scale", ("scale",), "wheel", True, "term", unit="",
-              doc="motor torque = scale·K_t·I"),
-    EffectDef("speed_quantization", ("step_rad_s",), "wheel", True, "term", unit="rad/s",
-              doc="reported speed rounded to a multiple of step"),
-)}
+# the command modes a wheel-level model knows (the drive's torque mode is not identified)
+_MODEL_MODES = ("velocity", "current")
 
-SPACECRAFT_EFFECTS: dict[str, EffectDef] = {e.name: e for e in (
-    EffectDef("coulomb_friction", ("torque_Nm",), "spacecraft", True, "linear", unit="N·m",
-              doc="+τ_c·sign(Ω_i)·ŝ_i on the body"),
-    EffectDef("viscous_friction", ("coefficient_Nm_s_per_rad",), "spacecraft", True, "linear",
-              unit="N·m·s/rad", doc="+b·Ω_i·ŝ_i on the body"),
-    EffectDef("gravity_gradient", ("scale",), "spacecraft", False, "linear", unit="",
-              doc="scale·3μ/|r|⁵·r_B×(J r_B)"),
-    EffectDef("constant_torque", ("torque_Nm",), "spacecraft", False, "linear",
-              vector_key="torque_Nm", unit="N·m", doc="constant body-frame torque"),
-    EffectDef("axis_misalignment", ("spin_axis_B",), "spacecraft", True, "linear",
-              vector_key="spin_axis_B", unit="",
-              doc="the wheel's true unit spin axis in the body frame (torque θu·ŝ', momentum "
-                  "J_RW·Ω·ŝ')"),
-    EffectDef("wheel_imbalance", ("static_kg_m", "dynamic_kg_m2", "phase_rad"), "spacecraft",
-              True, "linear", unit="kg·m²",
-              doc="torque Ω² U_d (cos(ψ+φ) â + sin(ψ+φ) b̂) turning with the rotor angle ψ"),
-    EffectDef("inertia_error", ("delta_J_kg_m2",), "spacecraft", False, "linear",
-              vector_key="delta_J_kg_m2", unit="kg·m²",
-              doc="J_true = J + ΔJ (3×3 symmetric): the residual follows ω̇ and ω × (ΔJ ω)"),
-)}
-MATRIX_KEYS = {"delta_J_kg_m2"}
+
+def _view(e: Effect, level: str) -> EffectDef:
+    layer = "identify_wheel" if level == "wheel" else "identify_spacecraft"
+    keys = e.accepted(layer)
+    vec = [k for k in keys if e.param(k).kind in ("vec3", "direction", "sym3")]
+    return EffectDef(e.name, keys, level, e.wheel != "none", "term" if level == "wheel" else "linear",
+                     modes=tuple(m for m in e.modes if m in _MODEL_MODES),
+                     vector_key=vec[0] if vec else None,
+                     units=tuple(e.param(k).unit for k in keys), doc=e.meaning)
+
+
+WHEEL_EFFECTS: dict[str, EffectDef] = {n: _view(e, "wheel") for n, e in effects("identify_wheel").items()}
+SPACECRAFT_EFFECTS: dict[str, EffectDef] = {n: _view(e, "spacecraft")
+                                            for n, e in effects("identify_spacecraft").items()}
+MATRIX_KEYS = {k for e in SPACECRAFT_EFFECTS.values() for k in e.keys
+               if EFFECTS[e.name].param(k).kind == "sym3"}
 
 
 def library(level: str) -> dict[str, EffectDef]:
@@ -136,7 +120,7 @@ def check_effect(level: str, name: str, wheel: Any, parameters: Any, n_wheels: i
             ok = isinstance(v, (list, tuple)) and len(v) == 3 and all(num(x) for x in v)
             if not ok:
                 return f"{where}.parameters.{k}: must be a list of 3 numbers, got {v!r}"
-            if name == "axis_misalignment" and sum(x * x for x in v) < 1e-12:
+            if EFFECTS[name].param(k).kind == "direction" and sum(x * x for x in v) < 1e-12:
                 return f"{where}.parameters.{k}: must be a nonzero direction"
         elif not isinstance(v, (int, float)) or isinstance(v, bool):
             return f"{where}.parameters.{k}: must be a number, got {v!r}"

@@ -96,6 +96,8 @@ from typing import Iterable, Mapping, Optional
 import numpy as np
 from numba import njit
 
+from flightsw.effects import EFFECTS as EFFECT_TABLE, names as effect_names
+
 MODE_VELOCITY = 0
 MODE_CURRENT = 1
 MODE_TORQUE = 2
@@ -160,7 +162,8 @@ class WheelTruth:
             if f.name != "torque_scale" and getattr(self, f.name) < 0:
                 raise ValueError(f"{f.name}: must be >= 0, got {getattr(self, f.name)}")
 
-    # effect name -> {parameter key: field}
+    # effect name -> {parameter key: the field it sets}: the emulator's implementation of the
+    # effects flightsw.effects gives the layer "emulator" (names, keys and units are the table's)
     EFFECTS = {
         "coulomb_friction": {"torque_Nm": "coulomb_friction_Nm"},
         "viscous_friction": {"coefficient_Nm_s_per_rad": "viscous_friction_Nm_s_per_rad"},
@@ -183,19 +186,20 @@ class WheelTruth:
 
         Unknown effect names or parameter keys raise ValueError naming them.
         """
+        known = effect_names("emulator")
         changes = {}
         for k, eff in enumerate(effects):
             name = eff.get("name") if isinstance(eff, Mapping) else getattr(eff, "name", None)
             params = eff.get("parameters", {}) if isinstance(eff, Mapping) else getattr(eff, "parameters", {})
-            if name not in cls.EFFECTS:
+            if name not in known:
                 raise ValueError(f"effects[{k}].name: unknown effect {name!r} "
-                                 f"(known: {', '.join(sorted(cls.EFFECTS))})")
-            keys = cls.EFFECTS[name]
+                                 f"(known: {', '.join(sorted(known))})")
+            keys = EFFECT_TABLE[name].accepted("emulator")
             for pk, pv in dict(params).items():
                 if pk not in keys:
                     raise ValueError(f"effects[{k}].parameters.{pk}: unknown parameter of {name} "
                                      f"(known: {', '.join(keys)})")
-                changes[keys[pk]] = float(pv)
+                changes[cls.EFFECTS[name][pk]] = float(pv)
         return dataclasses.replace(base, **changes)
 
     @classmethod
