@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Literal, Optional, Union
 
 from flightsw.configschema import ConfigError, build, load, read_yaml, rng
-from flightsw.effects import effects
+from flightsw.effects import effects as table_effects
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -278,7 +278,7 @@ class ControllerConfig:
             raise ValueError("theta_init: must lie in [theta_min, theta_max]")
         # the effects the controller can model (flightsw/effects.py, layer "controller"): their
         # required and optional parameters, each with its size (1: a number, 3: a list)
-        table = effects("controller")
+        table = table_effects("controller")
         known = {n: {k: e.param(k).size for k in e.required("controller")} for n, e in table.items()}
         optional = {n: {k: e.param(k).size for k in e.optional("controller")} for n, e in table.items()}
         for i, e in enumerate(self.effects):

@@ -43,7 +43,7 @@ the flight side's, and ground imports it.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal, Optional
 
 LAYERS = ("truth", "emulator", "controller", "identify_wheel", "identify_spacecraft")
@@ -136,8 +136,6 @@ class Effect:
 def _p(key, unit, kind, meaning, default=0.0, example=None) -> Param:
     return Param(key, unit, kind, meaning, default, example)
 
-
-_WHEEL_IDENT = ("truth", "controller", "identify_wheel", "identify_spacecraft")
 
 EFFECTS: dict[str, Effect] = {e.name: e for e in (
     # --- friction: a wheel effect every layer knows --------------------------------------------

@@ -92,6 +92,8 @@ class SyncClock:
 
 @dataclass(frozen=True)
 class EffectSpec:
+    """An effect of the table (flightsw/effects.py, layer ``emulator``): its name and keys are
+    checked by ``WheelTruth.from_effects``; a key left out keeps the preset's value."""
     name: str
     parameters: dict[str, float] = field(default_factory=dict)
 
