@@ -153,7 +153,6 @@ class TruthLog:
         self._row_bytes = self._buf.strides[0]
         self._delivered: Optional[DeliveredRows] = None
         self._rows = 0
-        self._d = np.zeros(3)
         self._fh = open(self.path, "w")
         self._fh.write(",".join(self.columns) + "\n")
 
@@ -161,9 +160,8 @@ class TruthLog:
         row = self._buf[self._rows]
         row[0] = t_s
         n = len(self.node_ids)
-        wheels = [nodes[nid].physics for nid in self.node_ids]
-        if self._delivered is None or list(self._delivered.wheels) != wheels:
-            self._delivered = DeliveredRows(wheels)
+        if self._delivered is None:          # a node's physics is made once, with the node
+            self._delivered = DeliveredRows([nodes[nid].physics for nid in self.node_ids])
         # take_delivered, speed, torque scale, current limit of every wheel: one numba call
         self._delivered.fill(self._buf_addr + self._rows * self._row_bytes)
         for j, nid in enumerate(self.node_ids):
