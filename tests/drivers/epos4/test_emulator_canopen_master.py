@@ -6,6 +6,7 @@ python-can virtual bus; the emulator serves node 3 from its own thread on the wa
 Where a behaviour needs exact times (TxPDO inhibit time) the emulator runs on a manual clock
 and raw frames are checked instead.
 """
+import gc
 import math
 import struct
 import time
@@ -147,7 +148,28 @@ def master():
 def _abort_code(fn, *args, **kw) -> int:
     with pytest.raises(canopen.SdoAbortedError) as e:
         fn(*args, **kw)
+    _disarm_half_built_streams(e.tb)
     return e.value.code
+
+
+def _disarm_half_built_streams(tb) -> None:
+    """Keep canopen's finaliser of an aborted segmented download off the bus.
+
+    canopen 2.4.1's ``WritableStream.__init__`` raises when the server aborts the initiate, and
+    the half-built stream's finaliser (``io.IOBase.__del__`` -> ``close()``) then sends a closing
+    segment through ``Network.send_message``. The traceback keeps the stream in a reference
+    cycle, so the garbage collector runs that finaliser at whatever allocation comes next; when
+    that is inside ``send_message`` itself (it holds ``send_lock``, a plain Lock, while the
+    virtual bus deep-copies the frame) the thread waits on its own lock for ever. Seen: the
+    suite hung in test_segmented_download (py-spy: ``send_message`` -> ``VirtualBus.send`` ->
+    ``deepcopy`` -> ``WritableStream.close`` -> ``send_message``). The library's own
+    BlockDownloadStream guards its close() with ``_initialized``; WritableStream does not, so
+    the test marks such a stream finished (nothing left to send) before it is dropped."""
+    while tb is not None:
+        obj = tb.tb_frame.f_locals.get("self")
+        if isinstance(obj, canopen.sdo.client.WritableStream):
+            obj._done = True
+        tb = tb.tb_next
 
 
 def _wait(cond, timeout_s=2.0):
@@ -186,6 +208,10 @@ def test_segmented_download(master):
     # 5 bytes (segmented, size indicated) to a 2-byte object: too long, and the server stays usable
     assert _abort_code(node.sdo.download, 0x1017, 0, b"\x01\x02\x03\x04\x05") == 0x06070012
     assert _abort_code(node.sdo.download, 0x1008, 0, b"EPOS2!") == 0x06010002
+    half_built = [o for o in gc.get_objects()
+                  if type(o) is canopen.sdo.client.WritableStream and not o._done]
+    assert half_built == []             # else a finaliser could send under send_lock (above)
+    gc.collect()
     assert node.sdo[0x1017].raw == 123
 
 
