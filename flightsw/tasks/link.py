@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from flightsw.nbptr import addresses as _addresses
 from flightsw.nbptr import carray
 from flightsw.kernels import kernel
 
@@ -71,17 +70,24 @@ def endpoint(cfg, ctx) -> FlightEndpoint:
     return ep
 
 
+@kernel(inline="always")
+def _put3(staging, j, a):
+    for i in range(3):
+        a[i] = staging[1 + 3 * j + i]
+
+
 @kernel
-def _publish(p_staging, p_dst):
-    """Copy the newest estimate (staging) into the EstimatePayload arrays (omega_BN_B, sigma_BN,
-    sigma_RN, omega_RN_R, domega_RN_R, r_hat_N: staging 1..18); returns t_sim. The mean motion
-    (staging 19) is read with getf."""
+def _publish(p_staging, omega_BN_B, sigma_BN, sigma_RN, omega_RN_R, domega_RN_R, r_hat_N):
+    """Copy the newest estimate (the endpoint's staging, at ``p_staging`` in its socket arena)
+    into the EstimatePayload arrays (staging 1..18, three each, in this order); returns t_sim.
+    The mean motion (staging 19) is read with getf."""
     staging = carray(wire.p_f64(p_staging), wire.E_N_STAGED)
-    dst = carray(wire.p_i64(p_dst), 6)
-    for j in range(6):
-        a = carray(wire.p_f64(dst[j]), 3)
-        for i in range(3):
-            a[i] = staging[1 + 3 * j + i]
+    _put3(staging, 0, omega_BN_B)
+    _put3(staging, 1, sigma_BN)
+    _put3(staging, 2, sigma_RN)
+    _put3(staging, 3, omega_RN_R)
+    _put3(staging, 4, domega_RN_R)
+    _put3(staging, 5, r_hat_N)
     return staging[0]
 
 
@@ -104,12 +110,10 @@ class LinkInTask:
         self.stale_entries = 0
         self.recoveries = 0
         e = estimate
-        self._dst, self._keep = _addresses(e.omega_BN_B, e.sigma_BN, e.sigma_RN, e.omega_RN_R,
-                                           e.domega_RN_R, e.r_hat_N)
-        for a in self._keep:
+        self._dst = (e.omega_BN_B, e.sigma_BN, e.sigma_RN, e.omega_RN_R, e.domega_RN_R, e.r_hat_N)
+        for a in self._dst:
             if a.dtype != np.float64 or a.size != 3:
                 raise ValueError("estimate vectors must be float64[3]")
-        self._p_dst = self._dst.ctypes.data
         self._p_staging = ep._p_staging
         self._p_meta = ep._p_meta
         self._seq_src = ep.meta[M_SEQ:M_SEQ + 1]     # int64 view: the newest estimate's wire sequence
@@ -121,7 +125,8 @@ class LinkInTask:
             self.t_start = t_s
         est = self.estimate
         if got:
-            est.t_sample_s = _publish(self._p_staging, self._p_dst)
+            est.t_sample_s = _publish(self._p_staging, est.omega_BN_B, est.sigma_BN, est.sigma_RN,
+                                      est.omega_RN_R, est.domega_RN_R, est.r_hat_N)
             est.mean_motion_rad_s = getf(self._p_staging, _I_MEAN_MOTION)
             est.mode = geti(self._p_meta, M_MODE)
             np.copyto(est.seq, self._seq_src)
@@ -165,39 +170,48 @@ def build_link_in(cfg, ports, ctx) -> LinkInTask:
                       ctx.log)
 
 
-# source arrays of a telemetry packet (all of them ports), in the order of _fill's address table
-_SRC = ("speed", "current", "tcmd", "tapp", "vcmd", "ccmd", "theta", "resid", "sigma_br", "avail", "seq")
+@kernel(inline="always")
+def _put_n(f, o, a, n):
+    for i in range(wire.N_MAX):
+        f[o + i] = a[i] if i < n else 0.0
 
 
 @kernel
-def _fill(p_tx, p_src, n, t_sim, t_flight, lam, safe, reason, exec_last, exec_max, lat_p99,
-          missed, overruns, safe_entries, p_counts):
+def _fill_wheels(p_tx, speed, current, tcmd, tapp, vcmd, ccmd, theta, avail):
+    """The per-wheel part of the telemetry packet at ``p_tx`` (the endpoint's socket arena):
+    n, the availability mask, the seven per-wheel arrays (zero beyond n)."""
     b = carray(wire.p_u8(p_tx), wire.TELEMETRY_SIZE)
     f = carray(wire.p_f64(p_tx), wire.TELEMETRY_SIZE // 8)
-    src = carray(wire.p_i64(p_src), 11)
-    counts = carray(wire.p_i64(p_counts), wire.N_REASONS)
-    avail = carray(wire.p_u8(src[9]), n)
-    seq = carray(wire.p_i64(src[10]), 1)
-    f[wire.T_T_SIM] = t_sim
-    f[wire.T_T_FLIGHT] = t_flight
+    n = speed.shape[0]
     wire.put_u16(b, wire.TB_N, n)
     mask = 0
     for i in range(n):
         if avail[i] != 0:
             mask |= 1 << i
     wire.put_u16(b, wire.TB_AVAIL, mask)
+    _put_n(f, wire.T_SPEED, speed, n)
+    _put_n(f, wire.T_CURRENT, current, n)
+    _put_n(f, wire.T_TORQUE_CMD, tcmd, n)
+    _put_n(f, wire.T_TORQUE_APPLIED, tapp, n)
+    _put_n(f, wire.T_VEL_CMD, vcmd, n)
+    _put_n(f, wire.T_CUR_CMD, ccmd, n)
+    _put_n(f, wire.T_THETA, theta, n)
+
+
+@kernel
+def _fill(p_tx, resid, sigma_br, seq, counts, t_sim, t_flight, lam, safe, reason, exec_last,
+          exec_max, lat_p99, missed, overruns, safe_entries):
+    """The rest of the telemetry packet at ``p_tx``: times, safe mode, the controller's
+    residual and attitude error, timing, the estimate's sequence, the rejection total
+    (``counts``: the endpoint's counts by reason, OK first). Two kernels, not one, because a
+    numba call with 20 or more arguments allocates (docs/hotpath.md)."""
+    b = carray(wire.p_u8(p_tx), wire.TELEMETRY_SIZE)
+    f = carray(wire.p_f64(p_tx), wire.TELEMETRY_SIZE // 8)
+    f[wire.T_T_SIM] = t_sim
+    f[wire.T_T_FLIGHT] = t_flight
     wire.put_u16(b, wire.TB_SAFE, 1 if safe else 0)
     wire.put_u16(b, wire.TB_REASON, reason)
-    offs = (wire.T_SPEED, wire.T_CURRENT, wire.T_TORQUE_CMD, wire.T_TORQUE_APPLIED,
-            wire.T_VEL_CMD, wire.T_CUR_CMD, wire.T_THETA)
-    for j in range(7):
-        a = carray(wire.p_f64(src[j]), n)
-        o = offs[j]
-        for i in range(wire.N_MAX):
-            f[o + i] = a[i] if i < n else 0.0
     f[wire.T_LAMBDA] = lam
-    resid = carray(wire.p_f64(src[7]), 3)
-    sigma_br = carray(wire.p_f64(src[8]), 3)
     for i in range(3):
         f[wire.T_RESIDUAL + i] = resid[i]
         f[wire.T_SIGMA_BR + i] = sigma_br[i]
@@ -212,6 +226,13 @@ def _fill(p_tx, p_src, n, t_sim, t_flight, lam, safe, reason, exec_last, exec_ma
     for i in range(1, wire.N_REASONS):
         rej += counts[i]
     wire.put_u32(b, wire.TB_REJECTED, rej)
+
+
+# the port arrays a telemetry packet is made of: name, dtype, size ("n": one per wheel)
+_SRC = (("speed", np.float64, "n"), ("current", np.float64, "n"), ("tcmd", np.float64, "n"),
+        ("tapp", np.float64, "n"), ("vcmd", np.float64, "n"), ("ccmd", np.float64, "n"),
+        ("theta", np.float64, "n"), ("avail", np.bool_, "n"), ("resid", np.float64, 3),
+        ("sigma_br", np.float64, 3), ("seq", np.int64, 1))
 
 
 class LinkOutTask:
@@ -229,16 +250,12 @@ class LinkOutTask:
         ws, tl = ports.wheel_state, ports.controller_tlm
         arrays = (ws.speed_rad_s, ws.current_A, ports.torque_cmd.u_Nm, ports.torque_applied.u_Nm,
                   ports.drive_cmd.velocity_rad_s, ports.drive_cmd.current_A, tl.theta_hat,
-                  tl.residual_Nm, tl.sigma_BR, ws.available, ports.estimate.seq)
-        for name, a in zip(_SRC, arrays):
-            want = {"avail": np.bool_, "seq": np.int64}.get(name, np.float64)
-            size = 3 if name in ("resid", "sigma_br") else (1 if name == "seq" else self.n)
-            if a.dtype != want or a.size != size:
+                  ws.available, tl.residual_Nm, tl.sigma_BR, ports.estimate.seq)
+        for (name, want, size), a in zip(_SRC, arrays):
+            size = self.n if size == "n" else size
+            if a.dtype != want or a.shape != (size,):
                 raise ValueError(f"link_out: port array {name} must be {np.dtype(want).name}[{size}]")
-        self._src, self._keep = _addresses(*arrays)
-        self._p_src = self._src.ctypes.data
         self._p_tx = ep.tx_address
-        self._p_counts = ep.counts.ctypes.data
 
     def flush(self) -> None:          # recorder protocol: called once per flush period by the service
         rej = self.ep.rejected_total()
@@ -260,9 +277,13 @@ class LinkOutTask:
         exec_last = c.last * 1e6 if c is not None else 0.0
         exec_max = c.max * 1e6 if c is not None else 0.0
         sysst = p.system
-        _fill(self._p_tx, self._p_src, self.n, p.estimate.t_sample_s, t_s, p.controller_tlm.lambda_min,
-              sysst.safe_mode, sysst.safe_reason, exec_last, exec_max,
-              tm.latency_p99_us, tm.missed_ticks, tm.overruns, sysst.safe_entries, self._p_counts)
+        ws, tl, dc = p.wheel_state, p.controller_tlm, p.drive_cmd
+        _fill_wheels(self._p_tx, ws.speed_rad_s, ws.current_A, p.torque_cmd.u_Nm, p.torque_applied.u_Nm,
+                     dc.velocity_rad_s, dc.current_A, tl.theta_hat, ws.available)
+        _fill(self._p_tx, tl.residual_Nm, tl.sigma_BR, p.estimate.seq, self.ep.counts,
+              p.estimate.t_sample_s, t_s, tl.lambda_min, sysst.safe_mode, sysst.safe_reason,
+              exec_last, exec_max, tm.latency_p99_us, tm.missed_ticks, tm.overruns,
+              sysst.safe_entries)
         self.ep.send_telemetry(wire.FLAG_SAFE_MODE if sysst.safe_mode else 0)
 
 

@@ -20,22 +20,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from flightsw.nbptr import carray
 from flightsw.kernels import kernel
 
-from flightsw.drivers.epos4.driver import Epos4Driver, _addresses, _p_f64, _p_i64
+from flightsw.drivers.epos4.driver import Epos4Driver
 from flightsw.recorder import Recorder
 
 
 @kernel
-def _log_kernel(p_tab, n, fill, t_prev, scale):
-    """Stage the previous step's log row (time, command, measured), then remember this command."""
-    tab_i = carray(_p_i64(p_tab), 5)
-    stage = carray(_p_f64(tab_i[0]), 1 + 3 * n)
-    prev = carray(_p_f64(tab_i[1]), n)
-    cmd = carray(_p_f64(tab_i[2]), n)
-    speed = carray(_p_f64(tab_i[3]), n)
-    cur = carray(_p_f64(tab_i[4]), n)
+def _log_kernel(stage, prev, cmd, speed, cur, fill, t_prev, scale):
+    """Stage the previous step's log row (time, command, measured) in ``stage`` (1 + 3 n),
+    then remember this command (``prev`` = ``cmd`` * ``scale``)."""
+    n = prev.shape[0]
     if fill:
         stage[0] = t_prev
         for i in range(n):
@@ -85,9 +80,6 @@ class WheelTask:
         self._have_prev = False
         ncols = 1 + 3 * self.n
         self._stage = np.zeros(ncols)             # the log row, built by a kernel, copied in
-        self._tab, self._keep = _addresses(self._stage, self._prev_cmd, driver.cmd,
-                                           driver.speed_rad_s, driver.current_A)
-        self._p_tab = self._tab.ctypes.data
 
     def step(self, t_s: float) -> None:
         """One cycle, allocation-free: copy the command, driver cycle, publish, log row."""
@@ -113,7 +105,8 @@ class WheelTask:
             np.add(ws.current_A, self.current_offset_A, out=ws.current_A)
         rec = self.recorder
         have = self._have_prev and rec is not None
-        _log_kernel(self._p_tab, self.n, have, self._prev_t, self._log_scale)
+        _log_kernel(self._stage, self._prev_cmd, d.cmd, d.speed_rad_s, d.current_A, have,
+                    self._prev_t, self._log_scale)
         if have:
             np.copyto(rec.row(), self._stage)
             rec.commit()

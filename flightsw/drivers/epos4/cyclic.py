@@ -32,8 +32,8 @@ import numpy as np
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, pdo, sdo
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.sync import SYNC_COB_ID
-from flightsw.kernels import kernel
-from flightsw.nbptr import carray, addresses as _addresses, p_f64 as _p_f64, p_i64 as _p_i64, p_u8 as _p_u8, p_u16 as _p_u16
+from flightsw.kernels import Layout, kernel
+from flightsw.nbptr import carray, p_u8 as _p_u8
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 _S_U16 = struct.Struct("<H")
@@ -44,18 +44,44 @@ REJECT_REASONS = ("wrong_length", "unknown_cob_id", "unconfigured_node", "garbag
 
 
 # ---- allocation-free cyclic kernels ---------------------------------------------------------
-# The driver's per-node state lives in preallocated numpy arrays; the kernels reach them through
-# an int64 table of their data addresses (numba with array arguments and its runtime on costs
-# one malloc per array per call; scalar arguments cost nothing).
+# The per-node state the kernels read and write lives in three preallocated blocks, one row per
+# quantity, declared once here (the Layouts below: every field is n long, so field k is row k
+# of the block ``layout.allocate(n=n).reshape(len(layout), n)``); the driver's named arrays
+# (``driver.cmd``, ``driver.lost`` ...) are views of these rows (``layout.view``), so Python code
+# and the kernels share the memory. The kernels take the blocks and the other state arrays as
+# plain numpy arguments: with the project's kernel options (numba's runtime off) an array
+# argument costs nothing. Blocks rather than one argument per array because a call with 20 or
+# more arguments allocates whatever their types (measured: 2 mallocs per call; CPython keeps
+# no free list of argument tuples that long). The one raw address table left is ``_msg_addr``:
+# the RxPDO frames' payloads are python-can bytearrays, not numpy arrays
+# (``carray(_p_u8(addr), 6)``, flightsw.nbptr).
+STATE_F64 = Layout("EPOS4 driver float64 state")
+F_CMD = STATE_F64.field("cmd", "n")                   # commands (SI, before the spin sign)
+F_DIR = STATE_F64.field("directions", "n")            # spin signs
+F_SPEED = STATE_F64.field("speed_rad_s", "n")         # readouts (SI, spin sign applied)
+F_CURRENT = STATE_F64.field("current_A", "n")
+F_T_SAMPLE = STATE_F64.field("t_sample_s", "n")       # SYNC time the speed answers
+F_T_HB = STATE_F64.field("t_heartbeat_s", "n")        # last heartbeat received
+F_T_RESET = STATE_F64.field("t_last_reset", "n")      # last fault reset sent
+F_SW_F = STATE_F64.field("_sw_f", "n")                # statusword as received (float: no int objects)
+STATE_FLAGS = Layout("EPOS4 driver flags", dtype=np.bool_)
+B_ENABLED = STATE_FLAGS.field("enabled", "n")         # command enable, written by the wheel task
+B_AVAIL = STATE_FLAGS.field("available", "n")
+B_LOST = STATE_FLAGS.field("lost", "n")
+B_FAULTED = STATE_FLAGS.field("faulted", "n")
+B_PULSE = STATE_FLAGS.field("reset_pulse", "n")       # a fault-reset edge is due
+B_RECOV = STATE_FLAGS.field("_recovering", "n")       # faulted since the last Operation enabled
+STATE_I64 = Layout("EPOS4 driver counters", dtype=np.int64)
+I_RESETS = STATE_I64.field("fault_resets", "n")       # fault resets sent since Operation enabled
+I_LOST_N = STATE_I64.field("lost_count", "n")
+I_FAULT_N = STATE_I64.field("fault_count", "n")
 
 
-# pointer casts and address tables: flightsw.nbptr
+def state_blocks(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zeroed (fields, n) blocks of STATE_F64, STATE_FLAGS, STATE_I64 (row k: field k)."""
+    return tuple(L.allocate(n=n).reshape(len(L), n) for L in (STATE_F64, STATE_FLAGS, STATE_I64))
 
-# address-table slots (T_*): float64 arrays, then uint8/bool, int64, uint16
-T_CMD, T_DIR, T_SPEED, T_T_HB, T_T_RESET, T_STATE, T_ENABLED, T_AVAIL, T_LOST, T_FAULTED, \
-    T_PULSE, T_RESETS, T_LOST_N, T_FAULT_N, T_SW_F, T_SW, T_MSG, T_CW_TAB, T_COUNTERS, T_RECOV, \
-    T_CURRENT, T_T_SAMPLE = range(22)
-N_TAB = 22
+
 _F_LOST = 1
 _F_FAULT = 2
 _MODE_VELOCITY, _MODE_TORQUE, _MODE_CURRENT = 0, 1, 2
@@ -91,29 +117,26 @@ _GARBAGE_STATES = (int(State.UNKNOWN), int(State.NOT_READY_TO_SWITCH_ON))
 
 
 @kernel
-def _cycle_kernel(p_tab, n, t, hb_limit, reset_interval, max_resets, safe, sending, mode,
-                  kt, rated, vmax):
-    tab = carray(_p_i64(p_tab), N_TAB)
-    cmd = carray(_p_f64(tab[T_CMD]), n)
-    direc = carray(_p_f64(tab[T_DIR]), n)
-    speed = carray(_p_f64(tab[T_SPEED]), n)
-    t_hb = carray(_p_f64(tab[T_T_HB]), n)
-    t_reset = carray(_p_f64(tab[T_T_RESET]), n)
-    state = carray(_p_u8(tab[T_STATE]), n)
-    enabled = carray(_p_u8(tab[T_ENABLED]), n)
-    avail = carray(_p_u8(tab[T_AVAIL]), n)
-    lost_a = carray(_p_u8(tab[T_LOST]), n)
-    faulted_a = carray(_p_u8(tab[T_FAULTED]), n)
-    pulse = carray(_p_u8(tab[T_PULSE]), n)
-    resets = carray(_p_i64(tab[T_RESETS]), n)
-    lost_n = carray(_p_i64(tab[T_LOST_N]), n)
-    fault_n = carray(_p_i64(tab[T_FAULT_N]), n)
-    sw_f = carray(_p_f64(tab[T_SW_F]), n)
-    sw = carray(_p_u16(tab[T_SW]), n)
-    msgs = carray(_p_i64(tab[T_MSG]), n)
-    cwtab = carray(_p_u16(tab[T_CW_TAB]), _N_STATES)
-    counters = carray(_p_i64(tab[T_COUNTERS]), 4)
-    recov = carray(_p_u8(tab[T_RECOV]), n)
+def _cycle_kernel(f64, flags, i64, state, sw, msgs, cwtab, counters, t, hb_limit, reset_interval,
+                  max_resets, safe, sending, mode, kt, rated, vmax):
+    """Supervise every node and write its RxPDO payload (``msgs``: the frames' bytearray
+    addresses); returns the _F_* flags of state changes. ``counters[0]`` counts the cycles."""
+    n = f64.shape[1]
+    cmd = f64[F_CMD]
+    direc = f64[F_DIR]
+    speed = f64[F_SPEED]
+    t_hb = f64[F_T_HB]
+    t_reset = f64[F_T_RESET]
+    sw_f = f64[F_SW_F]
+    enabled = flags[B_ENABLED]
+    avail = flags[B_AVAIL]
+    lost_a = flags[B_LOST]
+    faulted_a = flags[B_FAULTED]
+    pulse = flags[B_PULSE]
+    recov = flags[B_RECOV]
+    resets = i64[I_RESETS]
+    lost_n = i64[I_LOST_N]
+    fault_n = i64[I_FAULT_N]
     counters[0] += 1
     flags = 0
     for i in range(n):
@@ -180,20 +203,13 @@ def _cycle_kernel(p_tab, n, t, hb_limit, reset_interval, max_resets, safe, sendi
 
 
 @kernel
-def _publish_kernel(p_tab, p_dst, n, t):
-    tab = carray(_p_i64(p_tab), N_TAB)
-    dst = carray(_p_i64(p_dst), 6)
-    speed = carray(_p_f64(tab[T_SPEED]), n)
-    cur = carray(_p_f64(tab[T_CURRENT]), n)
-    sw = carray(_p_u16(tab[T_SW]), n)
-    avail = carray(_p_u8(tab[T_AVAIL]), n)
-    ts = carray(_p_f64(tab[T_T_SAMPLE]), n)
-    o_speed = carray(_p_f64(dst[0]), n)
-    o_cur = carray(_p_f64(dst[1]), n)
-    o_sw = carray(_p_u16(dst[2]), n)
-    o_av = carray(_p_u8(dst[3]), n)
-    o_ts = carray(_p_f64(dst[4]), n)
-    o_age = carray(_p_f64(dst[5]), n)
+def _publish_kernel(f64, flags, sw, o_speed, o_cur, o_sw, o_av, o_ts, o_age, t):
+    """The readouts into a WheelStatePayload's arrays (``o_*``); ``o_age`` = t - sample time."""
+    n = f64.shape[1]
+    speed = f64[F_SPEED]
+    cur = f64[F_CURRENT]
+    avail = flags[B_AVAIL]
+    ts = f64[F_T_SAMPLE]
     for i in range(n):
         o_speed[i] = speed[i]
         o_cur[i] = cur[i]
@@ -234,18 +250,6 @@ class Cyclic:
         self._hb_msg = msg(nmt.HEARTBEAT_BASE + self.master_id, 1)
         self._hb_msg.data[0] = nmt.OPERATIONAL
         self._cw_tab = _cw_toward_enabled()
-        arrays = [None] * N_TAB
-        arrays[T_CMD], arrays[T_DIR], arrays[T_SPEED] = self.cmd, self.directions, self.speed_rad_s
-        arrays[T_T_HB], arrays[T_T_RESET], arrays[T_STATE] = self.t_heartbeat_s, self.t_last_reset, self.state
-        arrays[T_ENABLED], arrays[T_AVAIL], arrays[T_LOST] = self.enabled, self.available, self.lost
-        arrays[T_FAULTED], arrays[T_PULSE], arrays[T_RESETS] = self.faulted, self.reset_pulse, self.fault_resets
-        arrays[T_LOST_N], arrays[T_FAULT_N], arrays[T_SW_F] = self.lost_count, self.fault_count, self._sw_f
-        arrays[T_SW], arrays[T_MSG], arrays[T_CW_TAB] = self.statusword, self._msg_addr, self._cw_tab
-        arrays[T_COUNTERS], arrays[T_RECOV], arrays[T_CURRENT] = self._counters, self._recovering, self.current_A
-        arrays[T_T_SAMPLE] = self.t_sample_s
-        self._tab, self._tab_keep = _addresses(*arrays)
-        self._p_tab = self._tab.ctypes.data
-        self._pub_out = None
         # receive dispatch: COB-ID -> (kind, index); kinds: 1 TxPDO1, 2 TxPDO2, 3 heartbeat,
         # 4 EMCY, 5 SDO reply
         self._rx = {}
@@ -391,9 +395,11 @@ class Cyclic:
         if self.await_answers and self.t_last_sync > -math.inf:
             self._await_sync_answers(t)
         sending = t >= self.t_resume
-        flags = _cycle_kernel(self._p_tab, self.n, t, self._hb_limit_s, self.fault_reset_interval_s,
-                              self.max_fault_resets, self.safe_stopping, sending, self._mode_code,
-                              self.kt, self.rated_torque_Nm, self.max_speed_rad_s)
+        flags = _cycle_kernel(self._f64, self._flags, self._i64, self.state, self.statusword,
+                              self._msg_addr, self._cw_tab, self._counters, t, self._hb_limit_s,
+                              self.fault_reset_interval_s, self.max_fault_resets, self.safe_stopping,
+                              sending, self._mode_code, self.kt, self.rated_torque_Nm,
+                              self.max_speed_rad_s)
         if flags:
             self._report(flags)          # state changes only: strings are built here, not per cycle
         if not sending:
@@ -425,13 +431,9 @@ class Cyclic:
                                    f"last EMCY 0x{code:04X} {emcy.error_name(code)})")
 
     def publish(self, out, t: float) -> None:
-        """Copy the readouts into a WheelStatePayload (no allocation after the first call)."""
-        if out is not self._pub_out:
-            self._pub_out = out
-            self._pub_dst, self._pub_keep = _addresses(out.speed_rad_s, out.current_A, out.statusword,
-                                                       out.available, out.t_sample_s, out.age_s)
-            self._p_pub_dst = self._pub_dst.ctypes.data
-        _publish_kernel(self._p_tab, self._p_pub_dst, self.n, t)
+        """Copy the readouts into a WheelStatePayload (allocation-free)."""
+        _publish_kernel(self._f64, self._flags, self.statusword, out.speed_rad_s, out.current_A,
+                        out.statusword, out.available, out.t_sample_s, out.age_s, t)
         out.t_publish_s = t
 
     # ------------------------------------------------------------------ safe stop

@@ -33,8 +33,10 @@ from flightsw.drivers.epos4 import objects as od
 from flightsw.drivers.epos4.bringup import BringUp, BringUpError
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.cyclic import (REJECT_REASONS, RPM_PER_RAD_S, Cyclic, _MODE_CURRENT,
-                                           _MODE_TORQUE, _MODE_VELOCITY)
-from flightsw.nbptr import addresses as _addresses, p_f64 as _p_f64, p_i64 as _p_i64  # noqa: F401 (flightsw.tasks.wheels)
+                                           _MODE_TORQUE, _MODE_VELOCITY, state_blocks)
+from flightsw.drivers.epos4.cyclic import (B_AVAIL, B_ENABLED, B_FAULTED, B_LOST, B_PULSE, B_RECOV,
+                                           F_CMD, F_CURRENT, F_DIR, F_SPEED, F_SW_F, F_T_HB,
+                                           F_T_RESET, F_T_SAMPLE, I_FAULT_N, I_LOST_N, I_RESETS)
 
 __all__ = ["Epos4Driver", "BringUpError", "REJECT_REASONS", "RPM_PER_RAD_S"]
 
@@ -57,7 +59,12 @@ class Epos4Driver(BringUp, Cyclic):
         self.clock = clock
         self.node_ids = tuple(node_ids)
         n = self.n = len(self.node_ids)
-        self.directions = np.array(directions if directions is not None else [1] * n, dtype=np.float64)
+        # the per-node state the cyclic kernels work on: three blocks, one row per quantity
+        # (declared in flightsw.drivers.epos4.cyclic: STATE_F64, STATE_FLAGS, STATE_I64); the
+        # named arrays below are views of their rows (written in place, never rebound)
+        f, b, c = self._f64, self._flags, self._i64 = state_blocks(n)
+        self.directions = f[F_DIR]
+        self.directions[:] = np.array(directions if directions is not None else [1] * n, dtype=np.float64)
         self.mode = mode
         self.op_mode = {"velocity": od.MODE_CSV, "current": od.MODE_CST, "torque": od.MODE_CST,
                         "profile_velocity": od.MODE_PV}[mode]
@@ -88,29 +95,33 @@ class Epos4Driver(BringUp, Cyclic):
         self.answer_timeouts = 0          # cycles whose wait ran out
 
         # commands (SI, before spin sign), written by the wheel task (np.copyto)
-        self.cmd = np.zeros(n)
-        self.enabled = np.ones(n, dtype=np.bool_)
+        self.cmd = f[F_CMD]
+        self.enabled = b[B_ENABLED]
+        self.enabled[:] = True
         # readouts (SI, spin sign applied)
-        self.speed_rad_s = np.zeros(n)
-        self.current_A = np.zeros(n)
+        self.speed_rad_s = f[F_SPEED]
+        self.current_A = f[F_CURRENT]
         self.statusword = np.zeros(n, dtype=np.uint16)
-        self._sw_f = np.zeros(n)                  # statusword as received (float: no int objects)
+        self._sw_f = f[F_SW_F]                 # statusword as received (float: no int objects)
         self.state = np.full(n, int(State.UNKNOWN), dtype=np.uint8)   # State values
-        self.t_sample_s = np.full(n, -np.inf)
+        self.t_sample_s = f[F_T_SAMPLE]
+        self.t_sample_s[:] = -np.inf
         self.t_current_s = np.full(n, -np.inf)
-        self.t_heartbeat_s = np.full(n, -np.inf)
+        self.t_heartbeat_s = f[F_T_HB]
+        self.t_heartbeat_s[:] = -np.inf
         self.nmt_state = np.zeros(n, dtype=np.int16)
-        self.available = np.zeros(n, dtype=np.bool_)
-        self.lost = np.zeros(n, dtype=np.bool_)
-        self.faulted = np.zeros(n, dtype=np.bool_)
-        self.fault_resets = np.zeros(n, dtype=np.int64)
-        self.t_last_reset = np.full(n, -np.inf)
-        self.reset_pulse = np.zeros(n, dtype=np.bool_)
-        self._recovering = np.zeros(n, dtype=np.bool_)
+        self.available = b[B_AVAIL]
+        self.lost = b[B_LOST]
+        self.faulted = b[B_FAULTED]
+        self.fault_resets = c[I_RESETS]
+        self.t_last_reset = f[F_T_RESET]
+        self.t_last_reset[:] = -np.inf
+        self.reset_pulse = b[B_PULSE]
+        self._recovering = b[B_RECOV]
         self.last_emcy_code = np.zeros(n, dtype=np.int64)
         self.emcy_count = np.zeros(n, dtype=np.int64)
-        self.lost_count = np.zeros(n, dtype=np.int64)
-        self.fault_count = np.zeros(n, dtype=np.int64)
+        self.lost_count = c[I_LOST_N]
+        self.fault_count = c[I_FAULT_N]
         self._seen_lost = [0] * n
         self._seen_fault = [0] * n
         self._dir_f = [float(x) for x in self.directions]       # Python floats for the decode
@@ -130,4 +141,4 @@ class Epos4Driver(BringUp, Cyclic):
 
         self._sdo_wait: Optional[tuple] = None
         self._sdo_reply = None
-        self._init_cyclic()            # preallocated frames, the kernels' address table, dispatch
+        self._init_cyclic()            # preallocated frames, their payload addresses, dispatch
