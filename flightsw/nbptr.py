@@ -9,24 +9,22 @@ not such an array:
 - a C library call's buffers: the link's socket arena (:mod:`flightsw.link.udp`), whose
   regions ``recvfrom``/``poll``/``send`` read and write through pointers;
 - a CAN frame's payload (a python-can ``Message.data`` bytearray, written in place by the
-  EPOS4 driver's cyclic kernel, ``flightsw.drivers.epos4.driver._buffer_address``);
+  EPOS4 driver's cyclic kernel, ``flightsw.drivers.epos4.cyclic._buffer_address``);
 - memory handed over by address to a kernel in another module, e.g. the MAC scratch of
   :class:`flightsw.link.wire.MacScratch`.
 
-Older kernels (the wheel task, the link tasks, the EPOS4 driver) also reach numpy arrays
-through int64 tables of addresses (:func:`addresses`), from before the kernels ran without
-numba's runtime; the idiom for new code is the array argument.
+The caller keeps the memory alive and never moves it (a bytearray is pinned by a ctypes
+view of it, ``flightsw.drivers.epos4.cyclic._buffer_address``; a numpy array is written with
+``np.copyto`` / slice assignment, never rebound). The flight software passes numpy arrays to
+its kernels as arguments, not through tables of their addresses (the EPOS4 emulator's physics,
+``flightsw/drivers/epos4/physics.py``, is the one place that still does).
 
-The caller keeps the memory alive and never rebinds it (write with ``np.copyto`` / slice
-assignment, never ``x = new_array``); :func:`addresses` returns the arrays for that purpose.
 Under ``NUMBA_DISABLE_JIT=1`` the casts return ctypes pointers and ``carray`` is
 ``numba.carray``, which views them in plain Python, so these kernels still run uncompiled.
 """
 from __future__ import annotations
 
 import ctypes
-
-import numpy as np
 
 from flightsw.kernels import JIT
 
@@ -113,17 +111,4 @@ else:
     p_u16 = _ctypes_cast(ctypes.c_uint16)
     p_i64 = _ctypes_cast(ctypes.c_int64)
     p_f64 = _ctypes_cast(ctypes.c_double)
-
-
-def addresses(*arrays) -> tuple[np.ndarray, tuple]:
-    """(int64 array of the arrays' data addresses, the arrays: keep this tuple alive).
-
-    Every array must be a C-contiguous numpy array (a kernel views it as flat memory).
-    """
-    for i, a in enumerate(arrays):
-        if not isinstance(a, np.ndarray):
-            raise TypeError(f"address table: entry {i} is a {type(a).__name__}, not a numpy array")
-        if not a.flags.c_contiguous:
-            raise ValueError("address table: arrays must be C-contiguous")
-    return np.array([a.ctypes.data for a in arrays], np.int64), arrays
 

@@ -86,3 +86,29 @@ def test_calibration_for_unknown_node_rejected():
     with pytest.raises(ConfigError) as e:
         build(WheelsConfig, {"calibration": [{"node_id": 9, "speed_scale": 1.1}]}, "x.yaml", "wheels")
     assert "calibration[0]" in str(e.value) and "node 9" in str(e.value)
+
+
+def test_driver_arrays_are_rows_of_the_kernels_state_blocks():
+    """The wheel task writes driver.cmd and reads driver.speed_rad_s / current_A; the cycle
+    kernel gets the blocks: every field of the state layouts is the driver array of that name,
+    a view of its row (so the two see the same memory)."""
+    from flightsw.drivers.epos4 import cyclic
+    from flightsw.drivers.epos4.driver import Epos4Driver
+
+    class _Bus:
+        def send(self, msg, timeout=None):
+            return None
+
+        def recv(self, timeout=None):
+            return None
+
+    d = Epos4Driver(_Bus(), [1, 2, 3], ManualClock(), directions=[1, -1, 1])
+    for layout, block in ((cyclic.STATE_F64, d._f64), (cyclic.STATE_FLAGS, d._flags),
+                          (cyclic.STATE_I64, d._i64)):
+        assert block.shape == (len(layout), 3) and block.flags.c_contiguous
+        for k, (name, _, dt) in enumerate(layout.fields):
+            a = getattr(d, name)
+            assert a.dtype == dt and a.shape == (3,)
+            assert a.ctypes.data == block[k].ctypes.data, name
+    assert list(d.directions) == [1.0, -1.0, 1.0] and d.enabled.all() and not d.available.any()
+    assert np.isneginf(d.t_sample_s).all() and np.isneginf(d.t_heartbeat_s).all()

@@ -46,15 +46,14 @@ REJECT_REASONS = ("wrong_length", "unknown_cob_id", "unconfigured_node", "garbag
 # ---- allocation-free cyclic kernels ---------------------------------------------------------
 # The per-node state the kernels read and write lives in three preallocated blocks, one row per
 # quantity, declared once here (the Layouts below: every field is n long, so field k is row k
-# of the block ``layout.allocate(n=n).reshape(len(layout), n)``); the driver's named arrays
-# (``driver.cmd``, ``driver.lost`` ...) are views of these rows (``layout.view``), so Python code
-# and the kernels share the memory. The kernels take the blocks and the other state arrays as
-# plain numpy arguments: with the project's kernel options (numba's runtime off) an array
-# argument costs nothing. Blocks rather than one argument per array because a call with 20 or
-# more arguments allocates whatever their types (measured: 2 mallocs per call; CPython keeps
-# no free list of argument tuples that long). The one raw address table left is ``_msg_addr``:
-# the RxPDO frames' payloads are python-can bytearrays, not numpy arrays
-# (``carray(_p_u8(addr), 6)``, flightsw.nbptr).
+# of the block ``state_blocks`` makes); the driver's named arrays (``driver.cmd``,
+# ``driver.lost`` ...) are views of these rows, so Python code and the kernels share the
+# memory. The kernels take the blocks and the other state arrays as plain numpy arguments:
+# with the project's kernel options (numba's runtime off) an array argument costs nothing.
+# Blocks rather than one argument per array because a call with 20 or more arguments
+# allocates, whatever their types (measured: 2 mallocs per call; docs/hotpath.md). The one raw
+# address table left is ``_msg_addr``: the RxPDO frames' payloads are python-can bytearrays,
+# not numpy arrays (``carray(_p_u8(addr), 6)``, flightsw.nbptr).
 STATE_F64 = Layout("EPOS4 driver float64 state")
 F_CMD = STATE_F64.field("cmd", "n")                   # commands (SI, before the spin sign)
 F_DIR = STATE_F64.field("directions", "n")            # spin signs
@@ -228,7 +227,7 @@ def _buffer_address(ba: bytearray):
 class Cyclic:
     """The cyclic half of :class:`flightsw.drivers.epos4.driver.Epos4Driver` (a mixin: the
     state arrays are the driver's, allocated in its ``__init__``, which calls
-    :meth:`_init_cyclic` for the preallocated frames and the kernels' address table). Frame
+    :meth:`_init_cyclic` for the preallocated frames and their payload addresses). Frame
     I/O (``_send``, ``_dispatch``, ``_drain``) is shared with the bring-up."""
 
     def _init_cyclic(self) -> None:
@@ -389,7 +388,7 @@ class Cyclic:
 
         Allocation-free in the steady state (our code): the receive decode is integer-free
         Python (byte values are cached small ints, arithmetic in floats), supervision and the
-        RxPDO encoding are one numba kernel over preallocated arrays reached by address.
+        RxPDO encoding are one numba kernel over the preallocated state arrays.
         """
         self._drain(t)
         if self.await_answers and self.t_last_sync > -math.inf:
