@@ -1,5 +1,7 @@
-"""Helpers of the link tests: a raw packet forger (struct + stdlib hmac, independent of the
-flight's numba code) and a flight endpoint / ground client pair on real loopback sockets."""
+"""Helpers of the link tests (tests/link: flightsw/link; tests/tasks/link: the link tasks): a
+raw packet forger (struct + stdlib hmac, independent of the flight's numba code), a flight
+endpoint / ground client pair on real loopback sockets, and the fixtures ``keyring`` and
+``pair`` (each directory's conftest.py imports them)."""
 from __future__ import annotations
 
 import hmac
@@ -7,7 +9,10 @@ import struct
 import time
 from hashlib import sha256
 
+import pytest
+
 from flightsw.config import LinkConfig
+from flightsw.link.auth import write_key_file
 from flightsw.link import wire
 from flightsw.link.udp import FlightEndpoint
 from ground.link_client import FlightLink
@@ -55,3 +60,16 @@ def make_pair(ring, **link_kw) -> Pair:
     return Pair(ep, gl, ring)
 
 
+@pytest.fixture
+def keyring(tmp_path):
+    path = tmp_path / "link.key"
+    ring = write_key_file(path, key_id=1)
+    return path, ring
+
+
+@pytest.fixture
+def pair(keyring):
+    p = make_pair(keyring[1])
+    yield p
+    p.ep.close()
+    p.gl.close()
