@@ -75,7 +75,7 @@ def _warm_link_kernels(ep, link_in) -> None:
     """The receive-side kernels a quiet link never reaches (an estimate arrived; lockstep wait)."""
     from flightsw.link.udp import M_MODE, _wait_readable, getf, geti
     from flightsw.tasks.link import _I_MEAN_MOTION, _publish
-    _publish(link_in._p_staging, *link_in._dst)
+    _publish(ep.staging, *link_in._dst)
     getf(ep._p_staging, _I_MEAN_MOTION)
     geti(ep._p_meta, M_MODE)
     _wait_readable(ep._p, 0.0)

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from flightsw.nbptr import carray
 from flightsw.kernels import kernel
 
 from flightsw.configschema import ConfigError
@@ -77,11 +76,10 @@ def _put3(staging, j, a):
 
 
 @kernel
-def _publish(p_staging, omega_BN_B, sigma_BN, sigma_RN, omega_RN_R, domega_RN_R, r_hat_N):
-    """Copy the newest estimate (the endpoint's staging, at ``p_staging`` in its socket arena)
-    into the EstimatePayload arrays (staging 1..18, three each, in this order); returns t_sim.
-    The mean motion (staging 19) is read with getf."""
-    staging = carray(wire.p_f64(p_staging), wire.E_N_STAGED)
+def _publish(staging, omega_BN_B, sigma_BN, sigma_RN, omega_RN_R, domega_RN_R, r_hat_N):
+    """Copy the newest estimate (the endpoint's ``staging``) into the EstimatePayload arrays
+    (staging 1..18, three each, in this order); returns t_sim. The mean motion (staging 19) is
+    read with getf (a Python float; numpy's ``staging[i]`` would be a new numpy scalar)."""
     _put3(staging, 0, omega_BN_B)
     _put3(staging, 1, sigma_BN)
     _put3(staging, 2, sigma_RN)
@@ -114,6 +112,7 @@ class LinkInTask:
         for a in self._dst:
             if a.dtype != np.float64 or a.size != 3:
                 raise ValueError("estimate vectors must be float64[3]")
+        self._staging = ep.staging
         self._p_staging = ep._p_staging
         self._p_meta = ep._p_meta
         self._seq_src = ep.meta[M_SEQ:M_SEQ + 1]     # int64 view: the newest estimate's wire sequence
@@ -125,7 +124,7 @@ class LinkInTask:
             self.t_start = t_s
         est = self.estimate
         if got:
-            est.t_sample_s = _publish(self._p_staging, est.omega_BN_B, est.sigma_BN, est.sigma_RN,
+            est.t_sample_s = _publish(self._staging, est.omega_BN_B, est.sigma_BN, est.sigma_RN,
                                       est.omega_RN_R, est.domega_RN_R, est.r_hat_N)
             est.mean_motion_rad_s = getf(self._p_staging, _I_MEAN_MOTION)
             est.mode = geti(self._p_meta, M_MODE)
@@ -177,11 +176,10 @@ def _put_n(f, o, a, n):
 
 
 @kernel
-def _fill_wheels(p_tx, speed, current, tcmd, tapp, vcmd, ccmd, theta, avail):
-    """The per-wheel part of the telemetry packet at ``p_tx`` (the endpoint's socket arena):
-    n, the availability mask, the seven per-wheel arrays (zero beyond n)."""
-    b = carray(wire.p_u8(p_tx), wire.TELEMETRY_SIZE)
-    f = carray(wire.p_f64(p_tx), wire.TELEMETRY_SIZE // 8)
+def _fill_wheels(b, f, speed, current, tcmd, tapp, vcmd, ccmd, theta, avail):
+    """The per-wheel part of the telemetry packet (``b``, ``f``: its uint8 and float64 views,
+    the endpoint's ``tx_buffer``): n, the availability mask, the seven per-wheel arrays (zero
+    beyond n)."""
     n = speed.shape[0]
     wire.put_u16(b, wire.TB_N, n)
     mask = 0
@@ -199,14 +197,12 @@ def _fill_wheels(p_tx, speed, current, tcmd, tapp, vcmd, ccmd, theta, avail):
 
 
 @kernel
-def _fill(p_tx, resid, sigma_br, seq, counts, t_sim, t_flight, lam, safe, reason, exec_last,
+def _fill(b, f, resid, sigma_br, seq, counts, t_sim, t_flight, lam, safe, reason, exec_last,
           exec_max, lat_p99, missed, overruns, safe_entries):
-    """The rest of the telemetry packet at ``p_tx``: times, safe mode, the controller's
-    residual and attitude error, timing, the estimate's sequence, the rejection total
-    (``counts``: the endpoint's counts by reason, OK first). Two kernels, not one, because a
-    numba call with 20 or more arguments allocates (docs/hotpath.md)."""
-    b = carray(wire.p_u8(p_tx), wire.TELEMETRY_SIZE)
-    f = carray(wire.p_f64(p_tx), wire.TELEMETRY_SIZE // 8)
+    """The rest of the telemetry packet: times, safe mode, the controller's residual and
+    attitude error, timing, the estimate's sequence, the rejection total (``counts``: the
+    endpoint's counts by reason, OK first). Two kernels, not one, because a numba call with 20
+    or more arguments allocates (docs/hotpath.md)."""
     f[wire.T_T_SIM] = t_sim
     f[wire.T_T_FLIGHT] = t_flight
     wire.put_u16(b, wire.TB_SAFE, 1 if safe else 0)
@@ -255,7 +251,7 @@ class LinkOutTask:
             size = self.n if size == "n" else size
             if a.dtype != want or a.shape != (size,):
                 raise ValueError(f"link_out: port array {name} must be {np.dtype(want).name}[{size}]")
-        self._p_tx = ep.tx_address
+        self._tx, self._txf = ep.tx_buffer       # uint8 and float64 views of the packet
 
     def flush(self) -> None:          # recorder protocol: called once per flush period by the service
         rej = self.ep.rejected_total()
@@ -278,9 +274,9 @@ class LinkOutTask:
         exec_max = c.max * 1e6 if c is not None else 0.0
         sysst = p.system
         ws, tl, dc = p.wheel_state, p.controller_tlm, p.drive_cmd
-        _fill_wheels(self._p_tx, ws.speed_rad_s, ws.current_A, p.torque_cmd.u_Nm, p.torque_applied.u_Nm,
+        _fill_wheels(self._tx, self._txf, ws.speed_rad_s, ws.current_A, p.torque_cmd.u_Nm, p.torque_applied.u_Nm,
                      dc.velocity_rad_s, dc.current_A, tl.theta_hat, ws.available)
-        _fill(self._p_tx, tl.residual_Nm, tl.sigma_BR, p.estimate.seq, self.ep.counts,
+        _fill(self._tx, self._txf, tl.residual_Nm, tl.sigma_BR, p.estimate.seq, self.ep.counts,
               p.estimate.t_sample_s, t_s, tl.lambda_min, sysst.safe_mode, sysst.safe_reason,
               exec_last, exec_max, tm.latency_p99_us, tm.missed_ticks, tm.overruns,
               sysst.safe_entries)
