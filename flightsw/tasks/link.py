@@ -274,8 +274,9 @@ class LinkOutTask:
         exec_max = c.max * 1e6 if c is not None else 0.0
         sysst = p.system
         ws, tl, dc = p.wheel_state, p.controller_tlm, p.drive_cmd
-        _fill_wheels(self._tx, self._txf, ws.speed_rad_s, ws.current_A, p.torque_cmd.u_Nm, p.torque_applied.u_Nm,
-                     dc.velocity_rad_s, dc.current_A, tl.theta_hat, ws.available)
+        _fill_wheels(self._tx, self._txf, ws.speed_rad_s, ws.current_A, p.torque_cmd.u_Nm,
+                     p.torque_applied.u_Nm, dc.velocity_rad_s, dc.current_A, tl.theta_hat,
+                     ws.available)
         _fill(self._tx, self._txf, tl.residual_Nm, tl.sigma_BR, p.estimate.seq, self.ep.counts,
               p.estimate.t_sample_s, t_s, tl.lambda_min, sysst.safe_mode, sysst.safe_reason,
               exec_last, exec_max, tm.latency_p99_us, tm.missed_ticks, tm.overruns,
