@@ -53,6 +53,9 @@ def test_lockstep_ticks_follow_packet_time(keyring):
                 got.append(tlm)
         except Exception as exc:         # noqa: BLE001
             errors.append(repr(exc))
+        finally:
+            if errors:                   # a ground that gave up stops the flight: the lockstep
+                sched.request_stop()     # clock would wait for its next packet for ever
     th = threading.Thread(target=ground)
     th.start()
     assert ep.wait_for_time(t_sim0, 5.0) >= t_sim0
