@@ -156,7 +156,13 @@ def build(cfg, ports, ctx):
         else:
             emulator = Epos4Emulator.from_file(ebus, w.node_ids, clock, c.emulator)
     driver = driver_from_config(cfg, bus, clock, pump=emulator.poll if emulator is not None else None)
-    driver.bring_up()
+    try:
+        driver.bring_up()
+    except BaseException:               # nothing registered a closer yet: close what we opened
+        bus.shutdown()
+        if emulator is not None:
+            emulator.close()
+        raise
     ctx.can_bus = bus
     ctx.wheel_driver = driver
     rec = Recorder(cfg.logging.dir, "wheels", log_columns(len(w.node_ids), w.command_mode),

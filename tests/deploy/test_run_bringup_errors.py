@@ -57,4 +57,5 @@ def test_drives_that_do_not_come_up_are_exit_2_naming_the_node(tmp_path):
     first = r.stderr.splitlines()[0]
     assert first.startswith(f"error: {cfg}: wheels: the drives did not come up (can.interface virtual"), first
     assert "node 1: no boot-up message (0x701) within 0.3 s" in first
+    assert "not properly shut down" not in r.stderr, r.stderr      # the bus it opened is closed
     assert [e["event"] for e in events(r)] == ["startup_failed"]
