@@ -22,7 +22,8 @@ calls the service's slack hook between ticks.
 Late ticks: when the clock is already past tick ``k+1`` on arrival, the ticks in between are
 counted in ``missed_ticks`` and only the newest tick is run (once, never a burst of replays);
 a rate group whose own tick fell in the gap runs once at the new tick and its start latency
-is measured from its own (missed) due time.
+is measured from its own (missed) due time. In a run of a set duration the newest tick is the
+run's last one: ticks run plus ticks missed is the number of due times in the run.
 
 Overruns (F Prime's slip flag): a group sets ``active`` at start and clears it at end; finding
 it still set at the next start (the previous run never finished, e.g. interrupted) counts a
@@ -151,6 +152,7 @@ class RateGroupDriver:
         self.t_s = 0.0               # time of the last tick run
         self.ticks = 0.0
         self.missed_ticks = 0.0
+        self.t_end = float("inf")    # a run's end: no tick due at or after it is run or missed
         self.started = False
         for g in groups or ():
             self.add_group(g)
@@ -187,6 +189,10 @@ class RateGroupDriver:
         late = self.clock.now() - due
         if late >= T:
             m = late // T
+            if self.t0 + (k + m) * T >= self.t_end:     # the run's last tick, not one past its end
+                m = max(0.0, (self.t_end - self.t0) // T - k)
+                while m > 0.0 and self.t0 + (k + m) * T >= self.t_end:
+                    m -= 1.0
             k += m
             self.missed_ticks += m
             due = self.t0 + k * T
@@ -295,9 +301,11 @@ class Scheduler(RateGroupDriver):
         if not self.started:
             self.start()          # after the collection: tick 0 is not made late by it
         t_end = float("inf") if duration_s is None else self.t0 + float(duration_s)
+        self.t_end = t_end
         try:
             self._loop(kmax, t_end)
         finally:
+            self.t_end = float("inf")
             if manage_gc:
                 gc.unfreeze()
                 if gc_was_enabled:

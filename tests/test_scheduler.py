@@ -53,6 +53,61 @@ def test_lockstep_million_ticks_land_exactly_on_due_times():
     assert s.perf.counters["g: latency"].max == 0.0
 
 
+class _StallingClock:
+    """Wall-like clock on a number line: every wait lands exactly on its due time, except that
+    the tick run at ``stall_at_s`` takes ``stall_s`` (now() jumps), as a preempted process would."""
+
+    kind = "manual"
+
+    def __init__(self, stall_at_s: float, stall_s: float):
+        self.t = 0.0
+        self.stall_at_s, self.stall_s = stall_at_s, stall_s
+
+    def now(self) -> float:
+        return self.t
+
+    def wait_until(self, t_s: float) -> bool:
+        self.t = max(self.t, t_s)
+        return True
+
+    def stall(self, t_s: float) -> None:
+        if abs(t_s - self.stall_at_s) < 1e-9:
+            self.t += self.stall_s
+
+    def request_stop(self) -> None:
+        pass
+
+    def clear_stop(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("stall_periods", [3.5, 7.2, 12.0, 1e6])
+def test_a_late_tick_near_the_end_of_a_run_neither_runs_nor_misses_ticks_past_it(stall_periods):
+    """Ticks run + ticks missed = due times in the run, and no tick at or after its end is run,
+    however late the last wake-up (seen under load: 296 run + 9 missed of 300 due, one run
+    past the end)."""
+    T, n = 0.01, 20
+    clock = _StallingClock(stall_at_s=16 * T, stall_s=stall_periods * T)
+    ran = []
+
+    class Task:
+        name = "stamp"
+
+        def step(self, t_s):
+            ran.append(t_s)
+            clock.stall(t_s)
+
+    s = Scheduler(clock, T)
+    s.group("g", [Task()], 1, 0, T)
+    s.run(duration_s=n * T, manage_gc=False)
+    assert s.ticks + s.missed_ticks == n
+    assert max(ran) < n * T - 1e-12
+    assert ran[:17] == pytest.approx([k * T for k in range(17)], abs=1e-12)
+    # after the stall the newest due tick inside the run is run, once
+    late_k = min(16 + int(stall_periods), n - 1)
+    assert ran[17] == pytest.approx(late_k * T, abs=1e-12)
+
+
 def test_wall_clock_100hz_has_no_cumulative_drift():
     T = 0.01
     n = 300
