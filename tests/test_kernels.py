@@ -99,6 +99,17 @@ def array_call_factory():
     return step
 
 
+def test_at_most_19_arguments_allocate_nothing_and_the_20th_costs():
+    """docs/hotpath.md's argument rule: a kernel call with 19 arrays allocates nothing, one with
+    20 allocates on every call (CPython's free list of argument tuples stops at 19 items). If
+    this starts failing, the rule (and the driver's state blocks built around it) can change."""
+    from flightsw.bench.alloc import allocations_per_cycle
+    r19 = allocations_per_cycle("tests.kernel_args:factory19", n1=1000, n2=3000, warm=200)
+    r20 = allocations_per_cycle("tests.kernel_args:factory20", n1=1000, n2=3000, warm=200)
+    assert r19["allocations_per_cycle"] == 0, r19
+    assert r20["allocations_per_cycle"] >= 1, r20
+
+
 # ---- Layout -----------------------------------------------------------------------------------
 
 def test_table_layout_offsets_sizes_and_views():
