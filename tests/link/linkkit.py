@@ -73,3 +73,20 @@ def pair(keyring):
     yield p
     p.ep.close()
     p.gl.close()
+
+
+def link_tasks_rig(keyring):
+    """link_in and link_out as the topology builds them, on a real endpoint, and a ground
+    client pointed at it: (ground, ports, ctx, link_in, link_out). ``ctx.close_all()`` and
+    ``ground.close()`` are the caller's."""
+    from flightsw.config import FlightConfig
+    from flightsw.tasks.link import build_link_in, build_link_out
+    from flightsw.topology import BuildContext, Ports
+    path, ring = keyring
+    gl = FlightLink("127.0.0.1", 1, ring)
+    cfg = FlightConfig(link=LinkConfig(enabled=True, bind_port=0, ground_port=gl.port, key_file=str(path)))
+    ports = Ports(4)
+    ctx = BuildContext(config=cfg, clock=None, log=None, system=ports.system)
+    li, lo = build_link_in(cfg, ports, ctx), build_link_out(cfg, ports, ctx)
+    gl.flight_addr = ("127.0.0.1", ctx.link.port)
+    return gl, ports, ctx, li, lo

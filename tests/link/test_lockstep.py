@@ -7,23 +7,14 @@ import threading
 import numpy as np
 
 from flightsw.clock import LockstepClock
-from flightsw.config import FlightConfig, LinkConfig
 from flightsw.scheduler import Scheduler
 from flightsw.service import connect_timing
-from flightsw.tasks.link import build_link_in, build_link_out
-from flightsw.topology import BuildContext, Ports
-from ground.link_client import FlightLink
+from linkkit import link_tasks_rig
 
 
 def test_lockstep_ticks_follow_packet_time(keyring):
-    path, ring = keyring
-    gl = FlightLink("127.0.0.1", 1, ring)
-    cfg = FlightConfig(link=LinkConfig(enabled=True, bind_port=0, ground_port=gl.port, key_file=str(path)))
-    ports = Ports(4)
-    ctx = BuildContext(config=cfg, clock=None, log=None, system=ports.system)
-    li, lo = build_link_in(cfg, ports, ctx), build_link_out(cfg, ports, ctx)
+    gl, ports, ctx, li, lo = link_tasks_rig(keyring)
     ep = ctx.link
-    gl.flight_addr = ("127.0.0.1", ep.port)
     T = 0.05
     n_ticks = 60
     t_sim0 = 1000.0          # the simulation does not start at 0: tick times follow it

@@ -7,22 +7,13 @@ import time
 import numpy as np
 
 from flightsw.link import wire
+from linkkit import link_tasks_rig
 
 
 def test_telemetry_round_trip_through_link_out(keyring, tmp_path):
-    from flightsw.config import FlightConfig, LinkConfig
-    from flightsw.tasks.link import build_link_in, build_link_out
-    from flightsw.topology import BuildContext, Ports
-    from ground.link_client import FlightLink
-    path, ring = keyring
-    gl = FlightLink("127.0.0.1", 1, ring)
-    cfg = FlightConfig(link=LinkConfig(enabled=True, bind_port=0, ground_port=gl.port, key_file=str(path)))
-    ports = Ports(4)
-    ctx = BuildContext(config=cfg, clock=None, log=None, system=ports.system)
-    li, lo = build_link_in(cfg, ports, ctx), build_link_out(cfg, ports, ctx)
+    gl, ports, ctx, li, lo = link_tasks_rig(keyring)
     try:
         assert ctx.link is li.ep is lo.ep
-        gl.flight_addr = ("127.0.0.1", ctx.link.port)
         seq = gl.send_estimate(42.0, (0, 0, 0), (0, 0, 0))
         time.sleep(0.02)
         li.step(0.0)
