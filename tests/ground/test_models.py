@@ -1,7 +1,6 @@
-"""Orbit, guidance, satellite/scenario validation, replay (CLI, solve_ivp), report."""
+"""Orbit, guidance, satellite/scenario validation, report (replay: tests/ground/test_replay.py)."""
 from __future__ import annotations
 
-import json
 import math
 import subprocess
 import sys
@@ -18,7 +17,6 @@ from ground.satellite import load_satellite
 from ground.scenario import available, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-PY = sys.executable
 SAT = ROOT / "ground" / "scenarios" / "satellite-journal.yaml"
 
 
@@ -151,64 +149,6 @@ def test_bad_scenario_key_names_line(tmp_path):
     with pytest.raises(ConfigError) as ei:
         load_scenario(str(p))
     assert ei.value.key == "controller.K" and ei.value.line == text.splitlines().index("  K: -0.5") + 1
-
-
-def _rhs(t, x, u, J, G, jrw):
-    w, s, Om = x[0:3], x[3:6], x[6:]
-    S = np.array([[0, -s[2], s[1]], [s[2], 0, -s[0]], [-s[1], s[0], 0]])
-    H = J @ w + jrw * G @ Om
-    B = (1 - s @ s) * np.eye(3) + 2 * S + 2 * np.outer(s, s)
-    return np.concatenate([np.linalg.solve(J, -np.cross(w, H) + G @ u), 0.25 * B @ w, -u / jrw])
-
-
-def test_replay_cli_agrees_with_solve_ivp(tmp_path):
-    rng = np.random.default_rng(4)
-    t = np.cumsum(np.r_[0.0, rng.uniform(0.05, 0.3, 300)])
-    u = 2e-3 * np.sin(np.outer(t, [0.3, 0.5, 0.7, 1.1]) + np.arange(4))
-    inp = tmp_path / "in.csv"
-    with open(inp, "w") as fh:
-        fh.write("time_s,u1_Nm,u2_Nm,u3_Nm,u4_Nm\n")
-        for k in range(t.size):
-            fh.write(",".join(repr(float(v)) for v in [t[k], *u[k]]) + "\n")
-    out = tmp_path / "out.csv"
-    r = subprocess.run([PY, "-m", "ground.cli", "replay", "--satellite", str(SAT), "--torques", str(inp),
-                        "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    header = out.read_text().splitlines()[0].split(",")
-    assert header == ["time_s", "wx_rad_s", "wy_rad_s", "wz_rad_s", "mrp1", "mrp2", "mrp3",
-                      "Omega1_rad_s", "Omega2_rad_s", "Omega3_rad_s", "Omega4_rad_s"]
-    got = np.loadtxt(out, delimiter=",", skiprows=1)
-    sat = load_satellite(SAT)
-    J, G, jrw = sat.J(), sat.G(), sat.wheels.inertia_kg_m2
-    x = sat.initial_state()
-    ref = [x.copy()]
-    for k in range(1, t.size):
-        sol = solve_ivp(_rhs, (t[k - 1], t[k]), x, args=(u[k - 1], J, G, jrw), method="DOP853",
-                        rtol=1e-12, atol=1e-14)
-        x = sol.y[:, -1]
-        ref.append(x.copy())
-    ref = np.array(ref)
-    assert np.allclose(got[:, 0], t)
-    err = np.abs(got[:, 1:] - ref) / (np.abs(ref) + 1e-3)
-    assert err.max() < 1e-6
-    assert np.abs(ref[:, 7:]).max() > 5.0           # the torques did move the wheels
-
-
-@pytest.mark.parametrize("body, line, words", [
-    ("time_s,u1_Nm,u2_Nm,u3_Nm\n0,0,0,0\n", 1, "missing column"),
-    ("time_s,u1_Nm,u2_Nm,u3_Nm,u4_Nm\n0,0,0,0,0\n0.1,0,nan,0,0\n", 3, "finite"),
-    ("time_s,u1_Nm,u2_Nm,u3_Nm,u4_Nm\n0,0,0,0,0\n0.1,0,0,0,0\n0.1,0,0,0,0\n", 4, "increase"),
-    ("time_s,u1_Nm,u2_Nm,u3_Nm,u4_Nm\n0,0,0,0,0\n0.1,0,abc,0,0\n", 3, "not a number"),
-])
-def test_replay_bad_csv_names_file_and_line_and_writes_nothing(tmp_path, body, line, words):
-    inp = tmp_path / "in.csv"
-    inp.write_text(body)
-    out = tmp_path / "out.csv"
-    r = subprocess.run([PY, "-m", "ground.cli", "replay", "--satellite", str(SAT), "--torques", str(inp),
-                        "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
-    assert r.returncode == 2
-    assert f"{inp}:{line}:" in r.stderr and words in r.stderr
-    assert not out.exists() and list(tmp_path.iterdir()) == [inp]
 
 
 def test_report_metrics_from_synthetic_series(tmp_path):

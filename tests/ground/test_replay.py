@@ -12,8 +12,9 @@ Promises checked, each against a computation of the test's own:
 - bad input of every kind the docstring lists is exit 2 with the file, the line and the
   reason, before anything is written: no output file, and an existing OUT.csv is left as it was.
 
-(tests/ground/test_models.py and tests/e2e/test_careless_input.py hold earlier replay tests
-through the console script; this module is the module's own.)
+(The replay tests that tests/ground/test_models.py held, a looser DOP853 comparison and four
+of the bad-input cases below, were folded in here; tests/e2e/test_careless_input.py keeps the
+careless-input cases through the console script.)
 """
 from __future__ import annotations
 
