@@ -9,6 +9,15 @@ from flightsw.ports import DriveCommandPayload, SystemStatePayload, WheelStatePa
 from flightsw.tasks import wheels
 
 
+
+def _spin(task, emu, clk, ticks: int = 60, dt_s: float = 0.05) -> None:
+    """The wheel task and its emulator, one step each per tick of the manual clock."""
+    for k in range(1, ticks + 1):
+        t = k * dt_s
+        clk.t_s = t
+        task.step(t)
+        emu.step(t)
+
 def test_build_run_and_log(tmp_path):
     import dataclasses, uuid
     cfg = FlightConfig(logging=LoggingConfig(dir=str(tmp_path)),
@@ -21,11 +30,7 @@ def test_build_run_and_log(tmp_path):
     assert len(ctx.extra_tasks) == 1 and ctx.extra_tasks[0].name == "emulator"
     emu = ctx.extra_tasks[0]
     ports.drive_cmd.velocity_rad_s[:] = [100, -100, -100, 100]
-    for k in range(1, 61):
-        t = k * 0.05
-        clk.t_s = t
-        task.step(t)
-        emu.step(t)
+    _spin(task, emu, clk)
     ws = ports.wheel_state
     assert ws.available.all()
     assert np.allclose(ws.speed_rad_s, [100, -100, -100, 100], atol=1.0)
@@ -65,11 +70,7 @@ def test_per_node_calibration_applied_both_ways(tmp_path):
     task = wheels.build(cfg, ports, ctx)
     emu = ctx.extra_tasks[0]
     ports.drive_cmd.velocity_rad_s[:] = [100, 100, 100, 100]
-    for k in range(1, 61):
-        t = k * 0.05
-        clk.t_s = t
-        task.step(t)
-        emu.step(t)
+    _spin(task, emu, clk)
     ws = ports.wheel_state
     assert abs(emu.speed_rad_s(1) - 100) < 1.0 and abs(emu.speed_rad_s(2) - 50) < 1.0
     assert np.allclose(ws.speed_rad_s, 100, atol=2.0)
