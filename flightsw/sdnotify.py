@@ -13,8 +13,10 @@
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
+import threading
 
 
 class Notifier:
@@ -72,6 +74,32 @@ class Notifier:
 
     def stopping(self, status: str | None = None) -> bool:
         return self.notify("STOPPING=1" + (f"\nSTATUS={status}" if status else ""))
+
+    @contextlib.contextmanager
+    def extending_start(self, every_s: float = 10.0, extend_s: float = 30.0):
+        """While the block runs (a long start-up step: the JIT warm-up on a cold cache), send
+        ``EXTEND_TIMEOUT_USEC=extend_s`` now and every ``every_s`` from a thread: systemd (and
+        the SIL runner waiting for ``READY=1``) then wait as long as the process shows it is
+        still at work, instead of killing a slow first boot at a fixed start timeout. No-op
+        without ``$NOTIFY_SOCKET``."""
+        if self._sock is None:
+            yield
+            return
+        msg = f"EXTEND_TIMEOUT_USEC={int(extend_s * 1e6)}".encode()
+        done = threading.Event()
+
+        def beat():
+            while True:
+                self.notify(msg)
+                if done.wait(every_s):
+                    return
+        th = threading.Thread(target=beat, name="sd-extend-start", daemon=True)
+        th.start()
+        try:
+            yield
+        finally:
+            done.set()
+            th.join(timeout=5.0)
 
     def close(self) -> None:
         if self._sock is not None:

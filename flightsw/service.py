@@ -298,14 +298,18 @@ def main(argv: list[str]) -> int:
     clock = LockstepClock(timeout_s=cfg.scheduler.lockstep_timeout_s,
                           lead_s=cfg.scheduler.lockstep_lead_s) if lockstep else WallClock()
 
+    notifier = Notifier()
     warm = {}
     if cfg.scheduler.warm_up:
         # JIT warm-up of the configured tasks' kernels, before anything of ours moves: no
         # compilation in the loop, even on a cold numba cache (a first boot compiles for
-        # seconds); reported in the "started" event
+        # seconds, minutes on a slow or busy machine: EXTEND_TIMEOUT_USEC keeps systemd's and
+        # the SIL runner's start timeout from killing it while it works); reported in the
+        # "started" event
         from flightsw.warmup import warm_up
         try:
-            warm["warm_up_s"] = round(warm_up(cfg), 3)
+            with notifier.extending_start():
+                warm["warm_up_s"] = round(warm_up(cfg), 3)
         except Exception as exc:          # noqa: BLE001 - never fatal: the loop compiles lazily then
             warm["warm_up_error"] = repr(exc)
     warm["numba"] = jitstats.summary()       # compiled here vs loaded from NUMBA_CACHE_DIR (install-time cache)
@@ -340,7 +344,6 @@ def main(argv: list[str]) -> int:
             return 2
         clock.attach(src)
 
-    notifier = Notifier()
     try:
         svc = Service(cfg, clock, topo, log, notifier, duration_s=args.duration, parent_pid=args.parent_pid)
         rt = setup_realtime(cfg.scheduler, log, cfg.source)

@@ -191,6 +191,19 @@ class DrivesProcess:
             self.hub.stdout.close()
 
 
+def extended_deadline(deadline: float, msg: str, now: float, limit: float) -> float:
+    """The READY=1 deadline after the sd_notify message ``msg``: systemd's meaning of
+    ``EXTEND_TIMEOUT_USEC=N`` (the service needs N µs more from now), never past ``limit``."""
+    for line in msg.split("\n"):
+        if line.startswith("EXTEND_TIMEOUT_USEC="):
+            try:
+                usec = int(line.split("=", 1)[1])
+            except ValueError:
+                continue
+            deadline = max(deadline, min(now + usec * 1e-6, limit))
+    return deadline
+
+
 class FlightProcess:
     """``flightsw run --config FILE`` in a subprocess; READY=1 is awaited on our own NOTIFY_SOCKET.
 
@@ -226,8 +239,13 @@ class FlightProcess:
         self._reader = threading.Thread(target=self._drain_notify, daemon=True)
         self._reader.start()
 
+    # a flight that keeps sending EXTEND_TIMEOUT_USEC (its JIT warm-up on a cold cache) is
+    # waited for up to this long past ready_timeout_s, no longer
+    MAX_EXTENSION_S = 900.0
+
     def _wait_ready(self, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
+        t0 = time.monotonic()
+        deadline = t0 + timeout_s
         self.notify.settimeout(0.2)
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
@@ -241,8 +259,12 @@ class FlightProcess:
             if "READY=1" in msg.split("\n"):
                 self.ready_at = time.monotonic()
                 return
+            deadline = extended_deadline(deadline, msg, time.monotonic(), t0 + timeout_s + self.MAX_EXTENSION_S)
         self.kill()
-        raise SilError(f"flightsw did not report READY=1 within {timeout_s:.0f} s")
+        waited = time.monotonic() - t0
+        raise SilError(f"flightsw did not report READY=1 within {waited:.0f} s"
+                       + (f" (it asked for more time than the {timeout_s:.0f} s start timeout)"
+                          if waited > timeout_s + 1.0 else ""))
 
     def _drain_notify(self) -> None:
         while True:

@@ -94,3 +94,51 @@ def test_service_ready_status_watchdog_only_while_progressing(tmp_path):
     gaps = [b - a for a, b in zip(wd, wd[1:])]
     assert max(gaps) >= 0.9                            # the hang: no ping while the loop was stuck
     assert sorted(gaps)[len(gaps) // 2] < 0.3          # otherwise at about half of WATCHDOG_USEC
+
+
+def test_extending_start_sends_extend_timeout_until_the_block_ends(tmp_path):
+    path = str(tmp_path / "notify.sock")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(path)
+    try:
+        n = Notifier(address=path)
+        with n.extending_start(every_s=0.05, extend_s=2.5):
+            time.sleep(0.3)
+        after = n.sent
+        time.sleep(0.2)
+        assert n.sent == after                              # the thread stopped with the block
+        msgs = _recv_all(srv, time.monotonic() + 0.5)
+    finally:
+        srv.close()
+    texts = [m for _, m in msgs]
+    assert set(texts) == {"EXTEND_TIMEOUT_USEC=2500000"}
+    assert 4 <= len(texts) <= 10                            # at once, then every 0.05 s for 0.3 s
+    with Notifier(environ={}).extending_start():            # no $NOTIFY_SOCKET: nothing, no thread
+        pass
+
+
+def test_service_asks_for_more_start_time_while_it_warms_up(tmp_path):
+    """A real `flightsw run` with the JIT warm-up on: EXTEND_TIMEOUT_USEC before READY=1 (a
+    cold-cache first boot may take longer than systemd's TimeoutStartSec), none after it."""
+    cfg = yaml.safe_load((ROOT / "config" / "test-empty.yaml").read_text())
+    cfg["scheduler"]["warm_up"] = True
+    p = tmp_path / "cfg.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    path = str(tmp_path / "notify.sock")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(path)
+    proc = subprocess.Popen([sys.executable, "-m", "flightsw.cli", "run", "--config", str(p), "--duration", "0.5"],
+                            cwd=ROOT, env={**os.environ, "NOTIFY_SOCKET": path},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        msgs = _recv_all(srv, time.monotonic() + 120, stop_on="STOPPING=1")
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        srv.close()
+    assert proc.returncode == 0, err
+    texts = [m for _, m in msgs]
+    ready = next(i for i, m in enumerate(texts) if m.startswith("READY=1"))
+    assert texts[0] == "EXTEND_TIMEOUT_USEC=30000000"
+    assert all(not m.startswith("EXTEND_TIMEOUT_USEC") for m in texts[ready:])
