@@ -1,4 +1,5 @@
 """sd_notify on real AF_UNIX datagram sockets (path and abstract), and from a real service process."""
+import contextlib
 import os
 import signal
 import socket
@@ -61,30 +62,38 @@ def test_no_socket_is_a_noop_and_watchdog_interval():
     assert Notifier(environ={"WATCHDOG_USEC": "2000000", "WATCHDOG_PID": str(os.getpid())}).watchdog_interval_s() == pytest.approx(1.0)
 
 
-def test_service_ready_status_watchdog_only_while_progressing(tmp_path):
-    """A real `flightsw run`: READY=1, STATUS=, WATCHDOG=1 every ~0.1 s, none while a task hangs the loop."""
-    cfg = yaml.safe_load((ROOT / "config" / "test-empty.yaml").read_text())
-    cfg["scheduler"]["rate_groups"][0]["tasks"] = ["idle", "sleep"]
-    cfg["scheduler"]["testing"] = {"sleep_s": 1.0, "sleep_every": 80}    # hangs ~1 s at t ~ 0.8 s
+@contextlib.contextmanager
+def _notified_service(tmp_path, cfg: dict, *args: str, **env):
+    """A real `flightsw run` of ``cfg`` with $NOTIFY_SOCKET on a socket of ours: (proc, srv);
+    the process is killed and the socket closed on the way out."""
     p = tmp_path / "cfg.yaml"
     p.write_text(yaml.safe_dump(cfg))
     path = str(tmp_path / "notify.sock")
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     srv.bind(path)
-    env = {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"}
-    proc = subprocess.Popen([sys.executable, "-m", "flightsw.cli", "run", "--config", str(p)], cwd=ROOT, env=env,
+    proc = subprocess.Popen([sys.executable, "-m", "flightsw.cli", "run", "--config", str(p), *args], cwd=ROOT,
+                            env={**os.environ, "NOTIFY_SOCKET": path, **env},
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
+        yield proc, srv
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        srv.close()
+
+
+def test_service_ready_status_watchdog_only_while_progressing(tmp_path):
+    """A real `flightsw run`: READY=1, STATUS=, WATCHDOG=1 every ~0.1 s, none while a task hangs the loop."""
+    cfg = yaml.safe_load((ROOT / "config" / "test-empty.yaml").read_text())
+    cfg["scheduler"]["rate_groups"][0]["tasks"] = ["idle", "sleep"]
+    cfg["scheduler"]["testing"] = {"sleep_s": 1.0, "sleep_every": 80}    # hangs ~1 s at t ~ 0.8 s
+    with _notified_service(tmp_path, cfg, WATCHDOG_USEC="200000") as (proc, srv):
         msgs = _recv_all(srv, time.monotonic() + 30, stop_on="READY=1")
         assert msgs and msgs[-1][1].startswith("READY=1"), msgs
         msgs += _recv_all(srv, time.monotonic() + 2.6)
         proc.send_signal(signal.SIGTERM)
         msgs += _recv_all(srv, time.monotonic() + 10, stop_on="STOPPING=1")
         out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        srv.close()
     assert proc.returncode == 0, err
     texts = [m for _, m in msgs]
     assert any("STATUS=mode=nominal" in m for m in texts)
@@ -103,7 +112,9 @@ def test_extending_start_sends_extend_timeout_until_the_block_ends(tmp_path):
     try:
         n = Notifier(address=path)
         with n.extending_start(every_s=0.05, extend_s=2.5):
-            time.sleep(0.3)
+            t_end = time.monotonic() + 30.0          # repeats: wait for 3 (load only slows them)
+            while n.sent < 3 and time.monotonic() < t_end:
+                time.sleep(0.01)
         after = n.sent
         time.sleep(0.2)
         assert n.sent == after                              # the thread stopped with the block
@@ -112,7 +123,7 @@ def test_extending_start_sends_extend_timeout_until_the_block_ends(tmp_path):
         srv.close()
     texts = [m for _, m in msgs]
     assert set(texts) == {"EXTEND_TIMEOUT_USEC=2500000"}
-    assert 4 <= len(texts) <= 10                            # at once, then every 0.05 s for 0.3 s
+    assert len(texts) == after >= 3                        # at once, then again until the block ended
     with Notifier(environ={}).extending_start():            # no $NOTIFY_SOCKET: nothing, no thread
         pass
 
@@ -122,21 +133,9 @@ def test_service_asks_for_more_start_time_while_it_warms_up(tmp_path):
     cold-cache first boot may take longer than systemd's TimeoutStartSec), none after it."""
     cfg = yaml.safe_load((ROOT / "config" / "test-empty.yaml").read_text())
     cfg["scheduler"]["warm_up"] = True
-    p = tmp_path / "cfg.yaml"
-    p.write_text(yaml.safe_dump(cfg))
-    path = str(tmp_path / "notify.sock")
-    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    srv.bind(path)
-    proc = subprocess.Popen([sys.executable, "-m", "flightsw.cli", "run", "--config", str(p), "--duration", "0.5"],
-                            cwd=ROOT, env={**os.environ, "NOTIFY_SOCKET": path},
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+    with _notified_service(tmp_path, cfg, "--duration", "0.5") as (proc, srv):
         msgs = _recv_all(srv, time.monotonic() + 120, stop_on="STOPPING=1")
         out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        srv.close()
     assert proc.returncode == 0, err
     texts = [m for _, m in msgs]
     ready = next(i for i, m in enumerate(texts) if m.startswith("READY=1"))
