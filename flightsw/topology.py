@@ -152,8 +152,12 @@ class BuildContext:
     can_bus: Any = None
     wheel_driver: Any = None
     emulator: Any = None
-    # tasks a builder brings along (e.g. the in-process EPOS4 emulator after the wheel task):
-    # the topology runs them right after the task whose builder appended them
+    # tasks a builder brings along (the in-process EPOS4 emulator, from the wheel task's
+    # builder): the topology runs them at the end of that task's rate group, after the group's
+    # own tasks. They stand for devices on the bus, which answer the master's SYNC while its
+    # cycle goes on: the group's telemetry (link_out) does not wait for them, and what they
+    # send is read at the next tick, as before (issue 14: in lockstep SIL the emulator's work
+    # then overlaps the ground's step instead of adding to the round trip)
     extra_tasks: list = field(default_factory=list)
 
     def __post_init__(self):
@@ -231,6 +235,7 @@ def build(cfg, clock, log=None, ports: Ports | None = None, tasks: Sequence[str]
     try:
         for g in cfg.scheduler.rate_groups:
             members[g.name] = group = []
+            devices = []                  # the builders' extra tasks: at the group's end
             for name in g.tasks:
                 if tasks is not None and name not in wanted:
                     continue
@@ -251,7 +256,8 @@ def build(cfg, clock, log=None, ports: Ports | None = None, tasks: Sequence[str]
                     if ename in built:
                         raise TopologyError(f"task {name!r} brought a task named {ename!r}, which exists already")
                     built[ename] = extra
-                    group.append(extra)
+                    devices.append(extra)
+            group.extend(devices)
     except BaseException:
         ctx.close_all()
         raise

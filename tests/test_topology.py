@@ -157,3 +157,32 @@ def test_build_context_has_declared_fields_only():
         ctx.extras = {}                                  # noqa: B018 - no free slots
     names = {f.name for f in dataclasses.fields(ctx)}
     assert {"link", "can_bus", "wheel_driver", "emulator", "recorders", "closers", "extra_tasks"} <= names
+
+
+def test_a_builders_extra_task_runs_at_the_end_of_its_rate_group():
+    """The in-process emulator stands for the drives on the bus: it answers the wheel task's
+    SYNC after the group's own tasks (link_out sends the tick's telemetry without waiting for
+    it); what it sends is read at the next tick either way."""
+    import types
+
+    from flightsw.config import RateGroupConfig
+
+    def device_owner(cfg, ports, ctx):
+        ctx.extra_tasks.append(types.SimpleNamespace(name="device", step=lambda t: None))
+        return types.SimpleNamespace(name="owner", step=lambda t: None)
+
+    def plain(name):
+        return lambda cfg, ports, ctx: types.SimpleNamespace(name=name, step=lambda t: None)
+
+    for name, b in (("owner", device_owner), ("after_1", plain("after_1")), ("after_2", plain("after_2"))):
+        topology.register_task(name, b)
+    try:
+        cfg = FlightConfig()
+        cfg = dataclasses.replace(cfg, scheduler=dataclasses.replace(
+            cfg.scheduler, rate_groups=(RateGroupConfig("io", tasks=("owner", "after_1", "after_2")),)))
+        topo = topology.build(cfg, None, None)
+        assert [t.name for t in topo.members["io"]] == ["owner", "after_1", "after_2", "device"]
+        assert list(topo.tasks) == ["owner", "device", "after_1", "after_2"]
+    finally:
+        for name in ("owner", "after_1", "after_2"):
+            topology.unregister_task(name)

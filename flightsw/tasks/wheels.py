@@ -2,7 +2,8 @@
 
 ``build(cfg, ports, ctx)`` creates the CAN bus (python-can, from ``cfg.can``), the in-process
 emulator when ``cfg.can.emulator`` is "builtin" or a truth-file path (on its own bus instance,
-registered with ``ctx.extra_tasks`` so the topology runs it right after this task), brings
+registered with ``ctx.extra_tasks`` so the topology runs it at the end of this task's rate
+group, like a device answering the SYNC while the master's cycle goes on), brings
 every drive up (outside the cycle), and returns the task.
 
 Each step: take the command from ``ports.drive_cmd`` (velocity rad/s, current A, or torque
