@@ -20,8 +20,24 @@ from hashlib import sha256
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
+
 from flightsw.link import wire
 from flightsw.link.auth import KeyRing, load_key_file
+
+
+def _floats(v) -> tuple:
+    """A vector as a tuple of Python floats (a float64 array's ``tolist``: no per-item numpy
+    scalar; anything else through ``float``)."""
+    if type(v) is np.ndarray and v.dtype == np.float64:
+        return tuple(v.tolist())
+    return tuple(map(float, v))
+
+
+_BODY = wire.TELEMETRY_SIZE - wire.TAG_SIZE
+# the per-wheel blocks whose first n values must be finite: speed, current, torque commanded,
+# torque applied, theta_hat (the commands echoed back are not checked)
+_CHECKED_BLOCKS = tuple(wire.TV_BLOCKS + wire.N_MAX * i for i in (0, 1, 2, 3, 6))
 
 
 class FlightLink:
@@ -55,10 +71,9 @@ class FlightLink:
         r_hat_N (unit position in ECI) and mean_motion_rad_s feed the controller's
         gravity-gradient term; the defaults (zeros) say "not known" and leave it off."""
         flags = (wire.FLAG_LOCKSTEP if lockstep else 0) | (wire.FLAG_SHUTDOWN if shutdown else 0)
-        est = wire.Estimate(float(t_sim_s), tuple(map(float, omega_BN_B)), tuple(map(float, sigma_BN)),
-                            tuple(map(float, sigma_RN)), tuple(map(float, omega_RN_R)),
-                            tuple(map(float, domega_RN_R)), int(mode), flags,
-                            tuple(map(float, r_hat_N)), float(mean_motion_rad_s))
+        est = wire.Estimate(float(t_sim_s), _floats(omega_BN_B), _floats(sigma_BN), _floats(sigma_RN),
+                            _floats(omega_RN_R), _floats(domega_RN_R), int(mode), flags,
+                            _floats(r_hat_N), float(mean_motion_rad_s))
         seq = self.seq
         self.seq += 1
         self.send_raw(self.encode(est, seq))
@@ -71,9 +86,9 @@ class FlightLink:
         buf = self._tx
         wire.pack_estimate(buf, est, key_id=self.keys.current.key_id if key_id is None else key_id,
                            seq=seq, timestamp_s=self._wall() if timestamp_s is None else timestamp_s)
-        body = bytes(buf[:wire.ESTIMATE_SIZE - wire.TAG_SIZE])
+        body = memoryview(buf)[:wire.ESTIMATE_SIZE - wire.TAG_SIZE]
         tag = hmac.new(self.keys.current.secret if secret is None else secret, body, sha256).digest()
-        return body + tag
+        return body.tobytes() + tag
 
     def send_raw(self, data: bytes) -> None:
         self.sock.sendto(data, self.flight_addr)
@@ -82,25 +97,30 @@ class FlightLink:
     def _check(self, data: memoryview, now_s: float) -> int | wire.Telemetry:
         if len(data) != wire.TELEMETRY_SIZE:
             return wire.R_WRONG_SIZE
-        h = wire.unpack_header(data)
-        if h.magic != wire.MAGIC:
+        v = wire.unpack_telemetry_values(data)          # header and payload, one unpack
+        if v[0] != wire.MAGIC:
             return wire.R_BAD_MAGIC
-        if h.version != wire.VERSION:
+        if v[1] != wire.VERSION:
             return wire.R_BAD_VERSION
-        if h.ptype != wire.TYPE_TELEMETRY:
+        if v[2] != wire.TYPE_TELEMETRY:
             return wire.R_BAD_TYPE
-        secret = self.keys.verify_key(h.key_id, now_s)
+        secret = self.keys.verify_key(v[3], now_s)
         if secret is None:
             return wire.R_UNKNOWN_KEY
-        body = bytes(data[:wire.TELEMETRY_SIZE - wire.TAG_SIZE])
-        if not hmac.compare_digest(hmac.new(secret, body, sha256).digest(),
-                                   bytes(data[wire.TELEMETRY_SIZE - wire.TAG_SIZE:wire.TELEMETRY_SIZE])):
+        if not hmac.compare_digest(hmac.new(secret, data[:_BODY], sha256).digest(), data[_BODY:]):
             return wire.R_BAD_MAC
-        t = wire.unpack_telemetry(data)
-        floats = [t.t_sim_s, t.t_flight_s, t.lambda_min, *t.speed_rad_s, *t.current_A,
-                  *t.torque_cmd_Nm, *t.torque_applied_Nm, *t.theta_hat, *t.residual_Nm]
-        if not all(math.isfinite(x) for x in floats):
+        # finite: the times, lambda_min, the residual and, for the packet's n wheels, speed,
+        # current, commanded and applied torque, theta_hat
+        n = min(int(v[wire.TV_N]), wire.N_MAX)
+        isfinite = math.isfinite
+        if not (isfinite(v[wire.TV_T_SIM]) and isfinite(v[wire.TV_T_FLIGHT])
+                and all(map(isfinite, v[wire.TV_LAMBDA:wire.TV_RESIDUAL + 3]))):
             return wire.R_NON_FINITE
+        for b in _CHECKED_BLOCKS:
+            if not all(map(isfinite, v[b:b + n])):
+                return wire.R_NON_FINITE
+        t = wire.telemetry_from_values(v)
+        h = t.header
         seq = h.seq
         if seq > self._highest:
             self._highest = seq

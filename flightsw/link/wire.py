@@ -623,20 +623,37 @@ def unpack_estimate(buf) -> tuple[Header, Estimate]:
                        p[16:19], p[19])
 
 
+# indices into unpack_telemetry_values(buf) (the header's 7 fields, then the payload's)
+TV_T_SIM, TV_T_FLIGHT, TV_N, TV_AVAILABLE = 7, 8, 9, 10
+TV_BLOCKS = 13            # 7 blocks of N_MAX: speed, current, torque cmd, torque applied,
+TV_LAMBDA = TV_BLOCKS + 7 * N_MAX      # velocity cmd, current cmd, theta_hat; then lambda_min,
+TV_RESIDUAL = TV_LAMBDA + 1            # residual (3), sigma_BR (3), the timing and counters
+
+
+def unpack_telemetry_values(buf) -> tuple:
+    """The fields of a TELEMETRY packet (without its tag) as one flat tuple (``TV_*`` indices)."""
+    return _TLM_FMT.unpack_from(buf, 0)
+
+
 def unpack_telemetry(buf) -> Telemetry:
-    v = _TLM_FMT.unpack_from(buf, 0)
+    return telemetry_from_values(_TLM_FMT.unpack_from(buf, 0))
+
+
+def telemetry_from_values(v: tuple) -> Telemetry:
+    """:class:`Telemetry` of :func:`unpack_telemetry_values`'s tuple (the per-wheel arrays are
+    rows of one (7, N_MAX) array, cut to the packet's n wheels)."""
     h = Header(*v[:7])
     p = v[7:]
     t_sim, t_fl, n, avail, safe, reason = p[:6]
-    arrs = [np.array(p[6 + 6 * i: 12 + 6 * i]) for i in range(7)]
-    q = p[48:]
+    arrs = np.array(p[6:6 + 7 * N_MAX]).reshape(7, N_MAX)
+    q = p[6 + 7 * N_MAX:]
     n = min(int(n), N_MAX)
     return Telemetry(
         header=h, t_sim_s=t_sim, t_flight_s=t_fl, n=n,
         available=tuple(bool(avail >> i & 1) for i in range(n)), safe_mode=bool(safe),
-        safe_reason=reason, speed_rad_s=arrs[0][:n], current_A=arrs[1][:n],
-        torque_cmd_Nm=arrs[2][:n], torque_applied_Nm=arrs[3][:n], velocity_cmd_rad_s=arrs[4][:n],
-        current_cmd_A=arrs[5][:n], theta_hat=arrs[6][:n], lambda_min=q[0],
+        safe_reason=reason, speed_rad_s=arrs[0, :n], current_A=arrs[1, :n],
+        torque_cmd_Nm=arrs[2, :n], torque_applied_Nm=arrs[3, :n], velocity_cmd_rad_s=arrs[4, :n],
+        current_cmd_A=arrs[5, :n], theta_hat=arrs[6, :n], lambda_min=q[0],
         residual_Nm=np.array(q[1:4]), sigma_BR=np.array(q[4:7]), ctrl_exec_last_us=q[7],
         ctrl_exec_max_us=q[8], latency_p99_us=q[9], missed_ticks=q[10], overruns=q[11],
         estimate_seq=q[12], safe_entries=q[13], rejected_total=q[14])
