@@ -58,6 +58,7 @@ import yaml
 
 from flightsw import topology
 from flightsw.configschema import to_dict
+from flightsw.control.mrp import subtract as mrp_subtract
 from flightsw.link.auth import write_key_file
 from flightsw.netutil import free_udp_port
 from ground.dynamics import Propagator
@@ -366,9 +367,8 @@ def make_estimator(kind: str, sc, seed: int, dt_s: float):
 
 def _attitude_error_deg(sigma_hat, sigma_true) -> float:
     """Angle of the rotation between two MRP attitudes, degrees."""
-    from flightsw.control.mrp import subtract
-    e = subtract(np.asarray(sigma_hat, float), np.asarray(sigma_true, float))
-    return math.degrees(4.0 * math.atan(float(np.linalg.norm(e))))
+    e = mrp_subtract(np.asarray(sigma_hat, float), np.asarray(sigma_true, float))
+    return math.degrees(4.0 * math.atan(math.sqrt(e @ e)))       # (= np.linalg.norm(e))
 
 
 # --------------------------------------------------------------------------------------------
@@ -786,8 +786,8 @@ class SilLoop:
         self.g_ctl.step(t); self.g_fi.step(t); self.g_cc.step(t)
         self.f_u = np.asarray(tlm.torque_cmd_Nm[:n]); self.f_ua = np.asarray(tlm.torque_applied_Nm[:n])
         self.f_th = np.asarray(tlm.theta_hat[:n])
-        self.du = float(np.max(np.abs(gports.torque_cmd.u_Nm - self.f_u)))
-        self.dth = float(np.max(np.abs(g_ctl_theta(gports) - self.f_th)))
+        self.du = float(np.abs(gports.torque_cmd.u_Nm - self.f_u).max())
+        self.dth = float(np.abs(g_ctl_theta(gports) - self.f_th).max())
 
     # ---- 5. the records -----------------------------------------------------------------
     def record(self, k: int, t: float, tlm, ground_drives: bool) -> None:
@@ -819,7 +819,8 @@ class SilLoop:
         row[3 * n:4 * n] = gports.torque_applied.u_Nm if ground_drives else self.f_ua
         b = 4 * n
         row[b] = _attitude_error_deg(self.s_hat, x[3:6])
-        row[b + 1] = float(np.linalg.norm(self.w_hat - x[0:3]))
+        dw = self.w_hat - x[0:3]
+        row[b + 1] = math.sqrt(dw @ dw)                                  # |w_hat - w|
         row[b + 2] = tlm.ctrl_exec_last_us
         row[b + 3] = float(tlm.safe_mode)
         row[b + 4] = self.du
@@ -838,7 +839,8 @@ class SilLoop:
             self.plant.motor_torque_from(self.gports.drive_cmd)
         elif opts.wheel_feedback == "commanded":
             if self.velocity_mode:
-                cmd = np.clip(np.asarray(tlm.velocity_cmd_rad_s[:n], float), -self.max_speed, self.max_speed)
+                cmd = np.minimum(np.maximum(np.asarray(tlm.velocity_cmd_rad_s[:n], float), -self.max_speed),
+                                 self.max_speed)                         # (np.clip, without its wrapper)
                 prop.m[:] = -jrw * (cmd - x[6:]) / dt
             else:
                 prop.m[:] = -Kt * np.asarray(tlm.current_cmd_A[:n], float)
@@ -884,7 +886,8 @@ class SilLoop:
 
     def check_diverged(self, t: float) -> None:
         x = self.x
-        if not np.all(np.isfinite(x)) or float(np.linalg.norm(x[0:3])) > 10.0:
+        w = x[0:3]
+        if not np.isfinite(x).all() or math.sqrt(w @ w) > 10.0:
             self.prog.done()
             raise SilError(f"the simulation diverged at t = {t:.1f} s (|omega| = "
                            f"{float(np.linalg.norm(x[0:3])):.3g} rad/s) with wheel feedback "
