@@ -9,8 +9,8 @@ from scipy.linalg import expm
 
 from flightsw.control import mrp
 from ground.environment import Environment
-from ground.mekf import (MEKF, attitude_error, dcm_to_quat, mrp_to_quat, quat_to_dcm, quat_to_mrp,
-                         skew)
+from ground.mekf import (MEKF, SensorsAndMekf, attitude_error, dcm_to_quat, mrp_to_quat, quat_to_dcm,
+                         quat_to_mrp, skew)
 from ground.orbit import OrbitConfig, orbit_rv
 from ground.sensors import SensorConfig, SensorSuite
 
@@ -172,3 +172,232 @@ def test_sensors_and_mekf_wrapper_tracks_truth():
     assert np.mean(errs[-500:]) < math.radians(0.05)
     assert np.linalg.norm(est.omega_BN_B - w) < 1e-4
     assert np.linalg.norm(est.bias_error_rad_s) < 2e-5
+
+
+# ---- the compiled filter against the numpy filter it replaced ------------------------------------
+# The reference: ground/mekf.py's numpy implementation as of a133e2a (propagate, update_vector,
+# _reset, and the wrapper's update), copied here so the kernels are checked against an
+# independent statement of the same math.
+
+def _skew_np(v):
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _dcm_np(q):
+    e = np.asarray(q[:3])
+    q4 = q[3]
+    return (q4 * q4 - e @ e) * np.eye(3) + 2.0 * np.outer(e, e) - 2.0 * q4 * _skew_np(e)
+
+
+class _NumpyMEKF(MEKF):
+    """MEKF with the numpy propagate / update_vector / _reset (new arrays at each step)."""
+
+    def propagate(self, omega_meas_B, dt):
+        I3 = np.eye(3)
+        w = np.asarray(omega_meas_B, dtype=float) - self.b
+        self.omega_hat = w
+        wn = float(np.linalg.norm(w))
+        if wn > 1e-15:
+            c = math.cos(0.5 * wn * dt)
+            psi = math.sin(0.5 * wn * dt) * w / wn
+        else:
+            c = 1.0
+            psi = 0.5 * dt * w
+        Om = np.empty((4, 4))
+        Om[:3, :3] = c * I3 - _skew_np(psi)
+        Om[:3, 3] = psi
+        Om[3, :3] = -psi
+        Om[3, 3] = c
+        q = Om @ self.q
+        self.q = q / np.linalg.norm(q)
+        W = _skew_np(w)
+        W2 = W @ W
+        if wn * dt > 1e-6:
+            s, co = math.sin(wn * dt), math.cos(wn * dt)
+            P11 = I3 - W * s / wn + W2 * (1.0 - co) / wn ** 2
+            P12 = W * (1.0 - co) / wn ** 2 - I3 * dt - W2 * (wn * dt - s) / wn ** 3
+        else:
+            P11 = I3 - W * dt + 0.5 * W2 * dt * dt
+            P12 = -I3 * dt + 0.5 * W * dt * dt - W2 * dt ** 3 / 6.0
+        Phi = np.eye(6)
+        Phi[:3, :3] = P11
+        Phi[:3, 3:] = P12
+        Q = np.zeros((6, 6))
+        Q[:3, :3] = (self.sv2 * dt + self.su2 * dt ** 3 / 3.0) * I3
+        Q[:3, 3:] = Q[3:, :3] = -0.5 * self.su2 * dt * dt * I3
+        Q[3:, 3:] = self.su2 * dt * I3
+        P = Phi @ self.P @ Phi.T + Q
+        self.P = 0.5 * (P + P.T)
+        self.propagations += 1
+
+    def update_vector(self, b_meas_B, r_N, sigma_rad):
+        b = np.asarray(b_meas_B, dtype=float)
+        b = b / np.linalg.norm(b)
+        r = np.asarray(r_N, dtype=float)
+        r = r / np.linalg.norm(r)
+        bh = _dcm_np(self.q) @ r
+        H = np.zeros((3, 6))
+        H[:, :3] = _skew_np(bh)
+        R = sigma_rad ** 2 * np.eye(3)
+        S = H @ self.P @ H.T + R
+        K = self.P @ H.T @ np.linalg.inv(S)
+        res = b - bh
+        dx = K @ res
+        IKH = np.eye(6) - K @ H
+        P = IKH @ self.P @ IKH.T + K @ R @ K.T
+        self.P = 0.5 * (P + P.T)
+        self._reset(dx)
+        self.updates += 1
+        return res
+
+    def _reset(self, dx):
+        dth = dx[:3]
+        e, q4 = self.q[:3], self.q[3]
+        Xi = np.empty((4, 3))
+        Xi[:3, :] = q4 * np.eye(3) + _skew_np(e)
+        Xi[3, :] = -e
+        q = self.q + 0.5 * Xi @ dth
+        self.q = q / np.linalg.norm(q)
+        self.b = self.b + dx[3:]
+
+
+def _agreement(new, ref):
+    """(max |dq|, max |db|, max |dP_ij| / sqrt(P_ii P_jj)) of two filters (the last one relative
+    per element, on the scale of each entry's standard deviations)."""
+    dq = np.abs(new.q - ref.q).max()
+    db = np.abs(new.b - ref.b).max()
+    sd = np.sqrt(np.diag(ref.P))
+    dP = (np.abs(new.P - ref.P) / np.outer(sd, sd)).max()
+    return dq, db, dP
+
+
+def test_compiled_filter_equals_the_numpy_filter():
+    """2400 steps (240 s at 10 Hz) of a tumbling body (about 1 deg/s, rates varying), gyro / mag /
+    sun readings from the sensor models (seeded), fed to the compiled filter and to the numpy
+    reference: q, b and P agree at every step (measured, seeds 21 to 26: q within 3e-15, b within
+    6e-16, P within 5e-14 relative; the summation order differs, the math is the same)."""
+    rng = np.random.default_rng(21)
+    scfg = SensorConfig(seed=21)
+    sens = SensorSuite(scfg, Environment())
+    el = OrbitConfig().elements()
+    r_N, v_N = np.zeros(3), np.zeros(3)
+    A = quat_to_dcm(_rand_quat(rng))
+    q0 = dcm_to_quat((np.eye(3) - skew(rng.normal(0.0, 0.02, 3))) @ A)
+    args = dict(q0=q0, att_sigma0_rad=0.02, bias_sigma0_rad_s=scfg.gyro_bias0_sigma_rad_s)
+    new = MEKF(scfg.gyro_arw, scfg.gyro_rrw, **args)
+    ref = _NumpyMEKF(scfg.gyro_arw, scfg.gyro_rrw, **args)
+    w0 = rng.normal(0.0, 0.01, 3)
+    ph = rng.uniform(0, 2 * math.pi, 3)
+    worst = np.zeros(3)
+    dt = 0.1
+    for k in range(2400):
+        t = k * dt
+        w = w0 + 5e-3 * np.sin(0.05 * t + ph)
+        orbit_rv(t, el, r_N, v_N)
+        if sens.due("mag", t):
+            Bm, BN = sens.mag.measure(t, A, r_N)
+            sig = scfg.mag_noise_nT / np.linalg.norm(BN)
+            np.testing.assert_allclose(new.update_vector(Bm, BN, sig), ref.update_vector(Bm, BN, sig),
+                                       rtol=0, atol=1e-12)
+        if sens.due("sun", t):
+            u = sens.sun.measure(A, r_N)
+            if u is not None:
+                new.update_vector(u, sens.env.sun_N, scfg.sun_noise_rad)
+                ref.update_vector(u, sens.env.sun_N, scfg.sun_noise_rad)
+        sens.due("gyro", t)
+        z = sens.gyro.measure(w)
+        new.propagate(z, dt)
+        ref.propagate(z, dt)
+        worst = np.maximum(worst, _agreement(new, ref))
+        A = _rodrigues(w, dt) @ A
+    print(f"max |dq| {worst[0]:.2e}, max |db| {worst[1]:.2e}, max relative |dP| {worst[2]:.2e}")
+    assert new.updates == ref.updates >= 900 and new.propagations == ref.propagations == 2400
+    assert worst[0] <= 1e-12 and worst[1] <= 1e-12 and worst[2] <= 1e-9
+    np.testing.assert_allclose(new.A, _dcm_np(ref.q), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(new.omega_BN_B, ref.omega_hat, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(new.sigma_BN, quat_to_mrp(ref.q), rtol=0, atol=1e-12)
+
+
+def test_compiled_propagation_small_and_zero_rate_branches():
+    """The small-angle transition (|w| dt <= 1e-6) and the zero-rate quaternion step."""
+    rng = np.random.default_rng(22)
+    q0 = _rand_quat(rng)
+    new = MEKF(1e-5, 1e-7, q0=q0, bias0=[1e-3, -2e-3, 5e-4])
+    ref = _NumpyMEKF(1e-5, 1e-7, q0=q0, bias0=[1e-3, -2e-3, 5e-4])
+    for z in ([1e-3 + 3e-6, -2e-3, 5e-4 - 4e-6], [1e-3, -2e-3, 5e-4], [0.02, -0.01, 0.03]):
+        for _ in range(20):
+            new.propagate(z, 0.1)
+            ref.propagate(np.array(z), 0.1)
+        dq, db, dP = _agreement(new, ref)
+        assert dq <= 1e-15 and db == 0.0 and dP <= 1e-12
+
+
+class _NumpySensorsAndMekf(SensorsAndMekf):
+    """The wrapper's update as it was, on the numpy filter."""
+
+    def update(self, t_s, x, r_N):
+        x = np.asarray(x, dtype=float)
+        omega_true = x[0:3]
+        A_true = mrp.C(x[3:6])
+        s = self.sensors
+        if self.filter is None:
+            d0 = self._rng.normal(0.0, self.att_sigma0_rad, 3)
+            self.filter = _NumpyMEKF(self.cfg.gyro_arw, self.cfg.gyro_rrw,
+                                     q0=dcm_to_quat((np.eye(3) - _skew_np(d0)) @ A_true),
+                                     att_sigma0_rad=self.att_sigma0_rad,
+                                     bias_sigma0_rad_s=max(self.cfg.gyro_bias0_sigma_rad_s, 1e-9))
+            self._t_prop = t_s
+        f = self.filter
+        if self._z is not None and t_s > self._t_prop:
+            f.propagate(self._z, t_s - self._t_prop)
+            self._t_prop = t_s
+        if s.due("mag", t_s):
+            Bm, BN = s.mag.measure(t_s, A_true, r_N)
+            f.update_vector(Bm, BN, max(self.cfg.mag_noise_nT, 1e-3) / np.linalg.norm(BN))
+        if s.due("sun", t_s):
+            u = s.sun.measure(A_true, r_N)
+            if u is not None:
+                f.update_vector(u, s.env.sun_N, max(self.cfg.sun_noise_rad, 1e-9))
+        if s.due("gyro", t_s):
+            self._z = s.gyro.measure(omega_true)
+        if self._z is not None:
+            self.omega_BN_B[:] = self._z - f.b
+        self.sigma_BN[:] = quat_to_mrp(f.q)
+        e = attitude_error(A_true, _dcm_np(f.q))
+        self.attitude_error_rad = float(np.linalg.norm(e))
+        self.att_sigma_rad = np.sqrt(np.diag(f.P[:3, :3]))
+        self.bias_error_rad_s = s.gyro.bias_rad_s - f.b
+        self.last_error = e
+
+
+def test_sensors_and_mekf_outputs_equal_the_numpy_wrapper():
+    """The wrapper's outputs over 2000 steps at 10 Hz (truth rotating, orbit through eclipse
+    or not), compiled against the numpy wrapper, with the same seeds; omega_BN_B and sigma_BN
+    stay the same arrays (callers hold them)."""
+    new = SensorsAndMekf(None, seed=5, dt_s=0.1)
+    ref = _NumpySensorsAndMekf(None, seed=5, dt_s=0.1)
+    w_out, s_out = new.omega_BN_B, new.sigma_BN
+    rng = np.random.default_rng(6)
+    A = quat_to_dcm(_rand_quat(rng))
+    el = OrbitConfig().elements()
+    r_N, v_N = np.zeros(3), np.zeros(3)
+    w0 = np.array([0.0017, 0.0087, 0.0017])
+    worst = 0.0
+    for k in range(2000):
+        t = 0.1 * k
+        w = w0 + 1e-3 * np.sin(0.02 * t)
+        orbit_rv(t, el, r_N, v_N)
+        x = np.concatenate([w, quat_to_mrp(dcm_to_quat(A))])
+        new.update(t, x, r_N)
+        ref.update(t, x, r_N)
+        for a, b in ((new.omega_BN_B, ref.omega_BN_B), (new.sigma_BN, ref.sigma_BN),
+                     (new.last_error, ref.last_error), (new.att_sigma_rad, ref.att_sigma_rad),
+                     (new.bias_error_rad_s, ref.bias_error_rad_s),
+                     (new.attitude_error_rad, ref.attitude_error_rad)):
+            worst = max(worst, float(np.abs(np.asarray(a) - b).max()))
+        A = _rodrigues(w, 0.1) @ A
+    print(f"max output difference {worst:.2e}")
+    assert worst <= 1e-12
+    assert new.omega_BN_B is w_out and new.sigma_BN is s_out
+    assert new.filter.updates == ref.filter.updates and new.filter.propagations == 1999
+    assert isinstance(new.attitude_error_rad, float)
