@@ -401,3 +401,61 @@ def test_sensors_and_mekf_outputs_equal_the_numpy_wrapper():
     assert new.omega_BN_B is w_out and new.sigma_BN is s_out
     assert new.filter.updates == ref.filter.updates and new.filter.propagations == 1999
     assert isinstance(new.attitude_error_rad, float)
+
+
+_NOJIT_RUN = r"""
+import sys
+import numpy as np
+from flightsw import kernels
+from ground.mekf import SensorsAndMekf, dcm_to_quat, quat_to_dcm, quat_to_mrp
+from ground.orbit import OrbitConfig, orbit_rv
+est = SensorsAndMekf(None, seed=8, dt_s=0.1)
+el = OrbitConfig().elements()
+r_N, v_N = np.zeros(3), np.zeros(3)
+rng = np.random.default_rng(9)
+q = rng.normal(size=4)
+A = quat_to_dcm(q / np.linalg.norm(q))
+rows = []
+for k in range(300):
+    t = 0.1 * k
+    w = np.array([0.01, -0.02, 0.015]) + 2e-3 * np.sin(0.05 * t)
+    orbit_rv(t, el, r_N, v_N)
+    est.update(t, np.concatenate([w, quat_to_mrp(dcm_to_quat(A))]), r_N)
+    f = est.filter
+    rows.append(np.concatenate([f.q, f.b, f.P.ravel(), est.omega_BN_B, est.sigma_BN, est.last_error,
+                                est.att_sigma_rad, est.bias_error_rad_s, [est.attitude_error_rad]]))
+    th = 0.1 * np.linalg.norm(w)
+    W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) / np.linalg.norm(w)
+    A = (np.eye(3) - np.sin(th) * W + (1 - np.cos(th)) * W @ W) @ A
+np.save(sys.argv[1], np.array(rows))
+print("jit" if kernels.JIT else "python")
+"""
+
+
+def test_kernels_in_plain_python_equal_the_compiled_ones(tmp_path):
+    """The wrapper over 300 steps (30 s, 60 magnetometer and sun updates) with NUMBA_DISABLE_JIT=1
+    gives the compiled result (each run in its own process: the switch is read at numba's import;
+    measured: bit for bit)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[2]
+    res = {}
+    for jit in (True, False):
+        out = tmp_path / f"{jit}.npy"
+        env = dict(os.environ)
+        env.pop("NUMBA_DISABLE_JIT", None)
+        if not jit:
+            env["NUMBA_DISABLE_JIT"] = "1"
+        env["PYTHONPATH"] = str(root) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        r = subprocess.run([sys.executable, "-c", _NOJIT_RUN, str(out)], env=env, cwd=root,
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert r.stdout.split()[-1] == ("jit" if jit else "python")
+        res[jit] = np.load(out)
+    assert res[True].shape == res[False].shape == (300, 4 + 3 + 36 + 16)
+    assert np.all(np.isfinite(res[False]))
+    d = np.abs(res[True] - res[False]).max()
+    print(f"plain Python vs compiled: max difference {d:.1e}")
+    assert d <= 1e-12
