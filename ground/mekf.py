@@ -245,14 +245,14 @@ def mekf_update_vector(q, b, P, b_meas, r_N, sigma, sigma_per_r, res, A, H, S, P
     bn = math.sqrt(b_meas[0] * b_meas[0] + b_meas[1] * b_meas[1] + b_meas[2] * b_meas[2])
     rn = math.sqrt(r_N[0] * r_N[0] + r_N[1] * r_N[1] + r_N[2] * r_N[2])
     sig = sigma + sigma_per_r / rn
-    r2 = sig ** 2
+    var = sig ** 2                                # R = var I
     quat_to_dcm_into(q, A)
     r0 = r_N[0] / rn
     r1 = r_N[1] / rn
-    rr2 = r_N[2] / rn
-    h0 = A[0, 0] * r0 + A[0, 1] * r1 + A[0, 2] * rr2
-    h1 = A[1, 0] * r0 + A[1, 1] * r1 + A[1, 2] * rr2
-    h2 = A[2, 0] * r0 + A[2, 1] * r1 + A[2, 2] * rr2
+    r2 = r_N[2] / rn
+    h0 = A[0, 0] * r0 + A[0, 1] * r1 + A[0, 2] * r2
+    h1 = A[1, 0] * r0 + A[1, 1] * r1 + A[1, 2] * r2
+    h2 = A[2, 0] * r0 + A[2, 1] * r1 + A[2, 2] * r2
     res[0] = b_meas[0] / bn - h0
     res[1] = b_meas[1] / bn - h1
     res[2] = b_meas[2] / bn - h2
@@ -278,7 +278,7 @@ def mekf_update_vector(q, b, P, b_meas, r_N, sigma, sigma_per_r, res, A, H, S, P
             acc = 0.0
             for k in range(3):
                 acc += PHt[k, i] * H[j, k]
-            S[i, j] = acc + (r2 if i == j else 0.0)
+            S[i, j] = acc + (var if i == j else 0.0)
     # S^-1 by cofactors (S is symmetric positive definite)
     c00 = S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1]
     c01 = S[1, 2] * S[2, 0] - S[1, 0] * S[2, 2]
@@ -330,8 +330,8 @@ def mekf_update_vector(q, b, P, b_meas, r_N, sigma, sigma_per_r, res, A, H, S, P
             kij = 0.0
             kji = 0.0
             for k in range(3):
-                kij += K[i, k] * r2 * K[j, k]
-                kji += K[j, k] * r2 * K[i, k]
+                kij += K[i, k] * var * K[j, k]
+                kji += K[j, k] * var * K[i, k]
             v = 0.5 * ((vij + kij) + (vji + kji))
             P[i, j] = v
             P[j, i] = v
