@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 import struct
 import threading
+from operator import itemgetter
 from typing import Optional
 
 import can
@@ -469,14 +470,15 @@ class _Node:
                 fmt += o.fmt.lstrip("<")
                 pos = pos or o.index == od.POSITION_ACTUAL
             st = struct.Struct(fmt) if ok else None
-            c = (tuple(keys), st, self._map_length(map_index), pos) if ok else False
+            get = _values_getter(keys)
+            c = (tuple(keys), st, self._map_length(map_index), pos, get) if ok else False
             self._pdo_maps[map_index] = c
         return c or None
 
     def _apply_rpdo(self, n: int, data: bytes):
         c = self._compiled_map(od.RPDO_MAP + n)
         if c is not None:
-            keys, st, length, _ = c
+            keys, st, length, _, _ = c
             cw = None
             odict = self.od
             for key, v in zip(keys, st.unpack_from(data)):
@@ -561,11 +563,11 @@ class _Node:
             if c is None:
                 self._send_tpdo(n, cob)
                 continue
-            keys, st, _, pos = c
+            _, st, _, pos, get = c
             if pos:
                 self.update_position()
             if self.on_bus:
-                self.emu._send(cob & 0x7FF, st.pack(*[odict[k] for k in keys]))
+                self.emu._send(cob & 0x7FF, st.pack(*get(odict)))
 
     def _send_tpdos(self, event: bool):
         for n in range(4):
@@ -596,11 +598,10 @@ class _Node:
         mi = od.TPDO_MAP + n
         c = self._compiled_map(mi)
         if c is not None:
-            keys, st, _, pos = c
+            _, st, _, pos, get = c
             if pos:
                 self.update_position()
-            odict = self.od
-            self.send(cob & 0x7FF, st.pack(*[odict[k] for k in keys]))
+            self.send(cob & 0x7FF, st.pack(*get(self.od)))
             return
         out = bytearray()
         for k in range(1, self.od[(mi, 0)] + 1):
@@ -654,6 +655,16 @@ _K_CUR_AVG, _K_CUR = (od.CURRENT_ACTUAL, 1), (od.CURRENT_ACTUAL, 2)
 _K_RATED, _K_KT, _K_TORQUE = (od.MOTOR_RATED_TORQUE, 0), (od.MOTOR_DATA, 5), (od.TORQUE_ACTUAL, 0)
 _K_RPDO_COB = tuple((od.RPDO_COMM + n, 1) for n in range(4))
 _SYNC_PLAN = "sync TxPDO plan"            # its key in _Node._pdo_maps (the map indices are ints)
+
+
+def _values_getter(keys):
+    """od -> the values of ``keys`` in order, as a tuple (one C call for two keys or more)."""
+    if len(keys) > 1:
+        return itemgetter(*keys)
+    if keys:
+        one = itemgetter(keys[0])
+        return lambda od_: (one(od_),)
+    return lambda od_: ()
 
 
 def _clip_i32(v: int) -> int:
@@ -770,6 +781,14 @@ class Epos4Emulator:
             self.events_applied.append((now, ev.node_id, ev.kind))
 
     def _send(self, cob_id: int, data: bytes):
+        # on the in-process bus: the frame by ID and payload (no Message of ours to copy)
+        send_frame = getattr(self.bus, "send_frame", None)
+        if send_frame is not None:
+            try:
+                send_frame(cob_id, data)
+            except can.CanError:
+                self.counters["send_errors"] += 1
+            return
         # a Message filled through its slots: can.Message()'s argument checks were a third of
         # the cost of a TxPDO (a fresh one per frame: fault injection may send from another
         # thread than the emulator's loop)

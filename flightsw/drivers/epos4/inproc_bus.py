@@ -79,6 +79,35 @@ class InProcessBus(can.BusABC):
             if bus._waiting:              # a receiver blocked in recv(timeout > 0)
                 bus._ready.set()
 
+    def send_frame(self, arbitration_id: int, data: bytes) -> None:
+        """``send`` of a standard-ID data frame (not FD, no flags) given by its ID and payload:
+        what each receiver gets is the Message ``send`` would make of it, without the sender's
+        own Message (the emulated drives send ~8 frames per SYNC this way; issue 14)."""
+        if not self._open:
+            raise can.CanOperationError("bus is shut down")
+        ts = 0.0 if self.preserve_timestamps else _monotonic()   # (as send() of a Message stamped 0.0)
+        data = bytes(data)
+        dlc = len(data)
+        for bus in self._peers:
+            if bus is self and not self.receive_own_messages:
+                continue
+            m = _new(_Message)
+            m.timestamp = ts
+            m.arbitration_id = arbitration_id
+            m.is_extended_id = False
+            m.is_remote_frame = False
+            m.is_error_frame = False
+            m.channel = bus.channel_id
+            m.dlc = dlc
+            m.data = data
+            m.is_fd = False
+            m.is_rx = bus is not self
+            m.bitrate_switch = False
+            m.error_state_indicator = False
+            bus._queue.append(m)
+            if bus._waiting:
+                bus._ready.set()
+
     def recv(self, timeout: Optional[float] = None) -> Optional[can.Message]:
         """BusABC.recv, with a fast path for a frame already queued on a bus without filters
         (each of the SIL's ~13 frames per SYNC otherwise pays BusABC.recv's timing, filter and

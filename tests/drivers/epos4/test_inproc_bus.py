@@ -58,3 +58,32 @@ def test_a_shut_down_bus_leaves_the_channel_and_refuses_to_send():
     assert c.recv(0).arbitration_id == 2
     a.shutdown()
     c.shutdown()
+
+
+SLOTS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel", "dlc",
+         "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
+
+
+@pytest.mark.parametrize("payload", [b"", b"\x05", bytes(range(8))])
+def test_send_frame_delivers_what_send_of_the_same_frame_delivers(payload):
+    """The emulated drives' fast path: by ID and payload, the receivers get the Message that
+    send() of a standard data frame gives them (every slot; data as bytes; a fresh object)."""
+    a, b, c = _bus("t4"), _bus("t4"), _bus("t4")
+    try:
+        m = can.Message(arbitration_id=0x1A3, data=bytearray(payload), is_extended_id=False)
+        a.send(m)
+        via_send = [b.recv(0), c.recv(0)]
+        a.send_frame(0x1A3, bytearray(payload))
+        via_frame = [b.recv(0), c.recv(0)]
+        assert a.recv(0) is None and b.recv(0) is None and c.recv(0) is None
+        for x, y in zip(via_send, via_frame):
+            assert x is not y and x is not None and y is not None
+            assert {k: getattr(x, k) for k in SLOTS} == {k: getattr(y, k) for k in SLOTS}
+            assert type(y.data) is bytes and y.data == x.data == payload
+            assert abs(y.timestamp - x.timestamp) < 5.0
+        a.shutdown()
+        with pytest.raises(can.CanOperationError):
+            a.send_frame(0x1A3, payload)
+    finally:
+        for x in (b, c):
+            x.shutdown()
