@@ -93,6 +93,20 @@ def attitude_error(A_true, A_est) -> np.ndarray:
 
 # ---- kernels (the filter's arithmetic; explicit loops, results in the caller's arrays) --------
 
+@kernel(inline="always")
+def skew_into(M, x, y, z):
+    """M[:3, :3] = [v x] for v = (x, y, z) (the rest of M untouched)."""
+    M[0, 0] = 0.0
+    M[0, 1] = -z
+    M[0, 2] = y
+    M[1, 0] = z
+    M[1, 1] = 0.0
+    M[1, 2] = -x
+    M[2, 0] = -y
+    M[2, 1] = x
+    M[2, 2] = 0.0
+
+
 @kernel
 def quat_to_dcm_into(q, A):
     """A (3x3) = A(q) = (q4^2 - |e|^2) I + 2 e e^T - 2 q4 [e x], as quat_to_dcm."""
@@ -151,15 +165,7 @@ def mekf_propagate(q, b, P, omega_hat, z, dt, sv2, su2, Phi, T):
     q[2] = n2 / nn
     q[3] = n3 / nn
     # covariance: W = [w x] in T[:3, :3], W^2 in T[:3, 3:] (T is free until Phi P below)
-    T[0, 0] = 0.0
-    T[0, 1] = -w2
-    T[0, 2] = w1
-    T[1, 0] = w2
-    T[1, 1] = 0.0
-    T[1, 2] = -w0
-    T[2, 0] = -w1
-    T[2, 1] = w0
-    T[2, 2] = 0.0
+    skew_into(T, w0, w1, w2)
     for i in range(3):
         for j in range(3):
             acc = 0.0
@@ -257,15 +263,7 @@ def mekf_update_vector(q, b, P, b_meas, r_N, sigma, sigma_per_r, res, A, H, S, P
     res[1] = b_meas[1] / bn - h1
     res[2] = b_meas[2] / bn - h2
     # H = [[b_hat x], 0]
-    H[0, 0] = 0.0
-    H[0, 1] = -h2
-    H[0, 2] = h1
-    H[1, 0] = h2
-    H[1, 1] = 0.0
-    H[1, 2] = -h0
-    H[2, 0] = -h1
-    H[2, 1] = h0
-    H[2, 2] = 0.0
+    skew_into(H, h0, h1, h2)
     # P H^T (6x3) and S = H P H^T + R
     for i in range(6):
         for j in range(3):

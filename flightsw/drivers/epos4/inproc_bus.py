@@ -51,14 +51,24 @@ class InProcessBus(can.BusABC):
     def send(self, msg: can.Message, timeout: Optional[float] = None) -> None:
         if not self._open:
             raise can.CanOperationError("bus is shut down")
-        ts = msg.timestamp if self.preserve_timestamps else _monotonic()
-        data = bytes(msg.data)
-        aid = msg.arbitration_id
-        ext = msg.is_extended_id
-        rtr = msg.is_remote_frame
-        err = msg.is_error_frame
-        fd = msg.is_fd
-        dlc = msg.dlc
+        self._deliver(msg.timestamp if self.preserve_timestamps else _monotonic(), msg.arbitration_id,
+                      msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.dlc,
+                      bytes(msg.data), msg.is_fd, msg.bitrate_switch, msg.error_state_indicator)
+
+    def send_frame(self, arbitration_id: int, data: bytes) -> None:
+        """``send`` of a standard-ID data frame (not FD, no flags) given by its ID and payload:
+        what each receiver gets is the Message ``send`` would make of it, without the sender's
+        own Message (the emulated drives send ~8 frames per SYNC this way; issue 14)."""
+        if not self._open:
+            raise can.CanOperationError("bus is shut down")
+        data = bytes(data)
+        self._deliver(0.0 if self.preserve_timestamps else _monotonic(),   # (as send() of a
+                      arbitration_id, False, False, False, len(data), data,  # Message stamped 0.0)
+                      False, False, False)
+
+    def _deliver(self, ts, aid, ext, rtr, err, dlc, data, fd, brs, esi) -> None:
+        """A fresh Message for every other bus of the channel (and this one if it receives its
+        own), queued; a receiver blocked in recv(timeout > 0) is woken."""
         for bus in self._peers:
             if bus is self and not self.receive_own_messages:
                 continue
@@ -73,39 +83,10 @@ class InProcessBus(can.BusABC):
             m.data = data
             m.is_fd = fd
             m.is_rx = bus is not self
-            m.bitrate_switch = msg.bitrate_switch
-            m.error_state_indicator = msg.error_state_indicator
+            m.bitrate_switch = brs
+            m.error_state_indicator = esi
             bus._queue.append(m)
             if bus._waiting:              # a receiver blocked in recv(timeout > 0)
-                bus._ready.set()
-
-    def send_frame(self, arbitration_id: int, data: bytes) -> None:
-        """``send`` of a standard-ID data frame (not FD, no flags) given by its ID and payload:
-        what each receiver gets is the Message ``send`` would make of it, without the sender's
-        own Message (the emulated drives send ~8 frames per SYNC this way; issue 14)."""
-        if not self._open:
-            raise can.CanOperationError("bus is shut down")
-        ts = 0.0 if self.preserve_timestamps else _monotonic()   # (as send() of a Message stamped 0.0)
-        data = bytes(data)
-        dlc = len(data)
-        for bus in self._peers:
-            if bus is self and not self.receive_own_messages:
-                continue
-            m = _new(_Message)
-            m.timestamp = ts
-            m.arbitration_id = arbitration_id
-            m.is_extended_id = False
-            m.is_remote_frame = False
-            m.is_error_frame = False
-            m.channel = bus.channel_id
-            m.dlc = dlc
-            m.data = data
-            m.is_fd = False
-            m.is_rx = bus is not self
-            m.bitrate_switch = False
-            m.error_state_indicator = False
-            bus._queue.append(m)
-            if bus._waiting:
                 bus._ready.set()
 
     def recv(self, timeout: Optional[float] = None) -> Optional[can.Message]:
