@@ -524,6 +524,10 @@ def effectiveness_true(truth_log_path, t_cmd_s, u_cmd_Nm, max_torque_Nm: float, 
     ids = list(node_ids) if node_ids is not None else list(range(1, n + 1))
     k = np.searchsorted(t_cmd, tr - 1e-6, side="left") - 1          # last command strictly before the row
     ok = (k >= 0) & (tr > min(tr[-1], t_cmd[-1]) - window_s) & (tr <= t_cmd[-1] + 1e-9)
+    # one row per SYNC: the shutdown's safe stop steps the drives again at the last SYNC's time
+    # (zero-torque rows at that t_s), and whether they fall at the run's last period or after
+    # it depends on whether the wheel tick that runs ahead met the shutdown first
+    ok[1:] &= tr[1:] > tr[:-1]
     out = []
     for i in range(n):
         tb = log[f"tau_body_{ids[i]}"][ok]
