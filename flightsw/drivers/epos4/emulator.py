@@ -704,6 +704,7 @@ class Epos4Emulator:
     def __init__(self, bus: can.BusABC, node_ids, truth_per_node, clock, dt_s: float = 1e-3,
                  seed: int = 0, initial_speeds: Optional[dict] = None):
         self.bus = bus
+        self._send_frame = getattr(bus, "send_frame", None)    # rwhil_inproc's, looked up once
         self.clock = clock
         if not isinstance(truth_per_node, dict):
             truth_per_node = {nid: truth_per_node for nid in node_ids}
@@ -782,7 +783,7 @@ class Epos4Emulator:
 
     def _send(self, cob_id: int, data: bytes):
         # on the in-process bus: the frame by ID and payload (no Message of ours to copy)
-        send_frame = getattr(self.bus, "send_frame", None)
+        send_frame = self._send_frame
         if send_frame is not None:
             try:
                 send_frame(cob_id, data)
