@@ -144,11 +144,18 @@ class LockstepClock:
     # here): equal instants may differ in the last bits, so "reached" allows this much.
     EPS_S = 1e-6
 
+    def granted(self, t_s: float) -> bool:
+        """The simulation time already announced lets the tick due at ``t_s`` run (no wait)."""
+        return self._t >= t_s - self.lead_s - self.EPS_S
+
     def wait_until(self, t_s: float) -> bool:
-        if self._stop:
-            return False
+        """True when the tick due at ``t_s`` may run. After a stop request only the ticks the
+        announced simulation time already granted run (the lead tick past the last estimate):
+        the end of a lockstep run does not depend on when the stop arrived."""
         t_need = t_s - self.lead_s - self.EPS_S
         if self._t < t_need:
+            if self._stop:
+                return False
             t = self._source.wait_for_time(t_need, self.timeout_s)
             if t > self._t:
                 self._t = t

@@ -317,8 +317,13 @@ class Scheduler(RateGroupDriver):
         on_slack = self.on_slack
         gen0 = self.gc_gen0_in_slack
         ticks0 = self.ticks
-        while not self._stop:
+        # a lockstep clock: after a stop request the ticks its simulation time already granted
+        # still run, so the last logged tick does not depend on when the stop arrived
+        granted = getattr(clock, "granted", None)
+        while True:
             due = self.t0 + self.k * T
+            if self._stop and (granted is None or not granted(due)):
+                break
             if due >= t_end:
                 break
             if not clock.wait_until(due):

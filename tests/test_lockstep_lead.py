@@ -32,3 +32,63 @@ def test_config_refuses_a_lead_as_long_as_the_link_in_period():
     ok.validate()
     with pytest.raises(ValueError, match="lockstep_lead_s"):
         SchedulerConfig(base_period_s=0.05, lockstep_lead_s=0.1).validate()
+
+
+@pytest.mark.parametrize("stop_in", ["control tick", "lead tick", "between"])
+def test_a_stop_after_the_last_estimate_still_runs_the_granted_lead_tick(stop_in):
+    """The ground stops the flight (SIGTERM) once it has the telemetry of its last estimate.
+    Whether the stop lands during that control tick or after it, the wheel tick the lead
+    already granted (t = 1.05 after the estimate of 1.0) runs, and no tick after it: the
+    wheel log's last row does not depend on when the stop arrived (CI saw it end one wheel
+    period early)."""
+    from flightsw.scheduler import Scheduler
+
+    clock = LockstepClock.manual(0.0)
+    clock.lead_s = 0.05
+    s = Scheduler(clock, 0.05)
+    ran = []
+
+    class Stamp:
+        name = "stamp"
+
+        def step(self, t_s):
+            ran.append(round(t_s, 9))
+            if t_s < 1.0 - 1e-9:
+                clock.advance_to(t_s + 0.05)      # the ground's next estimate, up to t = 1.0
+            if stop_in == "control tick" and abs(t_s - 1.0) < 1e-9:
+                s.request_stop()                  # SIGTERM while the last control tick runs
+            if stop_in == "lead tick" and abs(t_s - 1.05) < 1e-9:
+                s.request_stop()
+
+    s.group("g", [Stamp()], 1, 0)
+    s.start(0.0)
+    if stop_in == "between":
+        s.run(max_ticks=21, manage_gc=False)      # ticks 0.0 .. 1.0, then the stop
+        s.request_stop()
+    s.run(max_ticks=100, manage_gc=False)
+    assert ran == [round(0.05 * k, 9) for k in range(22)]      # 0.0 .. 1.05, not 1.1
+    assert s.stop_requested
+
+
+def test_a_stop_never_runs_a_tick_the_simulation_time_has_not_granted():
+    from flightsw.scheduler import Scheduler
+
+    clock = LockstepClock.manual(0.0)
+    s = Scheduler(clock, 0.05)                    # no lead
+    ran = []
+
+    class Stamp:
+        name = "stamp"
+
+        def step(self, t_s):
+            ran.append(round(t_s, 9))
+            if t_s < 0.5 - 1e-9:
+                clock.advance_to(t_s + 0.05)
+            elif not s.stop_requested:
+                s.request_stop()                  # at t = 0.5, the last estimate
+
+    s.group("g", [Stamp()], 1, 0)
+    s.start(0.0)
+    s.run(max_ticks=100, manage_gc=False)
+    assert ran == [round(0.05 * k, 9) for k in range(11)]      # the granted ticks 0.0 .. 0.5 only
+    assert not clock.wait_until(0.55)
