@@ -525,8 +525,8 @@ def effectiveness_true(truth_log_path, t_cmd_s, u_cmd_Nm, max_torque_Nm: float, 
     k = np.searchsorted(t_cmd, tr - 1e-6, side="left") - 1          # last command strictly before the row
     ok = (k >= 0) & (tr > min(tr[-1], t_cmd[-1]) - window_s) & (tr <= t_cmd[-1] + 1e-9)
     # one row per SYNC: the shutdown's safe stop steps the drives again at the last SYNC's time
-    # (zero-torque rows at that t_s), and whether they fall at the run's last period or after
-    # it depends on whether the wheel tick that runs ahead met the shutdown first
+    # (zero-torque rows at that t_s). A lockstep SIL run ends after the lead tick, past the last
+    # command, but a flight stopped otherwise (a service of its own, a signal) ends anywhere
     ok[1:] &= tr[1:] > tr[:-1]
     out = []
     for i in range(n):

@@ -6,6 +6,7 @@ import pytest
 
 from flightsw.clock import LockstepClock
 from flightsw.config import SchedulerConfig
+from flightsw.scheduler import Scheduler
 
 
 def test_lead_lets_the_wheel_tick_through_but_not_the_next_control_tick():
@@ -34,17 +35,12 @@ def test_config_refuses_a_lead_as_long_as_the_link_in_period():
         SchedulerConfig(base_period_s=0.05, lockstep_lead_s=0.1).validate()
 
 
-@pytest.mark.parametrize("stop_in", ["control tick", "lead tick", "between"])
-def test_a_stop_after_the_last_estimate_still_runs_the_granted_lead_tick(stop_in):
-    """The ground stops the flight (SIGTERM) once it has the telemetry of its last estimate.
-    Whether the stop lands during that control tick or after it, the wheel tick the lead
-    already granted (t = 1.05 after the estimate of 1.0) runs, and no tick after it: the
-    wheel log's last row does not depend on when the stop arrived (CI saw it end one wheel
-    period early)."""
-    from flightsw.scheduler import Scheduler
-
+def _ground_driven(lead_s: float, last_estimate_s: float, stop_at_s: float | None = None):
+    """A scheduler at 0.05 s on a lockstep clock whose estimates arrive one per tick up to
+    ``last_estimate_s`` (each tick announces the next); the task logs each tick's time and, at
+    ``stop_at_s``, requests the stop (as SIGTERM does). Returns (scheduler, clock, ticks run)."""
     clock = LockstepClock.manual(0.0)
-    clock.lead_s = 0.05
+    clock.lead_s = lead_s
     s = Scheduler(clock, 0.05)
     ran = []
 
@@ -53,15 +49,25 @@ def test_a_stop_after_the_last_estimate_still_runs_the_granted_lead_tick(stop_in
 
         def step(self, t_s):
             ran.append(round(t_s, 9))
-            if t_s < 1.0 - 1e-9:
-                clock.advance_to(t_s + 0.05)      # the ground's next estimate, up to t = 1.0
-            if stop_in == "control tick" and abs(t_s - 1.0) < 1e-9:
-                s.request_stop()                  # SIGTERM while the last control tick runs
-            if stop_in == "lead tick" and abs(t_s - 1.05) < 1e-9:
+            if t_s < last_estimate_s - 1e-9:
+                clock.advance_to(t_s + 0.05)      # the ground's next estimate
+            if stop_at_s is not None and abs(t_s - stop_at_s) < 1e-9:
                 s.request_stop()
 
     s.group("g", [Stamp()], 1, 0)
     s.start(0.0)
+    return s, clock, ran
+
+
+@pytest.mark.parametrize("stop_in", ["control tick", "lead tick", "between"])
+def test_a_stop_after_the_last_estimate_still_runs_the_granted_lead_tick(stop_in):
+    """The ground stops the flight (SIGTERM) once it has the telemetry of its last estimate.
+    Whether the stop lands during that control tick or after it, the wheel tick the lead
+    already granted (t = 1.05 after the estimate of 1.0) runs, and no tick after it: the
+    wheel log's last row does not depend on when the stop arrived (CI saw it end one wheel
+    period early)."""
+    stop_at_s = {"control tick": 1.0, "lead tick": 1.05, "between": None}[stop_in]
+    s, _, ran = _ground_driven(lead_s=0.05, last_estimate_s=1.0, stop_at_s=stop_at_s)
     if stop_in == "between":
         s.run(max_ticks=21, manage_gc=False)      # ticks 0.0 .. 1.0, then the stop
         s.request_stop()
@@ -71,24 +77,7 @@ def test_a_stop_after_the_last_estimate_still_runs_the_granted_lead_tick(stop_in
 
 
 def test_a_stop_never_runs_a_tick_the_simulation_time_has_not_granted():
-    from flightsw.scheduler import Scheduler
-
-    clock = LockstepClock.manual(0.0)
-    s = Scheduler(clock, 0.05)                    # no lead
-    ran = []
-
-    class Stamp:
-        name = "stamp"
-
-        def step(self, t_s):
-            ran.append(round(t_s, 9))
-            if t_s < 0.5 - 1e-9:
-                clock.advance_to(t_s + 0.05)
-            elif not s.stop_requested:
-                s.request_stop()                  # at t = 0.5, the last estimate
-
-    s.group("g", [Stamp()], 1, 0)
-    s.start(0.0)
+    s, clock, ran = _ground_driven(lead_s=0.0, last_estimate_s=0.5, stop_at_s=0.5)
     s.run(max_ticks=100, manage_gc=False)
     assert ran == [round(0.05 * k, 9) for k in range(11)]      # the granted ticks 0.0 .. 0.5 only
     assert not clock.wait_until(0.55)
