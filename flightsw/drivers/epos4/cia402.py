@@ -144,3 +144,11 @@ def next_state(state: State, cw: int, prev_cw: int) -> State:
     if cw & 0x80:
         return state                                            # fault reset outside fault: ignored
     return NEXT_STATE.get((state, device_command(cw)), state)
+
+
+# next_state as a table, for the emulator's per-SYNC controlword (the same function, evaluated
+# once per input here): it reads only bits 0-3 and 7 of the controlword and bit 7 of the previous
+# one, so (state, cw & 0x8F, prev_cw & 0x80) is its whole input
+NEXT_STATE_OF = {(st, cw, pb): next_state(st, cw, pb)
+                 for st in State for cw in range(0x90) if cw & 0x70 == 0 for pb in (0, 0x80)}
+

@@ -46,7 +46,7 @@ from flightsw.configschema import ConfigError
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, sdo
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.sdo_server import SdoServer
-from flightsw.drivers.epos4.physics import (WheelPhysics, WheelTruth, P_QSD, S_ILIM_ACTIVE,
+from flightsw.drivers.epos4.physics import (WheelPhysics, WheelTruth, MODE_VELOCITY, P_QSD, S_ILIM_ACTIVE,
                                             S_OMEGA, S_OMEGA_H, S_OMEGA_R)
 from flightsw.drivers.epos4.truth import (EffectSpec, EmulatorTruthConfig, FaultEventConfig,  # noqa: F401
                                           NodeTruthConfig, TruthLog, load_truth, read_truth_log,
@@ -135,7 +135,7 @@ class _Node:
                 ph.advance(dt)
                 self._integrate_position(w0, dt)
             self.t_phys = now
-        if self.state == State.FAULT_REACTION_ACTIVE and abs(self.physics.speed_rad_s) < 0.5:
+        if self.state == _FAULT_REACTION_ACTIVE and abs(self.physics.speed_rad_s) < 0.5:
             self.state = State.FAULT
             self.physics.set_command("disabled", 0.0)
             self._update_statusword()
@@ -145,7 +145,7 @@ class _Node:
 
     def _integrate_position(self, w0_rad_s: float, dt: float):
         """0x6064: Hall increments, 6 x pole pairs per revolution (trapezoid of the rotor speed)."""
-        inc_per_rad = od.HALL_INCREMENTS_PER_POLE_PAIR * self.od[(od.MOTOR_DATA, 3)] / (2.0 * math.pi)
+        inc_per_rad = od.HALL_INCREMENTS_PER_POLE_PAIR * self.od[_K_POLE_PAIRS] / (2.0 * math.pi)
         self.position_inc += 0.5 * (w0_rad_s + self.physics._s.item(S_OMEGA)) * dt * inc_per_rad
 
     def _advance_profile(self, dt: float):
@@ -183,7 +183,7 @@ class _Node:
         o[_K_VEL_AVG] = v if -2147483648 <= v <= 2147483647 else _clip_i32(v)
         v = round(s.item(S_OMEGA_H) * RPM_PER_RAD_S)
         o[_K_VEL] = v if -2147483648 <= v <= 2147483647 else _clip_i32(v)
-        i_mA = round(float(p.current_A) * 1000.0)
+        i_mA = round(p.current_A * 1000.0)
         if not -2147483648 <= i_mA <= 2147483647:
             i_mA = _clip_i32(i_mA)
         o[_K_CUR_AVG] = i_mA
@@ -191,7 +191,7 @@ class _Node:
         rated = o[_K_RATED] * 1e-6
         kt = o[_K_KT] * 1e-6
         o[_K_TORQUE] = max(-32768, min(32767, round(i_mA * 1e-3 * kt / rated * 1000.0)))
-        la = s.item(S_ILIM_ACTIVE) != 0.0 and self.state == State.OPERATION_ENABLED
+        la = s.item(S_ILIM_ACTIVE) != 0.0 and self.state == _OPERATION_ENABLED
         if la != self.limit_active:
             self.limit_active = la
             self._update_statusword()
@@ -225,14 +225,14 @@ class _Node:
     def controlword(self, cw: int):
         prev = self.prev_cw
         self.prev_cw = cw
-        if self.state == State.FAULT and cw & 0x80 and not prev & 0x80:
+        if self.state == _FAULT and cw & 0x80 and not prev & 0x80:
             if self.persistent_fault is not None:
                 self.emcy(self.persistent_fault)     # the cause is still there
                 return
             self.od[(od.ERROR_CODE, 0)] = 0
             self.od[(od.ERROR_REGISTER, 0)] = 0
             self.emcy(0x0000, 0)
-        new = cia402.next_state(self.state, cw, prev)
+        new = _NEXT_STATE_OF[(self.state, cw & 0x8F, prev & 0x80)]     # cia402.next_state
         if self.power_stage_off and new in (State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED):
             new = State.SWITCH_ON_DISABLED            # no power stage: it cannot switch on
         if new != self.state:
@@ -249,14 +249,15 @@ class _Node:
 
     def apply_drive(self):
         st = self.state
-        if st == State.OPERATION_ENABLED:
-            mode = self.od[(od.MODES_OF_OPERATION, 0)]
-            if mode != od.MODE_PV:
+        if st == _OPERATION_ENABLED:
+            o = self.od
+            mode = o[_K_MODE]
+            if mode != _MODE_PV:
                 self.pv_active = False
-            if mode == od.MODE_CSV:
-                vmax = self.od[(od.MAX_MOTOR_SPEED, 0)]
-                rpm = max(-vmax, min(vmax, self.od[(od.TARGET_VELOCITY, 0)]))
-                self.physics.set_command("velocity", rpm / RPM_PER_RAD_S)
+            if mode == _MODE_CSV:
+                vmax = o[_K_VMAX]
+                rpm = max(-vmax, min(vmax, o[_K_TARGET_VEL]))
+                self.physics.set_command(MODE_VELOCITY, rpm / RPM_PER_RAD_S)
             elif mode == od.MODE_PV:
                 # CiA 402 profile velocity: the target through the profile ramp; halt
                 # (controlword bit 8) ramps to 0 at the profile deceleration
@@ -440,14 +441,13 @@ class _Node:
     def on_rpdo(self, n: int, data: bytes):
         if self.nmt != nmt.OPERATIONAL:
             return
-        c = self._compiled_map(od.RPDO_MAP + n)
-        need = c[2] if c is not None else self._map_length(od.RPDO_MAP + n)
+        c = self._pdo_maps.get(_RPDO_MAP_INDEX[n]) or self._compiled_map(_RPDO_MAP_INDEX[n])
+        need = c[2] if c is not None else self._map_length(_RPDO_MAP_INDEX[n])
         if len(data) < need:
             self.emu.counters["rpdo_short"] += 1
             return
-        ttype = self.od[(od.RPDO_COMM + n, 2)]
-        if ttype <= 240:
-            self.rpdo_pending[n] = bytes(data)
+        if self.od[_K_RPDO_TTYPE[n]] <= 240:
+            self.rpdo_pending[n] = data           # (bytes: handle() made it)
         else:
             self._apply_rpdo(n, data)
 
@@ -482,17 +482,16 @@ class _Node:
             cw = None
             odict = self.od
             for key, v in zip(keys, st.unpack_from(data)):
-                i = key[0]
-                if i == od.CONTROLWORD:
+                if key == _K_CONTROLWORD:
                     cw = v
-                elif i == od.MODES_OF_OPERATION:
-                    if v in od.VALID_MODES:
+                elif key == _K_MODE:
+                    if v in _VALID_MODES:
                         odict[key] = v
-                        odict[(od.MODES_DISPLAY, 0)] = v
+                        odict[_K_MODE_DISPLAY] = v
                 else:
                     odict[key] = v
             if cw is not None:
-                odict[(od.CONTROLWORD, 0)] = cw
+                odict[_K_CONTROLWORD] = cw
                 self.controlword(cw)
             else:
                 self.apply_drive()
@@ -566,7 +565,7 @@ class _Node:
             _, st, _, pos, get = c
             if pos:
                 self.update_position()
-            if self.on_bus:
+            if not self.silent and self.bus_off_until is None:        # self.on_bus
                 self.emu._send(cob & 0x7FF, st.pack(*get(odict)))
 
     def _send_tpdos(self, event: bool):
@@ -654,6 +653,14 @@ _K_VEL_AVG, _K_VEL = (od.VELOCITY_ACTUAL_AVG, 1), (od.VELOCITY_ACTUAL, 0)
 _K_CUR_AVG, _K_CUR = (od.CURRENT_ACTUAL, 1), (od.CURRENT_ACTUAL, 2)
 _K_RATED, _K_KT, _K_TORQUE = (od.MOTOR_RATED_TORQUE, 0), (od.MOTOR_DATA, 5), (od.TORQUE_ACTUAL, 0)
 _K_RPDO_COB = tuple((od.RPDO_COMM + n, 1) for n in range(4))
+_K_RPDO_TTYPE = tuple((od.RPDO_COMM + n, 2) for n in range(4))
+_RPDO_MAP_INDEX = tuple(od.RPDO_MAP + n for n in range(4))
+_K_CONTROLWORD, _K_MODE, _K_MODE_DISPLAY = (od.CONTROLWORD, 0), (od.MODES_OF_OPERATION, 0), (od.MODES_DISPLAY, 0)
+_K_VMAX, _K_TARGET_VEL = (od.MAX_MOTOR_SPEED, 0), (od.TARGET_VELOCITY, 0)
+_MODE_PV, _MODE_CSV, _VALID_MODES = od.MODE_PV, od.MODE_CSV, od.VALID_MODES
+_FAULT, _OPERATION_ENABLED, _FAULT_REACTION_ACTIVE = State.FAULT, State.OPERATION_ENABLED, State.FAULT_REACTION_ACTIVE
+_K_POLE_PAIRS = (od.MOTOR_DATA, 3)
+_NEXT_STATE_OF = cia402.NEXT_STATE_OF
 _SYNC_PLAN = "sync TxPDO plan"            # its key in _Node._pdo_maps (the map indices are ints)
 
 
@@ -720,10 +727,10 @@ class Epos4Emulator:
         self.events: list = []            # FaultEventConfig, sorted by time, consumed as due
         self.events_applied: list = []
         self.truth_log: Optional[TruthLog] = None     # set_truth_log(path): one row per SYNC
-        for nid in node_ids:
-            self._rx[sdo.SDO_RX_BASE + nid] = (nid, "sdo", 0)
+        for nid in node_ids:              # COB-ID -> (node, kind, PDO number)
+            self._rx[sdo.SDO_RX_BASE + nid] = (self.nodes[nid], "sdo", 0)
             for n in range(4):
-                self._rx[0x200 + 0x100 * n + nid] = (nid, "rpdo", n)
+                self._rx[0x200 + 0x100 * n + nid] = (self.nodes[nid], "rpdo", n)
         self._sync_clock = clock if isinstance(clock, SyncClock) else None
         self._sync_dirty = True           # recompute the SYNC COB-IDs (0x1005) before the next frame
         self._sync_cobs: frozenset = frozenset((0x080,))
@@ -880,7 +887,7 @@ class Epos4Emulator:
                     self._sync_clock.on_sync()
                     self._advance(self._sync_clock.now())
                 for n in self.nodes.values():
-                    if n.on_bus and n.sync_cob == cob:
+                    if n.sync_cob == cob and not n.silent and n.bus_off_until is None:    # n.on_bus
                         n.on_sync()
                 if self.truth_log is not None:
                     self.truth_log.record(now, self.nodes)
@@ -897,14 +904,13 @@ class Epos4Emulator:
         if target is None:
             self.counters["ignored"] += 1
             return
-        nid, kind, k = target
-        node = self.nodes[nid]
-        if not node.on_bus:
+        node, kind, k = target
+        if node.silent or node.bus_off_until is not None:        # (not node.on_bus)
             return
         if kind == "sdo":
             node.on_sdo(data)
         else:
-            if node.od[(od.RPDO_COMM + k, 1)] & 0x80000000:
+            if node.od[_K_RPDO_COB[k]] & 0x80000000:
                 self.counters["ignored"] += 1
                 return
             node.on_rpdo(k, data)

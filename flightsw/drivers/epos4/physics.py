@@ -522,12 +522,14 @@ class WheelPhysics:
         """mode: "velocity" (rad/s) | "current" (A) | "torque" (N·m) | "quick_stop" | "disabled"
         (or the MODE_* integers)."""
         m = _MODE_NAMES[mode] if isinstance(mode, str) else int(mode)
-        if m == MODE_QUICK_STOP and int(self._s[S_MODE]) != MODE_QUICK_STOP:
-            self._s[S_QSREF] = self._s[S_OMEGA]
-        if m in (MODE_VELOCITY, MODE_QUICK_STOP) and int(self._s[S_MODE]) not in (MODE_VELOCITY, MODE_QUICK_STOP):
-            self._s[S_X] = 0.0
-        self._s[S_MODE] = m
-        self._s[S_CMD] = value_SI
+        s = self._s
+        was = s.item(S_MODE)                  # (a Python float: the modes are small integers)
+        if m == MODE_QUICK_STOP and was != MODE_QUICK_STOP:
+            s[S_QSREF] = s[S_OMEGA]
+        if (m == MODE_VELOCITY or m == MODE_QUICK_STOP) and was != MODE_VELOCITY and was != MODE_QUICK_STOP:
+            s[S_X] = 0.0
+        s[S_MODE] = m
+        s[S_CMD] = value_SI
 
     @property
     def mode(self) -> int:
@@ -561,12 +563,14 @@ class WheelPhysics:
 
     @property
     def current_A(self) -> float:
-        if self._p[P_TAUC] > 0.0:
-            return self._s[S_IAVG]            # sampled with noise by the current loop, averaged
-        sd = self._p[P_INOISE]
+        # Python floats (ndarray.item): the emulator reads this for every wheel at every SYNC
+        p = self._p
+        if p.item(P_TAUC) > 0.0:
+            return self._s.item(S_IAVG)       # sampled with noise by the current loop, averaged
+        sd = p.item(P_INOISE)
         if sd > 0.0:
-            return self._s[S_I] + sd * _gauss_at(self._addr[4])     # (by address: no array boxed)
-        return self._s[S_I]
+            return self._s.item(S_I) + sd * _gauss_at(self._addr[4])     # (by address: no array boxed)
+        return self._s.item(S_I)
 
     @property
     def true_current_A(self) -> float:
