@@ -595,6 +595,9 @@ class SilLoop:
     4. :meth:`ground_copy_step`: the ground's copy of the control tasks on the inputs the
        flight's controller had (HIL-a: it drives; HIL-c: the parallel check du, dtheta);
     5. :meth:`record`: the time-series row and the extra columns of t_k;
+       in lockstep, 4 and 5 run on the inputs :meth:`hold` kept, after ESTIMATE(t_k+1) is
+       sent (while the flight works on it), unless the copy drives the wheels (HIL-a, before
+       the takeover) or t_k is the last period;
     6. :meth:`wheel_torque`: the wheel feedback (``opts.wheel_feedback``) -> motor torque on
        the body over [t_k, t_k+1); then :meth:`ground.plant_step.PlantStep.propagate`;
     7. a diverged simulation is a :class:`SilError`.
@@ -658,9 +661,19 @@ class SilLoop:
         self.flight_rc = None                 # the service's exit code if it died under us
         self.t0 = time.perf_counter()
         self.t_wall0 = time.monotonic()
+        self.held = PeriodInputs(n, self.x.size)   # the inputs of the period whose records wait
+        self.pending = None                   # (k, t, tlm, ground_drives) of that period
 
     # ---- the loop -----------------------------------------------------------------------
     def run(self) -> None:
+        try:
+            self._periods()
+        except BaseException:
+            self.pending = None               # a failed run ends with its error, not its records
+            raise
+        self.complete_held()                  # a run that ended early keeps its last period
+
+    def _periods(self) -> None:
         dt = self.dt
         for k in range(self.steps + 1):
             if self.flight_exited():
@@ -678,8 +691,12 @@ class SilLoop:
             if self.live is not None:
                 self.live.maybe_send(t, tlm, self.x, self.w_hat, self.s_hat, self.guid)
             ground_drives = self.opts.hil_step == "a" or t < self.opts.takeover_s
-            self.ground_copy_step(k, t, tlm)
-            self.record(k, t, tlm, ground_drives)
+            self.hold(k, t, tlm, ground_drives)
+            # the ground's copy and the records of this period wait until the next estimate
+            # is sent (exchange), off the lockstep's critical path, unless the copy drives
+            # the wheels now, this is the last period, or the pacing is real time
+            if ground_drives or k == self.steps or self.realtime:
+                self.complete_held()
             if k == self.steps:
                 break
             if not self.wheel_torque(k, t, tlm, ground_drives):
@@ -688,6 +705,30 @@ class SilLoop:
             if (k & 63) == 0:
                 self.prog.update(t)
             self.check_diverged(t)
+
+    def hold(self, k: int, t: float, tlm, ground_drives: bool) -> None:
+        """Keep what period k's copy and records read that the next period changes: the
+        estimate sent, the guidance, the truth state, the delivered torque (copies into
+        preallocated arrays), the telemetry before this one."""
+        h = self.held
+        np.copyto(h.w_hat, self.w_hat); np.copyto(h.s_hat, self.s_hat)
+        guid = self.guid
+        h.mode = guid.mode
+        np.copyto(h.sigma_RN, guid.sigma_RN); np.copyto(h.omega_RN_R, guid.omega_RN_R)
+        np.copyto(h.domega_RN_R, guid.domega_RN_R)
+        np.copyto(h.x, self.x); np.copyto(h.u_body, self.plant.u_body)
+        h.prev_tlm = self.prev_tlm
+        self.pending = (k, t, tlm, ground_drives)
+
+    def complete_held(self) -> None:
+        """The held period's ground copy (du, dtheta) and records, if one waits."""
+        p = self.pending
+        if p is None:
+            return
+        self.pending = None
+        k, t, tlm, ground_drives = p
+        self.ground_copy_step(k, t, tlm)
+        self.record(k, t, tlm, ground_drives)
 
     def flight_exited(self) -> bool:
         proc = self.proc
@@ -722,6 +763,7 @@ class SilLoop:
         self.est_seqs.append(seq)
         if self.realtime:
             return self._receive_realtime(t)
+        self.complete_held()                  # while the flight answers
         return self._receive_lockstep(t)
 
     def _receive_realtime(self, t: float):
@@ -776,15 +818,15 @@ class SilLoop:
     def ground_copy_step(self, k: int, t: float, tlm) -> None:
         """On the inputs the flight controller had at t: the estimate just sent and the wheel
         speeds published by the previous wheel tick; du, dtheta against the flight's answer."""
-        n, gports, guid = self.n, self.gports, self.guid
+        n, gports, h = self.n, self.gports, self.held       # (the inputs of period k: hold())
         ge = gports.estimate
-        ge.t_sample_s = t; ge.seq[0] = k; ge.mode = guid.mode
-        ge.omega_BN_B[:] = self.w_hat; ge.sigma_BN[:] = self.s_hat
-        ge.sigma_RN[:] = guid.sigma_RN; ge.omega_RN_R[:] = guid.omega_RN_R; ge.domega_RN_R[:] = guid.domega_RN_R
+        ge.t_sample_s = t; ge.seq[0] = k; ge.mode = h.mode
+        ge.omega_BN_B[:] = h.w_hat; ge.sigma_BN[:] = h.s_hat
+        ge.sigma_RN[:] = h.sigma_RN; ge.omega_RN_R[:] = h.omega_RN_R; ge.domega_RN_R[:] = h.domega_RN_R
         if self.opts.hil_step == "a":
-            gports.wheel_state.speed_rad_s[:] = self.x[6:]
-        elif self.prev_tlm is not None:
-            gports.wheel_state.speed_rad_s[:] = self.prev_tlm.speed_rad_s[:n]
+            gports.wheel_state.speed_rad_s[:] = h.x[6:]
+        elif h.prev_tlm is not None:
+            gports.wheel_state.speed_rad_s[:] = h.prev_tlm.speed_rad_s[:n]
         else:
             gports.wheel_state.speed_rad_s[:] = tlm.speed_rad_s[:n]
         self.g_ctl.step(t); self.g_fi.step(t); self.g_cc.step(t)
@@ -797,7 +839,8 @@ class SilLoop:
     def record(self, k: int, t: float, tlm, ground_drives: bool) -> None:
         """The time-series row (what drives the simulation: the ground's copy or the flight)
         and the extra columns (measured wheels, estimation errors, timing, the parallel check)."""
-        n, gports, x, phi_rec = self.n, self.gports, self.x, self.phi_rec
+        n, gports, phi_rec, h = self.n, self.gports, self.phi_rec, self.held    # (period k: hold())
+        x = h.x
         f_u, f_th = self.f_u, self.f_th
         if self.phi_src is not None:
             phi_rec[:] = self.phi_src
@@ -811,8 +854,8 @@ class SilLoop:
         lam = gports.controller_tlm.lambda_min if ground_drives else tlm.lambda_min
         resid = gports.controller_tlm.residual_Nm if ground_drives else np.asarray(tlm.residual_Nm)
         ts = self.ts
-        ts.record(t, float(self.guid.mode), x, np.ascontiguousarray(sig_br, dtype=float), self.guid.sigma_RN,
-                  np.ascontiguousarray(u_cmd_rec, dtype=float), self.plant.u_body,
+        ts.record(t, float(h.mode), x, np.ascontiguousarray(sig_br, dtype=float), h.sigma_RN,
+                  np.ascontiguousarray(u_cmd_rec, dtype=float), h.u_body,
                   np.ascontiguousarray(th_rec, dtype=float),
                   phi_rec, float(lam), 1.0 if lam >= self.sc.controller.lambda_bar else 0.0,
                   np.ascontiguousarray(resid, dtype=float))
@@ -822,8 +865,8 @@ class SilLoop:
         row[2 * n:3 * n] = tlm.current_A[:n]
         row[3 * n:4 * n] = gports.torque_applied.u_Nm if ground_drives else self.f_ua
         b = 4 * n
-        row[b] = _attitude_error_deg(self.s_hat, x[3:6])
-        dw = self.w_hat - x[0:3]
+        row[b] = _attitude_error_deg(h.s_hat, x[3:6])
+        dw = h.w_hat - x[0:3]
         row[b + 1] = math.sqrt(dw @ dw)                                  # |w_hat - w|
         row[b + 2] = tlm.ctrl_exec_last_us
         row[b + 3] = float(tlm.safe_mode)
@@ -949,6 +992,17 @@ class SilLoop:
                                answer_latency_s=np.array(self.answer_lat),
                                work=out / "flight", estimator=self.estimator.name, opts=opts, status=status,
                                flight_stderr=proc.stderr_tail(6) if proc is not None and flight_rc is not None else "")
+
+
+class PeriodInputs:
+    """What the ground's copy and the records of one period read (SilLoop.hold)."""
+
+    def __init__(self, n: int, n_state: int):
+        self.w_hat = np.zeros(3); self.s_hat = np.zeros(3)
+        self.mode = 0
+        self.sigma_RN = np.zeros(3); self.omega_RN_R = np.zeros(3); self.domega_RN_R = np.zeros(3)
+        self.x = np.zeros(n_state); self.u_body = np.zeros(n)
+        self.prev_tlm = None
 
 
 def make_observer(opts, cfg, n: int, dt: float):
