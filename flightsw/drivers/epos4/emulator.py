@@ -635,14 +635,14 @@ class _Node:
         if self.bus_off_until is not None and now >= self.bus_off_until:
             self.bus_off_until = None
             self.fault(0x81FD)              # reported once the controller is back on the bus
-        period = self.od[(od.PRODUCER_HEARTBEAT, 0)] * 1e-3
+        period = self.od[_K_PRODUCER_HB] * 1e-3
         if period > 0 and self.booted:
             if self.next_hb is None:
                 self.next_hb = now + period
             elif now >= self.next_hb - 1e-9:
                 self.send(nmt.HEARTBEAT_BASE + self.id, nmt.heartbeat(self.nmt))
                 self.next_hb += period * max(1, math.floor((now - self.next_hb) / period) + 1)
-        cfg = self.od[(od.CONSUMER_HEARTBEAT, 1)]
+        cfg = self.od[_K_CONSUMER_HB]
         if cfg and self.master_hb_last is not None and now - self.master_hb_last > (cfg & 0xFFFF) * 1e-3:
             self.master_hb_last = None      # report once; re-armed by the next heartbeat
             if self.state not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
@@ -660,6 +660,7 @@ _K_VMAX, _K_TARGET_VEL = (od.MAX_MOTOR_SPEED, 0), (od.TARGET_VELOCITY, 0)
 _MODE_PV, _MODE_CSV, _VALID_MODES = od.MODE_PV, od.MODE_CSV, od.VALID_MODES
 _FAULT, _OPERATION_ENABLED, _FAULT_REACTION_ACTIVE = State.FAULT, State.OPERATION_ENABLED, State.FAULT_REACTION_ACTIVE
 _K_POLE_PAIRS = (od.MOTOR_DATA, 3)
+_K_PRODUCER_HB, _K_CONSUMER_HB = (od.PRODUCER_HEARTBEAT, 0), (od.CONSUMER_HEARTBEAT, 1)
 _NEXT_STATE_OF = cia402.NEXT_STATE_OF
 _SYNC_PLAN = "sync TxPDO plan"            # its key in _Node._pdo_maps (the map indices are ints)
 
