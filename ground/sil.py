@@ -576,6 +576,9 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, 
     ts = TimeSeries(n, steps + 1)
     extra_names = [f"{c}{i + 1}" for c in EXTRA_COLUMNS_PER_WHEEL for i in range(n)] + list(EXTRA_COLUMNS)
     extra = np.full((steps + 1, len(extra_names)), np.nan)
+    # the orbit kernel's first call loads it from numba's cache (~0.5 s): here, before the
+    # periods are timed, as the flight service warms its kernels before READY=1
+    orbit_rv(0.0, sc.file.orbit.elements(), np.zeros(3), np.zeros(3))
     run = SilLoop(sc, opts, link, proc, n, dt, steps, duration,
                   PlantStep(prop, jrw, Kt, dt, velocity_mode), effects, guid, estimator,
                   gports, (g_ctl, g_fi, g_cc), phi_src, ts, extra)
