@@ -15,6 +15,8 @@ import hmac
 import math
 import select
 import socket
+import struct
+import sys
 import time
 from hashlib import sha256
 from pathlib import Path
@@ -40,6 +42,24 @@ _BODY = wire.TELEMETRY_SIZE - wire.TAG_SIZE
 _CHECKED_BLOCKS = tuple(wire.TV_BLOCKS + wire.N_MAX * i for i in (0, 1, 2, 3, 6))
 
 
+# SO_TIMESTAMPNS (= SCM_TIMESTAMPNS): Python's socket module does not name it; 35 on Linux
+# (include/uapi/asm-generic/socket.h, x86_64 and aarch64 alike); elsewhere no stamps
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+_ANC_SIZE = socket.CMSG_SPACE(16)     # one struct timespec
+
+
+def _arrival_s(ancdata) -> float:
+    """The SCM_TIMESTAMPNS control message's time (s since the epoch), nan without one."""
+    for level, kind, data in ancdata:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            return sec + 1e-9 * nsec
+    return math.nan
+
+
+_TIMESPEC = struct.Struct("=qq")
+
+
 class FlightLink:
     """UDP endpoint of the ground: ``send_estimate(...)``, ``receive(timeout_s)``."""
 
@@ -51,6 +71,16 @@ class FlightLink:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((bind_host, bind_port))
         self.port = self.sock.getsockname()[1]
+        # the kernel's arrival time of each datagram (SO_TIMESTAMPNS, CLOCK_REALTIME): the
+        # round trip a caller measures then does not include its own work before receive()
+        self._stamped = False
+        if _SO_TIMESTAMPNS is not None:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self._stamped = True
+            except OSError:
+                pass
+        self.received_at_s = math.nan   # wall time (time.time()) the last valid packet arrived
         self._wall = wall
         self.seq = time.time_ns() // 1000
         self._tx = bytearray(wire.ESTIMATE_SIZE)
@@ -144,12 +174,18 @@ class FlightLink:
             r, _, _ = select.select([self.sock], [], [], rem)
             if not r:
                 return None
-            n, _addr = self.sock.recvfrom_into(self._rx)
+            if self._stamped:
+                n, anc, _flags, _addr = self.sock.recvmsg_into([self._rx], _ANC_SIZE)
+                at = _arrival_s(anc)
+            else:
+                n, _addr = self.sock.recvfrom_into(self._rx)
+                at = math.nan
             out = self._check(memoryview(self._rx)[:n], self._wall())
             if isinstance(out, int):
                 self.counts[wire.REASON_NAMES[out]] += 1
                 continue
             self.counts["accepted"] += 1
+            self.received_at_s = at if at == at else time.time()
             return out
 
     def receive_for(self, t_sim_s: float, timeout_s: float = 1.0) -> Optional[wire.Telemetry]:

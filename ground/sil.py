@@ -689,7 +689,7 @@ class SilLoop:
             if tlm is None:                   # real time, nothing heard from the flight yet
                 self.prop.step(dt)
                 continue
-            self.answer_lat.append(time.perf_counter() - self.t_send)
+            self.answer_lat.append(self.link.received_at_s - self.t_send)     # (arrival - send)
             self.last = tlm
             if self.live is not None:
                 self.live.maybe_send(t, tlm, self.x, self.w_hat, self.s_hat, self.guid)
@@ -759,7 +759,7 @@ class SilLoop:
             rem = self.t_wall0 + t - time.monotonic()
             if rem > 0:
                 time.sleep(rem)
-        self.t_send = time.perf_counter()
+        self.t_send = time.time()             # (wall: the link stamps arrivals in wall time)
         seq = self.link.send_estimate(t, self.w_hat, self.s_hat, guid.sigma_RN, guid.omega_RN_R, guid.domega_RN_R,
                                       guid.mode, lockstep=not self.realtime, r_hat_N=r_N / np.linalg.norm(r_N),
                                       mean_motion_rad_s=self.mean_motion)

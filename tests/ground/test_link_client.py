@@ -135,3 +135,18 @@ def test_replayed_and_old_packets_are_counted(link):
     send(telemetry(secret, seq=5002)[0])
     assert gl.receive(2.0).header.seq == 5002
     assert gl.counts["replay"] == 1 and gl.counts["old"] == 1 and gl.counts["accepted"] == 3
+
+
+def test_arrival_time_is_when_the_packet_came_not_when_it_was_read(link):
+    """received_at_s is the kernel's arrival stamp: a packet read 0.2 s after it came still
+    says when it came (the SIL round trip does not count the ground's work before receive)."""
+    gl, secret, send = link
+    data, _ = telemetry(secret, seq=2000)
+    t_before = time.time()
+    send(data)
+    t_after = time.time()
+    time.sleep(0.2)                              # the ground busy with its records
+    assert gl.receive(2.0) is not None
+    t_read = time.time()
+    assert t_before - 1e-3 <= gl.received_at_s <= t_after + 1e-3
+    assert t_read - gl.received_at_s >= 0.19
