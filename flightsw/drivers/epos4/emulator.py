@@ -447,7 +447,7 @@ class _Node:
             self.emu.counters["rpdo_short"] += 1
             return
         if self.od[_K_RPDO_TTYPE[n]] <= 240:
-            self.rpdo_pending[n] = data           # (bytes: handle() made it)
+            self.rpdo_pending[n] = bytes(data)     # (the same object when data is bytes)
         else:
             self._apply_rpdo(n, data)
 
@@ -565,7 +565,7 @@ class _Node:
             _, st, _, pos, get = c
             if pos:
                 self.update_position()
-            if not self.silent and self.bus_off_until is None:        # self.on_bus
+            if self.on_bus:
                 self.emu._send(cob & 0x7FF, st.pack(*get(odict)))
 
     def _send_tpdos(self, event: bool):
@@ -888,7 +888,7 @@ class Epos4Emulator:
                     self._sync_clock.on_sync()
                     self._advance(self._sync_clock.now())
                 for n in self.nodes.values():
-                    if n.sync_cob == cob and not n.silent and n.bus_off_until is None:    # n.on_bus
+                    if n.on_bus and n.sync_cob == cob:
                         n.on_sync()
                 if self.truth_log is not None:
                     self.truth_log.record(now, self.nodes)
@@ -906,7 +906,7 @@ class Epos4Emulator:
             self.counters["ignored"] += 1
             return
         node, kind, k = target
-        if node.silent or node.bus_off_until is not None:        # (not node.on_bus)
+        if not node.on_bus:
             return
         if kind == "sdo":
             node.on_sdo(data)
