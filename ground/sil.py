@@ -689,7 +689,10 @@ class SilLoop:
             if tlm is None:                   # real time, nothing heard from the flight yet
                 self.prop.step(dt)
                 continue
-            self.answer_lat.append(self.link.received_at_s - self.t_send)     # (arrival - send)
+            # lockstep: the answer's arrival (the kernel's stamp) minus the send; real time:
+            # the newest packet of the period may have come before the send, so until now
+            arrived = time.time() if self.realtime else self.link.received_at_s
+            self.answer_lat.append(arrived - self.t_send)
             self.last = tlm
             if self.live is not None:
                 self.live.maybe_send(t, tlm, self.x, self.w_hat, self.s_hat, self.guid)

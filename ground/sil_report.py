@@ -17,8 +17,9 @@ Adds to the MIL report (:func:`ground.report.write_report`, same metrics and plo
   flight controller and the ground's copy on the same inputs), ``flight_timing`` (the
   service's final timing summary: per task execution time and per rate group start latency,
   µs), ``flight_exit_code``, ``answer_latency_ms`` (wall time from sending an estimate to
-  the arrival of its answer at the ground's socket, the kernel's receive time stamp:
-  median, p99, max).
+  the arrival of its answer at the ground's socket, the kernel's receive time stamp, in
+  lockstep; to the end of the period's receive window under real-time pacing: median,
+  p99, max).
 - plots: ``wheel_speeds_sil.png`` (commanded, simulated, measured), ``estimation_error.png``,
   ``timing_histogram.png`` (controller execution time per control step as reported in the
   telemetry, and the round-trip answer latency).
