@@ -199,16 +199,28 @@ def main(argv: list[str]) -> int:
         print(f"groundsim run: error: {e}", file=sys.stderr)
         return 1
     print(f"{sc.file.name}: wrote {Path(args.out) / 'metrics.json'}")
+    for line in summary_lines(m):
+        print(line)
+    return 0
+
+
+SUMMARY_KEYS = ("lambda_cross_time_s", "theta_hat_final", "mean_error_degraded_pct", "mean_error_healthy_pct",
+                "max_torque_degraded_pct", "attitude_error_final", "wall_time_s", "realtime_ratio",
+                "safe_mode_entries", "feedback_method", "effectiveness_true")
+
+
+def summary_lines(m: dict) -> list[str]:
+    """The lines ``groundsim run`` prints from a run's metrics (a value a run could not
+    compute is "not available", in a list too: a short run's effectiveness_true)."""
     na = m.get("not_applicable") or {}
-    for k in ("lambda_cross_time_s", "theta_hat_final", "mean_error_degraded_pct", "mean_error_healthy_pct",
-              "max_torque_degraded_pct", "attitude_error_final", "wall_time_s", "realtime_ratio",
-              "safe_mode_entries", "feedback_method", "effectiveness_true"):
+    lines = []
+    for k in SUMMARY_KEYS:
         v = m.get(k)
         if v is None:
             v = f"not applicable ({na[k]})" if k in na else "not available"
         elif isinstance(v, float):
             v = f"{v:.4g}"
         elif isinstance(v, list):
-            v = "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
-        print(f"  {k}: {v}")
-    return 0
+            v = "[" + ", ".join("not available" if x is None else f"{x:.4f}" for x in v) + "]"
+        lines.append(f"  {k}: {v}")
+    return lines
