@@ -144,15 +144,19 @@ class LockstepClock:
     # here): equal instants may differ in the last bits, so "reached" allows this much.
     EPS_S = 1e-6
 
+    def _time_needed(self, t_s: float) -> float:
+        """The simulation time that lets the tick due at ``t_s`` run (the lead, the slack)."""
+        return t_s - self.lead_s - self.EPS_S
+
     def granted(self, t_s: float) -> bool:
         """The simulation time already announced lets the tick due at ``t_s`` run (no wait)."""
-        return self._t >= t_s - self.lead_s - self.EPS_S
+        return self._t >= self._time_needed(t_s)
 
     def wait_until(self, t_s: float) -> bool:
         """True when the tick due at ``t_s`` may run. After a stop request only the ticks the
         announced simulation time already granted run (the lead tick past the last estimate):
         the end of a lockstep run does not depend on when the stop arrived."""
-        t_need = t_s - self.lead_s - self.EPS_S
+        t_need = self._time_needed(t_s)
         if self._t < t_need:
             if self._stop:
                 return False
