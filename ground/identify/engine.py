@@ -315,6 +315,15 @@ def _fit_linear(problem, terms, values) -> Fit:
 def wald_z(v: np.ndarray, cov: np.ndarray) -> float:
     if not np.all(np.isfinite(cov)):
         return float("inf")     # held (non-smooth) parameter: judged by BIC and gain only
+    keep = np.diag(cov) > 0.0
+    if not keep.all():
+        # a component the data cannot estimate (its column is empty: friction of a wheel that
+        # never spins, in a group term) has no variance and carries no evidence either way:
+        # the joint test is over the others (a singular cov made it 0, or not, by the last
+        # bits of the factorisation)
+        if not keep.any():
+            return 0.0
+        v, cov = v[keep], cov[np.ix_(keep, keep)]
     if v.size == 1:
         s = math.sqrt(max(float(cov[0, 0]), 1e-300))
         return abs(float(v[0])) / s
