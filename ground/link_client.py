@@ -185,7 +185,7 @@ class FlightLink:
                 self.counts[wire.REASON_NAMES[out]] += 1
                 continue
             self.counts["accepted"] += 1
-            self.received_at_s = at if at == at else time.time()
+            self.received_at_s = time.time() if math.isnan(at) else at
             return out
 
     def receive_for(self, t_sim_s: float, timeout_s: float = 1.0) -> Optional[wire.Telemetry]:

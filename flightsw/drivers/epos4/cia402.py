@@ -151,4 +151,3 @@ def next_state(state: State, cw: int, prev_cw: int) -> State:
 # one, so (state, cw & 0x8F, prev_cw & 0x80) is its whole input
 NEXT_STATE_OF = {(st, cw, pb): next_state(st, cw, pb)
                  for st in State for cw in range(0x90) if cw & 0x70 == 0 for pb in (0, 0x80)}
-

@@ -258,7 +258,7 @@ class _Node:
                 vmax = o[_K_VMAX]
                 rpm = max(-vmax, min(vmax, o[_K_TARGET_VEL]))
                 self.physics.set_command(MODE_VELOCITY, rpm / RPM_PER_RAD_S)
-            elif mode == od.MODE_PV:
+            elif mode == _MODE_PV:
                 # CiA 402 profile velocity: the target through the profile ramp; halt
                 # (controlword bit 8) ramps to 0 at the profile deceleration
                 vmax = self.od[(od.MAX_MOTOR_SPEED, 0)]
