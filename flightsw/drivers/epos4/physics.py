@@ -117,8 +117,8 @@ N_PARAMS = P_E0 + N_HALL_EDGES      # P_E0 .. P_E0+5: the edge position errors (
 # state vector layout
 S_OMEGA, S_I, S_X, S_OMEGA_H, S_OMEGA_R, S_CMD, S_MODE, S_QSREF, S_TBODY, S_DIDX, S_T, \
     S_ANGLE, S_EDGE_K, S_T_EDGE, S_HALL_W, S_HALL_DIR, S_ILIM_ACTIVE, S_IAVG, S_TB_ACC, S_TM_ACC, \
-    S_ACC_T = range(21)
-N_STATE = 21
+    S_ACC_T, S_RESIDUAL = range(22)
+N_STATE = 22                        # S_RESIDUAL: advance()'s time not yet stepped (under one dt)
 
 
 @dataclass(frozen=True)
@@ -471,13 +471,24 @@ def _advance_kernel(s, p, delay, rng, n_steps):
 _p_u64 = ptr_intrinsic(types.uint64)
 
 
+@kernel(inline="always")
+def advance_by(s, p, delay, rng, duration_s, h):
+    """Step by ``duration_s`` in whole steps of ``h`` (the wheel's dt_s); the remainder carries
+    over in s[S_RESIDUAL]: :meth:`WheelPhysics.advance`, and the emulator's steady pass."""
+    total = duration_s + s[S_RESIDUAL]
+    n = int(total / h + 1e-9)
+    s[S_RESIDUAL] = total - n * h
+    if n > 0:
+        _advance_kernel(s, p, delay, rng, n)
+
+
 @kernel
-def _advance_at(a_s, a_p, a_delay, nbuf, a_rng, n_steps):
-    """:func:`_advance_kernel` on buffers given by address (state, params, the (nbuf, 2) delay
-    ring, the rng word): a numba call with array arguments boxes each array (a heap allocation
-    and most of the call's cost at one SYNC's 50 steps); int arguments cost nothing."""
-    _advance_kernel(carray(_p_f64(a_s), N_STATE), carray(_p_f64(a_p), N_PARAMS),
-                    carray(_p_f64(a_delay), (nbuf, 2)), carray(_p_u64(a_rng), 1), n_steps)
+def _advance_by_at(a_s, a_p, a_delay, nbuf, a_rng, duration_s, h):
+    """:func:`advance_by` on buffers given by address (state, params, the (nbuf, 2) delay ring,
+    the rng word): a numba call with array arguments boxes each array (a heap allocation and
+    most of the call's cost at one SYNC's 50 steps); int and float arguments cost nothing."""
+    advance_by(carray(_p_f64(a_s), N_STATE), carray(_p_f64(a_p), N_PARAMS),
+               carray(_p_f64(a_delay), (nbuf, 2)), carray(_p_u64(a_rng), 1), duration_s, h)
 
 
 @kernel
@@ -505,10 +516,9 @@ class WheelPhysics:
         self.set_speed(initial_speed_rad_s)
         self._s[S_MODE] = MODE_DISABLED
         self._delay[:, 0] = MODE_DISABLED
-        self._residual_s = 0.0
         self._bind()
         _advance_kernel(self._s, self._p, self._delay, self._rng, 0)   # load/compile now, not mid-run
-        _advance_at(*self._addr, 0)
+        _advance_by_at(*self._addr, 0.0, dt_s)
         if self._p[P_INOISE] > 0.0 and self._p[P_TAUC] <= 0.0:
             _gauss_at.compile((types.int64,))     # the readout's noise draw: load/compile now too
 
@@ -537,12 +547,8 @@ class WheelPhysics:
 
     def advance(self, duration_s: float) -> None:
         """Step the physics by duration_s (whole steps of dt_s; the remainder carries over)."""
-        total = duration_s + self._residual_s
-        n = int(total / self.dt_s + 1e-9)
-        self._residual_s = total - n * self.dt_s
-        if n > 0:
-            a = self._addr
-            _advance_at(a[0], a[1], a[2], a[3], a[4], n)
+        a = self._addr
+        _advance_by_at(a[0], a[1], a[2], a[3], a[4], duration_s, self.dt_s)
 
     # -- readouts
     @property
@@ -681,6 +687,49 @@ class DeliveredRows:
 
     def fill(self, row_addr: int) -> None:
         _take_delivered_row_at(self._a_tab, self.n, row_addr)
+
+
+# WheelAdvance's tables: addresses (int64) and constants (float64) per wheel
+A_STATE, A_PARAMS, A_DELAY, A_NBUF, A_RNG, A_ANGLE = range(6)
+K_DT, K_ANGLE_SCALE = range(2)
+
+
+@kernel
+def advance_wheels_at(a_tab, a_const, n, dt):
+    """For each of n wheels: its physics by ``dt`` (:func:`advance_by`), then its angle
+    accumulator (tab[j, A_ANGLE], one float64) by the trapezoid of the rotor speed over dt,
+    times const[j, K_ANGLE_SCALE] (the emulated drive's 0x6064 counts Hall increments)."""
+    tab = carray(_p_i64(a_tab), (n, 6))
+    const = carray(_p_f64(a_const), (n, 2))
+    for j in range(n):
+        s = carray(_p_f64(tab[j, A_STATE]), N_STATE)
+        w0 = s[S_OMEGA]
+        advance_by(s, carray(_p_f64(tab[j, A_PARAMS]), N_PARAMS), carray(_p_f64(tab[j, A_DELAY]), (tab[j, A_NBUF], 2)),
+                   carray(_p_u64(tab[j, A_RNG]), 1), dt, const[j, K_DT])
+        acc = carray(_p_f64(tab[j, A_ANGLE]), 1)
+        acc[0] = acc[0] + 0.5 * (w0 + s[S_OMEGA]) * dt * const[j, K_ANGLE_SCALE]
+
+
+class WheelAdvance:
+    """:func:`advance_wheels_at` for a fixed list of wheels and their angle accumulators
+    (one-element float64 arrays): ``run(dt)``; ``const[j, K_ANGLE_SCALE]`` is the caller's."""
+
+    def __init__(self, wheels, accumulators):
+        self.wheels = tuple(wheels)
+        self.n = len(self.wheels)
+        self._tab = np.zeros((self.n, 6), dtype=np.int64)
+        self.const = np.zeros((self.n, 2))
+        for j, (w, acc) in enumerate(zip(self.wheels, accumulators)):
+            a = w._addr
+            self._tab[j] = (a[0], a[1], a[2], a[3], a[4], acc.ctypes.data)
+            self.const[j, K_DT] = w.dt_s
+        self._keep = tuple((w._delay, acc) for w, acc in zip(self.wheels, accumulators))
+        self._args = (self._tab.ctypes.data, self.const.ctypes.data, self.n)
+        advance_wheels_at(self._args[0], self._args[1], 0, 0.0)     # load now
+
+    def run(self, dt: float) -> None:
+        a = self._args
+        advance_wheels_at(a[0], a[1], a[2], dt)
 
 
 @kernel
