@@ -16,8 +16,9 @@ not such an array:
 The caller keeps the memory alive and never moves it (a bytearray is pinned by a ctypes
 view of it, ``flightsw.drivers.epos4.cyclic._buffer_address``; a numpy array is written with
 ``np.copyto`` / slice assignment, never rebound). The flight software passes numpy arrays to
-its kernels as arguments, not through tables of their addresses (the EPOS4 emulator's physics,
-``flightsw/drivers/epos4/physics.py``, is the one place that still does).
+its kernels as arguments, not through tables of their addresses (the EPOS4 emulator, test
+equipment, is the one place that still does: ``physics.py``, ``readouts.py`` and
+``steady_sync.py`` in ``flightsw/drivers/epos4/``).
 
 Under ``NUMBA_DISABLE_JIT=1`` the casts return ctypes pointers and ``carray`` is
 ``numba.carray``, which views them in plain Python, so these kernels still run uncompiled.

@@ -87,7 +87,8 @@ _BUILT = ("link_in", "controller", "fault_injection", "command_conversion", "lin
 
 def _wheel_task(cfg, ports):
     """The wheel task on a bus that drops everything (its builder would open the configured bus
-    and bring the drives up); with an in-process emulator configured, its physics kernel too."""
+    and bring the drives up); with an in-process emulator configured, its physics, readout and
+    advance kernels too."""
     from flightsw.tasks.wheels import WheelTask, driver_from_config
     w = cfg.wheels
     driver = driver_from_config(cfg, _DiscardBus(), time.monotonic)
@@ -99,6 +100,12 @@ def _wheel_task(cfg, ports):
         ph.set_command("velocity", 10.0)
         ph.advance(0.01)
         _ = (ph.speed_rad_s, ph.measured_speed_rad_s, ph.hall_speed_rad_s, ph.current_A)
+        import numpy as np
+
+        from flightsw.drivers.epos4.physics import WheelAdvance
+        from flightsw.drivers.epos4.readouts import ReadoutTable
+        ReadoutTable([ph]).read()                 # the drive's readouts
+        WheelAdvance([ph], [np.zeros(1)]).run(0.01)     # its advance with 0x6064's increments
     return task
 
 

@@ -24,6 +24,12 @@ then runs its timers (heartbeats, consumer timeouts). In-process the flight serv
 emulator as a task right after the wheel task (``name = "emulator"``, ``step(t_s)``);
 ``run_forever()`` serves it from its own thread or process.
 
+Once every node is running (NMT operational, Operation enabled in CSV or CST), a tick does the
+same work each time: the steady pass (:mod:`steady_sync`) then advances, applies the SYNC's
+RxPDOs and answers the SYNC for all nodes at once, and hands anything else back to the
+per-node path here (``steady_sync=False`` keeps every tick on it). The readouts' conversions
+live in :mod:`readouts`, used by both.
+
 Fault injection: :meth:`set_silent`, :meth:`send_emcy`, :meth:`inject_fault`,
 :meth:`set_overcurrent_trip` / :meth:`trip_overcurrent`, :meth:`bus_off`.
 
@@ -40,19 +46,22 @@ from operator import itemgetter
 from typing import Optional
 
 import can
+import numpy as np
 
 from flightsw.clock import ManualClock, SyncClock, WallClock  # noqa: F401 (also imported from here)
 from flightsw.configschema import ConfigError
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, sdo
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.sdo_server import SdoServer
-from flightsw.drivers.epos4.physics import (WheelPhysics, WheelTruth, MODE_VELOCITY, P_QSD, S_ILIM_ACTIVE,
-                                            S_OMEGA, S_OMEGA_H, S_OMEGA_R)
+from flightsw.drivers.epos4.steady_sync import SteadySync
+from flightsw.drivers.epos4.physics import (K_ANGLE_SCALE, MODE_CURRENT, MODE_VELOCITY, P_QSD, WheelAdvance,
+                                            WheelPhysics, WheelTruth)
+from flightsw.drivers.epos4.readouts import (C_KT, C_RATED, R_CURRENT, R_LIMIT, R_NOT_FINITE, R_TORQUE,
+                                             R_VEL, R_VEL_AVG, RPM_PER_RAD_S, ReadoutTable, raise_not_finite)
 from flightsw.drivers.epos4.truth import (EffectSpec, EmulatorTruthConfig, FaultEventConfig,  # noqa: F401
                                           NodeTruthConfig, TruthLog, load_truth, read_truth_log,
                                           truth_from_config)
 
-RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 _Message = can.Message
 _new_message = can.Message.__new__
 
@@ -66,6 +75,9 @@ class _Node:
         self.id = node_id
         self.truth = truth
         self.physics = WheelPhysics(truth, dt_s=dt_s, seed=seed, initial_speed_rad_s=initial_speed)
+        self._readouts = ReadoutTable([self.physics])
+        self._position = np.zeros(1)      # 0x6064 before rounding, in increments (position_inc)
+        self._advance = WheelAdvance([self.physics], [self._position])   # physics + 0x6064's increments
         self.t_phys: Optional[float] = None
         self.silent = False
         self.bus_off_until: Optional[float] = None
@@ -87,7 +99,7 @@ class _Node:
         self.od[(od.IDENTITY, 4)] = 0x1000 + self.id
         if self.stored:
             self.od.update(self.stored)
-        self.position_inc = 0.0                    # 0x6064 before rounding (no absolute encoder)
+        self._position[0] = 0.0                    # 0x6064 starts at 0 (no absolute encoder)
         self.reset_communication()
         self.state = State.SWITCH_ON_DISABLED     # transition 1 happens at once on an EPOS4
         self.prev_cw = 0
@@ -130,10 +142,7 @@ class _Node:
             if self.pv_active and self.pv_ref_rad_s != self.pv_target_rad_s:
                 self._advance_profile(dt)
             else:
-                ph = self.physics
-                w0 = ph._s.item(S_OMEGA)
-                ph.advance(dt)
-                self._integrate_position(w0, dt)
+                self._advance_by(dt)
             self.t_phys = now
         if self.state == _FAULT_REACTION_ACTIVE and abs(self.physics.speed_rad_s) < 0.5:
             self.state = State.FAULT
@@ -143,10 +152,20 @@ class _Node:
                 and self.state not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
             self.fault(0x2310, immediate=True)
 
-    def _integrate_position(self, w0_rad_s: float, dt: float):
-        """0x6064: Hall increments, 6 x pole pairs per revolution (trapezoid of the rotor speed)."""
-        inc_per_rad = od.HALL_INCREMENTS_PER_POLE_PAIR * self.od[_K_POLE_PAIRS] / (2.0 * math.pi)
-        self.position_inc += 0.5 * (w0_rad_s + self.physics._s.item(S_OMEGA)) * dt * inc_per_rad
+    def _advance_by(self, dt: float):
+        """The physics by dt, and 0x6064's Hall increments (6 x pole pairs per revolution) by the
+        trapezoid of the rotor speed (physics.WheelAdvance: the steady pass's advance too)."""
+        adv = self._advance
+        adv.const[0, K_ANGLE_SCALE] = self.increments_per_rad()
+        adv.run(dt)
+
+    def increments_per_rad(self) -> float:
+        return od.HALL_INCREMENTS_PER_POLE_PAIR * self.od[_K_POLE_PAIRS] / (2.0 * math.pi)
+
+    @property
+    def position_inc(self) -> float:
+        """0x6064 before rounding: the rotor's integrated angle in Hall increments."""
+        return self._position.item(0)
 
     def _advance_profile(self, dt: float):
         """Profile velocity mode: the reference ramps at 0x6083 (away from 0) / 0x6084 (towards
@@ -163,35 +182,33 @@ class _Node:
                 step = h if left > h else left
                 self.pv_ref_rad_s = _ramp(self.pv_ref_rad_s, self.pv_target_rad_s, acc, dec, step)
                 ph.set_command("velocity", self.pv_ref_rad_s)
-            w0 = ph.speed_rad_s
-            ph.advance(step)
-            self._integrate_position(w0, step)
+            self._advance_by(step)
             left -= step
 
     def update_position(self):
         """0x6064 from the integrated increments (wraps like the drive's i32 counter). Computed
         only when read or sent: its integer arithmetic is the emulator's largest per-SYNC cost."""
-        self.od[(od.POSITION_ACTUAL, 0)] = ((math.floor(self.position_inc) + 2 ** 31) % 2 ** 32) - 2 ** 31
+        self.od[(od.POSITION_ACTUAL, 0)] = ((math.floor(self._position.item(0)) + 2 ** 31) % 2 ** 32) - 2 ** 31
 
     def update_readouts(self):
-        p = self.physics
-        s = p._s
+        """The readouts from the physics as the drive reports them (:mod:`readouts`)."""
+        r = self._readouts
+        c = r.const
+        c[0, C_KT] = self.od[_K_KT] * 1e-6
+        c[0, C_RATED] = self.od[_K_RATED] * 1e-6
+        self.store_readouts(r.read(), 0)
+
+    def store_readouts(self, rows: list, b: int):
+        """The readouts of :func:`readouts.readouts_at` (``rows[b : b + N_READOUTS]``) into the
+        dictionary; statusword bit 11 follows the current limit in Operation enabled."""
+        if rows[b + R_NOT_FINITE]:
+            raise_not_finite(self.physics)
         o = self.od
-        # Python floats first (ndarray.item): round() of a numpy scalar is several times slower;
-        # the clip to i32 inline (the readouts run for every node at every SYNC)
-        v = round(s.item(S_OMEGA_R) * RPM_PER_RAD_S)
-        o[_K_VEL_AVG] = v if -2147483648 <= v <= 2147483647 else _clip_i32(v)
-        v = round(s.item(S_OMEGA_H) * RPM_PER_RAD_S)
-        o[_K_VEL] = v if -2147483648 <= v <= 2147483647 else _clip_i32(v)
-        i_mA = round(p.current_A * 1000.0)
-        if not -2147483648 <= i_mA <= 2147483647:
-            i_mA = _clip_i32(i_mA)
-        o[_K_CUR_AVG] = i_mA
-        o[_K_CUR] = i_mA
-        rated = o[_K_RATED] * 1e-6
-        kt = o[_K_KT] * 1e-6
-        o[_K_TORQUE] = max(-32768, min(32767, round(i_mA * 1e-3 * kt / rated * 1000.0)))
-        la = s.item(S_ILIM_ACTIVE) != 0.0 and self.state == _OPERATION_ENABLED
+        o[_K_VEL_AVG] = rows[b + R_VEL_AVG]
+        o[_K_VEL] = rows[b + R_VEL]
+        o[_K_CUR_AVG] = o[_K_CUR] = rows[b + R_CURRENT]
+        o[_K_TORQUE] = rows[b + R_TORQUE]
+        la = rows[b + R_LIMIT] != 0 and self.state == _OPERATION_ENABLED
         if la != self.limit_active:
             self.limit_active = la
             self._update_statusword()
@@ -255,9 +272,7 @@ class _Node:
             if mode != _MODE_PV:
                 self.pv_active = False
             if mode == _MODE_CSV:
-                vmax = o[_K_VMAX]
-                rpm = max(-vmax, min(vmax, o[_K_TARGET_VEL]))
-                self.physics.set_command(MODE_VELOCITY, rpm / RPM_PER_RAD_S)
+                self.physics.set_command(MODE_VELOCITY, csv_velocity_rad_s(o))
             elif mode == _MODE_PV:
                 # CiA 402 profile velocity: the target through the profile ramp; halt
                 # (controlword bit 8) ramps to 0 at the profile deceleration
@@ -269,11 +284,7 @@ class _Node:
                     self.pv_ref_rad_s = self.physics.measured_speed_rad_s
                     self.physics.set_command("velocity", self.pv_ref_rad_s)
             elif mode == od.MODE_CST:
-                rated = self.od[(od.MOTOR_RATED_TORQUE, 0)] * 1e-6
-                kt = self.od[(od.MOTOR_DATA, 5)] * 1e-6
-                ilim = self.od[(od.MOTOR_DATA, 2)] * 1e-3
-                i = self.od[(od.TARGET_TORQUE, 0)] * 1e-3 * rated / kt
-                self.physics.set_command("current", max(-ilim, min(ilim, i)))
+                self.physics.set_command(MODE_CURRENT, cst_current_A(o))
             else:
                 self.physics.set_command("disabled", 0.0)
         elif st in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE):
@@ -553,7 +564,7 @@ class _Node:
         """``_send_tpdos(event=False)`` on the cached plan (the same frames in the same order)."""
         counts = self.sync_count
         odict = self.od
-        for n, cob, tt, c in self._sync_tpdo_plan():
+        for n, cob, tt, c in self._pdo_maps.get(_SYNC_PLAN) or self._sync_tpdo_plan():
             k = counts[n] + 1
             if k < tt:
                 counts[n] = k
@@ -562,11 +573,10 @@ class _Node:
             if c is None:
                 self._send_tpdo(n, cob)
                 continue
-            _, st, _, pos, get = c
-            if pos:
+            if c[3]:                                   # maps 0x6064
                 self.update_position()
-            if self.on_bus:
-                self.emu._send(cob & 0x7FF, st.pack(*get(odict)))
+            if not self.silent and self.bus_off_until is None:       # on_bus
+                self.emu._send(cob & 0x7FF, c[1].pack(*c[4](odict)))
 
     def _send_tpdos(self, event: bool):
         for n in range(4):
@@ -657,6 +667,7 @@ _K_RPDO_TTYPE = tuple((od.RPDO_COMM + n, 2) for n in range(4))
 _RPDO_MAP_INDEX = tuple(od.RPDO_MAP + n for n in range(4))
 _K_CONTROLWORD, _K_MODE, _K_MODE_DISPLAY = (od.CONTROLWORD, 0), (od.MODES_OF_OPERATION, 0), (od.MODES_DISPLAY, 0)
 _K_VMAX, _K_TARGET_VEL = (od.MAX_MOTOR_SPEED, 0), (od.TARGET_VELOCITY, 0)
+_K_ILIM, _K_TARGET_TORQUE = (od.MOTOR_DATA, 2), (od.TARGET_TORQUE, 0)
 _MODE_PV, _MODE_CSV, _VALID_MODES = od.MODE_PV, od.MODE_CSV, od.VALID_MODES
 _FAULT, _OPERATION_ENABLED, _FAULT_REACTION_ACTIVE = State.FAULT, State.OPERATION_ENABLED, State.FAULT_REACTION_ACTIVE
 _K_POLE_PAIRS = (od.MOTOR_DATA, 3)
@@ -675,10 +686,6 @@ def _values_getter(keys):
     return lambda od_: ()
 
 
-def _clip_i32(v: int) -> int:
-    return max(-2 ** 31, min(2 ** 31 - 1, v))
-
-
 _HISTORY_LEN = max(s for i, s in od.BY_KEY if i == od.ERROR_HISTORY)      # entries of 0x1003
 # what 0x1010 "save" keeps: every writable parameter, not the commands (controlword, targets)
 # nor the error history
@@ -686,6 +693,26 @@ _STORABLE = tuple(k for k, o in od.BY_KEY.items()
                   if o.access == "rw"
                   and o.index not in (od.ERROR_HISTORY, od.STORE_PARAMETERS, od.RESTORE_DEFAULTS,
                                       od.CONTROLWORD, od.TARGET_VELOCITY, od.TARGET_TORQUE))
+
+
+def csv_velocity_rad_s(o: dict) -> float:
+    """Cyclic synchronous velocity: the velocity loop's reference, 0x60FF clipped to 0x6080."""
+    vmax = o[_K_VMAX]
+    return max(-vmax, min(vmax, o[_K_TARGET_VEL])) / RPM_PER_RAD_S
+
+
+def cst_current_A(o: dict) -> float:
+    """Cyclic synchronous torque: the current loop's reference, 0x6071 (per mille of 0x6076)
+    through K_t (0x3001:05), clipped to the output current limit 0x3001:02."""
+    rated = o[_K_RATED] * 1e-6
+    kt = o[_K_KT] * 1e-6
+    ilim = o[_K_ILIM] * 1e-3
+    i = o[_K_TARGET_TORQUE] * 1e-3 * rated / kt
+    return max(-ilim, min(ilim, i))
+
+
+# the physics command of a cyclic mode of operation, from the dictionary (apply_drive; SteadySync)
+CYCLIC_COMMANDS = {od.MODE_CSV: csv_velocity_rad_s, od.MODE_CST: cst_current_A}
 
 
 def _ramp(ref: float, target: float, accel: float, decel: float, h: float) -> float:
@@ -710,7 +737,7 @@ class Epos4Emulator:
     name = "emulator"
 
     def __init__(self, bus: can.BusABC, node_ids, truth_per_node, clock, dt_s: float = 1e-3,
-                 seed: int = 0, initial_speeds: Optional[dict] = None):
+                 seed: int = 0, initial_speeds: Optional[dict] = None, steady_sync: bool = True):
         self.bus = bus
         self._send_frame = getattr(bus, "send_frame", None)    # rwhil_inproc's, looked up once
         self.clock = clock
@@ -735,6 +762,11 @@ class Epos4Emulator:
         self._sync_clock = clock if isinstance(clock, SyncClock) else None
         self._sync_dirty = True           # recompute the SYNC COB-IDs (0x1005) before the next frame
         self._sync_cobs: frozenset = frozenset((0x080,))
+        # the steady SYNC pass (steady_sync.SteadySync): built when every node is steady, ended
+        # when one is not; steady_sync=False keeps every SYNC on the per-node path
+        self.steady_sync = steady_sync
+        self._steady: Optional[SteadySync] = None
+        self.steady_syncs = 0             # SYNCs the steady pass handled
 
     @classmethod
     def builtin(cls, bus, node_ids, clock, **kw) -> "Epos4Emulator":
@@ -822,6 +854,9 @@ class Epos4Emulator:
     # -- the loop
     def poll(self) -> None:
         now = self.clock.now()
+        steady = self._steady
+        if steady is not None and self._poll_steady(steady, now):
+            return
         self._advance(now)
         while True:
             msg = self.bus.recv(timeout=0)
@@ -830,6 +865,46 @@ class Epos4Emulator:
             self.handle(msg, now)
         for n in self.nodes.values():
             n.timers(now)
+
+    def _poll_steady(self, steady: SteadySync, now: float) -> bool:
+        """poll() with the steady pass: the nodes checked once, the physics advanced in one call,
+        the buffered RxPDOs stored and the SYNC run without the per-frame dispatch (what
+        handle() does with them, counters included); any other frame goes through handle(), and
+        so does every frame after it. False (nothing done) where the tick is not a steady one."""
+        if self._sync_clock is not None or (self.events and self.events[0].at_s <= now) \
+                or not steady.valid() or not steady.advance(now, checked=True):
+            return False
+        bus = self.bus
+        counters = self.counters
+        rx = steady.rx
+        checked = True                  # nothing but RxPDOs handled since valid()
+        while True:
+            msg = bus.recv(timeout=0)
+            if msg is None:
+                break
+            if checked and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame):
+                cob = msg.arbitration_id
+                target = rx.get(cob)
+                if target is not None:
+                    counters["frames"] += 1
+                    data = bytes(msg.data)
+                    if len(data) < target[2]:
+                        counters["rpdo_short"] += 1
+                    else:
+                        target[0][target[1]] = data       # (on_rpdo: buffered until SYNC)
+                    continue
+                if cob == steady.cob and not msg.data:
+                    counters["frames"] += 1
+                    self._on_sync_frame(cob, now, checked=True)
+                    continue
+            self.handle(msg, now)
+            checked = False
+        if checked and now < steady.timers_due_s:
+            return True                 # no heartbeat due, no deadline passed (next_timer_s)
+        for n in self.nodes.values():
+            n.timers(now)
+        steady.timers_due_s = steady.next_timer_s()
+        return True
 
     def step(self, t_s: float) -> None:
         self.poll()
@@ -842,8 +917,10 @@ class Epos4Emulator:
             for n in self.nodes.values():
                 n.t_phys = now
                 n.boot()
-        for n in self.nodes.values():
-            n.advance_to(now)
+        steady = self._steady
+        if steady is None or not steady.advance(now):
+            for n in self.nodes.values():
+                n.advance_to(now)
         if self.events:
             self._apply_due_events(now)
 
@@ -884,14 +961,7 @@ class Epos4Emulator:
             self._sync_cobs = frozenset(n.sync_cob for n in self.nodes.values())
         if cob in self._sync_cobs:
             if len(data) == 0:
-                if self._sync_clock is not None:       # SYNC-driven time (own process, lockstep)
-                    self._sync_clock.on_sync()
-                    self._advance(self._sync_clock.now())
-                for n in self.nodes.values():
-                    if n.on_bus and n.sync_cob == cob:
-                        n.on_sync()
-                if self.truth_log is not None:
-                    self.truth_log.record(now, self.nodes)
+                self._on_sync_frame(cob, now)
             else:
                 self.counters["ignored"] += 1
             return
@@ -915,6 +985,25 @@ class Epos4Emulator:
                 self.counters["ignored"] += 1
                 return
             node.on_rpdo(k, data)
+
+    def _on_sync_frame(self, cob: int, now: float, checked: bool = False) -> None:
+        """A SYNC on ``cob``: the steady pass where the nodes are steady (``checked``: just
+        validated by the steady poll), else every node on it in turn; then the truth log."""
+        if self._sync_clock is not None:       # SYNC-driven time (own process, lockstep)
+            self._sync_clock.on_sync()
+            self._advance(self._sync_clock.now())
+        steady = self._steady
+        if steady is None and self.steady_sync:
+            steady = self._steady = SteadySync.build(self.nodes.values(), cob, CYCLIC_COMMANDS)
+        if steady is not None and steady.cob == cob and steady.on_sync(checked):
+            self.steady_syncs += 1
+        else:
+            self._steady = None
+            for n in self.nodes.values():
+                if n.on_bus and n.sync_cob == cob:
+                    n.on_sync()
+        if self.truth_log is not None:
+            self.truth_log.record(now, self.nodes)
 
     def run_forever(self, period_s: float = 0.0005) -> None:
         """Serve the bus until :meth:`stop` (own thread or process; use a wall clock)."""
