@@ -104,6 +104,7 @@ if JIT:
     p_u8 = ptr_intrinsic(_t.uint8)
     p_u16 = ptr_intrinsic(_t.uint16)
     p_i64 = ptr_intrinsic(_t.int64)
+    p_u64 = ptr_intrinsic(_t.uint64)
     p_f64 = ptr_intrinsic(_t.float64)
     carray = _carray_intrinsic()
 else:
@@ -111,5 +112,6 @@ else:
     p_u8 = _ctypes_cast(ctypes.c_uint8)
     p_u16 = _ctypes_cast(ctypes.c_uint16)
     p_i64 = _ctypes_cast(ctypes.c_int64)
+    p_u64 = _ctypes_cast(ctypes.c_uint64)
     p_f64 = _ctypes_cast(ctypes.c_double)
 

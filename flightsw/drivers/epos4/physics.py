@@ -96,8 +96,8 @@ from typing import Iterable, Mapping, Optional
 import numpy as np
 from numba import types
 
-from flightsw.kernels import kernel
-from flightsw.nbptr import carray, p_f64 as _p_f64, p_i64 as _p_i64, ptr_intrinsic
+from flightsw.kernels import JIT, kernel
+from flightsw.nbptr import carray, p_f64 as _p_f64, p_i64 as _p_i64, p_u64 as _p_u64
 
 from flightsw.effects import EFFECTS as EFFECT_TABLE, names as effect_names
 
@@ -468,7 +468,6 @@ def _advance_kernel(s, p, delay, rng, n_steps):
         s[S_TBODY] = tb_sum / n_steps
 
 
-_p_u64 = ptr_intrinsic(types.uint64)
 
 
 @kernel(inline="always")
@@ -519,7 +518,7 @@ class WheelPhysics:
         self._bind()
         _advance_kernel(self._s, self._p, self._delay, self._rng, 0)   # load/compile now, not mid-run
         _advance_by_at(*self._addr, 0.0, dt_s)
-        if self._p[P_INOISE] > 0.0 and self._p[P_TAUC] <= 0.0:
+        if JIT and self._p[P_INOISE] > 0.0 and self._p[P_TAUC] <= 0.0:
             _gauss_at.compile((types.int64,))     # the readout's noise draw: load/compile now too
 
     def _bind(self) -> None:
