@@ -432,8 +432,8 @@ class _Node:
         if o.index == od.ERROR_HISTORY:
             for k in range(1, _HISTORY_LEN + 1):
                 self.od[(od.ERROR_HISTORY, k)] = 0
-        elif o.index == od.COB_ID_SYNC:
-            self.emu._sync_dirty = True
+        elif o.index == od.COB_ID_SYNC or (od.RPDO_COMM <= o.index < od.RPDO_COMM + 4 and key[1] == 1):
+            self.emu._sync_dirty = True       # the node receives on other COB-IDs: route again
         elif o.index == od.CONTROLWORD:
             self.controlword(value)
         elif o.index == od.MODES_OF_OPERATION:
@@ -751,16 +751,12 @@ class Epos4Emulator:
         self._started = False
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
-        self._rx = {}
+        self._rx = {}                     # COB-ID -> (node, kind, PDO number): _route()
         self.events: list = []            # FaultEventConfig, sorted by time, consumed as due
         self.events_applied: list = []
         self.truth_log: Optional[TruthLog] = None     # set_truth_log(path): one row per SYNC
-        for nid in node_ids:              # COB-ID -> (node, kind, PDO number)
-            self._rx[sdo.SDO_RX_BASE + nid] = (self.nodes[nid], "sdo", 0)
-            for n in range(4):
-                self._rx[0x200 + 0x100 * n + nid] = (self.nodes[nid], "rpdo", n)
         self._sync_clock = clock if isinstance(clock, SyncClock) else None
-        self._sync_dirty = True           # recompute the SYNC COB-IDs (0x1005) before the next frame
+        self._sync_dirty = True           # route again (0x1005, 0x1400-0x1403:01) before the next frame
         self._sync_cobs: frozenset = frozenset((0x080,))
         # the steady SYNC pass (steady_sync.SteadySync): built when every node is steady, ended
         # when one is not; steady_sync=False keeps every SYNC on the per-node path
@@ -955,10 +951,7 @@ class Epos4Emulator:
                     n.on_nmt(data[0])
             return
         if self._sync_dirty:
-            self._sync_dirty = False
-            for n in self.nodes.values():
-                n.sync_cob = n.od[(od.COB_ID_SYNC, 0)] & 0x7FF
-            self._sync_cobs = frozenset(n.sync_cob for n in self.nodes.values())
+            self._route()
         if cob in self._sync_cobs:
             if len(data) == 0:
                 self._on_sync_frame(cob, now)
@@ -985,6 +978,22 @@ class Epos4Emulator:
                 self.counters["ignored"] += 1
                 return
             node.on_rpdo(k, data)
+
+    def _route(self) -> None:
+        """The COB-IDs the nodes receive on, from their dictionaries: SYNC (0x1005), SDO
+        (0x600 + id) and each RxPDO's configured COB-ID (0x1400-0x1403:01; its valid bit is
+        checked per frame). Two RxPDOs configured on one COB-ID: the lower node id's gets it."""
+        self._sync_dirty = False
+        rx = {}
+        for nid in sorted(self.nodes, reverse=True):
+            node = self.nodes[nid]
+            node.sync_cob = node.od[(od.COB_ID_SYNC, 0)] & 0x7FF
+            for n in range(3, -1, -1):
+                rx[node.od[_K_RPDO_COB[n]] & 0x7FF] = (node, "rpdo", n)
+        for nid, node in self.nodes.items():
+            rx[sdo.SDO_RX_BASE + nid] = (node, "sdo", 0)
+        self._rx = rx
+        self._sync_cobs = frozenset(n.sync_cob for n in self.nodes.values())
 
     def _on_sync_frame(self, cob: int, now: float, checked: bool = False) -> None:
         """A SYNC on ``cob``: the steady pass where the nodes are steady (``checked``: just

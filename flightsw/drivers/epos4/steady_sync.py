@@ -33,7 +33,7 @@ import math
 
 import can
 
-from flightsw.drivers.epos4 import cia402, nmt, objects as od
+from flightsw.drivers.epos4 import cia402, nmt, objects as od, sdo
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.physics import K_ANGLE_SCALE, MODE_CURRENT, MODE_VELOCITY, S_CMD, S_MODE, WheelAdvance
 from flightsw.drivers.epos4.readouts import C_KT, C_RATED, N_READOUTS, ReadoutTable
@@ -67,6 +67,9 @@ class _Row:
         # struct, maps 0x6064, od -> values), and the SYNC counters they count on
         self.tpdos = tuple((n, cob & 0x7FF, tt, c[1], c[3], c[4]) for n, cob, tt, c in node._sync_tpdo_plan())
         self.counts = node.sync_count
+        for n, _, tt, _, _, _ in self.tpdos:
+            if tt == 1:
+                self.counts[n] = 0    # as _send_sync_tpdos leaves it; the pass does not count type 1
 
 
 class SteadySync:
@@ -129,8 +132,13 @@ class SteadySync:
             rows.append((_Row(node, tuple(rpdos), commands[mode]), rx))
         if not rows:
             return None
-        return cls([r for r, _ in rows], cob,
-                   {cob_id: (r.pending, n, length) for r, rx in rows for cob_id, n, length in rx})
+        routes = {cob_id: (r.pending, n, length) for r, rx in rows for cob_id, n, length in rx}
+        if len(routes) != sum(len(rx) for _, rx in rows) or any(
+                c == cob or c == 0 or 0x701 <= c <= 0x77F or sdo.SDO_RX_BASE < c <= sdo.SDO_RX_BASE + 0x7F
+                for c in routes):
+            return None       # a COB-ID shared, or one that is also SYNC, NMT, a heartbeat or an
+            #                   SDO request: the per-node path decides (Epos4Emulator._route)
+        return cls([r for r, _ in rows], cob, routes)
 
     def valid(self) -> bool:
         """Every node still where the pass was built. The compiled mappings' identity stands for

@@ -1,8 +1,9 @@
 """The steady SYNC pass (flightsw/drivers/epos4/steady_sync.py) against the per-node path.
 
 The same traffic runs twice, with ``steady_sync`` on and off: the EPOS4 master's bring-up and
-cycles; SDO requests from another master (a read, and a TxPDO's transmission type set to every
-third SYNC); an EMCY fault and its reset; a current-limit event; commands that drive the
+cycles; SDO requests from another master (a read, a TxPDO's transmission type set to every
+third SYNC, to every SYNC while its counter runs and back, an RxPDO remapped onto another
+COB-ID and fed there); an EMCY fault and its reset; a current-limit event; commands that drive the
 current limit in and out; then the master falling silent until the drives' heartbeat consumers
 time out. Every frame on the bus, in order, every dictionary and every physics state must be
 the same, and the pass must have handled the steady SYNCs. The readouts' conversions are
@@ -27,6 +28,30 @@ from flightsw.drivers.epos4.truth import FaultEventConfig
 
 IDS = [1, 2, 3, 4]
 DT = 0.05
+
+
+def _sdo_write(bus, node, index, sub, value, size):
+    bus.send(can.Message(arbitration_id=sdo.SDO_RX_BASE + node, is_extended_id=False,
+                         data=sdo.download_request(index, sub, int(value).to_bytes(size, "little"))))
+
+
+def _remap_rpdo2(node, cob, mapped):
+    """A third-party master's remap of RxPDO2 in the usual order (CiA 301), as frames."""
+    def w(index, sub, value, size):
+        return can.Message(arbitration_id=sdo.SDO_RX_BASE + node, is_extended_id=False,
+                           data=sdo.download_request(index, sub, int(value).to_bytes(size, "little")))
+    return [can.Message(arbitration_id=0, is_extended_id=False, data=bytes([0x80, node])),   # pre-op
+            w(od.RPDO_COMM + 1, 1, 0x80000000 | cob, 4), w(od.RPDO_MAP + 1, 0, 0, 1),
+            w(od.RPDO_MAP + 1, 1, mapped, 4), w(od.RPDO_MAP + 1, 0, 1, 1),
+            w(od.RPDO_COMM + 1, 2, 1, 1), w(od.RPDO_COMM + 1, 1, cob, 4),
+            can.Message(arbitration_id=0, is_extended_id=False, data=bytes([0x01, node]))]   # start
+
+
+def _node_state(node):
+    """What a node keeps besides its dictionary and physics (SYNC counters, buffered RxPDOs,
+    timers' marks)."""
+    return (list(node.sync_count), list(node.rpdo_pending), node.prev_cw, node.next_hb,
+            node.master_hb_last, list(node.tpdo_last_s), list(node.tpdo_held))
 
 
 def _traffic(steady: bool, mode: str):
@@ -54,9 +79,23 @@ def _traffic(steady: bool, mode: str):
             if k == 160:
                 emu.inject_fault(2, 0x4210)                     # the driver resets it
             if k == 250:                                        # node 3's TxPDO2 on every 3rd SYNC
-                sniffer.send(can.Message(arbitration_id=sdo.SDO_RX_BASE + 3, is_extended_id=False,
-                                         data=sdo.download_request(od.TPDO_COMM + 1, 2, bytes([3]))))
+                _sdo_write(sniffer, 3, od.TPDO_COMM + 1, 2, 3, 1)
+            if k == 301:                                        # a request: this SYNC per node,
+                sniffer.send(can.Message(arbitration_id=sdo.SDO_RX_BASE + 1, is_extended_id=False,
+                                         data=sdo.upload_request(od.STATUSWORD, 0)))
+            if k == 302:                                        # the pass rebuilt on a type-1 TxPDO
+                _sdo_write(sniffer, 3, od.TPDO_COMM + 1, 2, 1, 1)     # whose counter was running
+            if k == 320:
+                _sdo_write(sniffer, 3, od.TPDO_COMM + 1, 2, 3, 1)
+            if k == 200:          # node 1's RxPDO2 on COB-ID 0x311 (default 0x301), mapping the
+                #                   target the driver's RxPDO1 does not write (0x6071 in CSV, 0x60FF in CST)
+                for m in _remap_rpdo2(1, 0x311, 0x60710010 if mode == "velocity" else 0x60FF0020):
+                    sniffer.send(m)
             drv.cycle(clk.t_s)
+            if 210 <= k < 260:    # after the driver's RxPDO1: on the configured ID, and the default one
+                target = (-300 + k).to_bytes(2 if mode == "velocity" else 4, "little", signed=True)
+                sniffer.send(can.Message(arbitration_id=0x311 if k % 5 else 0x301, is_extended_id=False,
+                                         data=target))
             emu.step(clk.t_s)
             m = sniffer.recv(timeout=0)
             while m is not None:
@@ -70,7 +109,8 @@ def _traffic(steady: bool, mode: str):
                 frames.append((m.arbitration_id, bytes(m.data)))
                 m = sniffer.recv(timeout=0)
         state = {n: (dict(emu.node(n).od), emu.node(n).physics._s.copy(), emu.node(n).state,
-                     emu.node(n).limit_active, emu.node(n).position_inc) for n in IDS}
+                     emu.node(n).limit_active, emu.node(n).position_inc, _node_state(emu.node(n)))
+                 for n in IDS}
         return frames, state, emu.steady_syncs, dict(emu.counters)
     finally:
         for b in (eb, mb, sniffer):
@@ -110,11 +150,16 @@ def test_steady_pass_sends_and_leaves_what_the_per_node_path_does(mode):
         assert (0x080 + node, bytes([0x30, 0x81, 0x11, 0, 0, 0, 0, 0])) in f_ref[-200:]
     assert c == c_ref
     for node in IDS:
-        od_ref, phys_ref, st_ref, la_ref, pos_ref = s_ref[node]
-        od_, phys, st, la, pos = s[node]
+        od_ref, phys_ref, st_ref, la_ref, pos_ref, more_ref = s_ref[node]
+        od_, phys, st, la, pos, more = s[node]
         assert od_ == od_ref
         np.testing.assert_array_equal(phys, phys_ref)
-        assert (st, la, pos) == (st_ref, la_ref, pos_ref)
+        assert (st, la, pos, more) == (st_ref, la_ref, pos_ref, more_ref)
+    # the remapped RxPDO2 was received on its configured COB-ID: node 1's dictionary holds the
+    # last value sent there (the frames on the default ID 0x301 are not its any more)
+    key = (0x6071, 0) if mode == "velocity" else (0x60FF, 0)
+    assert s_ref[1][0][key] == -300 + 259
+    assert c_ref["ignored"] >= 10
 
 
 def _python_readouts(s, i_A, kt, rated):
