@@ -406,7 +406,53 @@ class SpacecraftProblem:
             g.append(Group(f"u_{k}·|Ω_{k}| along each body axis", k,
                            along_axes(self.window_mean((self._u[:, i] * np.abs(O[:, i]))[:, None])),
                            f"u{k}_absOmega{k}"))
+            low = self.low_speed_signals(i)
+            if low is not None:
+                band, X = low
+                g.append(Group(f"wheel {k} at rest or near zero speed (|Ω_{k}| ≤ {band:.3g} rad/s): "
+                               "stick-slip, where friction holds the wheel and neither u_{k} nor "
+                               f"sign(Ω_{k}) acts as the model says (stiction)", k, along_axes(X),
+                               f"low_speed{k}"))
         return g
+
+    def low_speed_signals(self, i):
+        """(band, window means while wheel i is near zero speed) for wheel i, or None.
+
+        Two kinds of interval: *at rest* (both ends within three standard deviations of the
+        wheel's speed noise from zero, the noise from the speed's second differences), where a
+        wheel held by friction puts no torque on the body, so the model's u_i and sign(Ω_i)
+        there are wrong by what they predict; and *near zero* (an end within ``band``, the
+        0.99 quantile of the speed's change per sample: a wheel that close can reach zero, and
+        stick, between two samples, which sign(Ω) on the samples' line does not follow).
+        Columns: u_i and the model's sign integral over the rest intervals, and 1, u_i, sign(Ω_i)
+        over the near-zero ones. None for a wheel that never moves, never comes near zero, or
+        is near zero most of the time (then the columns are its u and sign columns)."""
+        O = self.log.Omega_rad_s[:, i]
+        step = np.abs(np.diff(O))
+        moving = step[step > 0]
+        if moving.size < 10:
+            return None
+        band = float(np.quantile(moving, 0.99))
+        d2 = np.diff(O, 2)
+        sigma = float(np.median(np.abs(d2))) / 0.6745 / np.sqrt(6.0) if d2.size else 0.0
+        rest = (np.abs(O[:-1]) <= 3.0 * sigma) & (np.abs(O[1:]) <= 3.0 * sigma)
+        near = (np.abs(O[:-1]) <= band) | (np.abs(O[1:]) <= band)
+        if not 0.0 < float(near.mean()) <= 0.5:
+            return None
+        t = self._t
+        dt = np.diff(t)
+        # the model's sign integral per interval, as _window_sign takes it
+        sg = np.sign(O)
+        a, b = O[:-1], O[1:]
+        cross = (a * b) < 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f = np.where(cross, a / (a - b), 0.5)
+        seg_sign = np.where(cross, sg[:-1] * f + sg[1:] * (1.0 - f), 0.5 * (sg[:-1] + sg[1:]))
+        u = self._u[:-1, i]
+        per = np.column_stack([rest * u, rest * seg_sign, near, near * u, near * seg_sign]) * dt[:, None]
+        c = np.vstack([np.zeros((1, per.shape[1])), np.cumsum(per, axis=0)])
+        X = (c[self.edges[1:]] - c[self.edges[:-1]]) / self.T
+        return band, X
 
     def _declared_torque(self, e):
         A3, AW, names = self._columns(e.name, e.wheel)

@@ -268,3 +268,103 @@ def spacecraft_model(path, effects_yaml: str = "[]") -> None:
                     f"  inertia_kg_m2: {J_RW_SC}\n  max_torque_Nm: 0.02\n"
                     "  max_speed_rad_s: 1047.2\n"
                     f"effects: {effects_yaml}\n")
+
+
+# ----- spacecraft with stick-slip friction --------------------------------------------------
+STICK_J = np.diag([0.35, 0.55, 0.62])
+STICK_J_RW = 1.0e-4
+STICK_COULOMB_NM = 5.0e-4
+
+
+def stickslip_commands(t, coast_wheels, speed0, seed=1):
+    """Held torques (n, 4), N·m: sums of two sines (speed swings of about ±170 rad/s). The
+    ``coast_wheels`` get stretches of zero command (|sum| below 6e-4 N·m: friction brings the
+    wheel to rest, where it sticks until the command returns above the Coulomb level); the
+    others also cancel their friction at their initial speed, so they stay far from zero."""
+    rng = np.random.default_rng(seed)
+    u = np.zeros((t.size, 4))
+    for i in range(4):
+        f1, f2 = rng.uniform(0.006, 0.012), rng.uniform(0.02, 0.05)
+        p1, p2 = rng.uniform(0, 2 * np.pi, 2)
+        x = 1e-3 * np.sin(2 * np.pi * f1 * t + p1) + 3e-4 * np.sin(2 * np.pi * f2 * t + p2)
+        if i in coast_wheels:
+            x = np.where(np.abs(x) < 6e-4, 0.0, x)
+        else:
+            x = x - STICK_COULOMB_NM * np.sign(speed0[i])
+        u[:, i] = x
+    return u
+
+
+def stickslip_spacecraft_log(path, duration_s=600.0, coast_wheels=(0, 1), bias=450.0, seed=0,
+                             omega_noise=1e-6, speed_noise=0.01, steps_per_sample=10) -> dict:
+    """A rigid body with four wheels whose friction is Coulomb with sticking (stiction).
+
+    Per step h, wheel i with motor torque m_i (held over each 0.1 s log period), level c:
+    moving, Ω_i ← Ω_i − h (m_i + c sgn Ω_i)/J_RW, and if that crosses zero while |m_i| ≤ c the
+    wheel stops at zero and sticks (with |m_i| > c it goes through); at rest it stays while
+    |m_i| ≤ c (friction holds the motor torque) and beyond that breaks away with
+    J_RW Ω̇_i = −(m_i − c sgn m_i). Within a step the speed is linear, so the step is exact for
+    the wheels; the torque a wheel puts on the body over it is what its rotor lost,
+    −J_RW ΔΩ_i / h. Body: J ω̇ = −ω × (J ω + J_RW G Ω) + G τ and σ̇ = ¼ B(σ) ω by a midpoint
+    step, shadow set past |σ| = 1. The log: 10 Hz ω (+ noise), σ, Ω (+ noise), the commanded
+    u and the ECI position (the truth has no gravity gradient). Returns what the truth did:
+    the fraction of samples each wheel was at rest, and its lowest |Ω|."""
+    dt = 0.1
+    h = dt / steps_per_sample
+    t = np.arange(0.0, duration_s + dt / 2, dt)
+    n = t.size
+    O = np.array([0.0 if i in coast_wheels else (bias if i % 2 == 0 else -bias) for i in range(4)])
+    u = stickslip_commands(t, coast_wheels, O.copy(), seed + 1)
+    J, Ji, G, jrw, c = STICK_J, np.linalg.inv(STICK_J), G_SC, STICK_J_RW, STICK_COULOMB_NM
+    w, s = np.array([1e-3, -2e-3, 1.5e-3]), np.zeros(3)
+    W, S, OM = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))
+    for k in range(n):
+        W[k], S[k], OM[k] = w, s, O
+        m = u[k]
+        am = np.abs(m) <= c
+        for _ in range(steps_per_sample):
+            moving = O != 0.0
+            O2 = np.where(moving, O - h * (m + c * np.sign(O)) / jrw, 0.0)
+            O2 = np.where(moving & (O2 * O < 0.0) & am, 0.0, O2)           # stops and sticks
+            O2 = np.where(~moving & ~am, -h * (m - c * np.sign(m)) / jrw, O2)  # breaks away
+            tau = -jrw * (O2 - O) / h
+            O = O2
+            Gt = G @ tau
+            wd = Ji @ (Gt - _cross(w, J @ w + jrw * (G @ O)))
+            wm = w + 0.5 * h * wd
+            wd = Ji @ (Gt - _cross(wm, J @ wm + jrw * (G @ O)))
+            ss = float(s @ s)
+            B = (1 - ss) * np.eye(3) + 2 * np.array([[0, -s[2], s[1]], [s[2], 0, -s[0]], [-s[1], s[0], 0]]) \
+                + 2 * np.outer(s, s)
+            s = s + 0.25 * h * (B @ wm)
+            w = w + h * wd
+            ss = float(s @ s)
+            if ss > 1.0:
+                s = -s / ss
+    rng = np.random.default_rng(seed)
+    cols = {"time_s": t}
+    wn = W + rng.normal(0, omega_noise, W.shape)
+    for a, name in enumerate("xyz"):
+        cols[f"w{name}_rad_s"] = wn[:, a]
+    for a in range(3):
+        cols[f"mrp{a + 1}"] = S[:, a]
+    On = OM + rng.normal(0, speed_noise, OM.shape)
+    for i in range(4):
+        cols[f"Omega{i + 1}_rad_s"] = On[:, i]
+    for i in range(4):
+        cols[f"u{i + 1}_Nm"] = u[:, i]
+    r = np.array([_position(tt) for tt in t])
+    for a, name in enumerate("xyz"):
+        cols[f"r_{name}_m"] = r[:, a]
+    _write(path, cols)
+    return {"at_rest_fraction": [float(np.mean(OM[:, i] == 0.0)) for i in range(4)],
+            "min_abs_speed": [float(np.abs(OM[:, i]).min()) for i in range(4)]}
+
+
+def stickslip_model(path) -> None:
+    """The model of stickslip_spacecraft_log's spacecraft, no effect declared."""
+    rows = ", ".join("[" + ", ".join(f"{v:.10g}" for v in row) + "]" for row in STICK_J)
+    axes = ", ".join("[" + ", ".join(f"{v:.10g}" for v in G_SC[:, i]) + "]" for i in range(4))
+    path.write_text(f"inertia_kg_m2: [{rows}]\nwheels:\n  spin_axes: [{axes}]\n"
+                    f"  inertia_kg_m2: {STICK_J_RW}\n  max_torque_Nm: 0.02\n"
+                    "  max_speed_rad_s: 1047.2\neffects: []\n")
