@@ -271,8 +271,9 @@ class _Node:
             mode = o[_K_MODE]
             if mode != _MODE_PV:
                 self.pv_active = False
-            if mode == _MODE_CSV:
-                self.physics.set_command(MODE_VELOCITY, csv_velocity_rad_s(o))
+            cyclic = CYCLIC_COMMANDS.get(mode)
+            if cyclic is not None:
+                self.physics.set_command(cyclic[0], cyclic[1](o))
             elif mode == _MODE_PV:
                 # CiA 402 profile velocity: the target through the profile ramp; halt
                 # (controlword bit 8) ramps to 0 at the profile deceleration
@@ -283,8 +284,6 @@ class _Node:
                     self.pv_active = True
                     self.pv_ref_rad_s = self.physics.measured_speed_rad_s
                     self.physics.set_command("velocity", self.pv_ref_rad_s)
-            elif mode == od.MODE_CST:
-                self.physics.set_command(MODE_CURRENT, cst_current_A(o))
             else:
                 self.physics.set_command("disabled", 0.0)
         elif st in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE):
@@ -711,8 +710,9 @@ def cst_current_A(o: dict) -> float:
     return max(-ilim, min(ilim, i))
 
 
-# the physics command of a cyclic mode of operation, from the dictionary (apply_drive; SteadySync)
-CYCLIC_COMMANDS = {od.MODE_CSV: csv_velocity_rad_s, od.MODE_CST: cst_current_A}
+# a cyclic mode of operation: (the physics mode, its command from the dictionary); the one
+# table apply_drive and SteadySync both read
+CYCLIC_COMMANDS = {od.MODE_CSV: (MODE_VELOCITY, csv_velocity_rad_s), od.MODE_CST: (MODE_CURRENT, cst_current_A)}
 
 
 def _ramp(ref: float, target: float, accel: float, decel: float, h: float) -> float:
@@ -868,17 +868,17 @@ class Epos4Emulator:
         handle() does with them, counters included); any other frame goes through handle(), and
         so does every frame after it. False (nothing done) where the tick is not a steady one."""
         if self._sync_clock is not None or (self.events and self.events[0].at_s <= now) \
-                or not steady.valid() or not steady.advance(now, checked=True):
+                or not steady.valid() or not steady.advance(now, prevalidated=True):
             return False
         bus = self.bus
         counters = self.counters
         rx = steady.rx
-        checked = True                  # nothing but RxPDOs handled since valid()
+        prevalidated = True             # nothing but RxPDOs handled since valid()
         while True:
             msg = bus.recv(timeout=0)
             if msg is None:
                 break
-            if checked and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame):
+            if prevalidated and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame):
                 cob = msg.arbitration_id
                 target = rx.get(cob)
                 if target is not None:
@@ -891,11 +891,11 @@ class Epos4Emulator:
                     continue
                 if cob == steady.cob and not msg.data:
                     counters["frames"] += 1
-                    self._on_sync_frame(cob, now, checked=True)
+                    self._on_sync_frame(cob, now, prevalidated=True)
                     continue
             self.handle(msg, now)
-            checked = False
-        if checked and now < steady.timers_due_s:
+            prevalidated = False
+        if prevalidated and now < steady.timers_due_s:
             return True                 # no heartbeat due, no deadline passed (next_timer_s)
         for n in self.nodes.values():
             n.timers(now)
@@ -995,8 +995,8 @@ class Epos4Emulator:
         self._rx = rx
         self._sync_cobs = frozenset(n.sync_cob for n in self.nodes.values())
 
-    def _on_sync_frame(self, cob: int, now: float, checked: bool = False) -> None:
-        """A SYNC on ``cob``: the steady pass where the nodes are steady (``checked``: just
+    def _on_sync_frame(self, cob: int, now: float, prevalidated: bool = False) -> None:
+        """A SYNC on ``cob``: the steady pass where the nodes are steady (``prevalidated``: just
         validated by the steady poll), else every node on it in turn; then the truth log."""
         if self._sync_clock is not None:       # SYNC-driven time (own process, lockstep)
             self._sync_clock.on_sync()
@@ -1004,7 +1004,7 @@ class Epos4Emulator:
         steady = self._steady
         if steady is None and self.steady_sync:
             steady = self._steady = SteadySync.build(self.nodes.values(), cob, CYCLIC_COMMANDS)
-        if steady is not None and steady.cob == cob and steady.on_sync(checked):
+        if steady is not None and steady.cob == cob and steady.on_sync(prevalidated):
             self.steady_syncs += 1
         else:
             self._steady = None

@@ -35,7 +35,7 @@ import can
 
 from flightsw.drivers.epos4 import cia402, nmt, objects as od, sdo
 from flightsw.drivers.epos4.cia402 import State
-from flightsw.drivers.epos4.physics import K_ANGLE_SCALE, MODE_CURRENT, MODE_VELOCITY, S_CMD, S_MODE, WheelAdvance
+from flightsw.drivers.epos4.physics import K_ANGLE_SCALE, S_CMD, S_MODE, WheelAdvance
 from flightsw.drivers.epos4.readouts import C_KT, C_RATED, N_READOUTS, ReadoutTable
 
 _OE = State.OPERATION_ENABLED
@@ -43,7 +43,6 @@ _OPERATIONAL = nmt.OPERATIONAL
 _K_MODE, _K_MODE_DISPLAY, _K_CONTROLWORD = (od.MODES_OF_OPERATION, 0), (od.MODES_DISPLAY, 0), (od.CONTROLWORD, 0)
 _K_KT, _K_RATED = (od.MOTOR_DATA, 5), (od.MOTOR_RATED_TORQUE, 0)
 _K_PRODUCER_HB, _K_CONSUMER_HB = (od.PRODUCER_HEARTBEAT, 0), (od.CONSUMER_HEARTBEAT, 1)
-PHYSICS_MODE_OF = {od.MODE_CSV: MODE_VELOCITY, od.MODE_CST: MODE_CURRENT}   # what apply_drive sets
 
 
 class _Row:
@@ -52,17 +51,16 @@ class _Row:
     __slots__ = ("node", "od", "maps", "cw", "mode", "physics_mode", "state_arr", "rpdos", "pending", "command",
                  "tpdos", "counts")
 
-    def __init__(self, node, rpdos, command):
+    def __init__(self, node, rpdos, cyclic):
         self.node = node
         self.od = node.od
         self.maps = node._pdo_maps
         self.cw = node.prev_cw
         self.mode = node.od[_K_MODE]
-        self.physics_mode = PHYSICS_MODE_OF[self.mode]
+        self.physics_mode, self.command = cyclic   # (physics mode, od -> command rad/s or A): apply_drive's
         self.state_arr = node.physics._s
         self.rpdos = rpdos            # ((n, struct, keys, index of the controlword or -1, of the mode or -1), ...)
         self.pending = node.rpdo_pending
-        self.command = command        # od -> the physics command (rad/s or A), as apply_drive
         # the synchronous TxPDOs (_Node._sync_tpdo_plan): (n, 11-bit COB-ID, transmission type,
         # struct, maps 0x6064, od -> values), and the SYNC counters they count on
         self.tpdos = tuple((n, cob & 0x7FF, tt, c[1], c[3], c[4]) for n, cob, tt, c in node._sync_tpdo_plan())
@@ -95,14 +93,15 @@ class SteadySync:
     @classmethod
     def build(cls, nodes, cob: int, commands) -> "SteadySync | None":
         """The pass for ``nodes`` (all on the SYNC COB-ID ``cob``) if every one is steady;
-        ``commands``: {mode of operation: od -> physics command} (the emulator's apply_drive)."""
+        ``commands``: {mode of operation: (physics mode, od -> physics command)}, the table the
+        emulator's apply_drive reads (``emulator.CYCLIC_COMMANDS``)."""
         rows = []
         for node in nodes:
             if not _steady(node, cob):
                 return None
             o = node.od
             mode = o[_K_MODE]
-            if mode not in commands or node.physics._s.item(S_MODE) != PHYSICS_MODE_OF[mode]:
+            if mode not in commands or node.physics._s.item(S_MODE) != commands[mode][0]:
                 return None
             if cia402.NEXT_STATE_OF[(_OE, node.prev_cw & 0x8F, node.prev_cw & 0x80)] != _OE:
                 return None
@@ -170,11 +169,11 @@ class SteadySync:
                 due = min(due, n.master_hb_last + (cfg & 0xFFFF) * 1e-3 - 1e-6)
         return due
 
-    def advance(self, now: float, checked: bool = False) -> bool:
+    def advance(self, now: float, prevalidated: bool = False) -> bool:
         """Every node's physics to ``now`` in one call, or False (nothing done) where a node is
-        not steady (``checked``: :meth:`valid` was just called), or its clock or an overcurrent
+        not steady (``prevalidated``: :meth:`valid` was just called), or its clock or an overcurrent
         trip asks for the per-node path."""
-        if not checked and not self.valid():
+        if not prevalidated and not self.valid():
             return False
         t0 = self.rows[0].node.t_phys
         if t0 is None:
@@ -189,10 +188,10 @@ class SteadySync:
                 r.node.t_phys = now
         return True
 
-    def on_sync(self, checked: bool = False) -> bool:
+    def on_sync(self, prevalidated: bool = False) -> bool:
         """The SYNC for every node, or False (nothing done) where it is not a steady one
-        (``checked``: :meth:`valid` was called since anything but RxPDOs was handled)."""
-        if not checked and not self.valid():
+        (``prevalidated``: :meth:`valid` was called since anything but RxPDOs was handled)."""
+        if not prevalidated and not self.valid():
             return False
         vals = self._vals
         k = 0
@@ -225,12 +224,12 @@ class SteadySync:
                         o[_K_MODE_DISPLAY] = x
             if applied:
                 r.state_arr[S_CMD] = r.command(o)
-        rows = self.readouts.read()               # 3. readouts, all nodes in one call
+        readings = self.readouts.read()           # 3. readouts, all nodes in one call
         b = 0
         send_frame, send = self._send_frame, self._send
         for r in self.rows:
             node = r.node
-            node.store_readouts(rows, b)
+            node.store_readouts(readings, b)
             b += N_READOUTS
             o = r.od
             counts = r.counts

@@ -192,6 +192,5 @@ def read_truth_log(path) -> dict:
         body = fh.read()
     if not body.strip():                     # header only (e.g. the process was killed before a flush)
         return {c: np.zeros(0) for c in cols}
-    import io
     data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2)
     return {c: data[:, k] for k, c in enumerate(cols)}

@@ -9,7 +9,6 @@ import uuid
 
 import can
 import numpy as np
-import pytest
 import yaml
 
 from flightsw.clock import LockstepClock
