@@ -664,15 +664,14 @@ class SilLoop:
         self.flight_rc = None                 # the service's exit code if it died under us
         self.t0 = time.perf_counter()
         self.t_wall0 = time.monotonic()
-        self.held = PeriodInputs(n, self.x.size)   # the inputs of the period whose records wait
-        self.pending = None                   # (k, t, tlm, ground_drives) of that period
+        self.held = PeriodInputs(n, self.x.size)   # the period whose copy and records wait
 
     # ---- the loop -----------------------------------------------------------------------
     def run(self) -> None:
         try:
             self._periods()
         except BaseException:
-            self.pending = None               # a failed run ends with its error, not its records
+            self.held.waiting = False         # a failed run ends with its error, not its records
             raise
         self.complete_held()                  # a run that ended early keeps its last period
 
@@ -724,17 +723,17 @@ class SilLoop:
         np.copyto(h.domega_RN_R, guid.domega_RN_R)
         np.copyto(h.x, self.x); np.copyto(h.u_body, self.plant.u_body)
         h.prev_tlm = self.prev_tlm
-        self.pending = (k, t, tlm, ground_drives)
+        h.k, h.t_s, h.tlm, h.ground_drives = k, t, tlm, ground_drives
+        h.waiting = True
 
     def complete_held(self) -> None:
         """The held period's ground copy (du, dtheta) and records, if one waits."""
-        p = self.pending
-        if p is None:
+        h = self.held
+        if not h.waiting:
             return
-        self.pending = None
-        k, t, tlm, ground_drives = p
-        self.ground_copy_step(k, t, tlm)
-        self.record(k, t, tlm, ground_drives)
+        h.waiting = False
+        self.ground_copy_step(h.k, h.t_s, h.tlm)
+        self.record(h.k, h.t_s, h.tlm, h.ground_drives)
 
     def flight_exited(self) -> bool:
         proc = self.proc
@@ -1001,9 +1000,13 @@ class SilLoop:
 
 
 class PeriodInputs:
-    """What the ground's copy and the records of one period read (SilLoop.hold)."""
+    """One period whose ground copy and records wait (SilLoop.hold, complete_held): which
+    period (k, t_s, the flight's answer, whether the ground's copy drove the wheels) and what
+    they read that the next period changes."""
 
     def __init__(self, n: int, n_state: int):
+        self.waiting = False               # held, its copy and records not yet done
+        self.k = 0; self.t_s = 0.0; self.tlm = None; self.ground_drives = False
         self.w_hat = np.zeros(3); self.s_hat = np.zeros(3)
         self.mode = 0
         self.sigma_RN = np.zeros(3); self.omega_RN_R = np.zeros(3); self.domega_RN_R = np.zeros(3)
