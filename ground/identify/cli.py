@@ -164,11 +164,11 @@ def _fit_alignment(problems, dt, bic_threshold) -> dict:
                        "its own row's command)"}
 
 
-def _wheel_level(model, log_path, screen_samples, opts):
+def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     from ground.identify import diagnose, noise
     from ground.identify.wheel import WheelProblem
     cfg = model.config
-    log = read_wheel_log(log_path, cfg.command_mode)
+    log = read_wheel_log(log_path, cfg.command_mode, columns)
     check_wheel_numbers(model, log.n_wheels)
     n = log.t_s.size
     n_fit = _split(n)
@@ -298,11 +298,11 @@ def _group_records(step, prob, z_min) -> list[dict]:
     return out
 
 
-def _spacecraft_level(model, log_path, window_s, opts):
+def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     from ground.identify import diagnose
     from ground.identify.spacecraft import SpacecraftProblem
     cfg = model.config
-    log = read_spacecraft_log(log_path, cfg.n_wheels)
+    log = read_spacecraft_log(log_path, cfg.n_wheels, columns)
     prob = SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s)
     nw = prob.T.shape[0]
     train, hold = _interleaved_split(nw)
@@ -389,15 +389,23 @@ def _spacecraft_level(model, log_path, window_s, opts):
     return result, plots
 
 
-def identify(log_path, model_path, out=None, screen_samples=8000, window_s=1.0, **opts):
+def identify(log_path, model_path, out=None, screen_samples=8000, window_s=1.0, columns=None, **opts):
     """Run the identification; returns the result dict. Writes DIR only if ``out`` is given
-    and everything succeeded. Raises ConfigError / LogError on bad input."""
+    and everything succeeded. ``columns``: the path of a column map for a log in another
+    tool's convention (:mod:`ground.identify.columns`). Raises ConfigError / LogError on bad
+    input."""
     model = load_model(model_path)
+    cmap = None
+    if columns is not None:
+        from ground.identify.columns import load_column_map
+        cmap = load_column_map(columns)
     if model.level == "wheel":
-        result, plots = _wheel_level(model, log_path, screen_samples, opts)
+        result, plots = _wheel_level(model, log_path, screen_samples, opts, cmap)
     else:
-        result, plots = _spacecraft_level(model, log_path, window_s, opts)
+        result, plots = _spacecraft_level(model, log_path, window_s, opts, cmap)
     result["log"], result["model"] = str(log_path), str(model_path)
+    if columns is not None:
+        result["columns"] = str(columns)
     text = dump_yaml(model_with_effects(model, result["effects"]))
     if out is not None:
         report.write_outputs(Path(out), result, text, plots)
@@ -412,9 +420,12 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--screen-samples", type=int, default=8000)
     ap.add_argument("--window-s", type=float, default=1.0, help="spacecraft level: window length")
     ap.add_argument("--bic-threshold", type=float, default=10.0)
+    ap.add_argument("--columns", metavar="MAP.yaml", default=None,
+                    help="a log in another tool's convention: which of its columns hold what, in "
+                         "which units and forms (see ground/identify/columns.py)")
     a = ap.parse_args(argv)
     try:
-        r = identify(a.log, a.model, a.out, a.screen_samples, a.window_s,
+        r = identify(a.log, a.model, a.out, a.screen_samples, a.window_s, columns=a.columns,
                      bic_threshold=a.bic_threshold)
     except (ConfigError, LogError) as e:
         print(f"groundsim identify: {e}", file=sys.stderr)

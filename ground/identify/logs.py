@@ -70,15 +70,22 @@ def _decode_check(p: Path) -> None:
                           "save the log as UTF-8 CSV", line) from None
 
 
-def _read(path) -> tuple[list[str], np.ndarray]:
+def _read(path, columns=None) -> tuple[list[str], np.ndarray]:
+    """(column names, data) in identify's format; ``columns``: a
+    :class:`ground.identify.columns.ColumnMap` for a log in another tool's convention."""
     p = Path(path)
     _decode_check(p)
+    if columns is not None:
+        from ground.identify.columns import read_mapped
+        names, data, lines = read_mapped(p, columns, LogError)
+        return names, _check_rows(p, names, data, lines)
     with p.open(encoding="utf-8") as f:
         header = f.readline()
         rest = f.read()
     names = [h.strip() for h in header.strip().split(",")]
     if not header.strip() or not names or names[0] != "time_s":
-        raise LogError(p, "the first line must be a CSV header starting with time_s", 1)
+        raise LogError(p, "the first line must be a CSV header starting with time_s (a log in "
+                          "another tool's convention: describe it with --columns MAP.yaml)", 1)
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         raise LogError(p, f"duplicate column {dup!r} in the header", 1)
@@ -115,14 +122,19 @@ def _read(path) -> tuple[list[str], np.ndarray]:
     if bad.any():
         r, c = np.argwhere(bad)[0]
         raise LogError(p, f"value is {data[r, c]} (not a finite number)", int(r) + 2, names[c])
+    return names, _check_rows(p, names, data, np.arange(data.shape[0]) + 2)
+
+
+def _check_rows(p, names, data, lines) -> np.ndarray:
+    """Time increasing, enough rows; ``lines``: each row's line in the file (1-based)."""
     t = data[:, 0]
     dt = np.diff(t)
     if (dt <= 0).any():
         r = int(np.argmax(dt <= 0))
-        raise LogError(p, f"time_s is not increasing ({t[r + 1]!r} after {t[r]!r})", r + 3, "time_s")
+        raise LogError(p, f"time_s is not increasing ({t[r + 1]!r} after {t[r]!r})", int(lines[r + 1]), "time_s")
     if data.shape[0] < 10:
         raise LogError(p, f"only {data.shape[0]} rows: too short to identify anything")
-    return names, data
+    return data
 
 
 def _col(p, names, data, name, why=""):
@@ -136,9 +148,13 @@ def _count_wheels(names, pattern) -> int:
     return max(found) if found else 0
 
 
-def read_wheel_log(path, mode: str) -> WheelLog:
-    """Read a wheel log in the given command mode ("velocity" | "current")."""
-    names, data = _read(path)
+def read_wheel_log(path, mode: str, columns=None) -> WheelLog:
+    """Read a wheel log in the given command mode ("velocity" | "current"); ``columns``: a
+    column map for a log in another convention (:mod:`ground.identify.columns`)."""
+    if columns is not None and columns.level != "wheel":
+        raise LogError(path, f"the column map {columns.source} describes a spacecraft log, the "
+                             "model is wheel-level")
+    names, data = _read(path, columns)
     n = _count_wheels(names, r"rw(\d+)_velocity_rad_s")
     if n == 0:
         raise LogError(path, "missing column 'rw1_velocity_rad_s' (no wheel columns found)", 1)
@@ -163,10 +179,15 @@ RUN_TIMESERIES_COLUMNS = {"wx_rad_s": "omega_BN_B_x", "wy_rad_s": "omega_BN_B_y"
                           "mrp3": "sigma_BN3"}
 
 
-def read_spacecraft_log(path, n_wheels: int) -> SpacecraftLog:
+def read_spacecraft_log(path, n_wheels: int, columns=None) -> SpacecraftLog:
     """The identify format, or the ``timeseries.csv`` of a `groundsim run` (ω, σ_BN, Ω and
-    the controller's u_cmd; it has no position, so gravity_gradient is not tried)."""
-    names, data = _read(path)
+    the controller's u_cmd; it has no position, so gravity_gradient is not tried), or a log in
+    another convention described by ``columns`` (:mod:`ground.identify.columns`; its position
+    is optional)."""
+    if columns is not None and columns.level != "spacecraft":
+        raise LogError(path, f"the column map {columns.source} describes a wheel log, the "
+                             "model is spacecraft-level")
+    names, data = _read(path, columns)
     run_ts = "omega_BN_B_x" in names and "wx_rad_s" not in names
 
     def g(c):
@@ -180,7 +201,7 @@ def read_spacecraft_log(path, n_wheels: int) -> SpacecraftLog:
     s = np.column_stack([g("mrp1"), g("mrp2"), g("mrp3")])
     O = np.column_stack([g(f"Omega{i}_rad_s") for i in range(1, n_wheels + 1)])
     u = np.column_stack([g(f"u{i}_Nm") for i in range(1, n_wheels + 1)])
-    if run_ts:
+    if run_ts or (columns is not None and "r_x_m" not in names):
         r = np.full((data.shape[0], 3), np.nan)
     else:
         r = np.column_stack([g("r_x_m"), g("r_y_m"), g("r_z_m")])
