@@ -9,9 +9,6 @@ bit for bit, sigma_BR within 1e-16, from the guidance's trigonometry).
 """
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -34,26 +31,18 @@ print("jit" if kernels.JIT else "python")
 """
 
 
-def _mil(tmp_path, jit: bool) -> np.ndarray:
+def _mil(tmp_path, jit_switched, jit: bool) -> np.ndarray:
     out = tmp_path / ("jit.npy" if jit else "python.npy")
-    env = dict(os.environ)
-    env.pop("NUMBA_DISABLE_JIT", None)
-    if not jit:
-        env["NUMBA_DISABLE_JIT"] = "1"
-    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    r = subprocess.run([sys.executable, "-c", _RUN, str(DURATION_S), str(out)], env=env, cwd=ROOT,
-                       capture_output=True, text=True, timeout=1200)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.split()[-1] == ("jit" if jit else "python")
+    jit_switched(_RUN, [DURATION_S, out], jit, timeout_s=1200)
     return np.load(out)
 
 
 @pytest.mark.slow
-def test_mil_case1_plain_python_equals_compiled(tmp_path):
+def test_mil_case1_plain_python_equals_compiled(tmp_path, jit_switched):
     from ground.timeseries import columns
     names = columns(4)
-    compiled = _mil(tmp_path, jit=True)
-    plain = _mil(tmp_path, jit=False)
+    compiled = _mil(tmp_path, jit_switched, jit=True)
+    plain = _mil(tmp_path, jit_switched, jit=False)
     assert compiled.shape == plain.shape == (int(DURATION_S / 0.1) + 1, len(names))
 
     def cols(prefix):

@@ -165,7 +165,7 @@ def _fit_alignment(problems, dt, bic_threshold) -> dict:
 
 
 def _wheel_level(model, log_path, screen_samples, opts, columns=None):
-    from ground.identify import diagnose, noise
+    from ground.identify import diagnose
     from ground.identify.wheel import WheelProblem
     cfg = model.config
     log = read_wheel_log(log_path, cfg.command_mode, columns)

@@ -432,27 +432,14 @@ print("jit" if kernels.JIT else "python")
 """
 
 
-def test_kernels_in_plain_python_equal_the_compiled_ones(tmp_path):
+def test_kernels_in_plain_python_equal_the_compiled_ones(tmp_path, jit_switched):
     """The wrapper over 300 steps (30 s, 60 magnetometer and sun updates) with NUMBA_DISABLE_JIT=1
     gives the compiled result (each run in its own process: the switch is read at numba's import;
     measured: bit for bit)."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-    root = Path(__file__).resolve().parents[2]
     res = {}
     for jit in (True, False):
         out = tmp_path / f"{jit}.npy"
-        env = dict(os.environ)
-        env.pop("NUMBA_DISABLE_JIT", None)
-        if not jit:
-            env["NUMBA_DISABLE_JIT"] = "1"
-        env["PYTHONPATH"] = str(root) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        r = subprocess.run([sys.executable, "-c", _NOJIT_RUN, str(out)], env=env, cwd=root,
-                           capture_output=True, text=True, timeout=600)
-        assert r.returncode == 0, r.stderr[-3000:]
-        assert r.stdout.split()[-1] == ("jit" if jit else "python")
+        jit_switched(_NOJIT_RUN, [out], jit, timeout_s=600)
         res[jit] = np.load(out)
     assert res[True].shape == res[False].shape == (300, 4 + 3 + 36 + 16)
     assert np.all(np.isfinite(res[False]))

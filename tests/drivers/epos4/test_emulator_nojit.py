@@ -9,10 +9,7 @@ square wave drives the current limit in and out; every frame on the bus, in orde
 """
 from __future__ import annotations
 
-import os
 import pickle
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -54,25 +51,17 @@ print("jit" if kernels.JIT else "python")
 """
 
 
-def _run(tmp_path, jit: bool) -> dict:
+def _run(tmp_path, jit_switched, jit: bool) -> dict:
     out = tmp_path / ("jit.pkl" if jit else "python.pkl")
-    env = dict(os.environ)
-    env.pop("NUMBA_DISABLE_JIT", None)
-    if not jit:
-        env["NUMBA_DISABLE_JIT"] = "1"
-    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    r = subprocess.run([sys.executable, "-c", _RUN, str(out)], env=env, cwd=ROOT,
-                       capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.split()[-1] == ("jit" if jit else "python")
+    jit_switched(_RUN, [out], jit)
     with open(out, "rb") as f:
         return pickle.load(f)
 
 
 @pytest.mark.slow
-def test_emulator_plain_python_equals_compiled(tmp_path):
-    compiled = _run(tmp_path, jit=True)
-    plain = _run(tmp_path, jit=False)
+def test_emulator_plain_python_equals_compiled(tmp_path, jit_switched):
+    compiled = _run(tmp_path, jit_switched, jit=True)
+    plain = _run(tmp_path, jit_switched, jit=False)
     assert compiled["steady"] > 250                   # the steady pass handled the cycles
     assert plain["steady"] == compiled["steady"]
     assert len(plain["frames"]) == len(compiled["frames"]) > 2000
