@@ -20,11 +20,14 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import os
+import shutil
 import signal
 import sys
 import time
+from pathlib import Path
 
 MAX_POOL_BREAKS = 3
+HANDOVER_DIR = "handover"        # OUT/handover: local pool records, worker -> driver
 
 
 class Stopped(Exception):
@@ -90,6 +93,27 @@ def _restore(old):
         signal.signal(s, h)
 
 
+def _run_handed_over_by_file(camp, k: int, out_dir: str) -> str:
+    """A pool worker's run: its record goes to a file (written whole, then renamed) and the
+    worker returns only that file's name. The pool's result pipe then carries a message of a
+    few hundred bytes, which one write puts there whole; a record (about 50 kB with its trace)
+    takes several, and a worker killed between them on a stop leaves half a message that the
+    pool's reader thread waits for forever, so the interpreter never exits (seen:
+    ``concurrent.futures.process._python_exit`` joining that thread)."""
+    import pickle
+
+    from ground.campaign.runner import run_one
+    rec = run_one(camp, k, out_dir)
+    d = Path(out_dir) / HANDOVER_DIR
+    d.mkdir(exist_ok=True)
+    path = d / f"run-{k:05d}-{os.getpid()}.pickle"
+    tmp = path.with_suffix(".part")
+    with open(tmp, "wb") as f:
+        pickle.dump(rec, f, protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(tmp, path)
+    return str(path)
+
+
 def _warm_up():
     """Pool initializer: import and JIT-compile (from numba's cache) before the first run."""
     import ground.mil  # noqa: F401
@@ -102,13 +126,15 @@ class LocalEngine:
     def __init__(self, workers: int):
         self.workers = workers
         self.pool = None
+        self._handover = None            # OUT/HANDOVER_DIR: the records on their way to the driver
 
     def start(self):
         import multiprocessing as mp
         self.pool = cf.ProcessPoolExecutor(self.workers, mp_context=mp.get_context("fork"), initializer=_warm_up)
 
-    def submit(self, fn, *args):
-        return self.pool.submit(fn, *args)
+    def submit_run(self, camp, k: int, out_dir: str):
+        self._handover = Path(out_dir) / HANDOVER_DIR
+        return self.pool.submit(_run_handed_over_by_file, camp, k, out_dir)
 
     def wait(self, futs, timeout):
         done, _ = cf.wait(futs, timeout=timeout, return_when=cf.FIRST_COMPLETED)
@@ -116,10 +142,15 @@ class LocalEngine:
 
     @staticmethod
     def result(fut):
+        import pickle
         try:
-            return fut.result(), None
+            path = Path(fut.result())
         except cf.process.BrokenProcessPool:
             return None, "broken"
+        with open(path, "rb") as f:
+            rec = pickle.load(f)
+        path.unlink()
+        return rec, None
 
     def broken(self) -> bool:
         return self.pool is not None and bool(getattr(self.pool, "_broken", False))
@@ -139,6 +170,8 @@ class LocalEngine:
         for p in procs:
             p.join(5)
         self.pool = None
+        if self._handover is not None:       # the records of runs dropped in flight
+            shutil.rmtree(self._handover, ignore_errors=True)
 
     def describe(self) -> str:
         return f"local process pool, {self.workers} worker(s)"
@@ -156,8 +189,10 @@ class DaskEngine:
         distributed = import_dask()
         self.client = distributed.Client(self.cluster if self.cluster is not None else self.address, timeout=30)
 
-    def submit(self, fn, *args):
-        return self.client.submit(fn, *args, pure=False, key=f"campaign-run-{args[1]}-{os.getpid()}-{time.time_ns()}")
+    def submit_run(self, camp, k: int, out_dir: str):
+        from ground.campaign.runner import run_one
+        return self.client.submit(run_one, camp, k, out_dir, pure=False,
+                                  key=f"campaign-run-{k}-{os.getpid()}-{time.time_ns()}")
 
     def wait(self, futs, timeout):
         from distributed import wait as dwait
@@ -229,8 +264,6 @@ def jobqueue_cluster(cc):
 def execute(camp, store, engine, todo: list[int], progress: Progress, on_record=None) -> dict:
     """Run ``todo`` on ``engine``; each record is written to ``store`` as it arrives.
     Returns counts {"done", "failed", "stopped"}; raises nothing for a run's own failure."""
-    from ground.campaign.runner import run_one
-
     out_dir = str(store.out.resolve())
     old = _install_stop_handlers()
     pending = list(todo)
@@ -243,7 +276,7 @@ def execute(camp, store, engine, todo: list[int], progress: Progress, on_record=
         while pending or inflight:
             while pending and len(inflight) < window and not engine.broken():
                 k = pending.pop(0)
-                inflight[engine.submit(run_one, camp, k, out_dir)] = k
+                inflight[engine.submit_run(camp, k, out_dir)] = k
             for fut in engine.wait(set(inflight), timeout=0.5):
                 k = inflight.pop(fut)
                 rec, err = engine.result(fut)

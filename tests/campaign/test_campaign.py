@@ -304,9 +304,14 @@ def test_sigterm_stops_cleanly_and_the_rerun_finishes(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen(GROUNDSIM + ["campaign", str(spec), "--out", str(out), "--workers", "1"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    wait_for(lambda: len(records(out)) >= 1, 120, "one finished run")
-    proc.send_signal(signal.SIGTERM)
-    o, e = proc.communicate(timeout=60)
+    try:
+        wait_for(lambda: len(records(out)) >= 1, 120, "one finished run")
+        proc.send_signal(signal.SIGTERM)
+        o, e = proc.communicate(timeout=60)       # (it once hung here: see engine._run_handed_over_by_file)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
     assert proc.returncode == 1, e
     assert "run the same command again" in e
     n = len(records(out))
