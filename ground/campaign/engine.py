@@ -145,11 +145,13 @@ class LocalEngine:
         import pickle
         try:
             path = Path(fut.result())
+            with open(path, "rb") as f:
+                rec = pickle.load(f)
+            path.unlink()
         except cf.process.BrokenProcessPool:
             return None, "broken"
-        with open(path, "rb") as f:
-            rec = pickle.load(f)
-        path.unlink()
+        except Exception as e:          # noqa: BLE001 - the hand-over failed (disk full, a file in
+            return None, f"the record's hand-over failed: {type(e).__name__}: {e}"   # the way): a failed run
         return rec, None
 
     def broken(self) -> bool:

@@ -87,13 +87,10 @@ def _err(file, key, reason):
     return ConfigError(file, key, reason)
 
 
-_SPEC_KEYS = {"column", "columns", "unit", "scale", "form", "rotation"}
-
-
-def _unit(file, key, spec, dimension):
+def _unit(file, key, spec, dimension, allowed=("columns", "unit", "scale")):
     for k in spec:
-        if k not in _SPEC_KEYS:
-            raise _err(file, f"columns.{key}.{k}", "unknown key; known: " + ", ".join(sorted(_SPEC_KEYS)))
+        if k not in allowed:
+            raise _err(file, f"columns.{key}.{k}", "unknown key; known: " + ", ".join(allowed))
     u = spec.get("unit", next(iter(UNITS[dimension])))
     if u not in UNITS[dimension]:
         raise _err(file, f"columns.{key}.unit", f"{u!r} is not a unit of {dimension}; one of "
@@ -143,7 +140,7 @@ def load_column_map(path) -> ColumnMap:
     if not isinstance(t, dict) or "column" not in t:
         raise _err(p, "columns.time", "needed: {column: NAME, unit: s|ms|us|min}")
     m.quantities["time"] = Quantity(_names(p, "columns.time.column", t["column"], 1),
-                                    _unit(p, "time", t, "time"), "time")
+                                    _unit(p, "time", t, "time", ("column", "unit", "scale")), "time")
     if level == "spacecraft":
         dims = {"body_rate": ("rate", 3), "wheel_speed": ("rate", None),
                 "wheel_torque": ("torque", None), "position": ("length", 3)}
@@ -186,18 +183,24 @@ def load_column_map(path) -> ColumnMap:
         if dim is None:
             raise _err(p, "columns.command.unit", f"{cu!r}: a rate ({', '.join(UNITS['rate'])}) for "
                        f"velocity mode or a current ({', '.join(UNITS['current'])}) for current mode")
-        fac = {"command": _unit(p, "command", cmd_spec, dim)}
+        fac = {"command": _unit(p, "command", cmd_spec, dim, ("unit", "scale"))}
         for key, d in (("velocity", "rate"), ("current", "current")):
             spec = c.get(key, {})
             if not isinstance(spec, dict):
                 raise _err(p, f"columns.{key}", "needed: {unit: ...}")
-            fac[key] = _unit(p, key, spec, d)
+            fac[key] = _unit(p, key, spec, d, ("unit", "scale"))
         for i, w in enumerate(wheels):
             if not isinstance(w, dict) or set(w) != {"command", "velocity", "current"}:
                 raise _err(p, f"columns.wheels[{i}]", "needs exactly command, velocity, current")
             for key, d in (("command", dim), ("velocity", "rate"), ("current", "current")):
                 m.quantities[f"{key}{i + 1}"] = Quantity(
                     _names(p, f"columns.wheels[{i}].{key}", w[key], 1), fac[key], d)
+    used: dict[str, str] = {}
+    for key, q in m.quantities.items():
+        for col in q.columns:
+            if col in used:
+                raise _err(p, f"columns.{key}", f"column {col!r} is already named for {used[col]}")
+            used[col] = key
     return m
 
 
@@ -209,8 +212,8 @@ def read_mapped(path, m: ColumnMap, error):
     """The log as (identify's column names, data in SI, the file line of each row).
     ``error(file, reason, line, column)`` builds the exception to raise (logs.LogError)."""
     p = Path(path)
-    text = p.read_text(encoding="utf-8")
-    lines = text.splitlines()
+    text = p.read_text(encoding="utf-8-sig")                   # (a spreadsheet's BOM)
+    lines = [s[:-1] if s.endswith("\r") else s for s in text.split("\n")]
     skip = (lambda s: not s.strip() or (m.comment is not None and s.lstrip().startswith(m.comment)))
     k = 0
     while k < len(lines) and skip(lines[k]):
@@ -219,14 +222,17 @@ def read_mapped(path, m: ColumnMap, error):
         raise error(p, "no header line (the file is empty or all comments)", None, None)
     header = _split(lines[k], m.delimiter)
     header_line = k + 1
-    if len(set(header)) != len(header):
-        dup = next(n for n in header if header.count(n) > 1)
-        raise error(p, f"duplicate column {dup!r} in the header", header_line, None)
     need = [c for q in m.quantities.values() for c in q.columns]
+    for c in need:
+        if header.count(c) > 1:
+            raise error(p, f"column {c!r}, which the column map names, is in the header twice",
+                        header_line, None)
     for c in need:
         if c not in header:
             close = [h for h in header if h.lower() == c.lower()]
             hint = f" (the header has {close[0]!r})" if close else ""
+            if not close and all(_is_number(h) for h in header):
+                hint = " (the first line that is not a comment looks like data: is the header commented out?)"
             raise error(p, f"missing column {c!r} named by the column map {m.source}{hint}",
                         header_line, None)
     idx = [header.index(c) for c in need]
@@ -260,8 +266,23 @@ def read_mapped(path, m: ColumnMap, error):
         block = raw[:, pos:pos + len(q.columns)] * q.factor
         pos += len(q.columns)
         cols[key] = block
+    if m.level == "spacecraft" and m.attitude_form != "mrp":
+        norm = np.linalg.norm(cols["attitude"], axis=1)
+        bad = np.flatnonzero(np.abs(norm - 1.0) > 1e-2)
+        if bad.size:
+            r = int(bad[0])
+            raise error(p, f"the attitude quaternion has norm {norm[r]:.6g}, not 1 (within 1e-2): "
+                           "are these the quaternion's columns?", where[r], m.quantities["attitude"].columns[0])
     names, data = _to_identify(m, cols)
     return names, data, np.array(where)
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
 
 
 def quaternion_to_mrp(beta: np.ndarray) -> np.ndarray:

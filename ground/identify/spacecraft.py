@@ -426,21 +426,23 @@ class SpacecraftProblem:
         stick, between two samples, which sign(Ω) on the samples' line does not follow).
         Columns: u_i and the model's sign integral over the rest intervals, and 1, u_i, sign(Ω_i)
         over the near-zero ones. None for a wheel that never moves, never comes near zero, or
-        is near zero most of the time (then the columns are its u and sign columns)."""
+        is near zero nearly all the time (then the columns are its u and sign columns)."""
         O = self.log.Omega_rad_s[:, i]
         step = np.abs(np.diff(O))
         moving = step[step > 0]
         if moving.size < 10:
             return None
         band = float(np.quantile(moving, 0.99))
-        d2 = np.diff(O, 2)
+        t = self._t
+        dt = np.diff(t)
+        # the speed noise from its second differences, less the change the commands make in them
+        # (J_RW ΔΩ = −θ u dt over an interval: held torques that change would count as noise)
+        d2 = np.diff(O, 2) + float(self.theta_ref[i]) / self.J_RW * np.diff(dt * self._u[:-1, i])
         sigma = float(np.median(np.abs(d2))) / 0.6745 / np.sqrt(6.0) if d2.size else 0.0
         rest = (np.abs(O[:-1]) <= 3.0 * sigma) & (np.abs(O[1:]) <= 3.0 * sigma)
         near = (np.abs(O[:-1]) <= band) | (np.abs(O[1:]) <= band)
-        if not 0.0 < float(near.mean()) <= 0.5:
+        if not 0.0 < float(near.mean()) <= 0.95:
             return None
-        t = self._t
-        dt = np.diff(t)
         # the model's sign integral per interval, as _window_sign takes it
         sg = np.sign(O)
         a, b = O[:-1], O[1:]

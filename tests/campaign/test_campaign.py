@@ -321,6 +321,7 @@ def test_sigterm_stops_cleanly_and_the_rerun_finishes(tmp_path):
     r = campaign(spec, "--out", out, "--workers", "1")
     assert r.returncode == 0, r.stderr
     assert sorted(records(out)) == list(range(6))
+    assert not (out / "handover").exists()            # the pool's hand-over files are gone
 
 
 # ---- failures ----------------------------------------------------------------------------

@@ -160,6 +160,33 @@ def test_a_map_that_does_not_fit_the_log_says_where(tmp_path, capsys):
                     "    - {command: a, velocity: b, current: c}\n")
     rc, err = _exit([str(native), "--model", str(model), "--out", str(out), "--columns", str(cmap)], capsys)
     assert rc == 2 and "describes a wheel log, the model is spacecraft-level" in err
+    cmap.write_text(SC_MAP.replace("rw3_rpm, rw4_rpm]", "rw3_rpm, rw3_rpm]"))
+    rc, err = _exit([str(native), "--model", str(model), "--out", str(out), "--columns", str(cmap)], capsys)
+    assert rc == 2 and "column 'rw3_rpm' is already named for wheel_speed" in err
+    # a foreign log: a spreadsheet's BOM and CRLF are read; a quaternion that is not one is refused
+    fdir = tmp_path / "f"
+    fdir.mkdir()
+    _spacecraft_foreign(native, fdir / "good.txt")
+    text = (fdir / "good.txt").read_text()
+    (fdir / "bom.txt").write_bytes(b"\xef\xbb\xbf" + text.replace("\n", "\r\n").encode())
+    cmap.write_text(SC_MAP)
+    la = read_spacecraft_log(fdir / "good.txt", 4, load_column_map(cmap))
+    lb = read_spacecraft_log(fdir / "bom.txt", 4, load_column_map(cmap))
+    np.testing.assert_array_equal(la.mrp, lb.mrp)
+    lines = text.split("\n")
+    f = lines[5].split(";")
+    hdr = lines[2].split(";")
+    f[hdr.index("qw")] = "0"                        # line 6 of the file: |q| no longer 1
+    lines[5] = ";".join(f)
+    (fdir / "badq.txt").write_text("\n".join(lines))
+    rc, err = _exit([str(fdir / "badq.txt"), "--model", str(model), "--out", str(out), "--columns", str(cmap)],
+                    capsys)
+    assert rc == 2 and "badq.txt:6" in err and "norm" in err and "(column qx)" in err
+    # the header commented out: the first line left is data, and the message says so
+    (fdir / "nohdr.txt").write_text("# " + text.split("\n", 3)[3])
+    rc, err = _exit([str(fdir / "nohdr.txt"), "--model", str(model), "--out", str(out), "--columns", str(cmap)],
+                    capsys)
+    assert rc == 2 and "is the header commented out?" in err, err
     # a log in another convention without a map: the message points at --columns
     foreign = tmp_path / "f.csv"
     foreign.write_text("t,p,q,r\n0,0,0,0\n")

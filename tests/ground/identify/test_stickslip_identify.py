@@ -4,6 +4,8 @@ friction with sticking, its own inertias and commands), no effect declared in th
 
 - Wheels kept far from zero speed: Coulomb friction found on every wheel within 1 % of the
   truth's level, then nothing (the residual is the noise), the health within 0.1 %.
+- No friction, every wheel's speed swinging through zero: nothing found, nothing unexplained
+  (the stick-slip diagnostic is built for each wheel and must not fire on clean data).
 - Two wheels that coast to rest and stick: Coulomb friction found on every wheel within 5 %, and
   what it leaves traced to those two wheels at rest or near zero speed (stick-slip), not to the
   others (without that diagnostic, 97 % of it "matched no diagnostic signal" and the first
@@ -22,9 +24,9 @@ import truth_models as tm  # noqa: E402
 from ground.identify.cli import identify  # noqa: E402
 
 
-def _run(tmp_path, coast):
+def _run(tmp_path, coast, **kw):
     log, model = tmp_path / "log.csv", tmp_path / "model.yaml"
-    truth = tm.stickslip_spacecraft_log(log, coast_wheels=coast)
+    truth = tm.stickslip_spacecraft_log(log, coast_wheels=coast, **kw)
     tm.stickslip_model(model)
     r = identify(log, model, tmp_path / "out")
     return truth, (r[0] if isinstance(r, tuple) else r)
@@ -62,3 +64,12 @@ def test_stick_slip_traced_to_the_wheels_that_stick(tmp_path):
     assert {u["wheel"] for u in low} <= {1, 2} and 2 in {u["wheel"] for u in low}   # wheel 2 sticks most
     assert sum(u["evidence"]["fraction_of_structured_part"] for u in low) > 0.9
     assert r["health_reliable"] is False
+
+
+@pytest.mark.slow
+def test_wheels_through_zero_without_friction_nothing_missing(tmp_path):
+    truth, r = _run(tmp_path, coast=(), bias=0.0, coulomb_Nm=0.0)
+    assert all(m < 1.0 for m in truth["min_abs_speed"])            # every wheel comes through zero
+    assert r["effects"] == [] and r["unexplained"] == []
+    assert r["stop_reason"].startswith("residual consistent with noise")
+    np.testing.assert_allclose(r["health"], 1.0, atol=1e-3)

@@ -276,7 +276,7 @@ STICK_J_RW = 1.0e-4
 STICK_COULOMB_NM = 5.0e-4
 
 
-def stickslip_commands(t, coast_wheels, speed0, seed=1):
+def stickslip_commands(t, coast_wheels, speed0, seed=1, coulomb_Nm=STICK_COULOMB_NM):
     """Held torques (n, 4), N·m: sums of two sines (speed swings of about ±170 rad/s). The
     ``coast_wheels`` get stretches of zero command (|sum| below 6e-4 N·m: friction brings the
     wheel to rest, where it sticks until the command returns above the Coulomb level); the
@@ -290,13 +290,14 @@ def stickslip_commands(t, coast_wheels, speed0, seed=1):
         if i in coast_wheels:
             x = np.where(np.abs(x) < 6e-4, 0.0, x)
         else:
-            x = x - STICK_COULOMB_NM * np.sign(speed0[i])
+            x = x - coulomb_Nm * np.sign(speed0[i])
         u[:, i] = x
     return u
 
 
 def stickslip_spacecraft_log(path, duration_s=600.0, coast_wheels=(0, 1), bias=450.0, seed=0,
-                             omega_noise=1e-6, speed_noise=0.01, steps_per_sample=10) -> dict:
+                             omega_noise=1e-6, speed_noise=0.01, steps_per_sample=10,
+                             coulomb_Nm=STICK_COULOMB_NM) -> dict:
     """A rigid body with four wheels whose friction is Coulomb with sticking (stiction).
 
     Per step h, wheel i with motor torque m_i (held over each 0.1 s log period), level c:
@@ -314,8 +315,8 @@ def stickslip_spacecraft_log(path, duration_s=600.0, coast_wheels=(0, 1), bias=4
     t = np.arange(0.0, duration_s + dt / 2, dt)
     n = t.size
     O = np.array([0.0 if i in coast_wheels else (bias if i % 2 == 0 else -bias) for i in range(4)])
-    u = stickslip_commands(t, coast_wheels, O.copy(), seed + 1)
-    J, Ji, G, jrw, c = STICK_J, np.linalg.inv(STICK_J), G_SC, STICK_J_RW, STICK_COULOMB_NM
+    u = stickslip_commands(t, coast_wheels, O.copy(), seed + 1, coulomb_Nm)
+    J, Ji, G, jrw, c = STICK_J, np.linalg.inv(STICK_J), G_SC, STICK_J_RW, coulomb_Nm
     w, s = np.array([1e-3, -2e-3, 1.5e-3]), np.zeros(3)
     W, S, OM = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))
     for k in range(n):
