@@ -154,6 +154,12 @@ def read_wheel_log(path, mode: str, columns=None) -> WheelLog:
     if columns is not None and columns.level != "wheel":
         raise LogError(path, f"the column map {columns.source} describes a spacecraft log, the "
                              "model is wheel-level")
+    if columns is not None:
+        dim = columns.quantities["command1"].dimension
+        if (dim == "rate") != (mode == "velocity"):
+            raise LogError(path, f"the column map {columns.source} gives the command in a unit of "
+                                 f"{'angular rate (velocity mode)' if dim == 'rate' else 'current (current mode)'}, "
+                                 f"the model's command_mode is {mode!r}")
     names, data = _read(path, columns)
     n = _count_wheels(names, r"rw(\d+)_velocity_rad_s")
     if n == 0:
@@ -187,6 +193,11 @@ def read_spacecraft_log(path, n_wheels: int, columns=None) -> SpacecraftLog:
     if columns is not None and columns.level != "spacecraft":
         raise LogError(path, f"the column map {columns.source} describes a wheel log, the "
                              "model is spacecraft-level")
+    if columns is not None:
+        nmap = len(columns.quantities["wheel_speed"].columns)
+        if nmap != n_wheels:
+            raise LogError(path, f"the column map {columns.source} names {nmap} wheel speeds and "
+                                 f"torques, the model has {n_wheels} wheels")
     names, data = _read(path, columns)
     run_ts = "omega_BN_B_x" in names and "wx_rad_s" not in names
 

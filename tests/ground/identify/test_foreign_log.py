@@ -19,7 +19,7 @@ import truth_models as tm  # noqa: E402
 
 from ground.identify.cli import identify, main  # noqa: E402
 from ground.identify.columns import load_column_map  # noqa: E402
-from ground.identify.logs import read_spacecraft_log  # noqa: E402
+from ground.identify.logs import LogError, read_spacecraft_log  # noqa: E402
 
 RPM = 60.0 / (2.0 * math.pi)
 DEG = 180.0 / math.pi
@@ -130,6 +130,10 @@ def test_wheel_log_of_another_tool_gives_the_same_identification(tmp_path):
     assert [(e["name"], e["wheel"]) for e in b["effects"]] == [("coulomb_friction", 2)]
     pa, pb = a["effects"][0]["parameters"]["torque_Nm"], b["effects"][0]["parameters"]["torque_Nm"]
     assert abs(pa - 1e-3) < 0.05 * 1e-3 and abs(pb - pa) < 1e-6 * pa
+    # the map's command unit against the model's command mode
+    tm.wheel_model(model, "current")
+    with pytest.raises(LogError, match="unit of angular rate .velocity mode., the model's command_mode is 'current'"):
+        identify(foreign, model, columns=cmap)
 
 
 def _exit(argv, capsys):
@@ -160,6 +164,9 @@ def test_a_map_that_does_not_fit_the_log_says_where(tmp_path, capsys):
                     "    - {command: a, velocity: b, current: c}\n")
     rc, err = _exit([str(native), "--model", str(model), "--out", str(out), "--columns", str(cmap)], capsys)
     assert rc == 2 and "describes a wheel log, the model is spacecraft-level" in err
+    cmap.write_text(SC_MAP.replace(", rw4_rpm]", "]").replace(", Tmot4_mNm]", "]"))
+    rc, err = _exit([str(native), "--model", str(model), "--out", str(out), "--columns", str(cmap)], capsys)
+    assert rc == 2 and "names 3 wheel speeds and torques, the model has 4 wheels" in err
     cmap.write_text(SC_MAP.replace("rw3_rpm, rw4_rpm]", "rw3_rpm, rw3_rpm]"))
     rc, err = _exit([str(native), "--model", str(model), "--out", str(out), "--columns", str(cmap)], capsys)
     assert rc == 2 and "column 'rw3_rpm' is already named for wheel_speed" in err
