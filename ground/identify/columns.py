@@ -52,7 +52,7 @@ from flightsw.configschema import ConfigError
 
 # unit -> factor to SI, per dimension
 UNITS = {
-    "time": {"s": 1.0, "ms": 1e-3, "us": 1e-6, "min": 60.0},
+    "time": {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9, "min": 60.0},
     "rate": {"rad/s": 1.0, "deg/s": np.pi / 180.0, "rpm": 2.0 * np.pi / 60.0},
     "torque": {"N*m": 1.0, "Nm": 1.0, "N·m": 1.0, "mN*m": 1e-3, "mNm": 1e-3, "mN·m": 1e-3,
                "uN*m": 1e-6, "uNm": 1e-6},

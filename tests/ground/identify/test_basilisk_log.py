@@ -1,0 +1,57 @@
+"""`groundsim identify` on logs another simulator wrote: Basilisk 2.12.1 (data/README.md says
+how they were made), read in Basilisk's names and units through a column map.
+
+- Wheels far from zero speed: Basilisk's Coulomb friction (5e-4 N·m) found on every wheel within
+  0.1 %, no other effect, health within 1e-3. What is left (noise-free data: the floor is 1e-6 of
+  the signal) follows ω̇: about 1e-4 kg·m² on the diagonal, 0.02–0.03 % of J, below the inertia
+  candidate's resolution floor (0.5 % of J), and the health stays flagged unreliable.
+- Wheel 3 passing through zero: Coulomb found on every wheel within 2 %, and what is left traced
+  first to wheel 3 at rest or near zero speed (Basilisk's friction near zero is its own: linear
+  below omegaLimitCycle), explaining most of the structured residual.
+"""
+import gzip
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ground.identify.cli import identify
+
+DATA = Path(__file__).parent / "data"
+COULOMB_NM = 5e-4
+
+
+def _run(tmp_path, name):
+    log = tmp_path / f"{name}.csv"
+    with gzip.open(DATA / f"basilisk-{name}.csv.gz", "rb") as src, open(log, "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    return identify(log, DATA / "basilisk-model.yaml", tmp_path / "out", columns=DATA / "basilisk-map.yaml")
+
+
+def _coulomb(r):
+    return {e["wheel"]: e["parameters"]["torque_Nm"] for e in r["effects"] if e["name"] == "coulomb_friction"}
+
+
+@pytest.mark.slow
+def test_basilisk_friction_far_from_zero_found_on_every_wheel(tmp_path):
+    r = _run(tmp_path, "far-from-zero")
+    assert [e["name"] for e in r["effects"]] == ["coulomb_friction"] * 4
+    for w, c in _coulomb(r).items():
+        assert abs(c - COULOMB_NM) < 1e-3 * COULOMB_NM, (w, c)
+    np.testing.assert_allclose(r["health"], 1.0, atol=1e-3)
+    assert r["alignment"]["shift_s"] == 0.0
+    assert r["unexplained"] and r["unexplained"][0]["evidence"]["signal"] == "omega_dot"
+    assert max(abs(c) for c in r["unexplained"][0]["evidence"]["coefficients"]) < 1e-3   # kg m^2
+
+
+@pytest.mark.slow
+def test_basilisk_wheel_through_zero_traced_to_that_wheel(tmp_path):
+    r = _run(tmp_path, "near-zero")
+    assert [e["name"] for e in r["effects"]] == ["coulomb_friction"] * 4
+    for w, c in _coulomb(r).items():
+        assert abs(c - COULOMB_NM) < 0.02 * COULOMB_NM, (w, c)
+    first = r["unexplained"][0]
+    assert first["evidence"]["signal"] == "low_speed3" and first["wheel"] == 3
+    assert first["evidence"]["fraction_of_structured_part"] > 0.8
+    assert r["health_reliable"] is False
