@@ -4,7 +4,9 @@ how they were made), read in Basilisk's names and units through a column map.
 - Wheels far from zero speed: Basilisk's Coulomb friction (5e-4 N·m) found on every wheel within
   0.1 %, no other effect, health within 1e-3. What is left (noise-free data: the floor is 1e-6 of
   the signal) follows ω̇: about 1e-4 kg·m² on the diagonal, 0.02–0.03 % of J, below the inertia
-  candidate's resolution floor (0.5 % of J), and the health stays flagged unreliable.
+  candidate's resolution floor (0.5 % of J), and the health stays flagged unreliable. (Its
+  cause: Basilisk's wheel equation J_s(Ω̇ + ĝᵀω̇) = u_s − friction has the coupling the paper's
+  J_RW Ω̇ = −τ leaves out; the wheel rows' residual is J_s ĝᵀω̇, see the README.)
 - Wheel 3 passing through zero: Coulomb found on every wheel within 2 %, and what is left traced
   first to wheel 3 at rest or near zero speed (Basilisk's friction near zero is its own: linear
   below omegaLimitCycle), explaining most of the structured residual.
