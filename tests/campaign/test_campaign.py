@@ -300,7 +300,9 @@ def test_sigkill_then_restart_runs_every_run_once_and_finished_ones_never_again(
 
 
 def test_sigterm_stops_cleanly_and_the_rerun_finishes(tmp_path):
-    spec = write_spec(tmp_path, runs=6, duration_s=400)
+    # 1000 s runs (0.2 s each here at the fastest): the five left after the first cannot all
+    # finish in the 0.1 s between the first record and the signal
+    spec = write_spec(tmp_path, runs=6, duration_s=1000)
     out = tmp_path / "out"
     proc = subprocess.Popen(GROUNDSIM + ["campaign", str(spec), "--out", str(out), "--workers", "1"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -357,12 +359,17 @@ def test_failing_runs_are_recorded_and_the_others_complete(tmp_path):
 
 
 def test_a_run_past_its_time_limit_is_failed(tmp_path):
-    spec = write_spec(tmp_path, name="slow", runs=2, duration_s=4000, time_limit_s=0.5)
+    # a 4000 s MIL run takes 0.8 s on the fastest machine seen here (two at once): a 0.5 s limit
+    # once let one finish in time; 0.05 s leaves a margin of 16
+    spec = write_spec(tmp_path, name="slow", runs=2, duration_s=4000, time_limit_s=0.05)
     out = tmp_path / "out"
     r = campaign(spec, "--out", out, "--workers", "2")
     assert r.returncode == 0, r.stderr
-    for rec in records(out).values():
-        assert rec["row"]["status"] == "failed" and "time limit" in rec["row"]["error"]
+    recs = records(out)
+    assert sorted(recs) == [0, 1]
+    for rec in recs.values():
+        assert rec["row"]["status"] == "failed" and "time limit" in rec["row"]["error"], rec["row"]
+        assert rec["row"]["wall_s"] < 2.0          # stopped at the limit, not run to the end
 
 
 # ---- results, summary, --only -------------------------------------------------------------
