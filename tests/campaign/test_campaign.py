@@ -209,7 +209,9 @@ def test_draws_depend_on_seed_and_index_only_and_follow_the_distributions(tmp_pa
 # ---- engines: the same rows, a killed worker -------------------------------------------
 
 def test_dask_cluster_gives_the_local_pool_rows_and_survives_a_killed_worker(tmp_path, dask_cluster):
-    spec = write_spec(tmp_path, runs=8, duration_s=400)
+    # 2000 s runs (0.4 s each here at the fastest): the run seen started is still running when
+    # the worker is killed a poll (0.1 s) later, not finished with the next one begun
+    spec = write_spec(tmp_path, runs=8, duration_s=2000)
     local, dask = tmp_path / "local", tmp_path / "dask"
     r = campaign(spec, "--out", local, "--workers", "2")
     assert r.returncode == 0, r.stderr
@@ -260,7 +262,9 @@ def test_dask_cluster_gives_the_local_pool_rows_and_survives_a_killed_worker(tmp
 
 def test_sigkill_then_restart_runs_every_run_once_and_finished_ones_never_again(tmp_path):
     import psutil
-    spec = write_spec(tmp_path, runs=8, duration_s=400)
+    # 1000 s runs (0.2 s each here at the fastest): the five left after the third cannot all
+    # finish in the 0.1 s between the third record and the kill
+    spec = write_spec(tmp_path, runs=8, duration_s=1000)
     out = tmp_path / "out"
     proc = subprocess.Popen(GROUNDSIM + ["campaign", str(spec), "--out", str(out), "--workers", "2", "--quiet"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -474,7 +478,7 @@ def test_sil_campaign_run_carries_its_draws_into_the_flight_service(tmp_path):
 
 
 def test_a_dead_local_pool_worker_loses_nothing(tmp_path):
-    spec = write_spec(tmp_path, runs=8, duration_s=400)
+    spec = write_spec(tmp_path, runs=8, duration_s=2000)      # (see the Dask test: margins)
     out = tmp_path / "out"
     proc = subprocess.Popen(GROUNDSIM + ["campaign", str(spec), "--out", str(out), "--workers", "2", "--quiet"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
