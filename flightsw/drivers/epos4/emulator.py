@@ -121,7 +121,7 @@ class _Node:
         self.master_hb_last: Optional[float] = None
         self.next_hb: Optional[float] = None
         self.sdo_server.reset()
-        self.emu._sync_dirty = True
+        self.emu._routes_dirty = True
         self._pdo_maps = {}                        # compiled PDO mappings (see _compiled_map)
 
     @property
@@ -432,7 +432,7 @@ class _Node:
             for k in range(1, _HISTORY_LEN + 1):
                 self.od[(od.ERROR_HISTORY, k)] = 0
         elif o.index == od.COB_ID_SYNC or (od.RPDO_COMM <= o.index < od.RPDO_COMM + 4 and key[1] == 1):
-            self.emu._sync_dirty = True       # the node receives on other COB-IDs: route again
+            self.emu._routes_dirty = True       # the node receives on other COB-IDs: route again
         elif o.index == od.CONTROLWORD:
             self.controlword(value)
         elif o.index == od.MODES_OF_OPERATION:
@@ -563,7 +563,7 @@ class _Node:
         """``_send_tpdos(event=False)`` on the cached plan (the same frames in the same order)."""
         counts = self.sync_count
         odict = self.od
-        for n, cob, tt, c in self._pdo_maps.get(_SYNC_PLAN) or self._sync_tpdo_plan():
+        for n, cob, tt, c in self._sync_tpdo_plan():
             k = counts[n] + 1
             if k < tt:
                 counts[n] = k
@@ -574,7 +574,7 @@ class _Node:
                 continue
             if c[3]:                                   # maps 0x6064
                 self.update_position()
-            if not self.silent and self.bus_off_until is None:       # on_bus
+            if self.on_bus:
                 self.emu._send(cob & 0x7FF, c[1].pack(*c[4](odict)))
 
     def _send_tpdos(self, event: bool):
@@ -756,7 +756,7 @@ class Epos4Emulator:
         self.events_applied: list = []
         self.truth_log: Optional[TruthLog] = None     # set_truth_log(path): one row per SYNC
         self._sync_clock = clock if isinstance(clock, SyncClock) else None
-        self._sync_dirty = True           # route again (0x1005, 0x1400-0x1403:01) before the next frame
+        self._routes_dirty = True           # route again (0x1005, 0x1400-0x1403:01) before the next frame
         self._sync_cobs: frozenset = frozenset((0x080,))
         # the steady SYNC pass (steady_sync.SteadySync): built when every node is steady, ended
         # when one is not; steady_sync=False keeps every SYNC on the per-node path
@@ -950,7 +950,7 @@ class Epos4Emulator:
                 if n.on_bus and data[1] in (0, n.id):
                     n.on_nmt(data[0])
             return
-        if self._sync_dirty:
+        if self._routes_dirty:
             self._route()
         if cob in self._sync_cobs:
             if len(data) == 0:
@@ -983,13 +983,13 @@ class Epos4Emulator:
         """The COB-IDs the nodes receive on, from their dictionaries: SYNC (0x1005), SDO
         (0x600 + id) and each RxPDO's configured COB-ID (0x1400-0x1403:01; its valid bit is
         checked per frame). Two RxPDOs configured on one COB-ID: the lower node id's gets it."""
-        self._sync_dirty = False
+        self._routes_dirty = False
         rx = {}
-        for nid in sorted(self.nodes, reverse=True):
+        for nid in sorted(self.nodes):
             node = self.nodes[nid]
             node.sync_cob = node.od[(od.COB_ID_SYNC, 0)] & 0x7FF
-            for n in range(3, -1, -1):
-                rx[node.od[_K_RPDO_COB[n]] & 0x7FF] = (node, "rpdo", n)
+            for n in range(4):
+                rx.setdefault(node.od[_K_RPDO_COB[n]] & 0x7FF, (node, "rpdo", n))
         for nid, node in self.nodes.items():
             rx[sdo.SDO_RX_BASE + nid] = (node, "sdo", 0)
         self._rx = rx

@@ -33,7 +33,7 @@ import math
 
 import can
 
-from flightsw.drivers.epos4 import cia402, nmt, objects as od, sdo
+from flightsw.drivers.epos4 import cia402, nmt, objects as od
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.physics import K_ANGLE_SCALE, S_CMD, S_MODE, WheelAdvance
 from flightsw.drivers.epos4.readouts import C_KT, C_RATED, N_READOUTS, ReadoutTable
@@ -121,7 +121,7 @@ class SteadySync:
                 rpdos.append((n, st, keys, keys.index(_K_CONTROLWORD) if _K_CONTROLWORD in keys else -1,
                               keys.index(_K_MODE) if _K_MODE in keys else -1))
                 if o[(od.RPDO_COMM + n, 2)] <= 240:        # buffered until SYNC: the steady poll's
-                    rx.append((o[(od.RPDO_COMM + n, 1)] & 0x7FF, n, c[2]))
+                    rx.append((n, c[2]))
             if any(c is None for _, _, _, c in node._sync_tpdo_plan()):
                 return None
             for n in range(4):            # no TxPDO waits for its inhibit time, none can (timers)
@@ -131,12 +131,16 @@ class SteadySync:
             rows.append((_Row(node, tuple(rpdos), commands[mode]), rx))
         if not rows:
             return None
-        routes = {cob_id: (r.pending, n, length) for r, rx in rows for cob_id, n, length in rx}
-        if len(routes) != sum(len(rx) for _, rx in rows) or any(
-                c == cob or c == 0 or 0x701 <= c <= 0x77F or sdo.SDO_RX_BASE < c <= sdo.SDO_RX_BASE + 0x7F
-                for c in routes):
-            return None       # a COB-ID shared, or one that is also SYNC, NMT, a heartbeat or an
-            #                   SDO request: the per-node path decides (Epos4Emulator._route)
+        # the buffered RxPDOs on the COB-IDs the emulator routes them by (Epos4Emulator._route,
+        # the one home of routing): COB-ID -> (pending list, PDO number, length)
+        emu = rows[0][0].node.emu
+        if emu._routes_dirty:
+            emu._route()
+        buffered = {(r.node.id, n): (r.pending, n, length) for r, rx in rows for n, length in rx}
+        routes = {c: buffered[(node.id, n)] for c, (node, kind, n) in emu._rx.items()
+                  if kind == "rpdo" and (node.id, n) in buffered}
+        if any(c == cob or c == 0 or 0x701 <= c <= 0x77F for c in routes):
+            return None       # handle() takes SYNC, NMT and heartbeats before any RxPDO
         return cls([r for r, _ in rows], cob, routes)
 
     def valid(self) -> bool:
