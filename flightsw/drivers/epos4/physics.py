@@ -468,8 +468,6 @@ def _advance_kernel(s, p, delay, rng, n_steps):
         s[S_TBODY] = tb_sum / n_steps
 
 
-
-
 @kernel(inline="always")
 def advance_by(s, p, delay, rng, duration_s, h):
     """Step by ``duration_s`` in whole steps of ``h`` (the wheel's dt_s); the remainder carries
@@ -490,9 +488,22 @@ def _advance_by_at(a_s, a_p, a_delay, nbuf, a_rng, duration_s, h):
                carray(_p_f64(a_delay), (nbuf, 2)), carray(_p_u64(a_rng), 1), duration_s, h)
 
 
+@kernel(inline="always")
+def measured_current(s, p, rng):
+    """The drive's current measurement (A): the current loop's averaged sample where the loop
+    samples (τ_c > 0), else the true current plus its noise (one draw). The one home of it:
+    :attr:`WheelPhysics.current_A` and the readouts (:mod:`readouts`)."""
+    if p[P_TAUC] > 0.0:
+        return s[S_IAVG]
+    sd = p[P_INOISE]
+    if sd > 0.0:
+        return s[S_I] + sd * _gauss(rng)
+    return s[S_I]
+
+
 @kernel
-def _gauss_at(a_rng):
-    return _gauss(carray(_p_u64(a_rng), 1))
+def _measured_current_at(a_s, a_p, a_rng):
+    return measured_current(carray(_p_f64(a_s), N_STATE), carray(_p_f64(a_p), N_PARAMS), carray(_p_u64(a_rng), 1))
 
 
 class WheelPhysics:
@@ -518,8 +529,8 @@ class WheelPhysics:
         self._bind()
         _advance_kernel(self._s, self._p, self._delay, self._rng, 0)   # load/compile now, not mid-run
         _advance_by_at(*self._addr, 0.0, dt_s)
-        if JIT and self._p[P_INOISE] > 0.0 and self._p[P_TAUC] <= 0.0:
-            _gauss_at.compile((types.int64,))     # the readout's noise draw: load/compile now too
+        if JIT:             # the current readout: load/compile now (calling it would draw noise)
+            _measured_current_at.compile((types.int64, types.int64, types.int64))
 
     def _bind(self) -> None:
         """advance() reaches the buffers by address: call again after rebinding one."""
@@ -568,14 +579,8 @@ class WheelPhysics:
 
     @property
     def current_A(self) -> float:
-        # Python floats (ndarray.item): the emulator reads this for every wheel at every SYNC
-        p = self._p
-        if p.item(P_TAUC) > 0.0:
-            return self._s.item(S_IAVG)       # sampled with noise by the current loop, averaged
-        sd = p.item(P_INOISE)
-        if sd > 0.0:
-            return self._s.item(S_I) + sd * _gauss_at(self._addr[4])     # (by address: no array boxed)
-        return self._s.item(S_I)
+        a = self._addr                    # (by address: no array boxed)
+        return _measured_current_at(a[0], a[1], a[4])
 
     @property
     def true_current_A(self) -> float:

@@ -7,8 +7,8 @@ The one place these conversions live: a node's ``update_readouts`` (one node, an
 object is read) and the steady SYNC pass (:mod:`steady_sync`, every node at once) both call
 :func:`readouts_at`. As the drive rounds: to the nearest integer, ties to even (Python's
 ``round``), then clipped to the object's type (i32, and i16 for the torque). The current is
-what the drive's current measurement gives (``WheelPhysics.current_A``: the averaged sample
-when the current loop samples, else the true current plus its noise, one draw per readout).
+the drive's current measurement (:func:`physics.measured_current`, also
+``WheelPhysics.current_A``: one noise draw per readout).
 
 A value that is not finite (a diverged physics state) is not converted: its row's flag is
 set and the caller raises what Python's ``round`` raises for it (:func:`raise_not_finite`).
@@ -19,10 +19,10 @@ import math
 
 import numpy as np
 
-from flightsw.drivers.epos4.physics import (N_PARAMS, N_STATE, P_INOISE, P_TAUC, S_I, S_IAVG,
-                                            S_ILIM_ACTIVE, S_OMEGA_H, S_OMEGA_R, _gauss, _p_u64)
+from flightsw.drivers.epos4.physics import (N_PARAMS, N_STATE, S_I, S_IAVG, S_ILIM_ACTIVE, S_OMEGA_H,
+                                            S_OMEGA_R, measured_current)
 from flightsw.kernels import kernel
-from flightsw.nbptr import carray, p_f64 as _p_f64, p_i64 as _p_i64
+from flightsw.nbptr import carray, p_f64 as _p_f64, p_i64 as _p_i64, p_u64 as _p_u64
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 # the columns of a node's row of readouts (int64)
@@ -53,14 +53,8 @@ def readouts_at(a_tab, a_const, n, a_out):
     out = carray(_p_i64(a_out), (n, N_READOUTS))
     for j in range(n):
         s = carray(_p_f64(tab[j, T_STATE]), N_STATE)
-        p = carray(_p_f64(tab[j, T_PARAMS]), N_PARAMS)
-        if p[P_TAUC] > 0.0:
-            current = s[S_IAVG]
-        else:
-            current = s[S_I]
-            sd = p[P_INOISE]
-            if sd > 0.0:
-                current = current + sd * _gauss(carray(_p_u64(tab[j, T_RNG]), 1))
+        current = measured_current(s, carray(_p_f64(tab[j, T_PARAMS]), N_PARAMS),
+                                   carray(_p_u64(tab[j, T_RNG]), 1))
         v_avg = s[S_OMEGA_R] * RPM_PER_RAD_S
         v = s[S_OMEGA_H] * RPM_PER_RAD_S
         i_mA = current * 1000.0
