@@ -67,17 +67,21 @@ def _window_integral(t, f, edges):
     return c[edges[1:]] - c[edges[:-1]]
 
 
-def _window_sign(t, O, edges):
-    """∫ sign(Ω) dτ over each window with Ω linear between samples: an interval whose ends
-    have opposite signs contributes s_k·f + s_{k+1}·(1 − f) of its length, f the fraction
-    before the crossing (the trapezoid rule is off by up to half an interval per reversal)."""
+def _interval_sign(O):
+    """The mean of sign(Ω) over each interval between samples, Ω linear between them: an
+    interval whose ends have opposite signs gives s_k·f + s_{k+1}·(1 − f), f the fraction before
+    the crossing (the trapezoid rule is off by up to half an interval per reversal)."""
     s = np.sign(O)
-    dt = np.diff(t)[:, None]
     a, b = O[:-1], O[1:]
     cross = (a * b) < 0
     with np.errstate(divide="ignore", invalid="ignore"):
         f = np.where(cross, a / (a - b), 0.5)
-    seg = np.where(cross, s[:-1] * f + s[1:] * (1.0 - f), 0.5 * (s[:-1] + s[1:])) * dt
+    return np.where(cross, s[:-1] * f + s[1:] * (1.0 - f), 0.5 * (s[:-1] + s[1:]))
+
+
+def _window_sign(t, O, edges):
+    """∫ sign(Ω) dτ over each window (:func:`_interval_sign` times each interval's length)."""
+    seg = _interval_sign(O) * np.diff(t)[:, None]
     c = np.vstack([np.zeros((1, O.shape[1])), np.cumsum(seg, axis=0)])
     return c[edges[1:]] - c[edges[:-1]]
 
@@ -443,17 +447,11 @@ class SpacecraftProblem:
         near = (np.abs(O[:-1]) <= band) | (np.abs(O[1:]) <= band)
         if not 0.0 < float(near.mean()) <= 0.95:
             return None
-        # the model's sign integral per interval, as _window_sign takes it
-        sg = np.sign(O)
-        a, b = O[:-1], O[1:]
-        cross = (a * b) < 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            f = np.where(cross, a / (a - b), 0.5)
-        seg_sign = np.where(cross, sg[:-1] * f + sg[1:] * (1.0 - f), 0.5 * (sg[:-1] + sg[1:]))
+        seg_sign = _interval_sign(O)             # the model's sign, as _window_sign takes it
         u = self._u[:-1, i]
-        per = np.column_stack([rest * u, rest * seg_sign, near, near * u, near * seg_sign]) * dt[:, None]
-        c = np.vstack([np.zeros((1, per.shape[1])), np.cumsum(per, axis=0)])
-        X = (c[self.edges[1:]] - c[self.edges[:-1]]) / self.T
+        per = np.column_stack([rest * u, rest * seg_sign, near, near * u, near * seg_sign])
+        # per-interval values, held over each interval: the window means as _window_zoh takes them
+        X = _window_zoh(t, np.vstack([per, np.zeros((1, per.shape[1]))]), self.edges) / self.T
         return band, X
 
     def _declared_torque(self, e):
