@@ -289,9 +289,25 @@ class ControllerConfig:
     # residual gate of the excitation: amplitude x r2 / (r2 + ref^2), r2 the low-pass (time constant: the
     # excitation period) of |residual_Nm|^2, the torque the model does not explain (0: full amplitude always)
     null_excitation_residual_ref_Nm: float = field(default=0.0, metadata=rng(ge=0))
+    # tracking a health that changes (docs/health-tracking.md), off by default: the ICL memory
+    # shortens from icl_forgetting_s towards icl_forgetting_min_s with the residual's misfit gain
+    # r2 / (r2 + ref^2) (needs icl_forgetting_s and null_excitation_residual_ref_Nm), and the
+    # normalised ICL gain (S_YY + lambda_bar I)^-1 (S_YU - S_YY theta_hat) / icl_convergence_s
+    # replaces gamma k_icl (S_YU - S_YY theta_hat)
+    icl_forgetting_min_s: float = field(default=0.0, metadata=rng(ge=0))    # 0: memory icl_forgetting_s always
+    icl_convergence_s: float = field(default=0.0, metadata=rng(ge=0))       # 0: the gain gamma k_icl
 
     def validate(self):
         n = len(self.spin_axes)
+        if self.icl_forgetting_min_s > 0:
+            if not self.icl_forgetting_s > 0:
+                raise ValueError("icl_forgetting_min_s: needs icl_forgetting_s > 0 (the memory it shortens)")
+            if self.icl_forgetting_min_s > self.icl_forgetting_s:
+                raise ValueError(f"icl_forgetting_min_s: must not exceed icl_forgetting_s "
+                                 f"({self.icl_forgetting_s:g} s), got {self.icl_forgetting_min_s:g}")
+            if not self.null_excitation_residual_ref_Nm > 0:
+                raise ValueError("icl_forgetting_min_s: needs null_excitation_residual_ref_Nm > 0 "
+                                 "(the residual level that sets the misfit gain)")
         if len(self.bias_speeds_rad_s) != n:
             raise ValueError(f"bias_speeds_rad_s: must have {n} entries (one per spin axis)")
         if self.theta_min >= self.theta_max:

@@ -135,6 +135,8 @@ class ICLParams:
     null_excitation_rad_s: float = 0.0       # issue 17: 0 = off
     null_excitation_period_s: float = 60.0
     null_excitation_residual_ref_Nm: float = 0.0  # issue 17: 0 = full amplitude always
+    icl_forgetting_min_s: float = 0.0        # memory at full misfit (0 = the memory is icl_forgetting_s always)
+    icl_convergence_s: float = 0.0           # normalised ICL gain: time constant (0 = the gain gamma k_icl)
 
     @property
     def n(self) -> int:
@@ -182,7 +184,9 @@ class ICLParams:
             icl_forgetting_s=float(getattr(c, "icl_forgetting_s", 0.0)),
             null_excitation_rad_s=float(getattr(c, "null_excitation_rad_s", 0.0)),
             null_excitation_period_s=float(getattr(c, "null_excitation_period_s", 60.0)),
-            null_excitation_residual_ref_Nm=float(getattr(c, "null_excitation_residual_ref_Nm", 0.0)))
+            null_excitation_residual_ref_Nm=float(getattr(c, "null_excitation_residual_ref_Nm", 0.0)),
+            icl_forgetting_min_s=float(getattr(c, "icl_forgetting_min_s", 0.0)),
+            icl_convergence_s=float(getattr(c, "icl_convergence_s", 0.0)))
 
 
 def null_excitation_vector(G: np.ndarray) -> np.ndarray:
@@ -240,6 +244,8 @@ P_nexa = PAR.field("nexa")
 P_nexw = PAR.field("nexw")
 P_nexv = PAR.field("nexv", "n")
 P_nexref = PAR.field("nexref")                  # issue 17: residual-gated excitation
+P_tfmin = PAR.field("tfmin")               # memory at full misfit (residual-tied forgetting)
+P_tconv = PAR.field("tconv")                    # normalised ICL gain's time constant
 
 BUF = Layout("icl state", first_index=len(PAR))
 B_om = BUF.field("om", 3)
@@ -271,6 +277,7 @@ B_tmpn = BUF.field("tmpn", (4, "n"))
 B_latch = BUF.field("latch")                    # issue 17: the latched ICL switch
 B_nexg = BUF.field("nexg")                      # issue 17: residual gate
 B_nexr = BUF.field("nexr")
+B_lsv = BUF.field("lsv", (2, "n"))              # normalised ICL gain: its two n-vectors
 
 
 # ---- kernels ------------------------------------------------------------------------------------
@@ -321,6 +328,60 @@ def sym_eig_min(A, n, work):
         if work[p * n + p] < m:
             m = work[p * n + p]
     return m
+
+
+@kernel
+def misfit_gain(r2, ref):
+    """g = r2 / (r2 + ref^2): 0 while the model explains the data (r2 << ref^2), 1 while it does
+    not (r2 >> ref^2); 0 before the first sample (r2 = 0)."""
+    return r2 / (r2 + ref * ref) if r2 > 0.0 else 0.0
+
+
+@kernel
+def spd_solve(A, n, delta, rhs, out, work):
+    """out (n) = (A + delta I)^-1 rhs for the symmetric positive semidefinite n x n A (flat,
+    row-major) and delta > 0, by Cholesky in ``work`` (n*n, overwritten); A is not modified.
+    Allocation-free."""
+    for i in range(n):
+        for j in range(i + 1):
+            acc = A[i * n + j]
+            if i == j:
+                acc += delta
+            for k in range(j):
+                acc -= work[i * n + k] * work[j * n + k]
+            if i == j:
+                work[i * n + i] = math.sqrt(acc if acc > delta else delta)
+            else:
+                work[i * n + j] = acc / work[j * n + j]
+    for i in range(n):                  # L y = rhs
+        acc = rhs[i]
+        for k in range(i):
+            acc -= work[i * n + k] * out[k]
+        out[i] = acc / work[i * n + i]
+    for i in range(n - 1, -1, -1):      # L^T x = y
+        acc = out[i]
+        for k in range(i + 1, n):
+            acc -= work[k * n + i] * out[k]
+        out[i] = acc / work[i * n + i]
+
+
+@kernel
+def icl_rate_add(SYY, SYU, th, n, gk, tconv, lbar, out, e, work):
+    """out += the ICL term at th: gk (S_YU - S_YY th) (tconv = 0), or with the normalised gain
+    (S_YY + lbar I)^-1 (S_YU - S_YY th) / tconv (tconv > 0). e (n), work (n*n): scratch;
+    ``work``'s first n entries also hold the solution. Allocation-free."""
+    for i in range(n):
+        s = SYU[i]
+        for j in range(n):
+            s -= SYY[i * n + j] * th[j]
+        e[i] = s
+    if tconv > 0.0:
+        spd_solve(SYY, n, lbar, e, e, work)
+        for i in range(n):
+            out[i] += e[i] / tconv
+    else:
+        for i in range(n):
+            out[i] += gk * e[i]
 
 
 @kernel
@@ -545,7 +606,14 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
             if buf[L[B_frozen]] == 0.0:
                 tforget = par[L[P_tforget]]
                 if tforget > 0.0:                   # issue 17: exponential forgetting
-                    fac = math.exp(-ds / tforget)
+                    tfmin = par[L[P_tfmin]]
+                    if tfmin > 0.0 and par[L[P_nexref]] > 0.0:
+                        # residual-tied memory: the forgetting rate moves from 1/tforget (the model
+                        # explains the data) to 1/tfmin (it does not) with the misfit gain
+                        gm = misfit_gain(buf[L[B_nexr]], par[L[P_nexref]])
+                        fac = math.exp(-ds * ((1.0 - gm) / tforget + gm / tfmin))
+                    else:
+                        fac = math.exp(-ds / tforget)
                     for i in range(n * n):
                         SYY[i] *= fac
                     for i in range(n):
@@ -603,8 +671,7 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
         c = -nexa * math.cos(par[L[P_nexw]] * t_s)
         nexref = par[L[P_nexref]]
         if nexref > 0.0:                            # residual gate: g = r2 / (r2 + ref^2)
-            r2 = buf[L[B_nexr]]
-            gex = r2 / (r2 + nexref * nexref) if r2 > 0.0 else 0.0
+            gex = misfit_gain(buf[L[B_nexr]], nexref)
         else:
             gex = 1.0
         buf[L[B_nexg]] = gex
@@ -628,27 +695,23 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
     for i in range(n):
         g[i] = 0.25 * gamma * u[i] * (G[i] * z[0] + G[n + i] * z[1] + G[2 * n + i] * z[2])
     gk = gamma * kicl
+    tconv = par[L[P_tconv]]
+    lsv = buf[L[B_lsv]:L[B_lsv] + 2 * n]
     for i in range(n):
-        acc = g[i]
-        if active:
-            s = SYU[i]
-            for j in range(n):
-                s -= SYY[i * n + j] * th[j]
-            acc += gk * s
-        k1[i] = acc
+        k1[i] = g[i]
+    if active:
+        icl_rate_add(SYY, SYU, th, n, gk, tconv, lbar, k1, lsv[0:n], jac)
     if rk2:
         for i in range(n):
             x = th[i] + dt * k1[i]
             ths[i] = thmin if x < thmin else (thmax if x > thmax else x)
+        k2 = lsv[n:2 * n]
         for i in range(n):
-            acc = g[i]
-            if active:
-                s = SYU[i]
-                for j in range(n):
-                    s -= SYY[i * n + j] * ths[j]
-                acc += gk * s
-            x = th[i] + 0.5 * dt * (k1[i] + acc)
-            th[i] = x
+            k2[i] = g[i]
+        if active:
+            icl_rate_add(SYY, SYU, ths, n, gk, tconv, lbar, k2, lsv[0:n], jac)
+        for i in range(n):
+            th[i] = th[i] + 0.5 * dt * (k1[i] + k2[i])
     else:
         for i in range(n):
             th[i] = th[i] + dt * k1[i]
@@ -735,6 +798,8 @@ class ICLController:
         put("P_nexw", w_ex)
         put("P_nexv", null_excitation_vector(G) if p.null_excitation_rad_s > 0 else np.zeros(n))
         put("P_nexref", p.null_excitation_residual_ref_Nm)
+        put("P_tfmin", p.icl_forgetting_min_s)
+        put("P_tconv", p.icl_convergence_s)
         self._par = par
         self._buf = BUF.allocate(n=n)
         self._W = np.zeros((4, 3, 3))

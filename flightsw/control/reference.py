@@ -141,6 +141,11 @@ class ReferenceICLController:
                     self._r2 += kf * (float(self.residual_Nm @ self.residual_Nm) - self._r2)
                 if not self._frozen:
                     keep = np.exp(-ds / p.icl_forgetting_s) if p.icl_forgetting_s > 0 else 1.0
+                    ref = p.null_excitation_residual_ref_Nm
+                    if p.icl_forgetting_s > 0 and p.icl_forgetting_min_s > 0 and ref > 0:
+                        # residual-tied memory: rate 1/tau_max (fit) .. 1/tau_min (misfit)
+                        g = self._r2 / (self._r2 + ref ** 2) if self._r2 > 0 else 0.0
+                        keep = np.exp(-ds * ((1.0 - g) / p.icl_forgetting_s + g / p.icl_forgetting_min_s))
                     self.S_YY = keep * self.S_YY + Yi.T @ Yi
                     self.S_YU = keep * self.S_YU + Yi.T @ bi
         lam = float(np.linalg.eigvalsh(self.S_YY)[0])
@@ -174,7 +179,10 @@ class ReferenceICLController:
 
         def rate(th):
             out = grad.copy()
-            if active:
+            if active and p.icl_convergence_s > 0:      # normalised gain: (S_YY + lambda_bar I)^-1 / T_c
+                M = self.S_YY + p.lambda_bar * np.eye(self.n)
+                out = out + np.linalg.solve(M, self.S_YU - self.S_YY @ th) / p.icl_convergence_s
+            elif active:
                 out = out + p.gamma * p.k_icl * (self.S_YU - self.S_YY @ th)
             return out
 

@@ -21,6 +21,13 @@ controller:
   # 20 s low-pass of |residual|^2; ref = 3e-7 N m, about the residual of theta_hat_3 off by 1e-4 under the
   # full excitation (measured), so the gain is 1/2 there and falls off quadratically below it
   null_excitation_residual_ref_Nm: 3.0e-7
+  # tracking while the health changes (docs/health-tracking.md): the lag is rate x (memory + 1 / (ICL gain x
+  # information)). The memory shortens with the same misfit gain from 120 s to one excitation period (20 s, the
+  # shortest memory that still holds a full cycle of it), and the normalised ICL gain (S_YY + lambda_bar I)^-1 / 10 s
+  # brings theta_hat to the memory's least-squares solution in 10 s whatever the information level (directions
+  # with less information than lambda_bar are damped, not amplified)
+  icl_forgetting_min_s: 20.0
+  icl_convergence_s: 10.0
 fault_injection:
   - {wheel: 3, kind: log_decay, value: 0.2, start_s: 500, duration_s: 1500}
 command: {mode: current}

@@ -37,6 +37,14 @@ CONFIGS = {
     "4w-forget-excite-gated": ControllerConfig(icl_forgetting_s=5.0, null_excitation_rad_s=50.0,
                                                null_excitation_period_s=3.0, lambda_bar=1e-9, max_torque_Nm=1.0,
                                                theta_init=0.9, theta_max=1.0, null_excitation_residual_ref_Nm=0.03),
+    # tracking a changing health: the residual-tied memory and the normalised ICL gain (Euler and Heun)
+    "4w-track": ControllerConfig(icl_forgetting_s=5.0, icl_forgetting_min_s=1.0, icl_convergence_s=20.0,
+                                 null_excitation_rad_s=50.0, null_excitation_period_s=3.0, lambda_bar=1e-9,
+                                 max_torque_Nm=1.0, theta_init=0.9, theta_max=1.0,
+                                 null_excitation_residual_ref_Nm=0.03),
+    "6w-track-rk2": cfg6(max_torque_Nm=1.0, lambda_bar=1e-9, icl_forgetting_s=2.0, icl_forgetting_min_s=0.5,
+                         icl_convergence_s=20.0, integrator="rk2", null_excitation_rad_s=30.0,
+                         null_excitation_period_s=5.0, null_excitation_residual_ref_Nm=0.03),
 }
 
 
