@@ -285,7 +285,7 @@ def case5_summary(sc, res, case1_ts=None) -> dict:
         out["case1_attitude_error_whole_run"] = {"max": float(s1.max()), "mean": float(s1.mean())}
     c = sc.controller
     journal_variant = with_controller(sc, icl_mode="truncate", reset_period_s=1000.0, icl_forgetting_s=0.0,
-                                      null_excitation_rad_s=0.0)
+                                      null_excitation_rad_s=0.0, icl_forgetting_min_s=0.0, icl_convergence_s=0.0)
     rj = run_mil(journal_variant, quiet=True).ts
     tj = rj.col("time_s")
     lj = tj >= tj[-1] - 1000.0
@@ -293,6 +293,15 @@ def case5_summary(sc, res, case1_ts=None) -> dict:
     out["journal_variant"] = {"icl": "truncate, reset every 1000 s, no excitation",
                               "max_abs_error_last_1000_s": float(np.max(np.abs(thj[lj, deg] - phj[lj, deg]))),
                               "theta_hat_end": float(thj[-1, deg])}
+    out["tracking_windows"] = {"this law": tracking_windows(ts, deg)}
+    out["max_abs_error_from_1000_s"] = float(np.max(np.abs(th[t >= 1000.0, deg] - phi[t >= 1000.0, deg])))
+    trace = {"time_s": t[::100].tolist(), "phi": phi[::100, deg].tolist(), "this law": th[::100, deg].tolist()}
+    if c.icl_forgetting_min_s > 0 or c.icl_convergence_s > 0:
+        # the same case with a fixed 120 s memory and the gain gamma k_icl: what sets the lag
+        rf = run_mil(with_controller(sc, icl_forgetting_min_s=0.0, icl_convergence_s=0.0), quiet=True).ts
+        out["tracking_windows"][FIXED_MEMORY] = tracking_windows(rf, deg)
+        trace[FIXED_MEMORY] = rf.cols("theta_hat")[::100, deg].tolist()
+    out["tracking_trace"] = trace
     if c.null_excitation_rad_s > 0:
         no_ex = with_controller(sc, null_excitation_rad_s=0.0)
         rn = run_mil(no_ex, quiet=True).ts
@@ -300,10 +309,93 @@ def case5_summary(sc, res, case1_ts=None) -> dict:
         ln = tn >= tn[-1] - 1000.0
         out["forgetting_without_excitation"] = {
             "max_abs_error_last_1000_s": float(np.max(np.abs(rn.cols("theta_hat")[ln, deg] - rn.cols("phi")[ln, deg])))}
+        out["tracking_windows"]["without excitation"] = tracking_windows(rn, deg)
         out["cost"] = excitation_cost(ts, rn, c.null_excitation_period_s)
+        out["cost_per_window"] = excitation_cost_per_window(ts, rn, sc)
         out["excitation_torque_amplitude_Nm"] = (sc.satellite.wheels.inertia_kg_m2 * c.null_excitation_rad_s
                                                  * 2 * math.pi / c.null_excitation_period_s)
     return out
+
+
+FIXED_MEMORY = "fixed 120 s memory, gain Γ K_ICL"
+CASE5_WINDOWS_S = ((500.0, 1000.0), (1000.0, 1500.0), (1500.0, 2000.0), (2000.0, 2500.0), (2500.0, 3000.0),
+                   (3000.0, 4000.0))
+# the attitude error the excitation may add in a hold (|sigma_BR|, MRP; 4e-4 rad, 0.023 deg): the bound
+# it is held to, so that it stays invisible to a payload pointing at the 0.1 deg level
+EXCITATION_ATTITUDE_BOUND = 1.0e-4
+
+
+def tracking_windows(ts, wheel: int) -> list[dict]:
+    """max and mean |theta_hat - phi| of one wheel (0-based) in each of CASE5_WINDOWS_S."""
+    t = ts.col("time_s")
+    e = np.abs(ts.cols("theta_hat")[:, wheel] - ts.cols("phi")[:, wheel])
+    out = []
+    for a, b in CASE5_WINDOWS_S:
+        w = (t >= a) & (t < b) if b < t[-1] else (t >= a)
+        if w.any():
+            out.append({"window_s": [a, b], "max": float(e[w].max()), "mean": float(e[w].mean())})
+    return out
+
+
+def _holds(t, switch_times_s):
+    from ground.report import HOLD_AFTER_SWITCH_S
+    hold = np.ones(t.size, dtype=bool)
+    for ts_ in switch_times_s:
+        hold &= ~((t >= ts_) & (t < ts_ + HOLD_AFTER_SWITCH_S))
+    return hold
+
+
+def excitation_cost_per_window(ts, ts_ref, sc) -> list[dict]:
+    """What the excitation costs in each window, against the same case without it: the wheel torque
+    (max |u_cmd| over the wheels, and the RMS of its null-space part P_G u, where the excitation lives)
+    and max |sigma_BR| in the holds (the first HOLD_AFTER_SWITCH_S after each guidance switch left out)."""
+    from flightsw.control.icl import null_space_projector
+    P = null_space_projector(sc.satellite.G())
+    switches = [s.start_s for s in sc.file.schedule[1:]]
+    out = []
+    for a, b in CASE5_WINDOWS_S:
+        row = {"window_s": [a, b]}
+        for tag, x in (("with", ts), ("without", ts_ref)):
+            t = x.col("time_s")
+            w = ((t >= a) & (t < b)) if b < t[-1] else (t >= a)
+            u = x.cols("u_cmd", "_Nm")[w]
+            un = u @ P
+            s = _sigma_norm(x)[w & _holds(t, switches)]
+            row[tag] = {"max_abs_torque_Nm": float(np.abs(u).max()),
+                        "null_space_torque_rms_Nm": float(np.sqrt(np.mean(np.sum(un ** 2, axis=1)))),
+                        "attitude_error_max_in_holds": float(s.max()) if s.size else None}
+        out.append(row)
+    return out
+
+
+def case5_tracking_figure(out_dir: Path, s5: dict) -> str:
+    """case5_tracking.png: theta_hat of the decaying wheel against phi(t), and |theta_hat - phi| (log) with
+    the 0.05 line, for this law and the fixed-memory law, during the decay and after."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    tr = s5["tracking_trace"]
+    t = np.array(tr["time_s"])
+    phi = np.array(tr["phi"])
+    w = s5["wheel"]
+    fig, axs = plt.subplots(2, 1, figsize=(7.5, 6), sharex=True)
+    axs[0].plot(t, phi, "k--", lw=1.2, label=f"φ_{w}(t) (truth)")
+    for i, key in enumerate(k for k in tr if k not in ("time_s", "phi")):
+        th = np.array(tr[key])
+        axs[0].plot(t, th, color=f"C{i}", label=f"θ̂_{w}, {key}")
+        axs[1].semilogy(t, np.maximum(np.abs(th - phi), 1e-7), color=f"C{i}", label=key)
+    axs[1].axhline(0.05, color="r", ls=":", lw=1, label="0.05")
+    axs[1].axvline(1000.0, color="grey", ls=":", lw=1)
+    axs[0].set_ylabel("health"); axs[1].set_ylabel(f"|θ̂_{w} − φ_{w}|"); axs[1].set_xlabel("t (s)")
+    axs[1].set_ylim(1e-6, 1.0)
+    for ax in axs:
+        ax.grid(alpha=.3, which="both"); ax.legend(fontsize=7)
+    axs[0].set_title(f"journal-case5 (MIL): θ̂_{w} while wheel {w}'s health decays", fontsize=10)
+    fig.tight_layout()
+    name = "case5_tracking.png"
+    fig.savefig(out_dir / name, dpi=110)
+    plt.close(fig)
+    return name
 
 
 def _case5_notes(sc, res, m, case1_ts=None) -> list[str]:
@@ -322,6 +414,16 @@ def _case5_notes(sc, res, m, case1_ts=None) -> list[str]:
            f"error {s5['journal_variant']['max_abs_error_last_1000_s']:.3f}, θ̂ at the end "
            f"{s5['journal_variant']['theta_hat_end']:.3f}: after the last reset the nadir hold carries almost no "
            "information and the ICL term stays off."]
+    if s5.get("tracking_windows"):
+        tw = s5["tracking_windows"]
+        out.append(f"During the decay (issue goal: θ̂_{s5['wheel']} within 0.05 of φ_{s5['wheel']}(t) from 1000 s on): max "
+                   f"{s5['max_abs_error_from_1000_s']:.3g} "
+                   f"({'met' if s5['max_abs_error_from_1000_s'] <= 0.05 else 'NOT met'}); max / mean |θ̂ − φ| per window: "
+                   + "; ".join(f"{k}: " + ", ".join(f"{r['window_s'][0]:.0f}–{r['window_s'][1]:.0f} s "
+                                                    f"{r['max']:.3g} / {r['mean']:.3g}" for r in rows)
+                               for k, rows in tw.items())
+                   + f". Memory {c.icl_forgetting_s:g} s shortened to {c.icl_forgetting_min_s:g} s by the misfit gain, "
+                     f"normalised ICL gain {c.icl_convergence_s:g} s (docs/health-tracking.md); figure case5_tracking.png.")
     if "forgetting_without_excitation" in s5:
         out.append(f"Forgetting alone (no excitation): max error {s5['forgetting_without_excitation']['max_abs_error_last_1000_s']:.3f}: "
                    "the nadir hold does not refresh the forgotten data; the excitation does.")
@@ -344,6 +446,21 @@ def _case5_notes(sc, res, m, case1_ts=None) -> list[str]:
                    f"the run {cw['max_abs_wheel_speed_rad_s']:.0f} rad/s (without: {cn['max_abs_wheel_speed_rad_s']:.0f}); mean "
                    f"shaft power Σ|u Ω| {1e3 * cw['mean_shaft_power_W']:.2f} mW (without: {1e3 * cn['mean_shaft_power_W']:.3f} mW); "
                    f"torque amplitude {1e3 * s5['excitation_torque_amplitude_Nm']:.2f} mN·m.")
+    if "cost_per_window" in s5:
+        def _a(v):
+            return "—" if v is None else f"{v:.2g}"
+        worst = max((r["with"]["attitude_error_max_in_holds"] or 0.0) for r in s5["cost_per_window"])
+        out.append("Cost of the excitation per window (with / without it; max |u| over the wheels, RMS of the "
+                   "null-space torque P_G u, max |σ_BR| in the holds, 300 s after each switch left out): "
+                   + "; ".join(f"{r['window_s'][0]:.0f}–{r['window_s'][1]:.0f} s: "
+                               f"{1e3 * r['with']['max_abs_torque_Nm']:.2f} / {1e3 * r['without']['max_abs_torque_Nm']:.2f} mN·m, "
+                               f"{1e3 * r['with']['null_space_torque_rms_Nm']:.3f} / "
+                               f"{1e3 * r['without']['null_space_torque_rms_Nm']:.3f} mN·m, "
+                               f"{_a(r['with']['attitude_error_max_in_holds'])} / "
+                               f"{_a(r['without']['attitude_error_max_in_holds'])}"
+                               for r in s5["cost_per_window"])
+                   + f". Bound held: |σ_BR| in the holds ≤ {EXCITATION_ATTITUDE_BOUND:g} (4e-4 rad, 0.023°) while the "
+                     f"excitation runs: worst {worst:.2g} ({'held' if worst <= EXCITATION_ATTITUDE_BOUND else 'NOT held'}).")
     out.append("The torque metric of case 5 includes the excitation torque (in the baseline too), so it is not "
                "the journal's kind of number.")
     return out
@@ -418,6 +535,8 @@ def journal_main(argv: list[str]) -> int:
         notes[case] = case_notes(case, sc, res, m, tables[case], case1_ts)
         if "case5" in m:
             (out / case / "case5.json").write_text(json.dumps(m["case5"], indent=2) + "\n")
+            if not args.no_plots and m["case5"].get("tracking_trace"):
+                m.setdefault("plots", []).append(case5_tracking_figure(out / case, m["case5"]))
         windows[case] = ("" if m["window_start_s"] <= sc.file.duration_s else "EMPTY (the run is shorter): ") + (
                          f"errors and torques from {m['window_start_s']:g} s (λ crossing + "
                          f"{sc.file.metrics.settle_s:g} s) to {sc.file.duration_s:g} s; λ, switches and "

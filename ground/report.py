@@ -30,6 +30,13 @@ Metric definitions (all computed from ``timeseries.csv``; t_end = scenario durat
 - ``degraded_within_0p05_time_s`` (``_0p01_``): first time from which |theta_hat_i - phi_i|
   < 0.05 (0.01) for every degraded wheel until t_end.
 - ``max_abs_torque_Nm`` (commanded, all wheels, whole run) next to the wheel limit.
+- Tracking a health that changes (docs/health-tracking.md): ``degraded_decay_rate_max_per_s``,
+  the largest |dphi_i/dt| of the degraded wheels (finite differences of the truth; (1 - value) /
+  duration for a ramp); ``degraded_max_error_after_lambda``, max |theta_hat_i - phi_i| over the
+  degraded wheels from the lambda crossing to t_end (the largest lag once ICL is on);
+  ``attitude_error_max_in_holds_after_lambda``, max |sigma_BR| from the lambda crossing on,
+  leaving out the first ``HOLD_AFTER_SWITCH_S`` after each guidance switch (the slews' own
+  transients), the attitude error a lagging theta_hat costs (null when nothing is left).
 - ``wall_time_s``, ``realtime_ratio`` (simulated s per wall s) of the MIL loop.
 """
 from __future__ import annotations
@@ -43,6 +50,7 @@ import numpy as np
 from ground.timeseries import TimeSeries
 
 ATT_TOL = 0.01
+HOLD_AFTER_SWITCH_S = 300.0     # a slew's transient: settled under ATT_TOL in ~110 s in the journal cases
 
 
 def _first_persistent(t, ok):
@@ -118,6 +126,27 @@ def compute_metrics(ts: TimeSeries, lambda_bar: float, settle_s: float, switch_t
         m["degraded_within_0p05_time_s"] = m["degraded_within_0p01_time_s"] = None
     m["max_abs_torque_Nm"] = float(np.abs(u).max())
     m["torque_limit_Nm"] = max_torque_Nm
+    m.update(_tracking_metrics(t, th, phi, deg, s_br, t_lam, switch_times_s))
+    return m
+
+
+def _tracking_metrics(t, th, phi, deg, s_br, t_lam, switch_times_s) -> dict:
+    """The tracking metrics of a changing health (module docstring)."""
+    m = {"degraded_decay_rate_max_per_s": None, "degraded_max_error_after_lambda": None,
+         "attitude_error_max_in_holds_after_lambda": None}
+    if deg.any() and t.size >= 2:
+        m["degraded_decay_rate_max_per_s"] = float(np.max(np.abs(np.diff(phi[:, deg], axis=0))
+                                                          / np.diff(t)[:, None]))
+    if t_lam is None:
+        return m
+    after = t >= t_lam
+    if deg.any():
+        m["degraded_max_error_after_lambda"] = float(np.max(np.abs(th[after][:, deg] - phi[after][:, deg])))
+    hold = after.copy()
+    for ts_ in switch_times_s:
+        hold &= ~((t >= ts_) & (t < ts_ + HOLD_AFTER_SWITCH_S))
+    if hold.any():
+        m["attitude_error_max_in_holds_after_lambda"] = float(s_br[hold].max())
     return m
 
 

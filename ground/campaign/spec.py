@@ -21,6 +21,7 @@ naming the file, the key path and the line, raised before any run starts)::
       satellite.initial.omega_rad_s: {dist: normal, mean: 0.0, std: 0.005}   # one draw per axis
       satellite.inertia_kg_m2: {dist: uniform, low: 0.9, high: 1.1, apply: scale}
       controller.K: {dist: fixed, value: 0.4}
+      fault_injection[0].start_s: {dist: grid, values: [1000, 1440, 1700]}   # a full factorial: see below
       emulator.parameters.coulomb_friction_Nm: {dist: uniform, low: 0, high: 1e-4}   # SIL only
     criteria:                        # name -> "METRIC OP NUMBER" over metrics.json keys
       degraded_converged: "degraded_within_0p05_time_s < 2000"
@@ -32,6 +33,9 @@ inlined (``satellite.*``) and every default filled in, so ``controller.k_icl`` e
 the file leaves it out. The controller's model keys (inertia, spin axes, ...) are resolved from
 the base satellite once: varying ``satellite.inertia_kg_m2`` varies the truth, not the
 controller's model (a robustness campaign), unless ``controller.inertia_kg_m2`` is varied too.
+``grid`` is a full factorial over its values instead of a draw: run k takes value
+``(k // stride) % len(values)``, stride the product of the lengths of the grid parameters
+listed before it (so runs = the product of the lengths covers every combination once).
 ``emulator.*`` names the emulator truth (SIL only). A list-valued key with ``apply: set`` and a
 ``uniform``/``normal`` distribution gets one draw per element; ``apply: scale``/``add`` use one
 draw for the whole value (``per_element: true`` changes that). ``choice`` and ``fixed`` set the
@@ -61,7 +65,7 @@ _KEY_RE = re.compile(r"[^.\[\]]+|\[\d+\]")
 
 @dataclass(frozen=True)
 class ParameterConfig:
-    dist: Literal["uniform", "normal", "choice", "fixed"]
+    dist: Literal["uniform", "normal", "choice", "fixed", "grid"]
     low: Optional[float] = None
     high: Optional[float] = None
     mean: Optional[float] = None
@@ -73,7 +77,7 @@ class ParameterConfig:
 
     def validate(self):
         need = {"uniform": ("low", "high"), "normal": ("mean", "std"), "choice": ("values",),
-                "fixed": ("value",)}[self.dist]
+                "fixed": ("value",), "grid": ("values",)}[self.dist]
         for k in ("low", "high", "mean", "std", "values", "value"):
             given = getattr(self, k) not in (None, ())
             if k in need and not given:
@@ -85,7 +89,7 @@ class ParameterConfig:
                              f"(low {self.low}, high {self.high})")
         if self.dist == "normal" and not self.std >= 0:
             raise ValueError(f"std: the width std must not be negative, got {self.std}")
-        if self.apply != "set" and self.dist in ("choice", "fixed"):
+        if self.apply != "set" and self.dist in ("choice", "fixed", "grid"):
             for v in (self.values or (self.value,)):
                 if isinstance(v, bool) or not isinstance(v, (int, float)):
                     raise ValueError(f"apply: {self.apply} needs numbers, got {v!r}")
@@ -327,7 +331,9 @@ def run_rng(seed: int, k: int, key: str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(k, zlib.crc32(key.encode()))))
 
 
-def _draw(pc: ParameterConfig, g: np.random.Generator, shape):
+def _draw(pc: ParameterConfig, g: np.random.Generator, shape, grid_index: int = 0):
+    if pc.dist == "grid":
+        return copy.deepcopy(pc.values[grid_index % len(pc.values)])
     if pc.dist == "fixed":
         return copy.deepcopy(pc.value)
     if pc.dist == "choice":
@@ -352,7 +358,12 @@ def draw_run(camp: Campaign, k: int):
     scen = copy.deepcopy(camp.base_scenario)
     emu = copy.deepcopy(camp.base_emulator)
     cols: dict[str, Any] = {}
+    stride = 1                                   # grid parameters: a full factorial, in SPEC order
     for key, pc in cf.parameters.items():
+        grid_index = 0
+        if pc.dist == "grid":
+            grid_index = (k // stride) % len(pc.values)
+            stride *= len(pc.values)
         parts = split_key(key)
         target = scen
         if parts[0] == "emulator":
@@ -365,14 +376,14 @@ def draw_run(camp: Campaign, k: int):
         g = run_rng(cf.seed, k, key)
         if pc.apply == "set":
             per = pc.per_element if pc.per_element is not None else True
-            v = _draw(pc, g, shape if (per and pc.dist in ("uniform", "normal")) else ())
+            v = _draw(pc, g, shape if (per and pc.dist in ("uniform", "normal")) else (), grid_index)
             if shape and pc.dist in ("uniform", "normal") and not per:
                 v = np.full(shape, v).tolist()
             new = v
             label = key
         else:
             per = bool(pc.per_element)
-            v = _draw(pc, g, shape if per else ())
+            v = _draw(pc, g, shape if per else (), grid_index)
             new = _apply_numeric(cur, v, pc.apply)
             label = f"{key}:{pc.apply}"
         set_path(target, parts, new)

@@ -62,6 +62,8 @@ def describe_parameter(pc) -> str:
         return f"normal mean {pc.mean:g}, std {pc.std:g}"
     if pc.dist == "choice":
         return f"choice {list(pc.values)}"
+    if pc.dist == "grid":
+        return f"grid {list(pc.values)}"
     return f"fixed {pc.value!r}"
 
 
@@ -97,6 +99,7 @@ def write_summary(out: Path, camp, records, engine_desc: str, wall_s: float | No
             lines.append(f"| {m} | {s[0]} | {s[1]:.4g} | {s[2]:.4g} | {s[3]:.4g} |")
         else:
             lines.append(f"| {m} | 0 | — | — | — |")
+    lines += _tracking_table(camp, records)
     if failed:
         lines += ["", "## Failed runs", "", "| run | error |", "|---|---|"]
         for r in failed[:50]:
@@ -110,6 +113,94 @@ def write_summary(out: Path, camp, records, engine_desc: str, wall_s: float | No
     from ground.campaign.store import atomic_write_text
     atomic_write_text(out / "summary.md", text)
     return text
+
+
+def _tracking_runs(records) -> list[dict]:
+    """The ok runs whose degraded health changed over time (a decay rate > 0)."""
+    out = []
+    for r in records:
+        m = r["row"].get("metrics") or {}
+        rate = _num(m.get("degraded_decay_rate_max_per_s"))
+        if r["row"]["status"] == "ok" and rate is not None and rate > 0:
+            out.append(r)
+    return out
+
+
+def _discrete_parameters(camp, records) -> list[str]:
+    """Varied choice/grid parameters, fewest distinct values first (the plot's colours, markers)."""
+    keys = [k for k, pc in camp.file.parameters.items() if pc.dist in ("choice", "grid") and len(pc.values) > 1]
+    return sorted(keys, key=lambda k: len(camp.file.parameters[k].values))
+
+
+def _tracking_table(camp, records) -> list[str]:
+    """summary.md: the lag after the lambda crossing and the hold attitude error of each run whose
+    health changed over time, by the discrete parameters and the decay rate."""
+    runs = _tracking_runs(records)
+    if not runs:
+        return []
+    keys = _discrete_parameters(camp, records)
+    other = [k for k in keys if k != "fault_injection[0].duration_s"] if keys else []
+
+    def sort_key(r):
+        p = r["row"].get("params") or {}
+        return tuple(str(p.get(k)) if not isinstance(p.get(k), (int, float)) else p.get(k) for k in other) + (
+            r["row"]["metrics"]["degraded_decay_rate_max_per_s"],)
+    out = ["", "## Tracking a changing health", "",
+           "Per run whose degraded health changed over time: its largest decay rate |dφ/dt|, the largest lag "
+           "max |θ̂ − φ| of the degraded wheels from the λ crossing to the end, and max |σ_BR| from the λ "
+           "crossing on outside the first 300 s after each guidance switch (definitions: `ground/report.py`).", "",
+           "| run | " + " | ".join(f"`{k}`" for k in keys) + " | decay rate (1/s) | lag after λ | |σ_BR| max in holds |",
+           "|---|" + "---|" * len(keys) + "---|---|---|"]
+    for r in sorted(runs, key=sort_key):
+        p = r["row"].get("params") or {}
+        m = r["row"]["metrics"]
+        lag, att = m.get("degraded_max_error_after_lambda"), m.get("attitude_error_max_in_holds_after_lambda")
+        out.append(f"| {r['row']['run']} | " + " | ".join(str(p.get(k)) for k in keys)
+                   + f" | {m['degraded_decay_rate_max_per_s']:.3g} | "
+                   + ("—" if lag is None else f"{lag:.4f}") + " | " + ("—" if att is None else f"{att:.3g}") + " |")
+    return out
+
+
+def _plot_lag_vs_decay_rate(plt, camp, records, save) -> None:
+    """plots/lag_vs_decay_rate.png: lag after lambda and hold attitude error against the decay rate,
+    one colour per value of the discrete parameter with the fewest values, one marker per value of
+    the next one."""
+    runs = [r for r in _tracking_runs(records)
+            if _num(r["row"]["metrics"].get("degraded_max_error_after_lambda")) is not None]
+    if not runs:
+        return
+    keys = [k for k in _discrete_parameters(camp, records) if k != "fault_injection[0].duration_s"]
+    ck = keys[0] if keys else None
+    mk = keys[1] if len(keys) > 1 else None
+    cvals = sorted({(r["row"].get("params") or {}).get(ck) for r in runs}, key=str) if ck else [None]
+    mvals = sorted({(r["row"].get("params") or {}).get(mk) for r in runs}, key=str) if mk else [None]
+    markers = "osD^v<>"
+    fig, axs = plt.subplots(2, 1, figsize=(7.5, 7), sharex=True)
+    for ci, cv in enumerate(cvals):
+        for mi, mv in enumerate(mvals):
+            sel = [r for r in runs if (ck is None or (r["row"].get("params") or {}).get(ck) == cv)
+                   and (mk is None or (r["row"].get("params") or {}).get(mk) == mv)]
+            if not sel:
+                continue
+            sel.sort(key=lambda r: r["row"]["metrics"]["degraded_decay_rate_max_per_s"])
+            x = [r["row"]["metrics"]["degraded_decay_rate_max_per_s"] for r in sel]
+            lab = ", ".join(f"{k.split('.')[-1]} {v}" for k, v in ((ck, cv), (mk, mv)) if k is not None)
+            for ax, key in zip(axs, ("degraded_max_error_after_lambda", "attitude_error_max_in_holds_after_lambda")):
+                y = [_num(r["row"]["metrics"].get(key)) for r in sel]
+                y = [np.nan if v is None else max(v, 1e-12) for v in y]
+                ax.plot(x, y, marker=markers[mi % len(markers)], color=f"C{ci}", ls="-" if mi == 0 else "--",
+                        label=lab or None)
+    axs[0].axhline(0.05, color="k", ls=":", lw=1, label="0.05")
+    axs[0].set_ylabel("max |θ̂ − φ| after λ crossed")
+    axs[1].set_ylabel("max |σ_BR| in holds after λ")
+    axs[1].set_xlabel("decay rate |dφ/dt| (1/s)")
+    from matplotlib.ticker import NullFormatter
+    for ax in axs:
+        ax.set_xscale("log"); ax.set_yscale("log"); ax.grid(alpha=.3, which="both")
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    axs[0].legend(fontsize=7, ncol=2)
+    axs[0].set_title(f"{camp.file.name}: tracking lag against the decay rate ({len(runs)} runs)", fontsize=10)
+    save(fig, "lag_vs_decay_rate.png")
 
 
 def make_plots(out: Path, camp, records) -> list[str]:
@@ -181,6 +272,7 @@ def make_plots(out: Path, camp, records) -> list[str]:
             ax.set_xlabel(pk, fontsize=9); ax.set_ylabel("success (%)"); ax.set_ylim(-5, 105); ax.grid(alpha=.3)
             ax.legend(fontsize=8)
         save(fig, "success_vs_parameters.png")
+    _plot_lag_vs_decay_rate(plt, camp, records, save)
     # envelopes
     tr = [r for r in oks if r.get("trace")]
     if tr:

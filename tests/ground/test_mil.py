@@ -81,13 +81,36 @@ def test_case1_truth_momentum_consistent_with_delivered_torques(case1):
     assert np.linalg.norm(r.prop.momentum_N() - H0) / np.linalg.norm(H0) < 1e-9
 
 
+@pytest.fixture(scope="module")
+def case5():
+    """(scenario, run, metrics) of journal case 5, shared by this module's case-5 tests."""
+    return _metrics("journal-case5")
+
+
+def test_case5_tracks_the_health_while_it_decays(case5):
+    """Wheel 3's health decays from 1 at 500 s to 0.2 at 2000 s: theta_hat_3 within 0.05 of phi_3(t)
+    from 1000 s to the end, during the decay too (the truth read from the run's own phi column and
+    recomputed here from the profile's closed form)."""
+    from flightsw.tasks.fault_injection import phi_closed_form
+    sc, r, _ = case5
+    t = r.ts.col("time_s")
+    th3, phi3 = r.ts.col("theta_hat3"), r.ts.col("phi3")
+    f = sc.file.fault_injection[0]
+    truth = np.array([phi_closed_form(f.kind, f.value, f.start_s, f.duration_s, f.period_s, x)[0] for x in t])
+    np.testing.assert_allclose(phi3, truth, atol=1e-12)
+    w = t >= 1000.0
+    decaying = w & (t < f.start_s + f.duration_s)
+    assert np.ptp(truth[decaying]) > 0.3                    # the health really changes in the window
+    assert np.max(np.abs(th3[w] - truth[w])) <= 0.05
+
+
 @pytest.mark.slow
-def test_case5_tracks_the_changing_health_with_forgetting_and_null_motion_excitation(case1):
+def test_case5_tracks_the_changing_health_with_forgetting_and_null_motion_excitation(case1, case5):
     """Issue 17: wheel 3's health decays from 1 (500 s) to 0.2 (2000 s). Goal: theta_hat_3 within
     0.05 of phi_3(t) over the last 1000 s, the attitude no worse than case 1 after the switches,
     and the journal's variant (truncate + reset every 1000 s) on the same case does not track."""
     from ground.scenario import with_controller
-    sc, r, m = _metrics("journal-case5")
+    sc, r, m = case5
     assert sc.controller.icl_forgetting_s > 0 and sc.controller.null_excitation_rad_s > 0
     t = r.ts.col("time_s")
     last = t >= t[-1] - 1000.0
@@ -105,20 +128,17 @@ def test_case5_tracks_the_changing_health_with_forgetting_and_null_motion_excita
         swing = excitation_cost(r.ts, r.ts, sc.controller.null_excitation_period_s)["with"]["wheel_speed_swing_rad_s"]
         assert swing < 0.01 * sc.controller.null_excitation_rad_s
     jv = with_controller(sc, icl_mode="truncate", reset_period_s=1000.0, icl_forgetting_s=0.0,
-                         null_excitation_rad_s=0.0)
+                         null_excitation_rad_s=0.0, icl_forgetting_min_s=0.0, icl_convergence_s=0.0)
     rj = run_mil(jv, quiet=True)
     assert np.max(np.abs(rj.ts.col("theta_hat3")[last] - rj.ts.col("phi3")[last])) > 0.05
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 17 goal not met: with the residual-gated excitation (ref 3e-7 N m, "
-                   "+-150 rad/s, forgetting 120 s) the excitation is off from ~2850 s and theta_hat_3 is within 6.3e-5 "
-                   "of phi_3 over the last 1000 s, but max |sigma_BR| there is 1.19e-7 (at 3000 s, decaying to 1.8e-8 "
-                   "at 4000 s) against case 1's 9.1e-9: the body motion G (Phi - Theta_hat) P x while theta_hat "
-                   "converges after the last slew (2000-2850 s) leaves a slowly decaying attitude error, and "
-                   "theta_hat_3 - phi_3 = 6e-5 misallocates the hold torque (about 1.3e-4 |sigma_BR| per unit error)")
-def test_case5_final_hold_attitude_no_worse_than_case1(case1):
-    _, r5, _ = _metrics("journal-case5")
+def test_case5_final_hold_attitude_no_worse_than_case1(case1, case5):
+    """Max |sigma_BR| over the last 1000 s (the final nadir hold) of case 5 at most case 1's: with the
+    residual-tied memory and the normalised gain theta_hat has converged before the hold, the gate
+    has closed and the excitation moves no body (before them: 13x case 1's level)."""
+    _, r5, _ = case5
     _, r1, _ = case1
 
     def final_hold_max(r):
