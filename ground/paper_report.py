@@ -294,7 +294,9 @@ def case5_summary(sc, res, case1_ts=None) -> dict:
                               "max_abs_error_last_1000_s": float(np.max(np.abs(thj[lj, deg] - phj[lj, deg]))),
                               "theta_hat_end": float(thj[-1, deg])}
     out["tracking_windows"] = {"this law": tracking_windows(ts, deg)}
-    out["max_abs_error_from_1000_s"] = float(np.max(np.abs(th[t >= 1000.0, deg] - phi[t >= 1000.0, deg])))
+    late = t >= 1000.0
+    out["max_abs_error_from_1000_s"] = (float(np.max(np.abs(th[late, deg] - phi[late, deg]))) if late.any()
+                                        else None)
     trace = {"time_s": t[::100].tolist(), "phi": phi[::100, deg].tolist(), "this law": th[::100, deg].tolist()}
     if c.icl_forgetting_min_s > 0 or c.icl_convergence_s > 0:
         # the same case with a fixed 120 s memory and the gain gamma k_icl: what sets the lag
@@ -358,13 +360,16 @@ def excitation_cost_per_window(ts, ts_ref, sc) -> list[dict]:
         for tag, x in (("with", ts), ("without", ts_ref)):
             t = x.col("time_s")
             w = ((t >= a) & (t < b)) if b < t[-1] else (t >= a)
+            if not w.any():
+                break
             u = x.cols("u_cmd", "_Nm")[w]
             un = u @ P
             s = _sigma_norm(x)[w & _holds(t, switches)]
             row[tag] = {"max_abs_torque_Nm": float(np.abs(u).max()),
                         "null_space_torque_rms_Nm": float(np.sqrt(np.mean(np.sum(un ** 2, axis=1)))),
                         "attitude_error_max_in_holds": float(s.max()) if s.size else None}
-        out.append(row)
+        if "without" in row:
+            out.append(row)
     return out
 
 
@@ -416,9 +421,11 @@ def _case5_notes(sc, res, m, case1_ts=None) -> list[str]:
            "information and the ICL term stays off."]
     if s5.get("tracking_windows"):
         tw = s5["tracking_windows"]
-        out.append(f"During the decay (issue goal: θ̂_{s5['wheel']} within 0.05 of φ_{s5['wheel']}(t) from 1000 s on): max "
-                   f"{s5['max_abs_error_from_1000_s']:.3g} "
-                   f"({'met' if s5['max_abs_error_from_1000_s'] <= 0.05 else 'NOT met'}); max / mean |θ̂ − φ| per window: "
+        e1000 = s5["max_abs_error_from_1000_s"]
+        goal = ("the run ends before 1000 s" if e1000 is None else
+                f"{e1000:.3g} ({'met' if e1000 <= 0.05 else 'NOT met'})")
+        out.append(f"During the decay (goal: θ̂_{s5['wheel']} within 0.05 of φ_{s5['wheel']}(t) from 1000 s on): max "
+                   f"{goal}; max / mean |θ̂ − φ| per window: "
                    + "; ".join(f"{k}: " + ", ".join(f"{r['window_s'][0]:.0f}–{r['window_s'][1]:.0f} s "
                                                     f"{r['max']:.3g} / {r['mean']:.3g}" for r in rows)
                                for k, rows in tw.items())
@@ -449,7 +456,7 @@ def _case5_notes(sc, res, m, case1_ts=None) -> list[str]:
     if "cost_per_window" in s5:
         def _a(v):
             return "—" if v is None else f"{v:.2g}"
-        worst = max((r["with"]["attitude_error_max_in_holds"] or 0.0) for r in s5["cost_per_window"])
+        worst = max([(r["with"]["attitude_error_max_in_holds"] or 0.0) for r in s5["cost_per_window"]] or [0.0])
         out.append("Cost of the excitation per window (with / without it; max |u| over the wheels, RMS of the "
                    "null-space torque P_G u, max |σ_BR| in the holds, 300 s after each switch left out): "
                    + "; ".join(f"{r['window_s'][0]:.0f}–{r['window_s'][1]:.0f} s: "

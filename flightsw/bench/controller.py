@@ -95,6 +95,26 @@ def factory_controller_forget_excite():
     return _stepper(ICLController(p, 0.1), 4)
 
 
+def factory_controller_track():
+    """Tracking a changing health (docs/health-tracking.md): the residual-tied memory and the normalised
+    ICL gain on top of the options above, 4 wheels; lambda_bar low so the ICL term (the Cholesky
+    solve) runs from the first steps."""
+    import dataclasses
+    p = dataclasses.replace(_make(4), icl_forgetting_s=30.0, null_excitation_rad_s=20.0, lambda_bar=1e-14,
+                            null_excitation_period_s=20.0, null_excitation_residual_ref_Nm=1e-6,
+                            icl_forgetting_min_s=5.0, icl_convergence_s=10.0)
+    return _stepper(ICLController(p, 0.1), 4)
+
+
+def factory_controller_track_rk2_6w():
+    """As factory_controller_track, 6 wheels and the Heun integrator (two solves per step)."""
+    import dataclasses
+    p = dataclasses.replace(_make(6), icl_forgetting_s=30.0, null_excitation_rad_s=20.0, lambda_bar=1e-14,
+                            null_excitation_period_s=20.0, null_excitation_residual_ref_Nm=1e-6,
+                            icl_forgetting_min_s=5.0, icl_convergence_s=10.0, integrator="rk2")
+    return _stepper(ICLController(p, 0.1), 6)
+
+
 def _time(step, seconds, min_n=200):
     out = []
     t_end = time.perf_counter() + seconds
@@ -137,6 +157,12 @@ def run(seconds: float = 2.0, alloc: bool = True) -> dict:
     m, q, _ = _time(full, seconds / 4)
     res["full_6w_median_us"] = round(m, 3)
     res["full_6w_p99_us"] = round(q, 3)
+    track = factory_controller_track()
+    for _ in range(200):
+        track()
+    m, q, _ = _time(track, seconds / 4)
+    res["track_median_us"] = round(m, 3)
+    res["track_p99_us"] = round(q, 3)
     empty = _time(lambda: None, 0.1)
     res["timer_overhead_median_us"] = round(empty[0], 3)
     try:
@@ -158,6 +184,8 @@ def run(seconds: float = 2.0, alloc: bool = True) -> dict:
         res["allocations_method"] = a["allocations_method"]
         b = allocations_per_cycle("flightsw.bench.controller:factory_controller_full")
         res["full_6w_allocations_per_step"] = b["allocations_per_cycle"]
+        c = allocations_per_cycle("flightsw.bench.controller:factory_controller_track")
+        res["track_allocations_per_step"] = c["allocations_per_cycle"]
         for name in ("fault_injection", "command_conversion"):
             c = allocations_per_cycle(f"flightsw.bench.factories:{name}_task")
             res[f"{name}_allocations_per_step"] = c["allocations_per_cycle"]

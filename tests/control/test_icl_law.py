@@ -220,7 +220,9 @@ def test_zero_allocations_per_step():
     from flightsw.bench.alloc import allocations_per_cycle
     for target in ("flightsw.bench.controller:factory_controller",
                    "flightsw.bench.controller:factory_controller_full",
-                   "flightsw.bench.controller:factory_controller_forget_excite"):
+                   "flightsw.bench.controller:factory_controller_forget_excite",
+                   "flightsw.bench.controller:factory_controller_track",
+                   "flightsw.bench.controller:factory_controller_track_rk2_6w"):
         r = allocations_per_cycle(target, n1=1000, n2=3000, warm=200)
         assert r["allocations_per_cycle"] == 0, r
 

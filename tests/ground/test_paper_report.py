@@ -86,6 +86,27 @@ def test_markdown_states_window_faults_and_case2(report):
     assert "does not converge" in md and "proportional to the tracking error r" in md
 
 
+def test_case5_during_the_decay_figure_and_windows(report):
+    """Case 5's tracking figure is drawn and its per-window |theta_hat_3 - phi_3| are the run's own,
+    recomputed here from timeseries.csv (800 s: the window 500-1000 s is cut at the run's end)."""
+    import csv
+    import matplotlib.image as mpimg
+    out, _ = report
+    img = mpimg.imread(out / "journal-case5" / "case5_tracking.png")
+    assert img.shape[0] > 100 and float(np.std(img[..., :3])) > 0.01
+    s5 = json.loads((out / "journal-case5" / "case5.json").read_text())
+    rows = list(csv.DictReader((out / "journal-case5" / "timeseries.csv").open()))
+    t = np.array([float(r["time_s"]) for r in rows])
+    e = np.abs(np.array([float(r["theta_hat3"]) - float(r["phi3"]) for r in rows]))
+    w = t >= 500.0
+    this = s5["tracking_windows"]["this law"]
+    assert [x["window_s"] for x in this] == [[500.0, 1000.0]]
+    assert this[0]["max"] == pytest.approx(e[w].max(), rel=1e-6) and this[0]["mean"] == pytest.approx(e[w].mean(), rel=1e-6)
+    assert len(s5["tracking_windows"]) == 3                  # this law, the fixed-memory law, no excitation
+    md = (out / "table.md").read_text()
+    assert "During the decay" in md and "Cost of the excitation per window" in md
+
+
 def test_seed_report_short(tmp_path):
     """`groundsim report seed` in CI size: 30 s lockstep runs, a 4 s real-time profiled run. The
     timing table comes from flightsw-profile against the running service: the controller count is
