@@ -194,10 +194,15 @@ def _plot_lag_vs_decay_rate(plt, camp, records, save) -> None:
     axs[0].set_ylabel("max |θ̂ − φ| after λ crossed")
     axs[1].set_ylabel("max |σ_BR| in holds after λ")
     axs[1].set_xlabel("decay rate |dφ/dt| (1/s)")
-    from matplotlib.ticker import NullFormatter
+    from matplotlib.ticker import FuncFormatter
+
+    def minor(x, _pos):                 # label 2 and 5 x 10^k between the decades, nothing else
+        mant = x / 10.0 ** math.floor(math.log10(x)) if x > 0 else 0.0
+        return f"{x:.0e}" if round(mant) in (2, 5) and abs(mant - round(mant)) < 1e-6 else ""
     for ax in axs:
         ax.set_xscale("log"); ax.set_yscale("log"); ax.grid(alpha=.3, which="both")
-        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.xaxis.set_minor_formatter(FuncFormatter(minor))
+        ax.tick_params(axis="x", which="minor", labelsize=7)
     axs[0].legend(fontsize=7, ncol=2)
     axs[0].set_title(f"{camp.file.name}: tracking lag against the decay rate ({len(runs)} runs)", fontsize=10)
     save(fig, "lag_vs_decay_rate.png")
