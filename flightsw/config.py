@@ -293,7 +293,7 @@ class ControllerConfig:
     # shortens from icl_forgetting_s towards icl_forgetting_min_s with the residual's misfit gain
     # r2 / (r2 + ref^2) (needs icl_forgetting_s and null_excitation_residual_ref_Nm), and the
     # normalised ICL gain (S_YY + lambda_bar I)^-1 (S_YU - S_YY theta_hat) / icl_convergence_s
-    # replaces gamma k_icl (S_YU - S_YY theta_hat)
+    # replaces gamma k_icl (S_YU - S_YY theta_hat); gamma k_icl = 0 still means no ICL term
     icl_forgetting_min_s: float = field(default=0.0, metadata=rng(ge=0))    # 0: memory icl_forgetting_s always
     icl_convergence_s: float = field(default=0.0, metadata=rng(ge=0))       # 0: the gain gamma k_icl
 

@@ -368,14 +368,15 @@ def spd_solve(A, n, delta, rhs, out, work):
 @kernel
 def icl_rate_add(SYY, SYU, th, n, gk, tconv, lbar, out, e, work):
     """out += the ICL term at th: gk (S_YU - S_YY th) (tconv = 0), or with the normalised gain
-    (S_YY + lbar I)^-1 (S_YU - S_YY th) / tconv (tconv > 0). e (n), work (n*n): scratch;
-    ``work``'s first n entries also hold the solution. Allocation-free."""
+    (S_YY + lbar I)^-1 (S_YU - S_YY th) / tconv (tconv > 0). gk = gamma k_icl = 0 switches the term off
+    in both forms (the non-adaptive baseline, a law without ICL). e (n; it ends holding the solve's
+    result), work (n*n): scratch. Allocation-free."""
     for i in range(n):
         s = SYU[i]
         for j in range(n):
             s -= SYY[i * n + j] * th[j]
         e[i] = s
-    if tconv > 0.0:
+    if tconv > 0.0 and gk != 0.0:
         spd_solve(SYY, n, lbar, e, e, work)
         for i in range(n):
             out[i] += e[i] / tconv

@@ -179,7 +179,7 @@ class ReferenceICLController:
 
         def rate(th):
             out = grad.copy()
-            if active and p.icl_convergence_s > 0:      # normalised gain: (S_YY + lambda_bar I)^-1 / T_c
+            if active and p.icl_convergence_s > 0 and p.gamma * p.k_icl != 0:   # normalised: (S_YY + lambda_bar I)^-1 / T_c
                 M = self.S_YY + p.lambda_bar * np.eye(self.n)
                 out = out + np.linalg.solve(M, self.S_YU - self.S_YY @ th) / p.icl_convergence_s
             elif active:

@@ -113,3 +113,12 @@ def test_classic_gain_convergence_depends_on_the_information():
         e.append(np.linalg.norm(traj[-1] - th_true) / np.linalg.norm(np.ones(4) - th_true))
     assert e[1] < 0.5 * e[0]
     assert e[0] > 0.2                             # 5 s on the small memory: far from converged
+
+
+def test_gamma_or_k_icl_zero_still_switches_the_icl_term_off():
+    """The non-adaptive baseline (gamma = 0, k_icl = 0) holds theta_hat with the normalised gain too,
+    and k_icl = 0 alone (a law without ICL) leaves only the gradient term (0 here: at rest)."""
+    traj, _, _ = _converge(1e-3, 2.0, k_icl=0.0)
+    np.testing.assert_array_equal(traj[-1], np.ones(4))
+    moved, _, _ = _converge(1e-3, 2.0)
+    assert np.abs(moved[-1] - 1.0).max() > 0.1
