@@ -72,6 +72,19 @@ Time-varying health (issue 17, journal case 5; both off by default):
   a health change shows in the residual of the attitude torques and opens the gate again.
   ref = 0 (default): g = 1 always.
 
+Tracking a health while it changes (docs/health-tracking.md; both off by default). The lag of
+theta_hat behind a health falling at rate rho is about rho (tau + 1 / (Gamma K1 lambda)), lambda the
+information in S_YY, itself ~ tau: a shorter memory alone slows the ICL term down.
+- ``icl_forgetting_min_s`` = tau_min > 0 (with tau and ref > 0): the memory is tied to the residual,
+  S <- exp(-ds ((1 - g) / tau + g / tau_min)) S + Y_i^T Y_i, g = r2 / (r2 + ref^2) the misfit gain
+  above (updated first): tau while the model explains the data, tau_min while it does not.
+- ``icl_convergence_s`` = T_c > 0: the normalised, bounded ICL gain, the term
+  (S_YY + lambda_bar I)^-1 (S_YU - S_YY theta_hat) / T_c instead of Gamma K1 (S_YU - S_YY theta_hat):
+  theta_hat reaches the memory's least-squares solution in T_c in every direction with information
+  >> lambda_bar, whatever its level; directions below lambda_bar are damped by lambda / (lambda +
+  lambda_bar) (gain at most 1 / (lambda_bar T_c)). Cholesky in the state buffer (``spd_solve``).
+  Gamma K1 = 0 still switches the term off (the non-adaptive baseline).
+
 Kernels are ``@kernel`` (:mod:`flightsw.kernels`, ``docs/hotpath.md``) on plain arrays: they run
 without numba's reference-counted runtime, so a call allocates nothing (with it on, the
 dispatcher mallocs one MemInfo per array argument per call). The kernels never create arrays.

@@ -139,17 +139,16 @@ def _tracking_table(camp, records) -> list[str]:
     if not runs:
         return []
     keys = _discrete_parameters(camp, records)
-    other = [k for k in keys if k != "fault_injection[0].duration_s"] if keys else []
 
     def sort_key(r):
         p = r["row"].get("params") or {}
-        return tuple(str(p.get(k)) if not isinstance(p.get(k), (int, float)) else p.get(k) for k in other) + (
+        return tuple(str(p.get(k)) if not isinstance(p.get(k), (int, float)) else p.get(k) for k in keys[:2]) + (
             r["row"]["metrics"]["degraded_decay_rate_max_per_s"],)
     out = ["", "## Tracking a changing health", "",
            "Per run whose degraded health changed over time: its largest decay rate |dφ/dt|, the largest lag "
            "max |θ̂ − φ| of the degraded wheels from the λ crossing to the end, and max |σ_BR| from the λ "
            "crossing on outside the first 300 s after each guidance switch (definitions: `ground/report.py`).", "",
-           "| run | " + " | ".join(f"`{k}`" for k in keys) + " | decay rate (1/s) | lag after λ | |σ_BR| max in holds |",
+           "| run | " + " | ".join(f"`{k}`" for k in keys) + " | decay rate (1/s) | lag after λ | \\|σ_BR\\| max in holds |",
            "|---|" + "---|" * len(keys) + "---|---|---|"]
     for r in sorted(runs, key=sort_key):
         p = r["row"].get("params") or {}
@@ -169,7 +168,7 @@ def _plot_lag_vs_decay_rate(plt, camp, records, save) -> None:
             if _num(r["row"]["metrics"].get("degraded_max_error_after_lambda")) is not None]
     if not runs:
         return
-    keys = [k for k in _discrete_parameters(camp, records) if k != "fault_injection[0].duration_s"]
+    keys = _discrete_parameters(camp, records)
     ck = keys[0] if keys else None
     mk = keys[1] if len(keys) > 1 else None
     cvals = sorted({(r["row"].get("params") or {}).get(ck) for r in runs}, key=str) if ck else [None]
