@@ -35,7 +35,7 @@ class RateGroupConfig:
 
 
 # the control chain, in the order its period is looked up (SchedulerConfig.control_period_s)
-CONTROL_CHAIN = ("controller", "link_in", "fault_injection", "command_conversion", "flight_log")
+CONTROL_CHAIN = ("controller", "link_in", "fault_injection", "command_conversion", "flight_log", "attitude")
 
 
 @dataclass(frozen=True)
@@ -349,6 +349,45 @@ class CommandConfig:
 
 
 @dataclass(frozen=True)
+class AttitudeConfig:
+    """Attitude task: the on-board MEKF (flightsw/tasks/attitude.py), its sensors' noise, its
+    health rules and the epoch of its reference models (flightsw/estimation/refmodels.py).
+
+    Noise as the ground's sensor models name it (gyro angle / rate random walk, magnetometer
+    nT, sun sensor rad). gate_nis: a vector measurement whose normalised innovation squared is
+    above this is rejected (16.27 is the 99.9 % point of chi-square with 3 degrees of freedom).
+    Starved: no new gyro sample for gyro_starved_after_periods control periods -> safe mode
+    (REASON_ESTIMATOR_STARVED), left after gyro_recover_after_periods periods with samples.
+    Diverged: reject_limit consecutive rejections of the magnetometer and of the sun sensor
+    alike, or an attitude standard deviation above att_sigma_max_rad -> safe mode
+    (REASON_ESTIMATOR_DIVERGED) and a new TRIAD; left after recover_after_updates accepted
+    updates. gmst0_rad: Earth rotation angle at GPS time 0; sun_direction_N: the sun at GPS
+    time 0 (the ephemeris upload), moved by the almanac's ecliptic motion from sun_epoch_jd
+    when sun_motion."""
+    gyro_arw: float = field(default=1e-5, metadata=rng(gt=0))
+    gyro_rrw: float = field(default=1e-7, metadata=rng(gt=0))
+    mag_noise_nT: float = field(default=20.0, metadata=rng(gt=0))
+    sun_noise_rad: float = field(default=0.0017453292519943296, metadata=rng(gt=0))
+    att_sigma0_rad: float = field(default=0.017453292519943295, metadata=rng(gt=0))
+    bias_sigma0_rad_s: float = field(default=1e-3, metadata=rng(gt=0))
+    gate_nis: float = field(default=16.27, metadata=rng(gt=0))
+    gyro_starved_after_periods: int = field(default=5, metadata=rng(ge=1))
+    gyro_recover_after_periods: int = field(default=5, metadata=rng(ge=1))
+    reject_limit: int = field(default=8, metadata=rng(ge=1))
+    att_sigma_max_rad: float = field(default=0.08726646259971647, metadata=rng(gt=0))
+    recover_after_updates: int = field(default=4, metadata=rng(ge=1))
+    gmst0_rad: float = 0.0
+    sun_direction_N: Vec3 = (0.6, 0.7, 0.387298334620742)
+    sun_epoch_jd: float = field(default=2451545.0, metadata=rng(gt=0))
+    sun_motion: bool = True
+
+    def validate(self):
+        n2 = sum(v * v for v in self.sun_direction_N)
+        if abs(n2 - 1.0) > 1e-6:
+            raise ValueError(f"sun_direction_N: must be a unit vector, norm is {n2 ** 0.5:.6f}")
+
+
+@dataclass(frozen=True)
 class FlightConfig:
     scheduler: SchedulerConfig = SchedulerConfig()
     telemetry: TelemetryConfig = TelemetryConfig()
@@ -359,6 +398,7 @@ class FlightConfig:
     controller: ControllerConfig = ControllerConfig()
     fault_injection: tuple[FaultProfileConfig, ...] = ()
     command: CommandConfig = CommandConfig()
+    attitude: AttitudeConfig = AttitudeConfig()
     source: str = ""      # the file it came from (filled by load_flight_config)
 
     def validate(self):

@@ -18,6 +18,8 @@ What a reason does (the table :data:`POLICY`, one line per reason):
   is then no longer left by the link), and every registered task's ``enter_safe()`` is called
   once per safe episode (the first latched request of the episode; later ones are only
   counted). Never left.
+- ``REASON_ESTIMATOR_STARVED`` / ``REASON_ESTIMATOR_DIVERGED`` — *held*, like a stale
+  estimate: asked and left by the attitude task (flightsw/tasks/attitude.py).
 - ``REASON_SHUTDOWN`` (:meth:`shutdown`) — not an entry: ``safe_entries`` is not counted, the
   reason is set only if the system was nominal, and every task's ``enter_safe()`` is called
   (at every stop, whatever was called before: the last guarantee that the wheels are safe).
@@ -47,6 +49,8 @@ POLICY: dict[int, tuple[bool, bool, bool, bool]] = {
     R.REASON_STALE_ESTIMATE: (True, False, False, True),      # held: tasks hold on the flag
     R.REASON_TASK_EXCEPTION: (True, True, True, False),       # latched
     R.REASON_SHUTDOWN: (False, False, True, False),           # the stop: not an entry
+    R.REASON_ESTIMATOR_STARVED: (True, False, False, True),   # held: the attitude task leaves it
+    R.REASON_ESTIMATOR_DIVERGED: (True, False, False, True),  # held: left after a new TRIAD and updates
 }
 
 

@@ -135,10 +135,11 @@ class TimingPayload:
     figures are 0); the service puts it here once the scheduler is built. The other fields are
     refreshed by the service once per flush period, outside the cycle (floats: no allocation).
     """
-    __slots__ = ("controller_cycle", "latency_p99_us", "missed_ticks", "overruns")
+    __slots__ = ("controller_cycle", "attitude_cycle", "latency_p99_us", "missed_ticks", "overruns")
 
     def __init__(self):
         self.controller_cycle = None
+        self.attitude_cycle = None        # the attitude task's perf counter (None: no such task)
         self.latency_p99_us = 0.0
         self.missed_ticks = 0.0
         self.overruns = 0.0
@@ -152,9 +153,86 @@ class SystemStatePayload:
     REASON_STALE_ESTIMATE = 1
     REASON_TASK_EXCEPTION = 2
     REASON_SHUTDOWN = 3
+    REASON_ESTIMATOR_STARVED = 4      # the attitude task: no gyro sample for too many periods
+    REASON_ESTIMATOR_DIVERGED = 5     # the attitude task: every vector measurement rejected, or P too large
 
     def __init__(self):
         self.safe_mode = False
         self.safe_reason = 0
         self.safe_entries = 0
         self.task_exceptions = 0
+
+
+class SensorsPayload:
+    """link_in -> attitude: the newest SENSORS message (what the spacecraft's sensors and GPS
+    receiver gave, flightsw/link/wire.py), and the guidance reference the ground uplinks with
+    it. Sample times are the sensors' own (simulation / GPS time, s); ``*_valid`` False: that
+    sensor gave no sample (the sun sensor in eclipse, a dead gyro). ``seq`` as in
+    :class:`EstimatePayload`; ``count`` the SENSORS messages received (a float: counting never
+    allocates)."""
+    __slots__ = ("t_sample_s", "t_publish_s", "seq", "count", "gyro_t_s", "gyro_rad_s",
+                 "gyro_valid", "mag_t_s", "mag_B", "mag_valid", "sun_t_s", "sun_B", "sun_valid",
+                 "gps_t_s", "r_N_m", "v_N_m_s", "gps_valid", "mode", "sigma_RN", "omega_RN_R",
+                 "domega_RN_R", "mean_motion_rad_s")
+
+    def __init__(self):
+        self.t_sample_s = 0.0
+        self.t_publish_s = 0.0
+        self.seq = np.zeros(1, dtype=np.int64)
+        self.count = 0.0
+        self.gyro_t_s = -1.0
+        self.gyro_rad_s = np.zeros(3)
+        self.gyro_valid = False
+        self.mag_t_s = -1.0
+        self.mag_B = np.zeros(3)          # unit vector, body frame
+        self.mag_valid = False
+        self.sun_t_s = -1.0
+        self.sun_B = np.zeros(3)          # unit vector, body frame
+        self.sun_valid = False
+        self.gps_t_s = -1.0
+        self.r_N_m = np.zeros(3)
+        self.v_N_m_s = np.zeros(3)
+        self.gps_valid = False
+        self.mode = 0
+        self.sigma_RN = np.zeros(3)
+        self.omega_RN_R = np.zeros(3)
+        self.domega_RN_R = np.zeros(3)
+        self.mean_motion_rad_s = 0.0
+
+
+class AttitudeTelemetryPayload:
+    """attitude -> link_out: the on-board estimator's state and health (the ATTITUDE report).
+
+    ``active`` False (no attitude task): link_out sends no report. Counters are floats (no
+    allocation). ``state``: 0 waiting for its first TRIAD, 1 running, 2 starved (no gyro),
+    3 diverged. ``nis_mag`` / ``nis_sun``: the last normalised innovation squared of each
+    sensor (the gate compares it with ``attitude.gate_nis``)."""
+    __slots__ = ("active", "t_sample_s", "state", "sigma_BN", "omega_BN_B", "bias_rad_s",
+                 "att_sigma_rad", "nis_mag", "nis_sun", "mag_used", "mag_rejected", "sun_used",
+                 "sun_rejected", "gyro_used", "gyro_missing_periods", "starved_entries",
+                 "diverged_entries", "initialisations")
+
+    STATE_WAITING = 0
+    STATE_RUNNING = 1
+    STATE_STARVED = 2
+    STATE_DIVERGED = 3
+
+    def __init__(self):
+        self.active = False
+        self.t_sample_s = 0.0
+        self.state = 0
+        self.sigma_BN = np.zeros(3)
+        self.omega_BN_B = np.zeros(3)
+        self.bias_rad_s = np.zeros(3)
+        self.att_sigma_rad = np.zeros(3)
+        self.nis_mag = 0.0
+        self.nis_sun = 0.0
+        self.mag_used = 0.0
+        self.mag_rejected = 0.0
+        self.sun_used = 0.0
+        self.sun_rejected = 0.0
+        self.gyro_used = 0.0
+        self.gyro_missing_periods = 0.0
+        self.starved_entries = 0.0
+        self.diverged_entries = 0.0
+        self.initialisations = 0.0

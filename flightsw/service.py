@@ -54,6 +54,7 @@ def connect_timing(timing, sched) -> None:
     """Make the timing port (:class:`flightsw.ports.TimingPayload`, read by link_out) the
     scheduler's: the controller task's perf counter, then a first refresh (outside the cycle)."""
     timing.controller_cycle = sched.perf.counters.get("controller: cycle")
+    timing.attitude_cycle = sched.perf.counters.get("attitude: cycle")
     refresh_timing(timing, sched)
 
 

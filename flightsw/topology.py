@@ -29,11 +29,13 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from flightsw.modes import ModeManager
-from flightsw.ports import (ControllerTelemetryPayload, DriveCommandPayload, EstimatePayload,
-                            SystemStatePayload, TimingPayload, TorquePayload, WheelStatePayload)
+from flightsw.ports import (AttitudeTelemetryPayload, ControllerTelemetryPayload, DriveCommandPayload,
+                            EstimatePayload, SensorsPayload, SystemStatePayload, TimingPayload,
+                            TorquePayload, WheelStatePayload)
 
 TASK_BUILDERS: dict[str, str] = {
     "link_in": "flightsw.tasks.link:build_link_in",
+    "attitude": "flightsw.tasks.attitude:build",
     "controller": "flightsw.tasks.controller:build",
     "fault_injection": "flightsw.tasks.fault_injection:build",
     "command_conversion": "flightsw.tasks.command_conversion:build",
@@ -86,9 +88,14 @@ class Port:
 # ground's controller copy in SIL) the ground loop writes ``estimate`` and ``wheel_state`` in
 # place of link_in and wheels.
 PORT_MAP: dict[str, Port] = {
-    "estimate": Port(EstimatePayload, False, writers=("link_in",),
+    "estimate": Port(EstimatePayload, False, writers=("link_in", "attitude"),
                      readers=("controller", "flight_log", "link_out"),
-                     note="the newest valid estimate, its time and wire sequence (seq)"),
+                     note="the newest valid estimate, its time and wire sequence (seq): from an "
+                          "ESTIMATE (link_in) or the on-board MEKF (attitude)"),
+    "sensors": Port(SensorsPayload, False, writers=("link_in",), readers=("attitude",),
+                    note="the newest SENSORS message: gyro, magnetometer, sun sensor, GPS, reference"),
+    "attitude_tlm": Port(AttitudeTelemetryPayload, False, writers=("attitude",), readers=("link_out",),
+                         note="the on-board estimator's state and health (link_out's ATTITUDE report)"),
     "wheel_state": Port(WheelStatePayload, True, writers=("wheels",),
                         readers=("controller", "command_conversion", "flight_log", "link_out"),
                         note="speeds (controller; command conversion's friction model), availability "
@@ -116,6 +123,8 @@ class Ports:
     """One instance of every payload of :data:`PORT_MAP`, wired between the tasks by the builders."""
 
     estimate: EstimatePayload
+    sensors: SensorsPayload
+    attitude_tlm: AttitudeTelemetryPayload
     wheel_state: WheelStatePayload
     torque_cmd: TorquePayload
     torque_applied: TorquePayload

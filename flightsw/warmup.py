@@ -62,6 +62,24 @@ def _fill_inputs(ports) -> None:
     ports.torque_applied.u_Nm[:] = 0.001
 
 
+def _feed_sensors(ports, t_s: float) -> None:
+    """A SENSORS message of t_s for the attitude task: body = inertial (sigma_BN = 0), the
+    field and sun directions its models give at a LEO position, every sensor with a new
+    sample (so it initialises, propagates and updates: every kernel of its path)."""
+    from flightsw.estimation.refmodels import dipole_field_N_into
+    s = ports.sensors
+    s.count += 1.0
+    s.t_sample_s = s.gyro_t_s = s.mag_t_s = s.sun_t_s = s.gps_t_s = t_s
+    s.gyro_valid = s.mag_valid = s.sun_valid = s.gps_valid = True
+    s.r_N_m[:] = [6.878e6, 0.0, 0.0]
+    s.v_N_m_s[:] = [0.0, 7.6e3, 0.0]
+    s.gyro_rad_s[:] = 0.0
+    dipole_field_N_into(t_s, s.r_N_m, 0.0, s.mag_B)
+    s.mag_B /= (s.mag_B @ s.mag_B) ** 0.5
+    s.sun_B[:] = [0.6, 0.7, 0.387298334620742]
+    s.sun_B /= (s.sun_B @ s.sun_B) ** 0.5
+
+
 def _link_endpoint(cfg):
     from flightsw.link.auth import Key, KeyRing
     from flightsw.link.udp import FlightEndpoint
@@ -74,15 +92,19 @@ def _link_endpoint(cfg):
 def _warm_link_kernels(ep, link_in) -> None:
     """The receive-side kernels a quiet link never reaches (an estimate arrived; lockstep wait)."""
     from flightsw.link.udp import M_MODE, _wait_readable, getf, geti
-    from flightsw.tasks.link import _I_MEAN_MOTION, _publish
+    from flightsw.tasks.link import _I_MEAN_MOTION, _publish, _publish_sensors
     _publish(ep.staging, *link_in._dst)
+    s = link_in.sensors
+    if s is not None:
+        _publish_sensors(ep.sensors_staging, s.gyro_rad_s, s.mag_B, s.sun_B, s.r_N_m, s.v_N_m_s,
+                         s.sigma_RN, s.omega_RN_R, s.domega_RN_R)
     getf(ep._p_staging, _I_MEAN_MOTION)
     geti(ep._p_meta, M_MODE)
     _wait_readable(ep._p, 0.0)
 
 
 # built through the topology (link_in and link_out on the warm-up's endpoint)
-_BUILT = ("link_in", "controller", "fault_injection", "command_conversion", "link_out")
+_BUILT = ("link_in", "attitude", "controller", "fault_injection", "command_conversion", "link_out")
 
 
 def _wheel_task(cfg, ports):
@@ -136,7 +158,10 @@ def warm_up(cfg, cycles: int = 5) -> float:
             link_in.step(0.0)               # poll a quiet socket (receive kernels)
             _warm_link_kernels(ep, link_in)
             _fill_inputs(ports)
+        on_board = "attitude" in topo.tasks
         for k in range(1, cycles + 1):
+            if on_board:
+                _feed_sensors(ports, k * period_s)
             for task in steps:
                 task.step(k * period_s)
         topo.ctx.modes.request_safe(ports.system.REASON_STALE_ESTIMATE)    # the held path of every task

@@ -91,6 +91,9 @@ class FlightLink:
         self.counts = {name: 0 for name in wire.REASON_NAMES}
         self.sent = 0
         self.last_sent_seq: Optional[int] = None
+        self._tx_sensors = bytearray(wire.SENSORS_SIZE)
+        self.last_attitude: Optional[wire.Attitude] = None   # the flight estimator's newest report
+        self.attitude_received = 0
 
     def send_estimate(self, t_sim_s: float, omega_BN_B, sigma_BN, sigma_RN=(0.0, 0.0, 0.0),
                       omega_RN_R=(0.0, 0.0, 0.0), domega_RN_R=(0.0, 0.0, 0.0), mode: int = 0,
@@ -109,6 +112,60 @@ class FlightLink:
         self.send_raw(self.encode(est, seq))
         self.last_sent_seq = seq
         return seq
+
+    def send_sensors(self, s: wire.Sensors, *, lockstep: bool = False, shutdown: bool = False) -> int:
+        """Send one SENSORS message (the on-board estimator's input); returns its sequence
+        number (the same sequence as the estimates: one replay window at the flight)."""
+        s.flags = (wire.FLAG_LOCKSTEP if lockstep else 0) | (wire.FLAG_SHUTDOWN if shutdown else 0)
+        seq = self.seq
+        self.seq += 1
+        self.send_raw(self.encode_sensors(s, seq))
+        self.last_sent_seq = seq
+        return seq
+
+    def encode_sensors(self, s: wire.Sensors, seq: int, timestamp_s: float | None = None,
+                       key_id: int | None = None, secret: bytes | None = None) -> bytes:
+        """The bytes of one SENSORS message (also used by tests to forge / replay packets)."""
+        buf = self._tx_sensors
+        wire.pack_sensors(buf, s, key_id=self.keys.current.key_id if key_id is None else key_id,
+                          seq=seq, timestamp_s=self._wall() if timestamp_s is None else timestamp_s)
+        body = memoryview(buf)[:wire.SENSORS_SIZE - wire.TAG_SIZE]
+        tag = hmac.new(self.keys.current.secret if secret is None else secret, body, sha256).digest()
+        return body.tobytes() + tag
+
+    def _check_attitude(self, data: memoryview, now_s: float) -> int | wire.Attitude:
+        """An ATTITUDE report: header, key, MAC, finite values, the replay window."""
+        body = wire.ATTITUDE_SIZE - wire.TAG_SIZE
+        h = wire.unpack_header(data)
+        if h.magic != wire.MAGIC:
+            return wire.R_BAD_MAGIC
+        if h.version != wire.VERSION:
+            return wire.R_BAD_VERSION
+        secret = self.keys.verify_key(h.key_id, now_s)
+        if secret is None:
+            return wire.R_UNKNOWN_KEY
+        if not hmac.compare_digest(hmac.new(secret, data[:body], sha256).digest(), data[body:]):
+            return wire.R_BAD_MAC
+        a = wire.unpack_attitude(data)
+        if not all(map(math.isfinite, (a.t_sim_s, a.t_flight_s, *a.sigma_BN, *a.omega_BN_B))):
+            return wire.R_NON_FINITE
+        r = self._window_check(h.seq)
+        return a if r == wire.OK else r
+
+    def _window_check(self, seq: int) -> int:
+        """The replay window over the flight's packets (telemetry and attitude reports share
+        the sequence): OK (and the window moved), R_OLD or R_REPLAY."""
+        if seq > self._highest:
+            self._highest = seq
+        elif seq <= self._highest - self.replay_window:
+            return wire.R_OLD
+        elif seq in self._window:
+            return wire.R_REPLAY
+        self._window.add(seq)
+        if len(self._window) > 4 * self.replay_window:
+            lo = self._highest - self.replay_window
+            self._window = {s for s in self._window if s > lo}
+        return wire.OK
 
     def encode(self, est: wire.Estimate, seq: int, timestamp_s: float | None = None,
                key_id: int | None = None, secret: bytes | None = None) -> bytes:
@@ -180,6 +237,14 @@ class FlightLink:
             else:
                 n, _addr = self.sock.recvfrom_into(self._rx)
                 at = math.nan
+            if n == wire.ATTITUDE_SIZE and n >= 8 and self._rx[6] == wire.TYPE_ATTITUDE and self._rx[7] == 0:
+                a = self._check_attitude(memoryview(self._rx)[:n], self._wall())
+                if isinstance(a, int):
+                    self.counts[wire.REASON_NAMES[a]] += 1
+                else:
+                    self.attitude_received += 1
+                    self.last_attitude = a
+                continue
             out = self._check(memoryview(self._rx)[:n], self._wall())
             if isinstance(out, int):
                 self.counts[wire.REASON_NAMES[out]] += 1

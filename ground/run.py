@@ -64,7 +64,7 @@ def run_sil_mode(sc, args) -> dict:
                       emulator=_emulator_choice(sc, args.emulator), live=args.live,
                       live_rate_hz=args.live_rate, listen=args.listen, speed_filter_s=args.speed_filter_s,
                       wheel_model=args.wheel_model or sc.file.wheel_model_path,
-                      emulator_process=args.emulator_process)
+                      emulator_process=args.emulator_process, sensor_faults=tuple(args.sensor_fault))
     if opts.emulator not in (None, "builtin") and opts.flight is None:
         # a bad truth file (--emulator or the scenario's) is found here, before any folder,
         # key or process exists
@@ -143,7 +143,12 @@ def main(argv: list[str]) -> int:
                         "(default 0.3 s)")
     g.add_argument("--takeover-s", type=float, default=0.0,
                    help="HIL-c: the ground's controller copy drives until this time, then the flight's")
-    g.add_argument("--estimator", default="mekf", choices=["mekf", "truth"])
+    g.add_argument("--estimator", default="mekf", choices=["mekf", "truth", "flight"],
+                   help="mekf: the ground's MEKF sends ESTIMATEs (default); flight: the ground sends "
+                        "SENSORS and the flight's attitude task estimates on board; truth: the true state")
+    g.add_argument("--sensor-fault", action="append", default=[], metavar="FAULT",
+                   help="--estimator flight: gyro-outage:FROM:TO (no gyro sample sent) or "
+                        "mag-stuck:FROM (the magnetometer repeats its last vector); repeatable")
     g.add_argument("--flight", default=None, help="HOST:PORT of a running flightsw (real HIL)")
     g.add_argument("--key-file", default=None, help="with --flight: the pre-shared link key")
     g.add_argument("--listen", default=None, metavar="HOST:PORT",

@@ -108,7 +108,33 @@ def sil_metrics(res, sc) -> dict:
                           if timing else None),
         "duration_s": float(t[-1]) if t.size else 0.0,
     }
+    ecl = _in_eclipse(sc, t)
+    if ecl is not None and ecl.any():       # the same error while the sun sensor is blind
+        m["estimation_error"]["attitude_rms_eclipse_deg"] = float(np.sqrt(np.nanmean(att[ecl] ** 2)))
+        m["estimation_error"]["attitude_max_eclipse_deg"] = float(np.nanmax(att[ecl]))
+        m["estimation_error"]["eclipse_fraction"] = float(ecl.mean())
+    health = getattr(res, "estimator_health", None)
+    if health is not None:                  # --estimator flight: the on-board filter's health
+        m["estimator_health"] = health
     return m
+
+
+def _in_eclipse(sc, t) -> np.ndarray | None:
+    """Per row, whether the spacecraft is in the Earth's shadow (the ground's environment model:
+    the sun sensor gives no sample there)."""
+    from ground.environment import Environment, EnvironmentConfig
+    from ground.orbit import orbit_rv
+    ecfg = getattr(sc, "environment", None) or EnvironmentConfig()
+    if not ecfg.eclipse or not t.size:
+        return None
+    env = Environment(ecfg)
+    el = sc.file.orbit.elements()
+    r, v = np.zeros(3), np.zeros(3)
+    out = np.zeros(t.size, dtype=bool)
+    for i, ti in enumerate(t):
+        orbit_rv(float(ti), el, r, v)
+        out[i] = not env.sun_visible(r)
+    return out
 
 
 def sil_plots(res, sc, out: Path) -> list[str]:
@@ -232,6 +258,18 @@ def _markdown(m: dict) -> str:
         f"| parallel controller check max abs du / dθ̂ | {m['parallel_check']['max_abs_du_Nm']:.2e} N·m / {m['parallel_check']['max_abs_dtheta']:.2e} |",
         f"| round trip median / p99 | {m['answer_latency_ms']['median']:.2f} / {m['answer_latency_ms']['p99']:.2f} ms |",
         f"| flight service exit code | {m['flight_exit_code']} |",
-        "",
     ]
+    if "attitude_rms_eclipse_deg" in e:
+        at = next(i for i, s in enumerate(lines) if s.startswith("| attitude estimation error RMS / max"))
+        lines.insert(at + 1, f"| attitude estimation error RMS in eclipse ({100 * e['eclipse_fraction']:.0f} % of the run) | "
+                         f"{e['attitude_rms_eclipse_deg']:.4f}° |")
+    h = m.get("estimator_health")
+    if h:
+        bad = {k: v for k, v in h.get("periods_by_safe_reason", {}).items() if k != "nominal"}
+        lines.append(f"| on-board estimator: magnetometer used / rejected | {h.get('mag_used')} / {h.get('mag_rejected')} |")
+        lines.append(f"| on-board estimator: sun sensor used / rejected | {h.get('sun_used')} / {h.get('sun_rejected')} |")
+        lines.append(f"| on-board estimator: starved / diverged entries | {h.get('starved_entries')} / {h.get('diverged_entries')} |")
+        lines.append("| safe mode by reason (periods) | " +
+                     (", ".join(f"{k}: {v}" for k, v in bad.items()) if bad else "none") + " |")
+    lines.append("")
     return "\n".join(lines)

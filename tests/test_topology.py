@@ -82,8 +82,13 @@ def declared_writes(task: str) -> set[str]:
     return {name for name, port in PORT_MAP.items() if task in port.writers}
 
 
-def test_every_task_touches_exactly_its_declared_ports(monkeypatch):
+@pytest.mark.parametrize("on_board", [False, True], ids=["ground_estimate", "on_board_attitude"])
+def test_every_task_touches_exactly_its_declared_ports(monkeypatch, on_board):
+    """The bench rig's cycle with the ground's ESTIMATE, and with the on-board attitude task fed
+    SENSORS: link_in writes the estimate in the first, the sensors in the second."""
     from flightsw.bench import cycle
+    order = cycle.TASK_ORDER[:1] + (("attitude",) if on_board else ()) + cycle.TASK_ORDER[1:]
+    unused = {"link_in": {"estimate"} if on_board else {"sensors"}}
 
     spy_holder = {}
 
@@ -91,7 +96,7 @@ def test_every_task_touches_exactly_its_declared_ports(monkeypatch):
         spy_holder["p"] = SpyPorts(n)
         return spy_holder["p"]
     monkeypatch.setattr(topology, "Ports", make_spy)
-    for name in cycle.TASK_ORDER:
+    for name in order:
         real = topology._resolve(name)
 
         def spying(cfg, ports, ctx, _real=real, _name=name):
@@ -102,7 +107,7 @@ def test_every_task_touches_exactly_its_declared_ports(monkeypatch):
                 object.__setattr__(ports, "current", None)
         monkeypatch.setitem(topology._RUNTIME_BUILDERS, name, spying)
 
-    rig = cycle.Rig()
+    rig = cycle.Rig(on_board=on_board)
     try:
         p = spy_holder["p"]
         assert rig.topo.ports is p
@@ -123,13 +128,14 @@ def test_every_task_touches_exactly_its_declared_ports(monkeypatch):
         touched = p.touched
     finally:
         rig.close()
-    assert set(rig.topo.tasks) == set(cycle.TASK_ORDER) | {"emulator"}
+    assert set(rig.topo.tasks) == set(order) | {"emulator"}
     assert touched.get("emulator", set()) == set()          # test equipment: no port
-    for name in cycle.TASK_ORDER:
+    for name in order:
         assert touched.get(name, set()) == declared(name), name
         assert changed[name] <= declared_writes(name), name
-        # every declared write really happens (safe-mode entry aside: the link stays fresh here)
-        assert changed[name] >= declared_writes(name) - {"system"}, name
+        # every declared write really happens (safe-mode entry aside: the link stays fresh here;
+        # link_in writes the estimate or the sensors, whichever the ground sends)
+        assert changed[name] >= declared_writes(name) - {"system"} - unused.get(name, set()), name
 
 
 def test_tasks_subset_in_rate_group_order():

@@ -81,3 +81,86 @@ def flight_log_task():
         box[0] += 0.1
         task.step(box[0])
     return step
+
+
+def _with_attitude(cfg):
+    """cfg with the attitude task after link_in in the control group (as groundsim's
+    ``--estimator flight`` configures the service)."""
+    groups = cfg.scheduler.rate_groups
+    tasks = list(groups[0].tasks)
+    tasks.insert(tasks.index("link_in") + 1 if "link_in" in tasks else 0, "attitude")
+    control = dataclasses.replace(groups[0], tasks=tuple(tasks))
+    return dataclasses.replace(cfg, scheduler=dataclasses.replace(cfg.scheduler, rate_groups=(control, *groups[1:])))
+
+
+class AttitudeFeed:
+    """Test equipment: SENSORS samples of a spacecraft turning at a constant rate on a circular
+    orbit (gyro every call, magnetometer and sun sensor every ``vector_every`` calls; the
+    flight's own field model gives the field, so the updates pass the gate). ``sample(t)``
+    gives one message as a :class:`flightsw.link.wire.Sensors`; calling the feed writes the next
+    one into a SensorsPayload as link_in would. Allocates freely (it is not counted)."""
+
+    def __init__(self, sensors=None, dt_s: float = 0.1, vector_every: int = 5,
+                 omega_rad_s=(0.001, -0.002, 0.0015)):
+        import numpy as np
+        self.np = np
+        self.s = sensors
+        self.dt = dt_s
+        self.every = vector_every
+        self.omega = np.array(omega_rad_s, float)
+        self.k = 0
+        self.sun_N = np.array([0.6, 0.7, 0.387298334620742])
+        self._last_vec_t = 0.0
+        self._mag = (0.0, 0.0, 1.0)
+        self._sun = (0.0, 0.0, 1.0)
+
+    def sample(self, k: int):
+        from flightsw.control.mrp import mrp_C_into
+        from flightsw.estimation.refmodels import dipole_field_N_into
+        from flightsw.link import wire
+        np = self.np
+        t = k * self.dt
+        ang = self.omega * t                    # a rotation about a fixed axis: sigma = tan(angle / 4) axis
+        na = np.linalg.norm(ang)
+        C = np.zeros((3, 3))
+        mrp_C_into(np.tan(na / 4.0) * ang / max(na, 1e-30), C)
+        n = 1.1e-3
+        r = 6.878e6 * np.array([np.cos(n * t), np.sin(n * t) * 0.6, np.sin(n * t) * 0.8])
+        v = 6.878e6 * n * np.array([-np.sin(n * t), np.cos(n * t) * 0.6, np.cos(n * t) * 0.8])
+        if k % self.every == 0:
+            B = np.zeros(3)
+            dipole_field_N_into(t, r, 0.0, B)
+            b = C @ B
+            u = C @ self.sun_N
+            self._mag = tuple((b / np.linalg.norm(b)).tolist())
+            self._sun = tuple((u / np.linalg.norm(u)).tolist())
+            self._last_vec_t = t
+        return wire.Sensors(t, t, tuple(self.omega.tolist()), self._last_vec_t, self._mag,
+                            self._last_vec_t, self._sun, t, tuple(r.tolist()), tuple(v.tolist()),
+                            mean_motion_rad_s=n, valid=wire.SV_ALL)
+
+    def __call__(self) -> None:
+        m = self.sample(self.k)
+        s = self.s
+        s.count += 1.0
+        s.t_sample_s = m.t_sim_s
+        s.gyro_t_s, s.mag_t_s, s.sun_t_s, s.gps_t_s = m.gyro_t_s, m.mag_t_s, m.sun_t_s, m.gps_t_s
+        s.gyro_rad_s[:] = m.gyro_rad_s
+        s.mag_B[:] = m.mag_B
+        s.sun_B[:] = m.sun_B
+        s.r_N_m[:] = m.r_N_m
+        s.v_N_m_s[:] = m.v_N_m_s
+        s.mean_motion_rad_s = m.mean_motion_rad_s
+        s.gyro_valid = s.mag_valid = s.sun_valid = s.gps_valid = True
+        self.k += 1
+
+
+def attitude_task():
+    """The attitude task on a turning spacecraft: (step, feed): the feed writes each period's
+    SENSORS message (uncounted), the step propagates every period and updates with both vector
+    sensors every fifth (the path of a 10 Hz gyro and 2 Hz magnetometer and sun sensor)."""
+    from flightsw.config import AttitudeConfig, FlightConfig
+    cfg = dataclasses.replace(_with_attitude(FlightConfig()), attitude=AttitudeConfig(sun_motion=True))
+    task, p = _one_task(cfg, "attitude")
+    feed = AttitudeFeed(p.sensors)
+    return ticking(task, 0.1), feed

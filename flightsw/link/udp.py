@@ -87,6 +87,13 @@ L_CHANGES = 3      # times the lock was taken (first ground, or a takeover after
 L_OTHER = 4        # authenticated packets rejected as another ground's (== counts[R_OTHER_GROUND])
 L_SIZE = 8
 
+# smeta (int64) slots of the newest valid SENSORS packet
+SM_SEQ = 0         # its wire sequence number
+SM_VALID = 1       # its valid bits (wire.SV_*)
+SM_MODE = 2        # its mode word
+SM_COUNT = 3       # valid SENSORS packets accepted since start
+SM_FLAGS = 4       # its header flags
+
 # The endpoint's arena: one uint8 array, the C calls' buffers and the link state, declared once
 # (flightsw.kernels.Layout: fields 8-byte aligned; each A_* is the field's byte offset, the
 # kernels reach it at p + A_*; FlightEndpoint views it through ARENA.view).
@@ -110,6 +117,11 @@ A_LOCK = ARENA.field("lock", L_SIZE, np.int64)             # L_* slots: the grou
 A_LOCKF = ARENA.field("lockf", 2, np.float64)              # wall time of its last valid packet, release after
 A_TS = ARENA.field("ts", 2, np.int64)                      # struct timespec (the per-poll time budget)
 A_TX = ARENA.field("tx", wire.TELEMETRY_SIZE, np.uint8)    # outgoing telemetry
+# the on-board estimator's link: the newest SENSORS packet (floats t_sim .. mean motion, wire
+# S_* - 4), its SM_* slots, and the outgoing ATTITUDE report
+A_SENS = ARENA.field("sens", wire.S_N_STAGED, np.float64)
+A_SMETA = ARENA.field("smeta", 8, np.int64)
+A_TXA = ARENA.field("txa", wire.ATTITUDE_SIZE, np.uint8)
 A_SLOTS = ARENA.field("slots", "W", np.int64)              # replay window (W = link.replay_window)
 
 
@@ -122,7 +134,8 @@ def _mono_ns(p):
 
 @kernel
 def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n, budget_ns):
-    """Read at most max_n datagrams from fd, and (budget_ns > 0) for at most about budget_ns."""
+    """Read at most max_n datagrams from fd, and (budget_ns > 0) for at most about budget_ns.
+    Returns the valid ESTIMATE packets read (valid SENSORS packets are counted in smeta)."""
     rx = carray(wire.p_u8(p + A_RX), wire.MAX_DATAGRAM)
     rxf = carray(wire.p_f64(p + A_RX), wire.MAX_DATAGRAM // 8)
     addr = carray(wire.p_u8(p + A_ADDR), 16)
@@ -138,6 +151,8 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n, budget_ns):
     meta = carray(wire.p_i64(p + A_META), M_SIZE)
     lock = carray(wire.p_i64(p + A_LOCK), L_SIZE)
     lockf = carray(wire.p_f64(p + A_LOCKF), 2)
+    sens = carray(wire.p_f64(p + A_SENS), wire.S_N_STAGED)
+    smeta = carray(wire.p_i64(p + A_SMETA), 8)
     st, w, blk, dig, tag, k = wire._mac_views(p + A_MAC)
     got = 0
     t_end = _mono_ns(p) + budget_ns if budget_ns > 0 else 0
@@ -163,8 +178,8 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n, budget_ns):
             if not ok:
                 counters[wire.R_SOURCE] += 1
                 continue
-        r = wire.check_estimate_body(rx, rxf, n, keys, mid, now_s, max_age_s,
-                                     st, w, blk, dig, tag, k)
+        r = wire.check_uplink_body(rx, rxf, n, keys, mid, now_s, max_age_s,
+                                   st, w, blk, dig, tag, k)
         if r != wire.OK:
             counters[r] += 1
             continue
@@ -195,6 +210,17 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n, budget_ns):
                 continue
         counters[wire.OK] += 1
         lockf[0] = now_s
+        if n == wire.SENSORS_SIZE:            # (checked: a SENSORS packet)
+            smeta[SM_COUNT] += 1
+            t_sim = rxf[wire.S_T_SIM]
+            if smeta[SM_COUNT] == 1 or t_sim >= sens[0]:      # keep the newest by simulation time
+                for i in range(wire.S_N_STAGED):
+                    sens[i] = rxf[wire.S_T_SIM + i]
+                smeta[SM_SEQ] = wire._rd_u64(rx, 16)
+                smeta[SM_VALID] = wire._rd_u32(rx, wire.SB_VALID)
+                smeta[SM_MODE] = wire._rd_u32(rx, wire.SB_MODE)
+                smeta[SM_FLAGS] = wire._rd_u32(rx, 12)
+            continue
         got += 1
         meta[M_VALID] += 1
         t_sim = rxf[wire.E_T_SIM]
@@ -331,6 +357,16 @@ class FlightEndpoint:
         self._p_meta = self._p + A_META
         self._p_tx = self._p + A_TX
         self._p_staging = self._p + A_STAGING
+        self._p_sens = self._p + A_SENS
+        self._p_smeta = self._p + A_SMETA
+        self._p_txa = self._p + A_TXA
+        # the newest SENSORS packet (t_sim, gyro ..., wire S_* - 4) and its SM_* slots
+        self.sensors_staging = view("sens")
+        self.smeta = view("smeta")
+        self._txa = view("txa")
+        self._txaf = self._txa.view(np.float64)
+        self._sens_seen = 0.0          # SM_COUNT handled by poll (a float: no allocation)
+        self.fresh_sensors = 0.0       # valid SENSORS packets since take_fresh_sensors()
         self.counts = view("counts")
         self.lock = view("lock")
         self._lockf = view("lockf")
@@ -378,6 +414,16 @@ class FlightEndpoint:
                       self._budget_ns)
         if getif(self._p_lock, L_CHANGES) != self._lock_changes:      # rare: a ground (re)locked
             self._on_lock_change()
+        ns = getif(self._p_smeta, SM_COUNT)
+        if ns != self._sens_seen:                 # SENSORS packets: the on-board estimator's input
+            self.fresh_sensors += ns - self._sens_seen
+            self._sens_seen = ns
+            self.has_estimate = True
+            t = getf(self._p_sens, 0)
+            if t > self.sim_time_s:
+                self.sim_time_s = t
+            if geti(self._p_smeta, SM_FLAGS) & wire.FLAG_SHUTDOWN:
+                self.shutdown_requested = True
         if got:
             self.has_estimate = True
             # estimates not yet handed to link_in: in lockstep the clock's wait_for_time drains
@@ -412,6 +458,12 @@ class FlightEndpoint:
             self.log.warning("ground_locked", ground=self.ground_address, previous=previous or None,
                              locks=int(lk[L_CHANGES]))
 
+    def take_fresh_sensors(self) -> float:
+        """Valid SENSORS packets received (by poll or wait_for_time) since the last call."""
+        n = self.fresh_sensors
+        self.fresh_sensors = 0.0
+        return n
+
     def take_fresh(self) -> float:
         """Valid estimates received (by poll or wait_for_time) since the last call."""
         n = self.fresh
@@ -445,6 +497,16 @@ class FlightEndpoint:
     def tx_address(self) -> int:
         """Address of the outgoing telemetry packet (for pointer-taking kernels)."""
         return self._p_tx
+
+    @property
+    def attitude_buffer(self) -> tuple[np.ndarray, np.ndarray]:
+        """(uint8, float64) views of the outgoing ATTITUDE report, to fill in place."""
+        return self._txa, self._txaf
+
+    def send_attitude(self, flags: int = 0) -> bool:
+        """Seal and send the ATTITUDE report (the telemetry's sequence counter); True if sent."""
+        return _seal_send(self._tx_fd, self._p_txa, wire.ATTITUDE_SIZE, wire.TYPE_ATTITUDE,
+                          self._key_id, flags, self._wall(), self._p_mid, self._p_mac, self._p_meta)
 
     def send_telemetry(self, flags: int = 0) -> bool:
         """Seal (header, sequence, timestamp, tag) and send the telemetry buffer; True if sent."""

@@ -674,3 +674,261 @@ def pack_telemetry(buf, t: Telemetry, *, key_id: int, seq: int, timestamp_s: flo
         *six(t.velocity_cmd_rad_s), *six(t.current_cmd_A), *six(t.theta_hat), t.lambda_min,
         *t.residual_Nm, *t.sigma_BR, t.ctrl_exec_last_us, t.ctrl_exec_max_us, t.latency_p99_us,
         t.missed_ticks, t.overruns, t.estimate_seq, t.safe_entries, t.rejected_total)
+
+
+# ----------------------------------------------------------------------------------------
+# SENSORS (ground -> flight) and ATTITUDE (flight -> ground): the on-board estimator's link
+# ----------------------------------------------------------------------------------------
+# SENSORS payload (SENSORS_SIZE = 312 bytes in all; the header as above, TYPE_SENSORS), what
+# the spacecraft's sensors and GPS receiver gave, at their own rates, and the guidance
+# reference the ground uplinks with it (the estimate is the flight's own)::
+#
+#     32 f64 t_sim_s (the time the packet stands for);
+#     40 f64 gyro_t_s; 48 f64[3] gyro_rad_s (body rate as measured, bias and noise included);
+#     72 f64 mag_t_s; 80 f64[3] mag_B (unit vector, body frame);
+#     104 f64 sun_t_s; 112 f64[3] sun_B (unit vector, body frame);
+#     136 f64 gps_t_s (GPS time since the epoch the flight's models are set to);
+#     144 f64[3] r_N_m; 168 f64[3] v_N_m_s (ECI);
+#     192 f64[3] sigma_RN; 216 f64[3] omega_RN_R; 240 f64[3] domega_RN_R;
+#     264 f64 mean_motion_rad_s; 272 u32 valid (SV_* bits); 276 u32 mode
+#
+# A sensor whose valid bit is clear gave no sample (the sun sensor in eclipse); its time and
+# vector are then not range-checked (finite only). Checks (reasons as ESTIMATE's): size,
+# header, key, MAC, NaN/Inf, ranges (times in [0, T_SIM_MAX_S], |gyro| <= OMEGA_MAX_RAD_S, unit
+# vectors within UNIT_NORM_TOL, GPS radius within [GPS_R_MIN_M, GPS_R_MAX_M] and speed at
+# most GPS_V_MAX_M_S, the reference as ESTIMATE's, valid <= SV_ALL, mode <= MODE_MAX),
+# timestamp age; then the ground lock and the replay window, shared with ESTIMATE (one
+# sequence per sender).
+#
+# ATTITUDE payload (flight -> ground, ATTITUDE_SIZE = 288 bytes; TYPE_ATTITUDE), sent by
+# link_out before each TELEMETRY while the attitude task runs::
+#
+#     32 f64 t_sim_s (sensor time of the estimate); 40 f64 t_flight_s; 48 f64[3] sigma_BN;
+#     72 f64[3] omega_BN_B; 96 f64[3] bias_rad_s; 120 f64[3] att_sigma_rad (sqrt diag P);
+#     144 f64 nis_mag; 152 f64 nis_sun; 160 f64 mag_used; 168 f64 mag_rejected;
+#     176 f64 sun_used; 184 f64 sun_rejected; 192 f64 gyro_used; 200 f64 gyro_missing_periods;
+#     208 f64 starved_entries; 216 f64 diverged_entries; 224 f64 initialisations;
+#     232 f64 exec_last_us; 240 f64 exec_max_us (the attitude task's execution time);
+#     248 u32 state (AttitudeTelemetryPayload.STATE_*); 252 u32 pad
+TYPE_SENSORS = 3
+TYPE_ATTITUDE = 4
+SENSORS_SIZE = 312
+ATTITUDE_SIZE = 288
+SV_GYRO = 0x1
+SV_MAG = 0x2
+SV_SUN = 0x4
+SV_GPS = 0x8
+SV_ALL = 0xF
+UNIT_NORM_TOL = 1e-6          # | |u|^2 - 1 | of a valid unit vector
+GPS_R_MIN_M = 6.0e6           # below the Earth's surface (and above GEO) is no orbit of ours
+GPS_R_MAX_M = 5.0e7
+GPS_V_MAX_M_S = 2.0e4
+# float64 indices of a SENSORS packet
+S_T_SIM = 4
+S_GYRO_T = 5
+S_GYRO = 6
+S_MAG_T = 9
+S_MAG = 10
+S_SUN_T = 13
+S_SUN = 14
+S_GPS_T = 17
+S_R = 18
+S_V = 21
+S_SIGMA_R = 24
+S_OMEGA_R = 27
+S_DOMEGA_R = 30
+S_MEAN_MOTION = 33
+S_NF64 = 34               # f64 words 4..33 are the float payload
+S_N_STAGED = S_NF64 - S_T_SIM    # floats a receiver keeps of a SENSORS packet
+SB_VALID = 272
+SB_MODE = 276
+# float64 indices of an ATTITUDE packet
+A_T_SIM = 4
+A_T_FLIGHT = 5
+A_SIGMA = 6
+A_OMEGA = 9
+A_BIAS = 12
+A_ATT_SIGMA = 15
+A_NIS_MAG = 18
+A_COUNTS = 20             # mag_used .. initialisations: 9 floats
+A_EXEC_LAST = 29
+A_EXEC_MAX = 30
+AB_STATE = 248
+
+_SENS_FMT = struct.Struct(_HEADER_FMT + "d" * 30 + "II")
+_ATT_FMT = struct.Struct(_HEADER_FMT + "d" * 27 + "II")
+assert _SENS_FMT.size == SENSORS_SIZE - TAG_SIZE, _SENS_FMT.size
+assert _ATT_FMT.size == ATTITUDE_SIZE - TAG_SIZE, _ATT_FMT.size
+
+
+@kernel(inline="always")
+def _unit_ok(f, o):
+    n2 = f[o] * f[o] + f[o + 1] * f[o + 1] + f[o + 2] * f[o + 2]
+    return abs(n2 - 1.0) <= UNIT_NORM_TOL
+
+
+@kernel(inline="always")
+def _time_ok(t):
+    return 0.0 <= t <= T_SIM_MAX_S
+
+
+@kernel
+def check_sensors_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, tag, k):
+    """Every check of a SENSORS packet that needs no per-sender state (as
+    :func:`check_estimate_body` for ESTIMATE). Returns OK or a reason code."""
+    if n != SENSORS_SIZE:
+        return R_WRONG_SIZE
+    if _rd_u32(b, 0) != MAGIC:
+        return R_BAD_MAGIC
+    if _rd_u16(b, 4) != VERSION:
+        return R_BAD_VERSION
+    if _rd_u16(b, 6) != TYPE_SENSORS:
+        return R_BAD_TYPE
+    kid = _rd_u32(b, 8)
+    if kid == keys[0]:
+        slot = 0
+    elif keys[2] != 0 and kid == keys[1]:
+        slot = 1
+    else:
+        return R_UNKNOWN_KEY
+    hmac_into(mid, slot, b, SENSORS_SIZE - 32, tag, 0, st, w, blk, dig, k)
+    diff = 0
+    for i in range(32):                       # constant-time compare
+        diff |= tag[i] ^ b[SENSORS_SIZE - 32 + i]
+    if diff != 0:
+        return R_BAD_MAC
+    ts = f[3]
+    for i in range(3, S_NF64):
+        if not math.isfinite(f[i]):
+            return R_NON_FINITE
+    valid = _rd_u32(b, SB_VALID)
+    if valid > SV_ALL or _rd_u32(b, SB_MODE) > MODE_MAX:
+        return R_OUT_OF_RANGE
+    if not _time_ok(f[S_T_SIM]):
+        return R_OUT_OF_RANGE
+    if valid & SV_GYRO:
+        if not _time_ok(f[S_GYRO_T]):
+            return R_OUT_OF_RANGE
+        for i in range(3):
+            if abs(f[S_GYRO + i]) > OMEGA_MAX_RAD_S:
+                return R_OUT_OF_RANGE
+    if valid & SV_MAG:
+        if not _time_ok(f[S_MAG_T]) or not _unit_ok(f, S_MAG):
+            return R_OUT_OF_RANGE
+    if valid & SV_SUN:
+        if not _time_ok(f[S_SUN_T]) or not _unit_ok(f, S_SUN):
+            return R_OUT_OF_RANGE
+    if valid & SV_GPS:
+        if not _time_ok(f[S_GPS_T]):
+            return R_OUT_OF_RANGE
+        r2 = f[S_R] * f[S_R] + f[S_R + 1] * f[S_R + 1] + f[S_R + 2] * f[S_R + 2]
+        v2 = f[S_V] * f[S_V] + f[S_V + 1] * f[S_V + 1] + f[S_V + 2] * f[S_V + 2]
+        if r2 < GPS_R_MIN_M * GPS_R_MIN_M or r2 > GPS_R_MAX_M * GPS_R_MAX_M:
+            return R_OUT_OF_RANGE
+        if v2 > GPS_V_MAX_M_S * GPS_V_MAX_M_S:
+            return R_OUT_OF_RANGE
+    s2 = 0.0
+    for i in range(3):
+        if abs(f[S_OMEGA_R + i]) > OMEGA_MAX_RAD_S or abs(f[S_DOMEGA_R + i]) > DOMEGA_MAX_RAD_S2:
+            return R_OUT_OF_RANGE
+        s2 += f[S_SIGMA_R + i] * f[S_SIGMA_R + i]
+    if s2 > SIGMA_NORM_MAX * SIGMA_NORM_MAX:
+        return R_OUT_OF_RANGE
+    mm = f[S_MEAN_MOTION]
+    if mm < 0.0 or mm > MEAN_MOTION_MAX_RAD_S:
+        return R_OUT_OF_RANGE
+    if abs(now_s - ts) > max_age_s:
+        return R_STALE
+    if _rd_u64(b, 16) < 0:
+        return R_OUT_OF_RANGE
+    return OK
+
+
+@kernel
+def check_uplink_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, tag, k):
+    """The receiver's dispatch: a datagram of SENSORS' size whose type word says SENSORS is
+    checked as SENSORS, anything else as ESTIMATE (so every wrong size, type ... is counted as
+    before)."""
+    if n == SENSORS_SIZE and _rd_u16(b, 6) == TYPE_SENSORS:
+        return check_sensors_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, tag, k)
+    return check_estimate_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, tag, k)
+
+
+@dataclass
+class Sensors:
+    """A SENSORS message (ground side, tests). Vectors are 3-tuples; ``valid``: SV_* bits."""
+    t_sim_s: float
+    gyro_t_s: float = 0.0
+    gyro_rad_s: tuple = (0.0, 0.0, 0.0)
+    mag_t_s: float = 0.0
+    mag_B: tuple = (0.0, 0.0, 0.0)
+    sun_t_s: float = 0.0
+    sun_B: tuple = (0.0, 0.0, 0.0)
+    gps_t_s: float = 0.0
+    r_N_m: tuple = (0.0, 0.0, 0.0)
+    v_N_m_s: tuple = (0.0, 0.0, 0.0)
+    sigma_RN: tuple = (0.0, 0.0, 0.0)
+    omega_RN_R: tuple = (0.0, 0.0, 0.0)
+    domega_RN_R: tuple = (0.0, 0.0, 0.0)
+    mean_motion_rad_s: float = 0.0
+    valid: int = 0
+    mode: int = 0
+    flags: int = 0
+
+
+@dataclass
+class Attitude:
+    """An ATTITUDE report (ground side, tests)."""
+    header: Header
+    t_sim_s: float
+    t_flight_s: float
+    sigma_BN: tuple
+    omega_BN_B: tuple
+    bias_rad_s: tuple
+    att_sigma_rad: tuple
+    nis_mag: float
+    nis_sun: float
+    mag_used: float
+    mag_rejected: float
+    sun_used: float
+    sun_rejected: float
+    gyro_used: float
+    gyro_missing_periods: float
+    starved_entries: float
+    diverged_entries: float
+    initialisations: float
+    exec_last_us: float
+    exec_max_us: float
+    state: int
+
+
+def pack_sensors(buf, s: Sensors, *, key_id: int, seq: int, timestamp_s: float) -> None:
+    """Write a SENSORS packet without its tag into buf[0:SENSORS_SIZE - 32] (struct)."""
+    _SENS_FMT.pack_into(buf, 0, MAGIC, VERSION, TYPE_SENSORS, key_id, s.flags, seq, timestamp_s,
+                        s.t_sim_s, s.gyro_t_s, *s.gyro_rad_s, s.mag_t_s, *s.mag_B, s.sun_t_s,
+                        *s.sun_B, s.gps_t_s, *s.r_N_m, *s.v_N_m_s, *s.sigma_RN, *s.omega_RN_R,
+                        *s.domega_RN_R, s.mean_motion_rad_s, s.valid, s.mode)
+
+
+def unpack_sensors(buf) -> tuple[Header, Sensors]:
+    v = _SENS_FMT.unpack_from(buf, 0)
+    h = Header(*v[:7])
+    p = v[7:]
+    return h, Sensors(p[0], p[1], p[2:5], p[5], p[6:9], p[9], p[10:13], p[13], p[14:17], p[17:20],
+                      p[20:23], p[23:26], p[26:29], p[29], p[30], p[31], h.flags)
+
+
+def unpack_attitude(buf) -> Attitude:
+    v = _ATT_FMT.unpack_from(buf, 0)
+    p = v[7:]
+    return Attitude(Header(*v[:7]), p[0], p[1], p[2:5], p[5:8], p[8:11], p[11:14], *p[14:27], p[27])
+
+
+def pack_attitude(buf, a: Attitude, *, key_id: int, seq: int, timestamp_s: float) -> None:
+    """struct encoder of an ATTITUDE report without its tag (tests; the flight uses views)."""
+    _ATT_FMT.pack_into(buf, 0, MAGIC, VERSION, TYPE_ATTITUDE, key_id, 0, seq, timestamp_s,
+                       a.t_sim_s, a.t_flight_s, *a.sigma_BN, *a.omega_BN_B, *a.bias_rad_s,
+                       *a.att_sigma_rad, a.nis_mag, a.nis_sun, a.mag_used, a.mag_rejected,
+                       a.sun_used, a.sun_rejected, a.gyro_used, a.gyro_missing_periods,
+                       a.starved_entries, a.diverged_entries, a.initialisations, a.exec_last_us,
+                       a.exec_max_us, a.state, 0)

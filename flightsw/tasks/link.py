@@ -33,7 +33,7 @@ from flightsw.kernels import kernel
 from flightsw.configschema import ConfigError
 from flightsw.link import wire
 from flightsw.link.auth import load_key_file
-from flightsw.link.udp import M_MODE, M_SEQ, FlightEndpoint, getf, geti
+from flightsw.link.udp import M_MODE, M_SEQ, SM_MODE, SM_SEQ, SM_VALID, FlightEndpoint, getf, geti
 from flightsw.ports import SystemStatePayload
 
 _I_MEAN_MOTION = wire.E_MEAN_MOTION - wire.E_T_SIM     # staging index of the mean motion
@@ -89,13 +89,44 @@ def _publish(staging, omega_BN_B, sigma_BN, sigma_RN, omega_RN_R, domega_RN_R, r
     return staging[0]
 
 
+# staging indices (wire S_* - S_T_SIM) of a SENSORS packet's scalars
+_S_GYRO_T = wire.S_GYRO_T - wire.S_T_SIM
+_S_MAG_T = wire.S_MAG_T - wire.S_T_SIM
+_S_SUN_T = wire.S_SUN_T - wire.S_T_SIM
+_S_GPS_T = wire.S_GPS_T - wire.S_T_SIM
+_S_MEAN_MOTION = wire.S_MEAN_MOTION - wire.S_T_SIM
+
+
+@kernel(inline="always")
+def _put3_at(staging, o, a):
+    for i in range(3):
+        a[i] = staging[o + i]
+
+
+@kernel
+def _publish_sensors(staging, gyro, mag, sun, r_N, v_N, sigma_RN, omega_RN_R, domega_RN_R):
+    """Copy the newest SENSORS packet (the endpoint's ``sensors_staging``) into the
+    SensorsPayload arrays; returns t_sim (the scalars are read with getf)."""
+    o = wire.S_T_SIM
+    _put3_at(staging, wire.S_GYRO - o, gyro)
+    _put3_at(staging, wire.S_MAG - o, mag)
+    _put3_at(staging, wire.S_SUN - o, sun)
+    _put3_at(staging, wire.S_R - o, r_N)
+    _put3_at(staging, wire.S_V - o, v_N)
+    _put3_at(staging, wire.S_SIGMA_R - o, sigma_RN)
+    _put3_at(staging, wire.S_OMEGA_R - o, omega_RN_R)
+    _put3_at(staging, wire.S_DOMEGA_R - o, domega_RN_R)
+    return staging[0]
+
+
 class LinkInTask:
     name = "link_in"
 
     def __init__(self, ep: FlightEndpoint, estimate, modes, period_s: float,
-                 stale_after_periods: float, recover_after_packets: int, log=None):
+                 stale_after_periods: float, recover_after_packets: int, log=None, sensors=None):
         self.ep = ep
         self.estimate = estimate
+        self.sensors = sensors             # SensorsPayload (the attitude task's input), or None
         self.modes = modes                 # flightsw.modes.ModeManager: the one writer of the system state
         self.system = modes.system
         self.stale_after_s = stale_after_periods * period_s
@@ -116,13 +147,47 @@ class LinkInTask:
         self._p_staging = ep._p_staging
         self._p_meta = ep._p_meta
         self._seq_src = ep.meta[M_SEQ:M_SEQ + 1]     # int64 view: the newest estimate's wire sequence
+        self._sens_staging = ep.sensors_staging
+        self._p_sens = ep._p_sens
+        self._p_smeta = ep._p_smeta
+        self._sens_seq_src = ep.smeta[SM_SEQ:SM_SEQ + 1]
+
+    def _publish_sensors(self, t_s: float, got: float) -> None:
+        s = self.sensors
+        p = self._p_sens
+        s.t_sample_s = _publish_sensors(self._sens_staging, s.gyro_rad_s, s.mag_B, s.sun_B, s.r_N_m,
+                                        s.v_N_m_s, s.sigma_RN, s.omega_RN_R, s.domega_RN_R)
+        s.gyro_t_s = getf(p, _S_GYRO_T)
+        s.mag_t_s = getf(p, _S_MAG_T)
+        s.sun_t_s = getf(p, _S_SUN_T)
+        s.gps_t_s = getf(p, _S_GPS_T)
+        s.mean_motion_rad_s = getf(p, _S_MEAN_MOTION)
+        v = geti(self._p_smeta, SM_VALID)
+        s.gyro_valid = (v & wire.SV_GYRO) != 0
+        s.mag_valid = (v & wire.SV_MAG) != 0
+        s.sun_valid = (v & wire.SV_SUN) != 0
+        s.gps_valid = (v & wire.SV_GPS) != 0
+        s.mode = geti(self._p_smeta, SM_MODE)
+        np.copyto(s.seq, self._sens_seq_src)
+        s.count += got
+        s.t_publish_s = t_s
 
     def step(self, t_s: float) -> None:
         self.ep.poll()
         got = self.ep.take_fresh()
+        got_s = self.ep.take_fresh_sensors()
         if self.t_start is None:
             self.t_start = t_s
         est = self.estimate
+        if got_s and self.sensors is not None:
+            self._publish_sensors(t_s, got_s)
+            self.last_valid_t = t_s
+            if self.stale:
+                self.recovery_count += got_s
+                if self.recovery_count >= self.recover_after:
+                    self._recover(t_s)
+            if not got:
+                return
         if got:
             est.t_sample_s = _publish(self._staging, est.omega_BN_B, est.sigma_BN, est.sigma_RN,
                                       est.omega_RN_R, est.domega_RN_R, est.r_hat_N)
@@ -166,7 +231,7 @@ def build_link_in(cfg, ports, ctx) -> LinkInTask:
     ep = endpoint(cfg, ctx)
     return LinkInTask(ep, ports.estimate, ctx.modes, cfg.scheduler.control_period_s,
                       cfg.link.stale_after_periods, cfg.link.recover_after_packets,
-                      ctx.log)
+                      ctx.log, sensors=ports.sensors)
 
 
 @kernel(inline="always")
@@ -252,6 +317,9 @@ class LinkOutTask:
             if a.dtype != want or a.shape != (size,):
                 raise ValueError(f"link_out: port array {name} must be {np.dtype(want).name}[{size}]")
         self._tx, self._txf = ep.tx_buffer       # uint8 and float64 views of the packet
+        self._txa, self._txaf = ep.attitude_buffer
+        at = ports.attitude_tlm
+        self._att_src = (at.sigma_BN, at.omega_BN_B, at.bias_rad_s, at.att_sigma_rad)
 
     def flush(self) -> None:          # recorder protocol: called once per flush period by the service
         rej = self.ep.rejected_total()
@@ -281,7 +349,57 @@ class LinkOutTask:
               p.estimate.t_sample_s, t_s, tl.lambda_min, sysst.safe_mode, sysst.safe_reason,
               exec_last, exec_max, tm.latency_p99_us, tm.missed_ticks, tm.overruns,
               sysst.safe_entries)
+        if p.attitude_tlm.active:          # the on-board estimator's report, before the telemetry
+            self._send_attitude(t_s, sysst.safe_mode)
         self.ep.send_telemetry(wire.FLAG_SAFE_MODE if sysst.safe_mode else 0)
+
+    def _send_attitude(self, t_s: float, safe: bool) -> None:
+        at = self.ports.attitude_tlm
+        c = self.ports.timing.attitude_cycle
+        exec_last = c.last * 1e6 if c is not None else 0.0
+        exec_max = c.max * 1e6 if c is not None else 0.0
+        f = self._txaf
+        s, o, b, ps = self._att_src
+        _fill_attitude(self._txa, f, s, o, b, ps, at.t_sample_s, t_s, at.nis_mag, at.nis_sun,
+                       exec_last, exec_max, at.state)
+        _fill_attitude_counts(f, at.mag_used, at.mag_rejected, at.sun_used, at.sun_rejected,
+                              at.gyro_used, at.gyro_missing_periods, at.starved_entries,
+                              at.diverged_entries, at.initialisations)
+        self.ep.send_attitude(wire.FLAG_SAFE_MODE if safe else 0)
+
+
+@kernel
+def _fill_attitude_counts(f, c0, c1, c2, c3, c4, c5, c6, c7, c8):
+    """The ATTITUDE report's nine counters (mag used / rejected, sun used / rejected, gyro
+    samples used, periods without gyro, starved and diverged entries, initialisations)."""
+    o = wire.A_COUNTS
+    f[o] = c0
+    f[o + 1] = c1
+    f[o + 2] = c2
+    f[o + 3] = c3
+    f[o + 4] = c4
+    f[o + 5] = c5
+    f[o + 6] = c6
+    f[o + 7] = c7
+    f[o + 8] = c8
+
+
+@kernel
+def _fill_attitude(b, f, sigma, omega, bias, att_sigma, t_sim, t_flight, nis_mag, nis_sun,
+                   exec_last, exec_max, state):
+    """The ATTITUDE report's vectors, times, innovations, timing and state word."""
+    f[wire.A_T_SIM] = t_sim
+    f[wire.A_T_FLIGHT] = t_flight
+    for i in range(3):
+        f[wire.A_SIGMA + i] = sigma[i]
+        f[wire.A_OMEGA + i] = omega[i]
+        f[wire.A_BIAS + i] = bias[i]
+        f[wire.A_ATT_SIGMA + i] = att_sigma[i]
+    f[wire.A_NIS_MAG] = nis_mag
+    f[wire.A_NIS_MAG + 1] = nis_sun
+    f[wire.A_EXEC_LAST] = exec_last
+    f[wire.A_EXEC_MAX] = exec_max
+    wire.put_u32(b, wire.AB_STATE, state)
 
 
 def build_link_out(cfg, ports, ctx) -> LinkOutTask:
