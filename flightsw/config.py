@@ -355,7 +355,10 @@ class AttitudeConfig:
 
     Noise as the ground's sensor models name it (gyro angle / rate random walk, magnetometer
     nT, sun sensor rad). gate_nis: a vector measurement whose normalised innovation squared is
-    above this is rejected (16.27 is the 99.9 % point of chi-square with 3 degrees of freedom).
+    above this is rejected. 64 (8 sigma): the filter's model leaves out the error of the
+    gyro's zero-order hold under angular acceleration, so in slews honest samples exceed the
+    chi-square points (16.27, the 99.9 % point with 3 degrees of freedom, rejected 190 of 8000
+    honest magnetometer samples in paper-hil; 64 rejects 4; docs/attitude-on-board.md).
     Starved: no new gyro sample for gyro_starved_after_periods control periods -> safe mode
     (REASON_ESTIMATOR_STARVED), left after gyro_recover_after_periods periods with samples.
     Diverged: reject_limit consecutive rejections of the magnetometer and of the sun sensor
@@ -370,7 +373,7 @@ class AttitudeConfig:
     sun_noise_rad: float = field(default=0.0017453292519943296, metadata=rng(gt=0))
     att_sigma0_rad: float = field(default=0.017453292519943295, metadata=rng(gt=0))
     bias_sigma0_rad_s: float = field(default=1e-3, metadata=rng(gt=0))
-    gate_nis: float = field(default=16.27, metadata=rng(gt=0))
+    gate_nis: float = field(default=64.0, metadata=rng(gt=0))
     gyro_starved_after_periods: int = field(default=5, metadata=rng(ge=1))
     gyro_recover_after_periods: int = field(default=5, metadata=rng(ge=1))
     reject_limit: int = field(default=8, metadata=rng(ge=1))

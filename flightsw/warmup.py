@@ -76,7 +76,7 @@ def _feed_sensors(ports, t_s: float) -> None:
     s.gyro_rad_s[:] = 0.0
     dipole_field_N_into(t_s, s.r_N_m, 0.0, s.mag_B)
     s.mag_B /= (s.mag_B @ s.mag_B) ** 0.5
-    s.sun_B[:] = [0.6, 0.7, 0.387298334620742]
+    s.sun_B[:] = [0.6, 0.7 + 1e-4 * t_s, 0.387298334620742]     # a new sample each time (not frozen)
     s.sun_B /= (s.sun_B @ s.sun_B) ** 0.5
 
 

@@ -12,10 +12,12 @@ Each step (one control period):
    period on from the last (the filter coasts at the control rate);
 2. propagation to that time with the last gyro reading (zeroth-order hold,
    :func:`flightsw.estimation.mekf.mekf_propagate`);
-3. each vector measurement whose sample time is new: the reference vector from the flight's
-   own models (:mod:`flightsw.estimation.refmodels`) at the sample time and at the GPS
-   position moved to it (r + v (t - t_gps)), then the innovation gate: an update whose
-   normalised innovation squared is above ``attitude.gate_nis`` is rejected and counted;
+3. each vector measurement whose sample time is new: rejected (and counted) when it repeats
+   the previous sample exactly (the frozen-value check: a sensor with noise never does; a
+   stuck sensor does); else the reference vector from the flight's own models
+   (:mod:`flightsw.estimation.refmodels`) at the sample time and at the GPS position moved to
+   it (r + v (t - t_gps)), then the innovation gate: an update whose normalised innovation
+   squared is above ``attitude.gate_nis`` is rejected and counted;
 4. the gyro sample, if new, is the reading for the next propagation;
 5. the estimate: omega = gyro - bias, sigma_BN (short-set MRP), the reference and orbit.
 
@@ -43,6 +45,16 @@ from flightsw.estimation.refmodels import dipole_field_N_into, sun_direction_N_i
 from flightsw.kernels import kernel
 from flightsw.ports import AttitudeTelemetryPayload as AT
 from flightsw.ports import SystemStatePayload
+
+
+@kernel
+def _frozen(sample, last):
+    """True when sample repeats last exactly (a sensor with noise never does: stuck); then
+    last = sample either way."""
+    same = sample[0] == last[0] and sample[1] == last[1] and sample[2] == last[2]
+    for i in range(3):
+        last[i] = sample[i]
+    return same
 
 
 @kernel
@@ -146,6 +158,11 @@ class AttitudeTask:
         self._r_at = np.zeros(3)           # position at a sample time
         self.B_N = np.zeros(3)             # the field model (nT, N) at the last magnetometer sample
         self.sun_N = np.zeros(3)           # the sun model (unit, N) at the last sun sample
+        self._last_mag = np.zeros(3)       # the previous samples (the frozen-value check)
+        self._last_sun = np.zeros(3)
+        self.mag_frozen = 0.0              # samples rejected as frozen (also in mag_rejected)
+        self.sun_frozen = 0.0
+        self._frozen_logged = False
         # where the filter is (floats and bools: no allocation per step)
         self.initialised = False
         self.have_z = False
@@ -224,6 +241,12 @@ class AttitudeTask:
 
     def _update_mag(self, s) -> None:
         at = self.tlm
+        if _frozen(s.mag_B, self._last_mag):
+            at.mag_rejected += 1.0
+            self.mag_streak += 1.0
+            self.mag_frozen += 1.0
+            self._log_frozen("magnetometer", s.mag_t_s)
+            return
         _position_at(s.r_N_m, s.v_N_m_s, s.mag_t_s - s.gps_t_s, self._r_at)
         bn = dipole_field_N_into(s.mag_t_s, self._r_at, self.gmst0, self.B_N)
         if bn <= 0.0:
@@ -242,6 +265,12 @@ class AttitudeTask:
 
     def _update_sun(self, s) -> None:
         at = self.tlm
+        if _frozen(s.sun_B, self._last_sun):
+            at.sun_rejected += 1.0
+            self.sun_streak += 1.0
+            self.sun_frozen += 1.0
+            self._log_frozen("sun_sensor", s.sun_t_s)
+            return
         sun_direction_N_into(s.sun_t_s, self.sun0_N, self.sun_epoch_jd, self.sun_motion, self.sun_N)
         nis = mekf_update_vector(self.q, self.b, self.P, s.sun_B, self.sun_N, self.sun_noise_rad, 0.0,
                                  self.gate, self._res, self._A, self._H, self._S, self._PHt, self._K,
@@ -281,6 +310,12 @@ class AttitudeTask:
             at.state = AT.STATE_DIVERGED
         else:
             at.state = AT.STATE_RUNNING
+
+    def _log_frozen(self, sensor: str, t_s: float) -> None:
+        if not self._frozen_logged and self.log is not None:      # rare: once per run
+            self._frozen_logged = True
+            self.log.warning("sensor_frozen", sensor=sensor, t_s=t_s,
+                             note="a sample repeating the previous one exactly is rejected; logged once")
 
     def _initialise(self, s) -> None:
         """TRIAD of the sun (primary) and the field at the magnetometer's sample time."""

@@ -232,12 +232,13 @@ def test_gyro_outage_of_2_s_is_safe_mode_with_its_reason_and_back():
 
 
 def test_stuck_magnetometer_is_rejected_and_counted_and_the_estimate_stays_within_bound():
-    """From 60 s the magnetometer repeats its last vector: the gate rejects it once the body
-    has turned away from it by a few noise widths (here within 10 s: at most 20 stuck samples
-    pass), rejections are counted, and the filter is not declared diverged. On the sun sensor
-    and the gyro alone the rotation about the sun line is not observed: the error grows (0.16
-    deg after 340 s here) and so does the filter's own uncertainty; the bound is its 3 sigma
-    (RSS of the three axes), and 0.25 deg over the window."""
+    """From 60 s the magnetometer repeats its last vector: every such sample is rejected by the
+    measurement gate's frozen-value check (a sensor with noise never repeats a sample exactly)
+    and counted, and the filter is not declared diverged. On the sun sensor and the gyro alone
+    the rotation about the sun line is not observed: the error grows (about 0.1 deg after 340 s
+    here) and so does the filter's own uncertainty; the bound is its 3 sigma (RSS of the three
+    axes), and 0.25 deg over the window. (With the innovation gate alone, at 8 sigma, 33 stuck
+    samples passed and pulled the estimate 0.8 deg off: docs/attitude-on-board.md.)"""
     from ground.flight_estimator import SensorFaults
     h = Harness(faults=SensorFaults(mag_stuck_from_s=60.0))
     h.run(59.95)
@@ -246,9 +247,8 @@ def test_stuck_magnetometer_is_rejected_and_counted_and_the_estimate_stays_withi
     at = h.p.attitude_tlm
     t = rows[:, 0]
     stuck_samples = int(round((400.0 - 60.0) * 2)) + 1
-    assert at.mag_rejected >= stuck_samples - 20, (at.mag_rejected, stuck_samples)
-    assert at.mag_used - used_before <= 20
-    assert at.mag_rejected + at.mag_used - used_before == stuck_samples
+    assert at.mag_rejected == stuck_samples and at.mag_used == used_before
+    assert h.task.mag_frozen == stuck_samples
     assert h.ground.mag_stuck_samples == stuck_samples
     sunlit = rows[:, 5] > 0
     assert sunlit[t > 60.0].mean() > 0.9             # the window has the sun (paper-hil's orbit)
