@@ -111,3 +111,23 @@ command:                       # torque -> drive commands
   deadband_smoothing_A: 0.001  # model: the inverse is linear within +- this motor current
   coulomb_friction_Nm: 0.0     # model: identified Coulomb friction (groundsim identify)
   viscous_friction_Nm_s_per_rad: 0.0   # model: identified viscous friction
+
+attitude:                      # the on-board MEKF (flightsw/tasks/attitude.py; docs/attitude-on-board.md),
+                               # used when scheduler.rate_groups list "attitude" after link_in
+                               # (groundsim run --estimator flight does; the ground then sends SENSORS)
+  gyro_arw: 1.0e-5             # gyro angle random walk, rad/s^0.5 (the data sheet's)
+  gyro_rrw: 1.0e-7             # gyro rate random walk, rad/s^1.5
+  mag_noise_nT: 20.0           # magnetometer noise per axis
+  sun_noise_rad: 0.0017453292519943296   # sun sensor noise per axis (0.1 deg)
+  att_sigma0_rad: 0.017453292519943295   # attitude sigma after the first TRIAD (1 deg)
+  bias_sigma0_rad_s: 1.0e-3    # initial gyro bias sigma
+  gate_nis: 64.0               # a vector sample whose normalised innovation squared is above this is rejected
+  gyro_starved_after_periods: 5    # control periods without a gyro sample -> safe mode (estimator_starved)
+  gyro_recover_after_periods: 5    # periods with gyro samples again to leave it
+  reject_limit: 8              # consecutive rejections of magnetometer and sun sensor alike -> safe mode (estimator_diverged)
+  att_sigma_max_rad: 0.08726646259971647   # or an attitude sigma above this (5 deg); then a new TRIAD
+  recover_after_updates: 4     # accepted updates after the new TRIAD to leave that safe mode
+  gmst0_rad: 0.0               # Earth rotation angle at GPS time 0 (the field model)
+  sun_direction_N: [0.6, 0.7, 0.387298334620742]   # the sun at GPS time 0 (the ephemeris upload)
+  sun_epoch_jd: 2451545.0      # Julian date of GPS time 0 (the sun's motion from the almanac)
+  sun_motion: true             # false: hold the uploaded direction (the ground simulator's fixed sun)

@@ -14,6 +14,8 @@ BENCHES = {
                  "spacecraft log (medians of 3)"),
     "campaign": ("ground.campaign.bench:main", "runs/min with 1 and 2 local workers and a 2-worker Dask cluster"),
     "sil": ("ground.bench_sil:main", "the main job (SIL, paper-hil, 4000 s) x3 beside MIL: real-time ratios"),
+    "attitude": ("ground.attitude_cost:main", "the on-board attitude task's cost: flightsw bench cycle with and "
+                 "without it, flightsw-profile's table for --estimator mekf and flight beside the seed's table 2"),
 }
 
 

@@ -75,8 +75,10 @@ def _stat(d):
     return None if not d else {"mean": d.get("mean"), "max": d.get("max"), "std": d.get("std")}
 
 
-def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0, quiet: bool = False) -> dict:
-    """flightsw-profile against the SIL service during a real-time HIL-a run of ``seconds``."""
+def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0, quiet: bool = False,
+                    estimator: str = "mekf") -> dict:
+    """flightsw-profile against the SIL service during a real-time HIL-a run of ``seconds``
+    (``estimator="flight"``: the service runs the attitude task, the ground sends SENSORS)."""
     from flightsw.netutil import free_udp_port
     port = free_udp_port()
     pj = out / "profile.json"
@@ -91,8 +93,8 @@ def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0, quie
             if not line or "waiting up to" in line:
                 break
         res, err = _sil(dataclasses.replace(sc, file=dataclasses.replace(sc.file, duration_s=float(seconds))),
-                        out, "profiled-hil-a-realtime", hil_step="a", pacing="realtime", telemetry_port=port,
-                        quiet=quiet)
+                        out, "profiled-hil-a-realtime" + ("" if estimator == "mekf" else f"-{estimator}"),
+                        hil_step="a", pacing="realtime", telemetry_port=port, quiet=quiet, estimator=estimator)
         pout, perr = prof.communicate(timeout=120)
     finally:
         if prof.poll() is None:
@@ -105,6 +107,7 @@ def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0, quie
     cs = tim.get("counters") or {}
     ctl = next((c for n, c in cs.items() if n.startswith("controller:") and c.get("role") == "task"), None)
     grp = next((c for n, c in cs.items() if n.startswith("control:") and c.get("role") == "group"), None)
+    att = next((c for n, c in cs.items() if n.startswith("attitude:") and c.get("role") == "task"), None)
 
     def ms(c):
         if not c:
@@ -117,6 +120,7 @@ def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0, quie
         "window_s": rep.get("window_s"), "realtime_run_s": seconds,
         "controller_execution_time_ms": ms(ctl),
         "control_group_execution_time_ms": ms(grp),
+        "attitude_execution_time_ms": ms(att),
         "cpu_percent": {f"CPU{pc['cpu']}": _stat(pc.get("percent")) for pc in rep["cpu"]["per_core"]},
         "flightsw_process_cpu_percent_of_one_core": _stat(rep["cpu"].get("service_process_percent")),
         "memory_percent": {"idle": _stat(rep["memory"].get("idle_percent")),

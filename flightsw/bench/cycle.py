@@ -202,6 +202,19 @@ def alloc_factory_flight_code():
     return counted, other
 
 
+def alloc_factory_flight_code_on_board():
+    """alloc_factory_flight_code for the chain with the attitude task."""
+    rig = _warm_rig_on_board()
+
+    def counted():
+        rig.cycle(can_io=False)
+
+    def other():
+        rig.send()
+        rig.t_wheels.step(rig.t)
+    return counted, other
+
+
 def _stats(us: np.ndarray) -> dict:
     return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
             "max_us": float(us.max()), "mean_us": float(us.mean()), "cycles": int(us.size)}
@@ -293,6 +306,9 @@ def main(argv: list[str]) -> int:
         if "with_attitude" in res:
             ob = allocations_per_cycle("flightsw.bench.cycle:alloc_factory_on_board", n1=500, n2=1500, warm=100)
             res["with_attitude"]["allocations_per_cycle"] = ob["allocations_per_cycle"]
+            ob = allocations_per_cycle("flightsw.bench.cycle:alloc_factory_flight_code_on_board",
+                                       n1=500, n2=1500, warm=100)
+            res["with_attitude"]["allocations_per_cycle_without_can_io"] = ob["allocations_per_cycle"]
         res["allocations_note"] = ("allocations_per_cycle includes python-can's virtual bus, which copies every "
                                    "sent Message for each receiver; allocations_per_cycle_without_can_io is the "
                                    "rest of the chain; the wheel task's own code: flightsw bench wheels "

@@ -32,6 +32,12 @@ resolved once at start) is checked first; then size, magic, version, type, key i
 ranges, timestamp age (:func:`flightsw.link.wire.check_estimate_body`), the ground lock, and
 the sequence: ahead, replay window (:func:`flightsw.link.wire.check_sequence`).
 
+SENSORS packets (the on-board estimator's input, :func:`flightsw.link.wire.check_sensors_body`)
+arrive on the same sockets and pass the same source check, ground lock and replay window (one
+sequence per sender); the newest is kept in ``sensors_staging`` / ``smeta`` and counted in
+``fresh_sensors``, and its simulation time moves the clock as an estimate's does.
+``send_attitude`` sends the ATTITUDE report from its own buffer with the telemetry's sequence.
+
 ``wait_for_time(t_s, timeout_s)`` is the lockstep clock's time source: it blocks in ``poll``
 until a valid estimate with simulation time >= t_s has arrived (or the timeout) and returns
 the newest simulation time known. ``poll()`` is the non-blocking drain used by ``link_in`` on

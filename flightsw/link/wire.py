@@ -5,7 +5,8 @@ Fixed-size, versioned, little-endian UDP datagrams. Every packet::
     offset  type     field
     0       u32      magic 0x4B4C5752 ("RWLK" on the wire)
     4       u16      version (VERSION)
-    6       u16      type (TYPE_ESTIMATE ground->flight, TYPE_TELEMETRY flight->ground)
+    6       u16      type (TYPE_ESTIMATE ground->flight, TYPE_TELEMETRY flight->ground;
+                     TYPE_SENSORS / TYPE_ATTITUDE: the on-board estimator's, at the end)
     8       u32      key id (which pre-shared key made the tag; see flightsw.link.auth)
     12      u32      flags (FLAG_LOCKSTEP, FLAG_SHUTDOWN, FLAG_SAFE_MODE)
     16      u64      sequence number (strictly increasing per sender; starts at the sender's
