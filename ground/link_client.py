@@ -207,19 +207,8 @@ class FlightLink:
             if not all(map(isfinite, v[b:b + n])):
                 return wire.R_NON_FINITE
         t = wire.telemetry_from_values(v)
-        h = t.header
-        seq = h.seq
-        if seq > self._highest:
-            self._highest = seq
-        elif seq <= self._highest - self.replay_window:
-            return wire.R_OLD
-        elif seq in self._window:
-            return wire.R_REPLAY
-        self._window.add(seq)
-        if len(self._window) > 4 * self.replay_window:
-            lo = self._highest - self.replay_window
-            self._window = {s for s in self._window if s > lo}
-        return t
+        r = self._window_check(t.header.seq)
+        return t if r == wire.OK else r
 
     def receive(self, timeout_s: float = 1.0) -> Optional[wire.Telemetry]:
         """The next valid telemetry packet, or None after timeout_s (invalid ones counted)."""

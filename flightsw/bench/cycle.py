@@ -160,8 +160,8 @@ class Rig:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
-def _warm_rig(cycles: int = 50) -> Rig:
-    rig = Rig()
+def _warm_rig(cycles: int = 50, on_board: bool = False) -> Rig:
+    rig = Rig(on_board=on_board)
     for _ in range(cycles):       # bring the wheels to their bias speeds, compile everything
         rig.send()
         rig.cycle()
@@ -169,11 +169,7 @@ def _warm_rig(cycles: int = 50) -> Rig:
 
 
 def _warm_rig_on_board(cycles: int = 50) -> Rig:
-    rig = Rig(on_board=True)
-    for _ in range(cycles):
-        rig.send()
-        rig.cycle()
-    return rig
+    return _warm_rig(cycles, on_board=True)
 
 
 def alloc_factory():
@@ -187,32 +183,26 @@ def alloc_factory_on_board():
     return rig.cycle, rig.send
 
 
+def _without_can_io(rig: Rig):
+    def counted():
+        rig.cycle(can_io=False)
+
+    def other():
+        rig.send()
+        rig.t_wheels.step(rig.t)
+    return counted, other
+
+
 def alloc_factory_flight_code():
     """The chain without the CAN I/O (the wheel task, incl. python-can's virtual bus, runs
     uncounted); the wheel task's own code is counted separately by ``flightsw bench wheels``
     (``allocations_per_cycle_own_code``) on a replay bus."""
-    rig = _warm_rig()
-
-    def counted():
-        rig.cycle(can_io=False)
-
-    def other():
-        rig.send()
-        rig.t_wheels.step(rig.t)
-    return counted, other
+    return _without_can_io(_warm_rig())
 
 
 def alloc_factory_flight_code_on_board():
     """alloc_factory_flight_code for the chain with the attitude task."""
-    rig = _warm_rig_on_board()
-
-    def counted():
-        rig.cycle(can_io=False)
-
-    def other():
-        rig.send()
-        rig.t_wheels.step(rig.t)
-    return counted, other
+    return _without_can_io(_warm_rig_on_board())
 
 
 def _stats(us: np.ndarray) -> dict:

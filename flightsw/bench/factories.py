@@ -140,19 +140,30 @@ class AttitudeFeed:
                             mean_motion_rad_s=n, valid=wire.SV_ALL)
 
     def __call__(self) -> None:
-        m = self.sample(self.k)
-        s = self.s
-        s.count += 1.0
-        s.t_sample_s = m.t_sim_s
-        s.gyro_t_s, s.mag_t_s, s.sun_t_s, s.gps_t_s = m.gyro_t_s, m.mag_t_s, m.sun_t_s, m.gps_t_s
-        s.gyro_rad_s[:] = m.gyro_rad_s
-        s.mag_B[:] = m.mag_B
-        s.sun_B[:] = m.sun_B
-        s.r_N_m[:] = m.r_N_m
-        s.v_N_m_s[:] = m.v_N_m_s
-        s.mean_motion_rad_s = m.mean_motion_rad_s
-        s.gyro_valid = s.mag_valid = s.sun_valid = s.gps_valid = True
+        write_sensors(self.s, self.sample(self.k))
         self.k += 1
+
+
+def write_sensors(s, m) -> None:
+    """Test equipment: a wire.Sensors message into a SensorsPayload, as link_in writes a packet."""
+    from flightsw.link import wire
+    s.count += 1.0
+    s.t_sample_s = m.t_sim_s
+    s.gyro_t_s, s.mag_t_s, s.sun_t_s, s.gps_t_s = m.gyro_t_s, m.mag_t_s, m.sun_t_s, m.gps_t_s
+    s.gyro_rad_s[:] = m.gyro_rad_s
+    s.mag_B[:] = m.mag_B
+    s.sun_B[:] = m.sun_B
+    s.r_N_m[:] = m.r_N_m
+    s.v_N_m_s[:] = m.v_N_m_s
+    s.sigma_RN[:] = m.sigma_RN
+    s.omega_RN_R[:] = m.omega_RN_R
+    s.domega_RN_R[:] = m.domega_RN_R
+    s.mean_motion_rad_s = m.mean_motion_rad_s
+    s.mode = m.mode
+    s.gyro_valid = bool(m.valid & wire.SV_GYRO)
+    s.mag_valid = bool(m.valid & wire.SV_MAG)
+    s.sun_valid = bool(m.valid & wire.SV_SUN)
+    s.gps_valid = bool(m.valid & wire.SV_GPS)
 
 
 def attitude_task():

@@ -401,16 +401,16 @@ def check_estimate(b, f, n, keys, mid, replay, slots, now_s, max_age_s,
 
 
 @kernel
-def check_estimate_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, tag, k):
-    """Every check of :func:`check_estimate` that needs no per-sender state: size, header, key,
-    MAC, NaN/Inf, ranges, timestamp age. Returns OK or a reason code."""
-    if n != 232:
+def check_auth(b, n, size, ptype, keys, mid, st, w, blk, dig, tag, k):
+    """The checks every uplink packet starts with: size, magic, version, type, key id, MAC
+    (constant-time compare). Returns OK or a reason code."""
+    if n != size:
         return R_WRONG_SIZE
     if _rd_u32(b, 0) != MAGIC:
         return R_BAD_MAGIC
     if _rd_u16(b, 4) != VERSION:
         return R_BAD_VERSION
-    if _rd_u16(b, 6) != TYPE_ESTIMATE:
+    if _rd_u16(b, 6) != ptype:
         return R_BAD_TYPE
     kid = _rd_u32(b, 8)
     if kid == keys[0]:
@@ -419,12 +419,22 @@ def check_estimate_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, t
         slot = 1
     else:
         return R_UNKNOWN_KEY
-    hmac_into(mid, slot, b, 232 - 32, tag, 0, st, w, blk, dig, k)
+    hmac_into(mid, slot, b, size - 32, tag, 0, st, w, blk, dig, k)
     diff = 0
     for i in range(32):                       # constant-time compare
-        diff |= tag[i] ^ b[232 - 32 + i]
+        diff |= tag[i] ^ b[size - 32 + i]
     if diff != 0:
         return R_BAD_MAC
+    return OK
+
+
+@kernel
+def check_estimate_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, tag, k):
+    """Every check of :func:`check_estimate` that needs no per-sender state: size, header, key,
+    MAC, NaN/Inf, ranges, timestamp age. Returns OK or a reason code."""
+    r = check_auth(b, n, 232, TYPE_ESTIMATE, keys, mid, st, w, blk, dig, tag, k)
+    if r != OK:
+        return r
     ts = f[3]
     for i in range(3, E_NF64):
         if not math.isfinite(f[i]):
@@ -777,27 +787,9 @@ def _time_ok(t):
 def check_sensors_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, tag, k):
     """Every check of a SENSORS packet that needs no per-sender state (as
     :func:`check_estimate_body` for ESTIMATE). Returns OK or a reason code."""
-    if n != SENSORS_SIZE:
-        return R_WRONG_SIZE
-    if _rd_u32(b, 0) != MAGIC:
-        return R_BAD_MAGIC
-    if _rd_u16(b, 4) != VERSION:
-        return R_BAD_VERSION
-    if _rd_u16(b, 6) != TYPE_SENSORS:
-        return R_BAD_TYPE
-    kid = _rd_u32(b, 8)
-    if kid == keys[0]:
-        slot = 0
-    elif keys[2] != 0 and kid == keys[1]:
-        slot = 1
-    else:
-        return R_UNKNOWN_KEY
-    hmac_into(mid, slot, b, SENSORS_SIZE - 32, tag, 0, st, w, blk, dig, k)
-    diff = 0
-    for i in range(32):                       # constant-time compare
-        diff |= tag[i] ^ b[SENSORS_SIZE - 32 + i]
-    if diff != 0:
-        return R_BAD_MAC
+    r = check_auth(b, n, SENSORS_SIZE, TYPE_SENSORS, keys, mid, st, w, blk, dig, tag, k)
+    if r != OK:
+        return r
     ts = f[3]
     for i in range(3, S_NF64):
         if not math.isfinite(f[i]):

@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 from flightsw import topology
+from flightsw.bench.factories import write_sensors
 from flightsw.config import AttitudeConfig, FlightConfig
 from flightsw.ports import SystemStatePayload as SYS
 
@@ -97,20 +98,8 @@ class Harness:
         if self.corrupt is not None and t >= self.corrupt[0]:
             m.mag_B = tuple(self.corrupt[1] @ np.array(m.mag_B))
             m.sun_B = tuple(self.corrupt[1] @ np.array(m.sun_B))
-        from flightsw.link import wire
         s = self.p.sensors                 # what link_in writes from the packet
-        s.count += 1.0
-        s.t_sample_s = m.t_sim_s
-        s.gyro_t_s, s.mag_t_s, s.sun_t_s, s.gps_t_s = m.gyro_t_s, m.mag_t_s, m.sun_t_s, m.gps_t_s
-        s.gyro_rad_s[:] = m.gyro_rad_s
-        s.mag_B[:] = m.mag_B
-        s.sun_B[:] = m.sun_B
-        s.r_N_m[:] = m.r_N_m
-        s.v_N_m_s[:] = m.v_N_m_s
-        s.gyro_valid = bool(m.valid & wire.SV_GYRO)
-        s.mag_valid = bool(m.valid & wire.SV_MAG)
-        s.sun_valid = bool(m.valid & wire.SV_SUN)
-        s.gps_valid = bool(m.valid & wire.SV_GPS)
+        write_sensors(s, m)
         self.task.step(t)
         from flightsw.control.mrp import mrp_C_into
         Ce = np.zeros((3, 3))
