@@ -182,6 +182,21 @@ def main(argv: list[str]) -> int:
         print("error: --emulator-process: only with --mode sil (the service and its drives started here), "
               "not with --flight", file=sys.stderr)
         return 2
+    if args.sensor_fault and args.estimator != "flight":
+        print("error: --sensor-fault: only with --estimator flight (the ground sends the sensors' samples)",
+              file=sys.stderr)
+        return 2
+    if args.estimator == "flight" and args.mode == "mil":
+        print("error: --estimator flight: for --mode sil or hil (MIL runs the control law on the truth)",
+              file=sys.stderr)
+        return 2
+    if args.sensor_fault:
+        from ground.flight_estimator import SensorFaults
+        try:
+            SensorFaults.parse(args.sensor_fault)
+        except ValueError as e:
+            print(f"error: --sensor-fault: {e}", file=sys.stderr)
+            return 2
     if args.progress_every is not None:
         if not args.progress_every >= 0:
             print(f"error: --progress-every: must be >= 0, got {args.progress_every}", file=sys.stderr)

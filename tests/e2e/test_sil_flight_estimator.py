@@ -98,3 +98,17 @@ def test_stuck_magnetometer_rejected_counted_and_estimate_within_bound(tmp_path)
     ts = read_csv(out / "timeseries_sil.csv", ["time_s", "att_est_err_deg"])
     after = ts["time_s"] > 40.0
     assert ts["att_est_err_deg"][after].max() < 0.25, ts["att_est_err_deg"][after].max()
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--estimator", "flight", "--sensor-fault", "gyro-outage:5"], "expected gyro-outage:FROM:TO"),
+    (["--estimator", "flight", "--sensor-fault", "gyro-outage:9:3"], "expected gyro-outage:FROM:TO"),
+    (["--estimator", "flight", "--sensor-fault", "mag-stuck:x"], "numbers expected"),
+    (["--sensor-fault", "mag-stuck:3"], "only with --estimator flight"),
+    (["--mode", "mil", "--estimator", "flight"], "for --mode sil or hil"),
+])
+def test_bad_estimator_options_are_exit_2_with_the_reason(tmp_path, args, says):
+    r = groundsim("run", *args, "--out", str(tmp_path / "run"), "--quiet")
+    assert r.returncode == 2, (r.returncode, r.stderr[-500:])
+    assert says in r.stderr
+    assert not (tmp_path / "run").exists()
