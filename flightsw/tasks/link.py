@@ -10,11 +10,16 @@ downstream tasks read ``system.safe_mode`` and hold the wheels), and leaves it a
 ``link.recover_after_packets`` further valid packets (``request_nominal``). Safe mode entered for
 another reason is never cleared (:mod:`flightsw.modes`).
 
+With the on-board estimator (``--estimator flight``), the ground sends SENSORS instead: link_in
+copies the newest into ``ports.sensors`` (the attitude task's input, flightsw/tasks/attitude.py,
+which writes the estimate), and a SENSORS packet keeps the link fresh as an estimate does.
+
 ``link_out`` (in the wheel group): fills the endpoint's preallocated telemetry packet from the
 ports (and only from them: the estimate's time and sequence, wheel state, torques, drive
 commands, controller telemetry, system state, and the timing port ``ports.timing``, which the
 service connects to the scheduler's perf counters and refreshes outside the cycle; zero until
-then) and sends it.
+then) and sends it; while the attitude task runs (``ports.attitude_tlm.active``) it first
+sends the ATTITUDE report (the on-board estimate and its health, flightsw/link/wire.py).
 
 The endpoint locks onto one ground (see :mod:`flightsw.link.udp`); the builder sets the
 lock's release to the staleness time and hands it the log (``ground_locked`` events);
