@@ -558,136 +558,6 @@ def get_u64(b, o):
 
 
 # ----------------------------------------------------------------------------------------
-# struct codecs (ground side, tests): allocation does not matter here
-# ----------------------------------------------------------------------------------------
-@dataclass
-class Header:
-    magic: int
-    version: int
-    ptype: int
-    key_id: int
-    flags: int
-    seq: int
-    timestamp_s: float
-
-
-@dataclass
-class Estimate:
-    t_sim_s: float
-    omega_BN_B: tuple
-    sigma_BN: tuple
-    sigma_RN: tuple
-    omega_RN_R: tuple
-    domega_RN_R: tuple
-    mode: int = 0
-    flags: int = 0
-    r_hat_N: tuple = (0.0, 0.0, 0.0)     # unit position in ECI (all zero: not sent)
-    mean_motion_rad_s: float = 0.0       # 0: not sent
-
-
-@dataclass
-class Telemetry:
-    header: Header
-    t_sim_s: float
-    t_flight_s: float
-    n: int
-    available: tuple
-    safe_mode: bool
-    safe_reason: int
-    speed_rad_s: np.ndarray
-    current_A: np.ndarray
-    torque_cmd_Nm: np.ndarray
-    torque_applied_Nm: np.ndarray
-    velocity_cmd_rad_s: np.ndarray
-    current_cmd_A: np.ndarray
-    theta_hat: np.ndarray
-    lambda_min: float
-    residual_Nm: np.ndarray
-    sigma_BR: np.ndarray
-    ctrl_exec_last_us: float
-    ctrl_exec_max_us: float
-    latency_p99_us: float
-    missed_ticks: int
-    overruns: int
-    estimate_seq: int
-    safe_entries: int
-    rejected_total: int
-
-
-def pack_estimate(buf, est: Estimate, *, key_id: int, seq: int, timestamp_s: float) -> None:
-    """Write an ESTIMATE without its tag into buf[0:ESTIMATE_SIZE - 32] (struct)."""
-    _EST_FMT.pack_into(buf, 0, MAGIC, VERSION, TYPE_ESTIMATE, key_id, est.flags, seq, timestamp_s,
-                       est.t_sim_s, *est.omega_BN_B, *est.sigma_BN, *est.sigma_RN,
-                       *est.omega_RN_R, *est.domega_RN_R, *est.r_hat_N, est.mean_motion_rad_s,
-                       est.mode, 0)
-
-
-def unpack_header(buf) -> Header:
-    return Header(*struct.unpack_from(_HEADER_FMT, buf, 0))
-
-
-def unpack_estimate(buf) -> tuple[Header, Estimate]:
-    v = _EST_FMT.unpack_from(buf, 0)
-    h = Header(*v[:7])
-    p = v[7:]
-    return h, Estimate(p[0], p[1:4], p[4:7], p[7:10], p[10:13], p[13:16], p[20], h.flags,
-                       p[16:19], p[19])
-
-
-# indices into unpack_telemetry_values(buf) (the header's 7 fields, then the payload's)
-TV_T_SIM, TV_T_FLIGHT, TV_N, TV_AVAILABLE = 7, 8, 9, 10
-TV_BLOCKS = 13            # 7 blocks of N_MAX: speed, current, torque cmd, torque applied,
-TV_LAMBDA = TV_BLOCKS + 7 * N_MAX      # velocity cmd, current cmd, theta_hat; then lambda_min,
-TV_RESIDUAL = TV_LAMBDA + 1            # residual (3), sigma_BR (3), the timing and counters
-
-
-def unpack_telemetry_values(buf) -> tuple:
-    """The fields of a TELEMETRY packet (without its tag) as one flat tuple (``TV_*`` indices)."""
-    return _TLM_FMT.unpack_from(buf, 0)
-
-
-def unpack_telemetry(buf) -> Telemetry:
-    return telemetry_from_values(_TLM_FMT.unpack_from(buf, 0))
-
-
-def telemetry_from_values(v: tuple) -> Telemetry:
-    """:class:`Telemetry` of :func:`unpack_telemetry_values`'s tuple (the per-wheel arrays are
-    rows of one (7, N_MAX) array, cut to the packet's n wheels)."""
-    h = Header(*v[:7])
-    p = v[7:]
-    t_sim, t_fl, n, avail, safe, reason = p[:6]
-    arrs = np.array(p[6:6 + 7 * N_MAX]).reshape(7, N_MAX)
-    q = p[6 + 7 * N_MAX:]
-    n = min(int(n), N_MAX)
-    return Telemetry(
-        header=h, t_sim_s=t_sim, t_flight_s=t_fl, n=n,
-        available=tuple(bool(avail >> i & 1) for i in range(n)), safe_mode=bool(safe),
-        safe_reason=reason, speed_rad_s=arrs[0, :n], current_A=arrs[1, :n],
-        torque_cmd_Nm=arrs[2, :n], torque_applied_Nm=arrs[3, :n], velocity_cmd_rad_s=arrs[4, :n],
-        current_cmd_A=arrs[5, :n], theta_hat=arrs[6, :n], lambda_min=q[0],
-        residual_Nm=np.array(q[1:4]), sigma_BR=np.array(q[4:7]), ctrl_exec_last_us=q[7],
-        ctrl_exec_max_us=q[8], latency_p99_us=q[9], missed_ticks=q[10], overruns=q[11],
-        estimate_seq=q[12], safe_entries=q[13], rejected_total=q[14])
-
-
-def pack_telemetry(buf, t: Telemetry, *, key_id: int, seq: int, timestamp_s: float) -> None:
-    """struct encoder of a TELEMETRY packet without its tag (tests; the flight uses views)."""
-    def six(a):
-        a = list(a)[:N_MAX]
-        return a + [0.0] * (N_MAX - len(a))
-    mask = 0
-    for i, a in enumerate(t.available):
-        mask |= (1 << i) if a else 0
-    _TLM_FMT.pack_into(
-        buf, 0, MAGIC, VERSION, TYPE_TELEMETRY, key_id, t.header.flags if t.header else 0, seq,
-        timestamp_s, t.t_sim_s, t.t_flight_s, t.n, mask, int(t.safe_mode), t.safe_reason,
-        *six(t.speed_rad_s), *six(t.current_A), *six(t.torque_cmd_Nm), *six(t.torque_applied_Nm),
-        *six(t.velocity_cmd_rad_s), *six(t.current_cmd_A), *six(t.theta_hat), t.lambda_min,
-        *t.residual_Nm, *t.sigma_BR, t.ctrl_exec_last_us, t.ctrl_exec_max_us, t.latency_p99_us,
-        t.missed_ticks, t.overruns, t.estimate_seq, t.safe_entries, t.rejected_total)
-
-
-# ----------------------------------------------------------------------------------------
 # SENSORS (ground -> flight) and ATTITUDE (flight -> ground): the on-board estimator's link
 # ----------------------------------------------------------------------------------------
 # SENSORS payload (SENSORS_SIZE = 312 bytes in all; the header as above, TYPE_SENSORS), what
@@ -925,3 +795,133 @@ def pack_attitude(buf, a: Attitude, *, key_id: int, seq: int, timestamp_s: float
                        a.sun_used, a.sun_rejected, a.gyro_used, a.gyro_missing_periods,
                        a.starved_entries, a.diverged_entries, a.initialisations, a.exec_last_us,
                        a.exec_max_us, a.state, 0)
+
+
+# ----------------------------------------------------------------------------------------
+# struct codecs (ground side, tests): allocation does not matter here
+# ----------------------------------------------------------------------------------------
+@dataclass
+class Header:
+    magic: int
+    version: int
+    ptype: int
+    key_id: int
+    flags: int
+    seq: int
+    timestamp_s: float
+
+
+@dataclass
+class Estimate:
+    t_sim_s: float
+    omega_BN_B: tuple
+    sigma_BN: tuple
+    sigma_RN: tuple
+    omega_RN_R: tuple
+    domega_RN_R: tuple
+    mode: int = 0
+    flags: int = 0
+    r_hat_N: tuple = (0.0, 0.0, 0.0)     # unit position in ECI (all zero: not sent)
+    mean_motion_rad_s: float = 0.0       # 0: not sent
+
+
+@dataclass
+class Telemetry:
+    header: Header
+    t_sim_s: float
+    t_flight_s: float
+    n: int
+    available: tuple
+    safe_mode: bool
+    safe_reason: int
+    speed_rad_s: np.ndarray
+    current_A: np.ndarray
+    torque_cmd_Nm: np.ndarray
+    torque_applied_Nm: np.ndarray
+    velocity_cmd_rad_s: np.ndarray
+    current_cmd_A: np.ndarray
+    theta_hat: np.ndarray
+    lambda_min: float
+    residual_Nm: np.ndarray
+    sigma_BR: np.ndarray
+    ctrl_exec_last_us: float
+    ctrl_exec_max_us: float
+    latency_p99_us: float
+    missed_ticks: int
+    overruns: int
+    estimate_seq: int
+    safe_entries: int
+    rejected_total: int
+
+
+def pack_estimate(buf, est: Estimate, *, key_id: int, seq: int, timestamp_s: float) -> None:
+    """Write an ESTIMATE without its tag into buf[0:ESTIMATE_SIZE - 32] (struct)."""
+    _EST_FMT.pack_into(buf, 0, MAGIC, VERSION, TYPE_ESTIMATE, key_id, est.flags, seq, timestamp_s,
+                       est.t_sim_s, *est.omega_BN_B, *est.sigma_BN, *est.sigma_RN,
+                       *est.omega_RN_R, *est.domega_RN_R, *est.r_hat_N, est.mean_motion_rad_s,
+                       est.mode, 0)
+
+
+def unpack_header(buf) -> Header:
+    return Header(*struct.unpack_from(_HEADER_FMT, buf, 0))
+
+
+def unpack_estimate(buf) -> tuple[Header, Estimate]:
+    v = _EST_FMT.unpack_from(buf, 0)
+    h = Header(*v[:7])
+    p = v[7:]
+    return h, Estimate(p[0], p[1:4], p[4:7], p[7:10], p[10:13], p[13:16], p[20], h.flags,
+                       p[16:19], p[19])
+
+
+# indices into unpack_telemetry_values(buf) (the header's 7 fields, then the payload's)
+TV_T_SIM, TV_T_FLIGHT, TV_N, TV_AVAILABLE = 7, 8, 9, 10
+TV_BLOCKS = 13            # 7 blocks of N_MAX: speed, current, torque cmd, torque applied,
+TV_LAMBDA = TV_BLOCKS + 7 * N_MAX      # velocity cmd, current cmd, theta_hat; then lambda_min,
+TV_RESIDUAL = TV_LAMBDA + 1            # residual (3), sigma_BR (3), the timing and counters
+
+
+def unpack_telemetry_values(buf) -> tuple:
+    """The fields of a TELEMETRY packet (without its tag) as one flat tuple (``TV_*`` indices)."""
+    return _TLM_FMT.unpack_from(buf, 0)
+
+
+def unpack_telemetry(buf) -> Telemetry:
+    return telemetry_from_values(_TLM_FMT.unpack_from(buf, 0))
+
+
+def telemetry_from_values(v: tuple) -> Telemetry:
+    """:class:`Telemetry` of :func:`unpack_telemetry_values`'s tuple (the per-wheel arrays are
+    rows of one (7, N_MAX) array, cut to the packet's n wheels)."""
+    h = Header(*v[:7])
+    p = v[7:]
+    t_sim, t_fl, n, avail, safe, reason = p[:6]
+    arrs = np.array(p[6:6 + 7 * N_MAX]).reshape(7, N_MAX)
+    q = p[6 + 7 * N_MAX:]
+    n = min(int(n), N_MAX)
+    return Telemetry(
+        header=h, t_sim_s=t_sim, t_flight_s=t_fl, n=n,
+        available=tuple(bool(avail >> i & 1) for i in range(n)), safe_mode=bool(safe),
+        safe_reason=reason, speed_rad_s=arrs[0, :n], current_A=arrs[1, :n],
+        torque_cmd_Nm=arrs[2, :n], torque_applied_Nm=arrs[3, :n], velocity_cmd_rad_s=arrs[4, :n],
+        current_cmd_A=arrs[5, :n], theta_hat=arrs[6, :n], lambda_min=q[0],
+        residual_Nm=np.array(q[1:4]), sigma_BR=np.array(q[4:7]), ctrl_exec_last_us=q[7],
+        ctrl_exec_max_us=q[8], latency_p99_us=q[9], missed_ticks=q[10], overruns=q[11],
+        estimate_seq=q[12], safe_entries=q[13], rejected_total=q[14])
+
+
+def pack_telemetry(buf, t: Telemetry, *, key_id: int, seq: int, timestamp_s: float) -> None:
+    """struct encoder of a TELEMETRY packet without its tag (tests; the flight uses views)."""
+    def six(a):
+        a = list(a)[:N_MAX]
+        return a + [0.0] * (N_MAX - len(a))
+    mask = 0
+    for i, a in enumerate(t.available):
+        mask |= (1 << i) if a else 0
+    _TLM_FMT.pack_into(
+        buf, 0, MAGIC, VERSION, TYPE_TELEMETRY, key_id, t.header.flags if t.header else 0, seq,
+        timestamp_s, t.t_sim_s, t.t_flight_s, t.n, mask, int(t.safe_mode), t.safe_reason,
+        *six(t.speed_rad_s), *six(t.current_A), *six(t.torque_cmd_Nm), *six(t.torque_applied_Nm),
+        *six(t.velocity_cmd_rad_s), *six(t.current_cmd_A), *six(t.theta_hat), t.lambda_min,
+        *t.residual_Nm, *t.sigma_BR, t.ctrl_exec_last_us, t.ctrl_exec_max_us, t.latency_p99_us,
+        t.missed_ticks, t.overruns, t.estimate_seq, t.safe_entries, t.rejected_total)
