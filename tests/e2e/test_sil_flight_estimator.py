@@ -56,6 +56,10 @@ def test_paper_hil_on_board_estimate_is_as_good_as_the_ground_mekf(tmp_path):
     # used or rejected, and counted
     assert h["mag_used"] + h["mag_rejected"] == 8000
     assert fl["rejected_packets"]["flight"] == 0 and fl["rejected_packets"]["ground"] == 0
+    # the ground's copy of the control law, run on the estimate the ground logged (the flight's,
+    # from its ATTITUDE report), gives the flight controller's torques and theta_hat exactly: the
+    # logged estimate is the one the flight's controller used
+    assert fl["parallel_check"] == {"max_abs_du_Nm": 0.0, "max_abs_dtheta": 0.0}
     # the on-board task's timing is in the flight's timing summary like every task's
     assert fl["flight_timing"]["counters"]["attitude: cycle"]["count"] >= 40001
 
