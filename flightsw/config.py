@@ -355,9 +355,9 @@ class AttitudeConfig:
 
     Noise as the ground's sensor models name it (gyro angle / rate random walk, magnetometer
     nT, sun sensor rad). gate_nis: a vector measurement whose normalised innovation squared is
-    above this is rejected. 64 (8 sigma): the filter's model leaves out the error of the
-    gyro's zero-order hold under angular acceleration, so in slews honest samples exceed the
-    chi-square points (16.27, the 99.9 % point with 3 degrees of freedom, rejected 190 of 8000
+    above this is rejected. 64 (8 sigma): in slews the filter is overconfident (most likely the
+    gyro's zero-order hold under angular acceleration, which its process noise leaves out) and
+    honest samples exceed the chi-square points (16.27, the 99.9 % point with 3 degrees of freedom, rejected 190 of 8000
     honest magnetometer samples in paper-hil; 64 rejects 4; docs/attitude-on-board.md).
     Starved: no new gyro sample for gyro_starved_after_periods control periods -> safe mode
     (REASON_ESTIMATOR_STARVED), left after gyro_recover_after_periods periods with samples.
