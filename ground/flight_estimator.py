@@ -69,6 +69,22 @@ def attitude_config(sc) -> dict:
             "sun_motion": False}
 
 
+def with_attitude_task(cfg, sc):
+    """A FlightConfig with the attitude task after link_in (first, without one) in the control
+    group and the scenario's attitude section (MIL: the task in process)."""
+    import dataclasses
+    from flightsw.config import AttitudeConfig
+    groups = cfg.scheduler.rate_groups
+    i = next(j for j, g in enumerate(groups) if "controller" in g.tasks)
+    tasks = list(groups[i].tasks)
+    tasks.insert(tasks.index("link_in") + 1 if "link_in" in tasks else 0, "attitude")
+    g = dataclasses.replace(groups[i], tasks=tuple(tasks))
+    att = AttitudeConfig(**{**{k: getattr(cfg.attitude, k) for k in AttitudeConfig.__dataclass_fields__},
+                            **{k: tuple(v) if isinstance(v, list) else v for k, v in attitude_config(sc).items()}})
+    return dataclasses.replace(cfg, scheduler=dataclasses.replace(cfg.scheduler, rate_groups=groups[:i] + (g,) + groups[i + 1:]),
+                               attitude=att)
+
+
 class SensorsForFlight:
     """The ground's side of the on-board estimator (see the module docstring)."""
 
@@ -150,6 +166,20 @@ class SensorsForFlight:
                             self.sun_t if self.sun_t >= 0 else 0.0, f3(self.sun), float(t_s),
                             f3(r_N), f3(v_N), f3(guid.sigma_RN), f3(guid.omega_RN_R),
                             f3(guid.domega_RN_R), float(mean_motion_rad_s), valid, int(guid.mode))
+
+    def write(self, sensors, t_s: float, guid, r_N, v_N, mean_motion_rad_s: float) -> None:
+        """The message of t_s into a SensorsPayload, as link_in writes it (MIL: the task in
+        process)."""
+        from flightsw.bench.factories import write_sensors
+        write_sensors(sensors, self.message(t_s, guid, r_N, v_N, mean_motion_rad_s))
+
+    def attitude_error_deg(self, est, x) -> float:
+        """Angle between the estimate's attitude and the truth's (nan while it is not valid)."""
+        if not est.valid:
+            return math.nan
+        from flightsw.control.mrp import subtract
+        e = subtract(np.asarray(est.sigma_BN, float), np.asarray(x[3:6], float))
+        return math.degrees(4.0 * math.atan(math.sqrt(float(e @ e))))
 
     def send(self, link, t_s: float, guid, r_N, v_N, mean_motion_rad_s: float, lockstep: bool) -> int:
         return link.send_sensors(self.message(t_s, guid, r_N, v_N, mean_motion_rad_s), lockstep=lockstep)

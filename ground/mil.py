@@ -128,17 +128,34 @@ def phi_of(fault_task, n: int):
     return None
 
 
-def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | None = None) -> MilResult:
-    """Run one scenario (:class:`ground.scenario.Scenario`) to its duration."""
+def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | None = None,
+            estimator: str = "truth", seed: int = 0) -> MilResult:
+    """Run one scenario (:class:`ground.scenario.Scenario`) to its duration.
+
+    ``estimator="flight"``: the flight's attitude task runs in this process before the control
+    law, on the samples of the ground's sensor models (ground/flight_estimator.py, ``seed``),
+    in place of the truth copy into the estimate; ``estimation_error`` of the result is its
+    attitude error against the truth (deg: RMS, max, RMS in eclipse)."""
     sat = sc.satellite
     n = sat.n_wheels
     cfg = sc.flight
     dt = cfg.scheduler.control_period_s
     steps = int(round(sc.file.duration_s / dt))
     clock = SimClock()
-    topo = topology.build(cfg, clock, structlog.get_logger("groundsim.mil"), tasks=topology.CONTROL_LAW_TASKS)
+    on_board = estimator == "flight"
+    names = topology.CONTROL_LAW_TASKS
+    if on_board:
+        from ground.flight_estimator import SensorsForFlight, with_attitude_task
+        cfg = with_attitude_task(cfg, sc)
+        names = ("attitude",) + names
+    elif estimator != "truth":
+        raise ValueError(f"MIL estimator {estimator!r}: truth or flight")
+    topo = topology.build(cfg, clock, structlog.get_logger("groundsim.mil"), tasks=names)
     ports = topo.ports
     ctl_task, fi_task, cc_task = (topo.tasks[name] for name in topology.CONTROL_LAW_TASKS)
+    att_task = topo.tasks.get("attitude")
+    feed = SensorsForFlight(sc, seed=seed, dt_s=dt) if on_board else None
+    att_err = np.full(steps + 1, np.nan) if on_board else None
     fault_task = fi_task
 
     prop = Propagator(sat.J(), sat.G(), sat.wheels.inertia_kg_m2, sat.initial_state(),
@@ -173,17 +190,23 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
         orbit_rv(t, el, r_N, v_N)
         guid.update(t, r_N, v_N)
         effects.update(prop, r_N)
-        # link-equivalent: truth -> ports
         seq += 1
-        est.t_sample_s = t; est.t_publish_s = t; est.seq[0] = seq; est.mode = guid.mode
-        est.omega_BN_B[:] = x[0:3]
-        est.sigma_BN[:] = x[3:6]
-        est.sigma_RN[:] = guid.sigma_RN
-        est.omega_RN_R[:] = guid.omega_RN_R
-        est.domega_RN_R[:] = guid.domega_RN_R
-        np.multiply(r_N, 1.0 / math.sqrt(r_N[0] * r_N[0] + r_N[1] * r_N[1] + r_N[2] * r_N[2]),
-                    out=est.r_hat_N)                  # the orbit, for the gravity-gradient term
-        est.mean_motion_rad_s = mean_motion
+        if on_board:        # sensors -> the flight's attitude task -> ports.estimate
+            feed.update(t, x, r_N)
+            feed.write(ports.sensors, t, guid, r_N, v_N, mean_motion)
+            att_task.step(t)
+            att_err[k] = feed.attitude_error_deg(est, x)
+        else:
+            # link-equivalent: truth -> ports
+            est.t_sample_s = t; est.t_publish_s = t; est.seq[0] = seq; est.mode = guid.mode
+            est.omega_BN_B[:] = x[0:3]
+            est.sigma_BN[:] = x[3:6]
+            est.sigma_RN[:] = guid.sigma_RN
+            est.omega_RN_R[:] = guid.omega_RN_R
+            est.domega_RN_R[:] = guid.domega_RN_R
+            np.multiply(r_N, 1.0 / math.sqrt(r_N[0] * r_N[0] + r_N[1] * r_N[1] + r_N[2] * r_N[2]),
+                        out=est.r_hat_N)                  # the orbit, for the gravity-gradient term
+            est.mean_motion_rad_s = mean_motion
         ws.speed_rad_s[:] = x[6:]
         ws.t_sample_s[:] = t; ws.t_publish_s = t
         ctl_task.step(t)
@@ -207,8 +230,24 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
     errors = topo.ctx.close_all()
     if errors:
         raise RuntimeError("closing the control-law tasks: " + "; ".join(errors))
+    extra = {}
+    if on_board:
+        from ground.sil_report import _in_eclipse
+        ecl = _in_eclipse(sc, ts.col("time_s"))
+        e = {"attitude_rms_deg": float(np.sqrt(np.nanmean(att_err ** 2))),
+             "attitude_max_deg": float(np.nanmax(att_err))}
+        if ecl is not None and ecl.any():
+            e["attitude_rms_eclipse_deg"] = float(np.sqrt(np.nanmean(att_err[ecl] ** 2)))
+        at = ports.attitude_tlm
+        extra = {"estimator": "flight", "estimation_error": e,
+                 "estimator_health": {"mag_used": int(at.mag_used), "mag_rejected": int(at.mag_rejected),
+                                      "sun_used": int(at.sun_used), "sun_rejected": int(at.sun_rejected),
+                                      "starved_entries": int(at.starved_entries),
+                                      "diverged_entries": int(at.diverged_entries),
+                                      "safe_entries": int(ports.system.safe_entries)}}
     return MilResult(ts=ts, wall_time_s=wall, realtime_ratio=sc.file.duration_s / wall,
-                     switch_times_s=guid.switch_times_s, prop=prop, phi_exposed=phi_src is not None)
+                     switch_times_s=guid.switch_times_s, prop=prop, phi_exposed=phi_src is not None,
+                     **extra)
 
 
 def _phi_from_ratio(u_cmd, u_app, enabled, phi):

@@ -32,7 +32,8 @@ def run_mil_mode(sc, args) -> dict:
         import dataclasses
         sc = dataclasses.replace(sc, file=dataclasses.replace(
             sc.file, duration_s=min(args.duration, sc.file.duration_s)))
-    res = run_mil(sc, quiet=args.quiet)
+    res = run_mil(sc, quiet=args.quiet, estimator="flight" if args.estimator == "flight" else "truth",
+                  seed=args.seed)
     base = None
     if sc.file.baseline and not args.no_baseline:
         bsc = with_controller(sc, gamma=0.0, k_icl=0.0)
@@ -41,6 +42,13 @@ def run_mil_mode(sc, args) -> dict:
                      baseline=base, make_plots=not args.no_plots)
     if not res.phi_exposed:
         m["note"] = "truth phi reconstructed from applied/commanded torque"
+    if getattr(res, "estimator", None) == "flight":      # the attitude task ran in process
+        import json
+        for k in ("estimator", "estimation_error", "estimator_health"):
+            m[k] = getattr(res, k)
+        p = Path(args.out) / "metrics.json"
+        p.write_text(json.dumps({**json.loads(p.read_text()), **{k: m[k] for k in
+                                 ("estimator", "estimation_error", "estimator_health")}}, indent=2) + "\n")
     return m
 
 
@@ -145,7 +153,8 @@ def main(argv: list[str]) -> int:
                    help="HIL-c: the ground's controller copy drives until this time, then the flight's")
     g.add_argument("--estimator", default="mekf", choices=["mekf", "truth", "flight"],
                    help="mekf: the ground's MEKF sends ESTIMATEs (default); flight: the ground sends "
-                        "SENSORS and the flight's attitude task estimates on board; truth: the true state")
+                        "SENSORS and the flight's attitude task estimates on board (MIL: the task in "
+                        "process); truth: the true state (MIL runs on the truth unless flight)")
     g.add_argument("--sensor-fault", action="append", default=[], metavar="FAULT",
                    help="--estimator flight: gyro-outage:FROM:TO (no gyro sample sent) or "
                         "mag-stuck:FROM (the magnetometer repeats its last vector); repeatable")
@@ -184,10 +193,6 @@ def main(argv: list[str]) -> int:
         return 2
     if args.sensor_fault and args.estimator != "flight":
         print("error: --sensor-fault: only with --estimator flight (the ground sends the sensors' samples)",
-              file=sys.stderr)
-        return 2
-    if args.estimator == "flight" and args.mode == "mil":
-        print("error: --estimator flight: for --mode sil or hil (MIL runs the control law on the truth)",
               file=sys.stderr)
         return 2
     if args.sensor_fault:

@@ -109,7 +109,6 @@ def test_stuck_magnetometer_rejected_counted_and_estimate_within_bound(tmp_path)
     (["--estimator", "flight", "--sensor-fault", "gyro-outage:9:3"], "expected gyro-outage:FROM:TO"),
     (["--estimator", "flight", "--sensor-fault", "mag-stuck:x"], "numbers expected"),
     (["--sensor-fault", "mag-stuck:3"], "only with --estimator flight"),
-    (["--mode", "mil", "--estimator", "flight"], "for --mode sil or hil"),
 ])
 def test_bad_estimator_options_are_exit_2_with_the_reason(tmp_path, args, says):
     r = groundsim("run", *args, "--out", str(tmp_path / "run"), "--quiet")
