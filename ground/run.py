@@ -32,7 +32,8 @@ def run_mil_mode(sc, args) -> dict:
         import dataclasses
         sc = dataclasses.replace(sc, file=dataclasses.replace(
             sc.file, duration_s=min(args.duration, sc.file.duration_s)))
-    res = run_mil(sc, quiet=args.quiet)
+    res = run_mil(sc, quiet=args.quiet, estimator="flight" if args.estimator == "flight" else "truth",
+                  seed=args.seed)
     base = None
     if sc.file.baseline and not args.no_baseline:
         bsc = with_controller(sc, gamma=0.0, k_icl=0.0)
@@ -41,6 +42,13 @@ def run_mil_mode(sc, args) -> dict:
                      baseline=base, make_plots=not args.no_plots)
     if not res.phi_exposed:
         m["note"] = "truth phi reconstructed from applied/commanded torque"
+    if getattr(res, "estimator", None) == "flight":      # the attitude task ran in process
+        import json
+        for k in ("estimator", "estimation_error", "estimator_health"):
+            m[k] = getattr(res, k)
+        p = Path(args.out) / "metrics.json"
+        p.write_text(json.dumps({**json.loads(p.read_text()), **{k: m[k] for k in
+                                 ("estimator", "estimation_error", "estimator_health")}}, indent=2) + "\n")
     return m
 
 
@@ -64,7 +72,7 @@ def run_sil_mode(sc, args) -> dict:
                       emulator=_emulator_choice(sc, args.emulator), live=args.live,
                       live_rate_hz=args.live_rate, listen=args.listen, speed_filter_s=args.speed_filter_s,
                       wheel_model=args.wheel_model or sc.file.wheel_model_path,
-                      emulator_process=args.emulator_process)
+                      emulator_process=args.emulator_process, sensor_faults=tuple(args.sensor_fault))
     if opts.emulator not in (None, "builtin") and opts.flight is None:
         # a bad truth file (--emulator or the scenario's) is found here, before any folder,
         # key or process exists
@@ -143,7 +151,13 @@ def main(argv: list[str]) -> int:
                         "(default 0.3 s)")
     g.add_argument("--takeover-s", type=float, default=0.0,
                    help="HIL-c: the ground's controller copy drives until this time, then the flight's")
-    g.add_argument("--estimator", default="mekf", choices=["mekf", "truth"])
+    g.add_argument("--estimator", default="mekf", choices=["mekf", "truth", "flight"],
+                   help="mekf: the ground's MEKF sends ESTIMATEs (default); flight: the ground sends "
+                        "SENSORS and the flight's attitude task estimates on board (MIL: the task in "
+                        "process); truth: the true state (MIL runs on the truth unless flight)")
+    g.add_argument("--sensor-fault", action="append", default=[], metavar="FAULT",
+                   help="--estimator flight: gyro-outage:FROM:TO (no gyro sample sent) or "
+                        "mag-stuck:FROM (the magnetometer repeats its last vector); repeatable")
     g.add_argument("--flight", default=None, help="HOST:PORT of a running flightsw (real HIL)")
     g.add_argument("--key-file", default=None, help="with --flight: the pre-shared link key")
     g.add_argument("--listen", default=None, metavar="HOST:PORT",
@@ -177,6 +191,17 @@ def main(argv: list[str]) -> int:
         print("error: --emulator-process: only with --mode sil (the service and its drives started here), "
               "not with --flight", file=sys.stderr)
         return 2
+    if args.sensor_fault and args.estimator != "flight":
+        print("error: --sensor-fault: only with --estimator flight (the ground sends the sensors' samples)",
+              file=sys.stderr)
+        return 2
+    if args.sensor_fault:
+        from ground.flight_estimator import SensorFaults
+        try:
+            SensorFaults.parse(args.sensor_fault)
+        except ValueError as e:
+            print(f"error: --sensor-fault: {e}", file=sys.stderr)
+            return 2
     if args.progress_every is not None:
         if not args.progress_every >= 0:
             print(f"error: --progress-every: must be >= 0, got {args.progress_every}", file=sys.stderr)
