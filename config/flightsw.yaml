@@ -74,6 +74,7 @@ wheels:                        # EPOS4 Compact 50/5 CAN + EC 60 flat, one node p
   bringup_timeout_s: 2.0       # bound of each bring-up step (boot-up, SDO, NMT, CiA 402)
   max_fault_resets: 3          # bounded fault-reset retries, then the wheel stays unavailable
   calibration: []              # per node: {node_id, speed_scale, current_scale, current_offset_A}
+  on_wheel_lost: continue      # a wheel lost (wheel_lost event): continue on the others | safe_mode (held until back)
 
 controller:                    # the adaptive ICL law (DESIGN section 2); the seed's HIL set-up
   inertia_kg_m2: [[0.30, 0, 0], [0, 0.42, 0], [0, 0, 0.42]]

@@ -217,6 +217,10 @@ class WheelsConfig:
     quick_stop_decel_rad_s2: float = field(default=500.0, metadata=rng(gt=0))
     max_fault_resets: int = field(default=3, metadata=rng(ge=0))
     calibration: tuple[WheelCalibrationConfig, ...] = ()
+    # what the flight does when a wheel becomes unavailable (wheel_lost event): continue on the
+    # remaining wheels (the ICL law sees that wheel deliver nothing), or safe mode, held until
+    # every wheel is back (flightsw.modes, REASON_WHEEL_LOST)
+    on_wheel_lost: Literal["continue", "safe_mode"] = "continue"
 
     def validate(self):
         if len(self.directions) != len(self.node_ids):

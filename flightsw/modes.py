@@ -14,6 +14,9 @@ What a reason does (the table :data:`POLICY`, one line per reason):
   called (they hold on the flag: the controller outputs zero, command conversion holds the
   wheels), and it is left by ``request_nominal(REASON_STALE_ESTIMATE)`` while it is still the
   reason.
+- ``REASON_WHEEL_LOST`` — *held*, as a stale estimate: the wheel task asks for it when a wheel
+  becomes unavailable and ``wheels.on_wheel_lost`` is ``safe_mode`` (the default,
+  ``continue``, goes on with the remaining wheels), and leaves it when every wheel is back.
 - ``REASON_TASK_EXCEPTION`` — *latched*: the reason is set even over a held safe mode (which
   is then no longer left by the link), and every registered task's ``enter_safe()`` is called
   once per safe episode (the first latched request of the episode; later ones are only
@@ -45,6 +48,7 @@ R = SystemStatePayload
 #:            calls every task's enter_safe(), left by request_nominal(reason))
 POLICY: dict[int, tuple[bool, bool, bool, bool]] = {
     R.REASON_STALE_ESTIMATE: (True, False, False, True),      # held: tasks hold on the flag
+    R.REASON_WHEEL_LOST: (True, False, False, True),          # held, as a stale estimate
     R.REASON_TASK_EXCEPTION: (True, True, True, False),       # latched
     R.REASON_SHUTDOWN: (False, False, True, False),           # the stop: not an entry
 }

@@ -56,12 +56,20 @@ class EstimatePayload:
         self.mean_motion_rad_s = 0.0
 
 
+#: why a wheel became unavailable (the ``cause`` of a ``wheel_lost`` event; the code in
+#: ``WheelStatePayload.loss_cause`` and in the telemetry): its heartbeat stopped, its TxPDOs
+#: stopped answering the SYNCs, the bus itself failed, the drive faulted or left Operation enabled
+LOSS_CAUSES = ("none", "heartbeat", "pdo_timeout", "bus_error", "drive_fault")
+CAUSE_NONE, CAUSE_HEARTBEAT, CAUSE_PDO_TIMEOUT, CAUSE_BUS_ERROR, CAUSE_DRIVE_FAULT = range(5)
+
+
 class WheelStatePayload:
     """Wheel task -> controller, command conversion, flight_log, link_out: measured wheel states
     in SI, spin-sign corrected; ``available`` False: node lost, faulted or not yet heard from
-    (command conversion zeroes that wheel's command)."""
+    (command conversion zeroes that wheel's command); ``loss_count``: how many times the wheel
+    was lost so far (mod 256), ``loss_cause``: the cause of the last loss (LOSS_CAUSES)."""
     __slots__ = ("n", "t_sample_s", "t_publish_s", "speed_rad_s", "current_A", "statusword",
-                 "available", "age_s")
+                 "available", "age_s", "loss_count", "loss_cause")
 
     def __init__(self, n: int):
         self.n = n
@@ -72,6 +80,8 @@ class WheelStatePayload:
         self.statusword = np.zeros(n, dtype=np.uint16)
         self.available = np.zeros(n, dtype=np.bool_)
         self.age_s = np.full(n, np.inf)
+        self.loss_count = np.zeros(n, dtype=np.uint8)
+        self.loss_cause = np.zeros(n, dtype=np.uint8)
 
 
 class TorquePayload:
@@ -152,6 +162,7 @@ class SystemStatePayload:
     REASON_STALE_ESTIMATE = 1
     REASON_TASK_EXCEPTION = 2
     REASON_SHUTDOWN = 3
+    REASON_WHEEL_LOST = 4        # a wheel became unavailable and wheels.on_wheel_lost is safe_mode
 
     def __init__(self):
         self.safe_mode = False

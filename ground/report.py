@@ -31,6 +31,13 @@ Metric definitions (all computed from ``timeseries.csv``; t_end = scenario durat
   < 0.05 (0.01) for every degraded wheel until t_end.
 - ``max_abs_torque_Nm`` (commanded, all wheels, whole run) next to the wheel limit.
 - ``wall_time_s``, ``realtime_ratio`` (simulated s per wall s) of the MIL loop.
+- ``wheel_outages`` (SIL/HIL): ``[{wheel, from_s, to_s, cause, recovered}]``, the periods the
+  flight's telemetry said a wheel was unavailable (:mod:`ground.wheel_outages`). The health
+  metrics above leave those rows of that wheel out: the error means, the degraded/healthy
+  split (a wheel's truth phi at its last row outside an outage) and the "within" times. A run
+  with an outage has ``status`` ``degraded``, and summary.md names the outages.
+- ``status``: ``completed``, ``degraded`` (a wheel outage), ``interrupted`` (SIGINT/SIGTERM:
+  the report of the periods run until then), ``flight_exited``.
 """
 from __future__ import annotations
 
@@ -56,7 +63,12 @@ def _first_persistent(t, ok):
 
 def compute_metrics(ts: TimeSeries, lambda_bar: float, settle_s: float, switch_times_s,
                     duration_s: float, baseline: TimeSeries | None = None,
-                    max_torque_Nm: float | None = None) -> dict:
+                    max_torque_Nm: float | None = None, exclude=None) -> dict:
+    """``exclude``: (rows, n) bool, the rows of each wheel the health metrics leave out (its
+    outages, :func:`ground.wheel_outages.outage_mask`); None or all False: every row."""
+    if exclude is not None and np.any(exclude):
+        return _metrics_without(ts, lambda_bar, settle_s, switch_times_s, duration_s, baseline,
+                                max_torque_Nm, np.asarray(exclude, bool))
     t = ts.col("time_s")
     lam = ts.col("lambda_min")
     th = ts.cols("theta_hat")
@@ -121,6 +133,45 @@ def compute_metrics(ts: TimeSeries, lambda_bar: float, settle_s: float, switch_t
     return m
 
 
+def _metrics_without(ts, lambda_bar, settle_s, switch_times_s, duration_s, baseline, max_torque_Nm,
+                     exclude) -> dict:
+    """compute_metrics with each wheel's ``exclude`` rows left out of the health metrics."""
+    m = compute_metrics(ts, lambda_bar, settle_s, switch_times_s, duration_s, baseline, max_torque_Nm)
+    t = ts.col("time_s")
+    th = ts.cols("theta_hat")
+    phi = ts.cols("phi")
+    keep = ~exclude
+    n = phi.shape[1]
+    # degraded: the truth at the wheel's last row outside an outage (none: not judged, healthy)
+    phi_end = np.ones(n)
+    for i in range(n):
+        rows = np.nonzero(keep[:, i])[0]
+        if rows.size:
+            phi_end[i] = phi[rows[-1], i]
+    deg = phi_end < 1.0 - 1e-9
+    err = np.where(keep, 100.0 * np.abs(th - phi), np.nan)
+    w = t >= m["window_start_s"]
+    m["degraded_wheels"] = [int(i + 1) for i in np.nonzero(deg)[0]]
+
+    def mean(a):
+        a = a[np.isfinite(a)]
+        return float(a.mean()) if a.size else None
+    if w.any():
+        m["mean_error_degraded_pct"] = mean(err[w][:, deg]) if deg.any() else None
+        m["mean_error_healthy_pct"] = mean(err[w][:, ~deg]) if (~deg).any() else None
+        m["mean_error_per_wheel_pct"] = [mean(err[w][:, i]) for i in range(n)]
+    for tol, key in ((0.05, "degraded_within_0p05_time_s"), (0.01, "degraded_within_0p01_time_s")):
+        if not deg.any():
+            m[key] = None
+            continue
+        ok = np.all((np.abs(th - phi) < tol)[:, deg] | exclude[:, deg], axis=1)
+        judged = np.any(keep[:, deg], axis=1)
+        m[key] = _first_persistent(t[judged], ok[judged])
+    m["max_torque_degraded_pct"] = m["max_torque_degraded_pct_per_wheel"] = None   # (MIL baseline only)
+    m["health_metrics_exclude"] = "wheel outages (wheel_outages)"
+    return m
+
+
 def not_applicable(m: dict, mode: str = "mil") -> dict:
     """For each metric that is null, the reason it does not apply to this run (shown instead
     of a bare None/dash by the CLI and summary.md)."""
@@ -170,7 +221,9 @@ def summary_markdown(name: str, description: str, metrics: dict, reference: dict
         v = metrics.get(key)
         return f"not applicable ({na[key]})" if v is None and key in na else _fmt(v)
 
-    out = [f"# {name}", "", description, "", f"Truth effects: {effects}", "",
+    out = [f"# {name}", "", description, ""]
+    out += status_lines(metrics)
+    out += [f"Truth effects: {effects}", "",
            "## Journal table 3 metrics (definitions: `ground/report.py` docstring)", "",
            f"Metric window: from {_fmt(metrics.get('window_start_s'))} s to the end of the run.", ""]
     if has_paper:
@@ -198,6 +251,27 @@ def summary_markdown(name: str, description: str, metrics: dict, reference: dict
             f"{_fmt(metrics.get('realtime_ratio'), '{:.0f}')}×",
             ""]
     return "\n".join(out)
+
+
+def status_lines(metrics: dict) -> list[str]:
+    """summary.md's word on how the run ended, unless it simply completed: degraded (the wheel
+    outages named), interrupted (by which signal, at what time), the flight exited."""
+    from ground.wheel_outages import describe
+    st = metrics.get("status")
+    out = []
+    if st == "interrupted":
+        out.append(f"**Status: interrupted** by {metrics.get('interrupted_by', 'a signal')} at "
+                   f"t = {_fmt(metrics.get('time_reached_s'))} s of the planned "
+                   f"{_fmt(metrics.get('planned_duration_s'))} s: the results below are those of the "
+                   f"periods run until then.")
+    elif st == "degraded":
+        out.append("**Status: degraded**: the run went to its end, but with wheel outages.")
+    elif st == "flight_exited":
+        out.append(f"**Status: flight_exited**: the flight service exited (code "
+                   f"{metrics.get('flight_exit_code')}) before the end of the run.")
+    if metrics.get("wheel_outages"):
+        out.append(f"Wheel outages (the health metrics leave them out): {describe(metrics['wheel_outages'])}.")
+    return out + [""] if out else []
 
 
 def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries | None = None,
@@ -271,11 +345,22 @@ def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries
 
 def write_report(out_dir: str | Path, sc, ts: TimeSeries, wall_time_s: float, realtime_ratio: float,
                  switch_times_s, baseline: TimeSeries | None = None, make_plots: bool = True,
-                 mode: str = "mil") -> dict:
+                 mode: str = "mil", status: dict | None = None, wheel_outages: list | None = None) -> dict:
+    """``status``: keys that say how the run ended (``status``, ``interrupted_by``, ...), put in
+    the metrics before summary.md is written; ``wheel_outages``: the SIL run's, left out of the
+    health metrics."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    exclude = None
+    if wheel_outages:
+        from ground.wheel_outages import outage_mask
+        exclude = outage_mask(ts.col("time_s"), wheel_outages, ts.n)
     m = compute_metrics(ts, sc.controller.lambda_bar, sc.file.metrics.settle_s, switch_times_s,
-                        sc.file.duration_s, baseline, sc.satellite.wheels.max_torque_Nm)
+                        sc.file.duration_s, baseline, sc.satellite.wheels.max_torque_Nm, exclude=exclude)
+    if wheel_outages is not None:
+        m["wheel_outages"] = list(wheel_outages)
+    if status:
+        m.update(status)
     m["wall_time_s"] = float(wall_time_s)
     m["realtime_ratio"] = float(realtime_ratio)
     m["scenario"] = sc.file.name

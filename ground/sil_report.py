@@ -19,7 +19,8 @@ Adds to the MIL report (:func:`ground.report.write_report`, same metrics and plo
   µs), ``flight_exit_code``, ``answer_latency_ms`` (wall time from sending an estimate to
   the arrival of its answer at the ground's socket, the kernel's receive time stamp, in
   lockstep; to the end of the period's receive window under real-time pacing: median,
-  p99, max).
+  p99, max), ``flight_wheel_events`` (the flight's own ``wheel_lost`` / ``wheel_recovered``
+  events from its log: wheel, node, t_s, cause; SIL only, where the service's log is ours).
 - plots: ``wheel_speeds_sil.png`` (commanded, simulated, measured), ``estimation_error.png``,
   ``timing_histogram.png`` (controller execution time per control step as reported in the
   telemetry, and the round-trip answer latency).
@@ -107,6 +108,8 @@ def sil_metrics(res, sc) -> dict:
         "flight_timing": ({k: v for k, v in timing.items() if k in ("counters", "ticks", "missed_ticks", "slips")}
                           if timing else None),
         "duration_s": float(t[-1]) if t.size else 0.0,
+        "flight_wheel_events": [{k: ev.get(k) for k in ("event", "wheel", "node", "t_s", "cause") if k in ev}
+                                for ev in res.flight_events if ev.get("event") in ("wheel_lost", "wheel_recovered")],
     }
     return m
 
@@ -213,6 +216,12 @@ def _na(m: dict, key: str):
     return v
 
 
+def _outages(m: dict) -> str:
+    from ground.wheel_outages import describe
+    o = m.get("wheel_outages")
+    return describe(o) if o else "none"
+
+
 def _markdown(m: dict) -> str:
     e = m["estimation_error"]
     seq = m["sequence"]
@@ -232,6 +241,8 @@ def _markdown(m: dict) -> str:
         f"| parallel controller check max abs du / dθ̂ | {m['parallel_check']['max_abs_du_Nm']:.2e} N·m / {m['parallel_check']['max_abs_dtheta']:.2e} |",
         f"| round trip median / p99 | {m['answer_latency_ms']['median']:.2f} / {m['answer_latency_ms']['p99']:.2f} ms |",
         f"| flight service exit code | {m['flight_exit_code']} |",
+        f"| run status | {m.get('status', 'completed')} |",
+        f"| wheel outages | {_outages(m)} |",
         "",
     ]
     return "\n".join(lines)

@@ -28,7 +28,7 @@ ESTIMATE payload (ground -> flight, ESTIMATE_SIZE = 232 bytes in all; VERSION 2)
 (VERSION 1 was 200 bytes: no r_hat_N / mean_motion_rad_s, mode at 160.)
 
 TELEMETRY payload (flight -> ground, sized for N_MAX = 6 wheels, N carried, rest zero;
-TELEMETRY_SIZE = 528 bytes)::
+TELEMETRY_SIZE = 544 bytes)::
 
     32 f64 t_sim_s (sim time of the estimate answered); 40 f64 t_flight_s (tick time);
     48 u16 n; 50 u16 available mask (bit i = wheel i); 52 u16 safe_mode; 54 u16 safe_reason;
@@ -37,7 +37,10 @@ TELEMETRY_SIZE = 528 bytes)::
     344 f64[6] theta_hat; 392 f64 lambda_min; 400 f64[3] residual_Nm; 424 f64[3] sigma_BR;
     448 f64 ctrl_exec_last_us; 456 f64 ctrl_exec_max_us; 464 f64 latency_p99_us;
     472 u32 missed_ticks; 476 u32 overruns; 480 u64 estimate_seq (seq of the estimate answered);
-    488 u32 safe_entries; 492 u32 rejected_total (link packets rejected so far)
+    488 u32 safe_entries; 492 u32 rejected_total (link packets rejected so far);
+    496 u8[6] wheel_loss_count (per wheel: times it became unavailable, mod 256);
+    502 u8[6] wheel_loss_cause (per wheel: the last loss's cause, flightsw.ports.LOSS_CAUSES);
+    508 u32 reserved (0)
 
 Two implementations of the same bytes:
 
@@ -74,7 +77,7 @@ N_MAX = 6
 HEADER_SIZE = 32
 TAG_SIZE = 32
 ESTIMATE_SIZE = 232
-TELEMETRY_SIZE = 528
+TELEMETRY_SIZE = 544
 MAX_DATAGRAM = 2048      # receive buffers: anything longer is still a "wrong size"
 
 # Range checks applied to a decoded ESTIMATE (values beyond are "out_of_range").
@@ -110,7 +113,7 @@ REASON_NAMES = ("accepted", "wrong_size", "bad_magic", "bad_version", "bad_type"
 
 _HEADER_FMT = "<IHHIIQd"
 _EST_FMT = struct.Struct(_HEADER_FMT + "d3d3d3d3d3d3ddII")
-_TLM_FMT = struct.Struct(_HEADER_FMT + "ddHHHH" + "6d" * 7 + "d3d3dddd" + "IIQII")
+_TLM_FMT = struct.Struct(_HEADER_FMT + "ddHHHH" + "6d" * 7 + "d3d3dddd" + "IIQII" + "6B6BI")
 assert _EST_FMT.size == ESTIMATE_SIZE - TAG_SIZE, _EST_FMT.size
 assert _TLM_FMT.size == TELEMETRY_SIZE - TAG_SIZE, _TLM_FMT.size
 
@@ -150,6 +153,8 @@ TB_OVERRUNS = 476
 TB_EST_SEQ = 480
 TB_SAFE_ENTRIES = 488
 TB_REJECTED = 492
+TB_LOSS_COUNT = 496       # u8[N_MAX]
+TB_LOSS_CAUSE = 502       # u8[N_MAX]
 
 
 # ----------------------------------------------------------------------------------------
@@ -601,6 +606,8 @@ class Telemetry:
     estimate_seq: int
     safe_entries: int
     rejected_total: int
+    wheel_loss_count: tuple = ()      # per wheel (n): times it became unavailable, mod 256
+    wheel_loss_cause: tuple = ()      # per wheel (n): the last loss's cause code (LOSS_CAUSES)
 
 
 def pack_estimate(buf, est: Estimate, *, key_id: int, seq: int, timestamp_s: float) -> None:
@@ -656,7 +663,8 @@ def telemetry_from_values(v: tuple) -> Telemetry:
         current_cmd_A=arrs[5, :n], theta_hat=arrs[6, :n], lambda_min=q[0],
         residual_Nm=np.array(q[1:4]), sigma_BR=np.array(q[4:7]), ctrl_exec_last_us=q[7],
         ctrl_exec_max_us=q[8], latency_p99_us=q[9], missed_ticks=q[10], overruns=q[11],
-        estimate_seq=q[12], safe_entries=q[13], rejected_total=q[14])
+        estimate_seq=q[12], safe_entries=q[13], rejected_total=q[14],
+        wheel_loss_count=tuple(q[15:15 + n]), wheel_loss_cause=tuple(q[15 + N_MAX:15 + N_MAX + n]))
 
 
 def pack_telemetry(buf, t: Telemetry, *, key_id: int, seq: int, timestamp_s: float) -> None:
@@ -673,4 +681,5 @@ def pack_telemetry(buf, t: Telemetry, *, key_id: int, seq: int, timestamp_s: flo
         *six(t.speed_rad_s), *six(t.current_A), *six(t.torque_cmd_Nm), *six(t.torque_applied_Nm),
         *six(t.velocity_cmd_rad_s), *six(t.current_cmd_A), *six(t.theta_hat), t.lambda_min,
         *t.residual_Nm, *t.sigma_BR, t.ctrl_exec_last_us, t.ctrl_exec_max_us, t.latency_p99_us,
-        t.missed_ticks, t.overruns, t.estimate_seq, t.safe_entries, t.rejected_total)
+        t.missed_ticks, t.overruns, t.estimate_seq, t.safe_entries, t.rejected_total,
+        *[int(x) for x in six(t.wheel_loss_count)], *[int(x) for x in six(t.wheel_loss_cause)], 0)

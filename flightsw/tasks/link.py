@@ -176,10 +176,10 @@ def _put_n(f, o, a, n):
 
 
 @kernel
-def _fill_wheels(b, f, speed, current, tcmd, tapp, vcmd, ccmd, theta, avail):
+def _fill_wheels(b, f, speed, current, tcmd, tapp, vcmd, ccmd, theta, avail, loss_n, loss_c):
     """The per-wheel part of the telemetry packet (``b``, ``f``: its uint8 and float64 views,
     the endpoint's ``tx_buffer``): n, the availability mask, the seven per-wheel arrays (zero
-    beyond n)."""
+    beyond n), the per-wheel loss counts and causes."""
     n = speed.shape[0]
     wire.put_u16(b, wire.TB_N, n)
     mask = 0
@@ -194,6 +194,9 @@ def _fill_wheels(b, f, speed, current, tcmd, tapp, vcmd, ccmd, theta, avail):
     _put_n(f, wire.T_VEL_CMD, vcmd, n)
     _put_n(f, wire.T_CUR_CMD, ccmd, n)
     _put_n(f, wire.T_THETA, theta, n)
+    for i in range(wire.N_MAX):
+        b[wire.TB_LOSS_COUNT + i] = loss_n[i] if i < n else 0
+        b[wire.TB_LOSS_CAUSE + i] = loss_c[i] if i < n else 0
 
 
 @kernel
@@ -276,7 +279,7 @@ class LinkOutTask:
         ws, tl, dc = p.wheel_state, p.controller_tlm, p.drive_cmd
         _fill_wheels(self._tx, self._txf, ws.speed_rad_s, ws.current_A, p.torque_cmd.u_Nm,
                      p.torque_applied.u_Nm, dc.velocity_rad_s, dc.current_A, tl.theta_hat,
-                     ws.available)
+                     ws.available, ws.loss_count, ws.loss_cause)
         _fill(self._tx, self._txf, tl.residual_Nm, tl.sigma_BR, p.estimate.seq, self.ep.counts,
               p.estimate.t_sample_s, t_s, tl.lambda_min, sysst.safe_mode, sysst.safe_reason,
               exec_last, exec_max, tm.latency_p99_us, tm.missed_ticks, tm.overruns,

@@ -16,6 +16,14 @@ speed/current sampled at it (the
 convention of :func:`flightsw.drivers.epos4.physics.simulate_log`). Columns: ``time_s``, then
 per wheel i: ``rw{i}_cmd_velocity_rad_s`` (velocity mode) or ``rw{i}_cmd_current_A``
 (current mode; in torque mode the torque / K_t), ``rw{i}_velocity_rad_s``, ``rw{i}_current_A``.
+
+Availability events: a cycle in which a wheel's availability changed (rare) logs the driver's
+``wheel_lost`` (``wheel``, ``node``, ``t_s``, ``cause``: heartbeat | pdo_timeout | bus_error |
+drive_fault) and ``wheel_recovered`` events, and applies ``wheels.on_wheel_lost``: ``continue``
+(the remaining wheels go on; command conversion zeroes the lost one's command) or
+``safe_mode`` (held, ``REASON_WHEEL_LOST``, left when every wheel is back). A cycle that raises
+(the bus itself failed: interface gone, hub down) makes every wheel unavailable with cause
+``bus_error``, publishes that, and re-raises (the scheduler's task-exception path).
 """
 from __future__ import annotations
 
@@ -54,8 +62,15 @@ class WheelTask:
     name = "wheels"
 
     def __init__(self, driver: Epos4Driver, drive_cmd, wheel_state, recorder: Recorder | None,
-                 mode: str, torque_constant_Nm_per_A: float, calibration=()):
+                 mode: str, torque_constant_Nm_per_A: float, calibration=(), log=None, modes=None,
+                 on_wheel_lost: str = "continue"):
         self.driver = driver
+        self.log = log                   # structlog logger for the availability events (None: not logged)
+        self.modes = modes               # flightsw.modes.ModeManager (safe_mode policy)
+        if on_wheel_lost not in ("continue", "safe_mode"):
+            raise ValueError(f"on_wheel_lost: continue or safe_mode, got {on_wheel_lost!r}")
+        self.safe_on_loss = on_wheel_lost == "safe_mode" and modes is not None
+        self.wheels_down = 0             # wheels unavailable after having been up (the events' count)
         n = driver.n
         # per-node calibration (WheelsConfig.calibration), identity where not given
         self.speed_scale = np.ones(n)
@@ -97,8 +112,18 @@ class WheelTask:
         else:
             np.copyto(d.cmd, self._src)
         np.copyto(d.enabled, self.drive_cmd.enabled)
-        d.cycle(t_s)
+        try:
+            d.cycle(t_s)
+        except Exception:
+            d.bus_failed(t_s)                 # every wheel unavailable (bus_error), said and shown
+            d.publish(self.wheel_state, t_s)
+            self._availability_events()
+            raise
         d.publish(self.wheel_state, t_s)
+        if d.avail_events:                    # (a list's truth value: no allocation)
+            self._availability_events()
+        if self.wheels_down and self.safe_on_loss and not self.modes.system.safe_mode:
+            self.modes.request_safe(self.modes.system.REASON_WHEEL_LOST)   # (again after another reason left)
         if self.calibrated:
             ws = self.wheel_state
             np.multiply(ws.speed_rad_s, self.speed_scale, out=ws.speed_rad_s)
@@ -113,6 +138,26 @@ class WheelTask:
             rec.commit()
         self._prev_t = t_s
         self._have_prev = True
+
+    def _availability_events(self) -> None:
+        """Log the driver's wheel_lost / wheel_recovered events and apply the policy (rare)."""
+        d = self.driver
+        evs, d.avail_events = d.avail_events, []
+        for ev in evs:
+            self.wheels_down += 1 if ev["event"] == "wheel_lost" else -1
+            if self.log is not None:
+                ev = dict(ev)
+                name = ev.pop("event")
+                ev["policy"] = "safe_mode" if self.safe_on_loss else "continue"
+                ev["wheels_down"] = self.wheels_down
+                (self.log.warning if name == "wheel_lost" else self.log.info)(name, **ev)
+        self.wheels_down = max(self.wheels_down, 0)
+        if self.safe_on_loss:
+            R = self.modes.system
+            if self.wheels_down:
+                self.modes.request_safe(R.REASON_WHEEL_LOST)
+            else:
+                self.modes.request_nominal(R.REASON_WHEEL_LOST)
 
     def enter_safe(self) -> None:
         """Quick stop then disable, driven by the following cycles (non-blocking)."""
@@ -171,7 +216,8 @@ def build(cfg, ports, ctx):
     if hasattr(ctx, "recorders"):
         ctx.recorders.append(rec)
     task = WheelTask(driver, ports.drive_cmd, ports.wheel_state, rec, w.command_mode,
-                     w.torque_constant_Nm_per_A, calibration=w.calibration)
+                     w.torque_constant_Nm_per_A, calibration=w.calibration, log=getattr(ctx, "log", None),
+                     modes=getattr(ctx, "modes", None), on_wheel_lost=w.on_wheel_lost)
 
     def _close():
         if driver.await_answers:          # lockstep with the drives in another process (issue 14)

@@ -5,6 +5,8 @@ scenario (an invalid draw is a failed run, not a crash), runs it in MIL or SIL u
 campaign's wall-time limit, computes the metrics of :mod:`ground.report` and returns a record
 ``{"row": {...}, "trace": {...}}``. It never raises for a run's own failure: the row's
 ``status`` is ``failed`` and ``error`` says why (exception, non-finite result, time limit).
+A SIL run with a wheel outage (:mod:`ground.wheel_outages`) is ``degraded``: its metrics are
+kept (with ``wheel_outages``), ``error`` names the outages, and it meets no criterion.
 
 Before starting, it appends one line ``k pid host`` to ``OUT/attempts.log`` when OUT is
 reachable from the worker (the local pool; a cluster with a shared file system): a count of
@@ -103,7 +105,7 @@ def simulate(camp, k: int, scen: dict, emu: dict | None, sensor_seed: int, workd
         base = None
         if sc.file.baseline:
             base = run_mil(with_controller(sc, gamma=0.0, k_icl=0.0), quiet=True).ts
-        return sc, res.ts, res.wall_time_s, res.switch_times_s, base
+        return sc, res.ts, res.wall_time_s, res.switch_times_s, base, []
     import tempfile
     import yaml
     from ground.sil import SilError, SilOptions, run_sil
@@ -116,7 +118,7 @@ def simulate(camp, k: int, scen: dict, emu: dict | None, sensor_seed: int, workd
             res = run_sil(sc, tmp, opts)
         except SilError as e:
             raise RuntimeError(str(e)) from None
-    return sc, res.ts, res.wall_time_s, res.switch_times_s, None
+    return sc, res.ts, res.wall_time_s, res.switch_times_s, None, list(getattr(res, "wheel_outages", []))
 
 
 def run_one(camp, k: int, out_dir: str | None = None, on_result=None) -> dict:
@@ -138,18 +140,27 @@ def run_one(camp, k: int, out_dir: str | None = None, on_result=None) -> dict:
         row["sensor_seed"] = sensor_seed
         row["params"] = cols
         with _TimeLimit(camp.file.time_limit_s):
-            sc, ts, _, switch_times, base = simulate(camp, k, scen, emu, sensor_seed)
+            sc, ts, _, switch_times, base, outages = simulate(camp, k, scen, emu, sensor_seed)
             if not np.all(np.isfinite(ts.table())):
                 bad = np.nonzero(~np.all(np.isfinite(ts.table()), axis=1))[0][0]
                 raise FloatingPointError(f"non-finite state from t = {float(ts.col('time_s')[bad]):.6g} s")
+            exclude = None
+            if outages:
+                from ground.wheel_outages import outage_mask
+                exclude = outage_mask(ts.col("time_s"), outages, ts.n)
             metrics = compute_metrics(ts, sc.controller.lambda_bar, sc.file.metrics.settle_s, switch_times,
-                                      sc.file.duration_s, base, sc.satellite.wheels.max_torque_Nm)
+                                      sc.file.duration_s, base, sc.satellite.wheels.max_torque_Nm, exclude=exclude)
             trace = _trace(ts)
             result = (sc, ts, _, switch_times, base)
         if not _finite(list(v for v in metrics.values() if isinstance(v, (float, list)))):
             raise FloatingPointError("non-finite metric: " + ", ".join(
                 kk for kk, v in metrics.items() if isinstance(v, (float, list)) and not _finite(v)))
         row["status"] = "ok"
+        if outages:                  # a wheel was lost: recorded as such, and it meets no criterion
+            from ground.wheel_outages import describe
+            metrics["wheel_outages"] = outages
+            row["status"] = "degraded"
+            row["error"] = f"wheel outages: {describe(outages)}"
     except RunTimeLimit:
         row["error"] = f"time limit: run passed time_limit_s = {camp.file.time_limit_s:g} s"
     except Exception as e:          # noqa: BLE001 - a run's own failure is data, the campaign goes on

@@ -24,8 +24,9 @@ from ground.link_client import FlightLink
 NAN, INF = float("nan"), float("inf")
 # header; t_sim, t_flight, n, available mask, safe mode, safe reason; 7 blocks of 6 per-wheel
 # values (speed, current, torque cmd, torque applied, velocity cmd, current cmd, theta_hat);
-# lambda_min, residual (3), sigma_BR (3), exec last/max, latency p99; 5 counters
-TLM = struct.Struct("<IHHIIQd" + "ddHHHH" + "d" * 42 + "d" + "ddd" + "ddd" + "ddd" + "IIQII")
+# lambda_min, residual (3), sigma_BR (3), exec last/max, latency p99; 5 counters; per wheel
+# (6) the loss count and the last loss's cause (u8), a reserved u32
+TLM = struct.Struct("<IHHIIQd" + "ddHHHH" + "d" * 42 + "d" + "ddd" + "ddd" + "ddd" + "IIQII" + "B" * 12 + "I")
 BLOCKS = ("speed", "current", "torque_cmd", "torque_applied", "velocity_cmd", "current_cmd", "theta_hat")
 
 
@@ -44,6 +45,7 @@ def telemetry(secret: bytes, *, seq: int, magic=0x4B4C5752, version=None, ptype=
     for b in BLOCKS:
         vals += list(blocks[b])
     vals += [lam, *residual, 0.01, 0.02, 0.03, 12.0, 30.0, 50.0, 0, 0, seq - 1, 0, 0]
+    vals += [0, 2, 0, 0, 0, 0] + [0, 1, 0, 0, 0, 0] + [0]     # wheel 2 lost twice, last by heartbeat
     body = TLM.pack(*vals)
     data = body + hmac.new(secret if tag_secret is None else tag_secret, body, sha256).digest()
     if size is not None:
@@ -80,6 +82,7 @@ def test_a_good_packet_is_decoded_to_the_values_sent(link):
     assert t.residual_Nm.tolist() == [1e-4, -2e-4, 3e-4]
     assert t.sigma_BR.tolist() == [0.01, 0.02, 0.03]
     assert (t.ctrl_exec_last_us, t.ctrl_exec_max_us, t.latency_p99_us, t.estimate_seq) == (12.0, 30.0, 50.0, 999)
+    assert t.wheel_loss_count == (0, 2, 0) and t.wheel_loss_cause == (0, 1, 0)
 
 
 BAD = [

@@ -5,8 +5,9 @@ Never blocking and never issuing an SDO (bring-up is :mod:`flightsw.drivers.epos
 
 1. drain received frames with ``bus.recv(timeout=0)``: TxPDOs, heartbeats, EMCY; anything
    else is rejected and counted by reason (``rejects``);
-2. supervise: heartbeat lost after 2 producer periods, statusword fault / garbage, EMCY;
-   a lost or faulted wheel is unavailable and its command is zeroed; fault reset is a rising
+2. supervise: heartbeat lost after 2 producer periods, TxPDOs not answering the SYNCs for as
+   long (PDO timeout), statusword fault / garbage, EMCY; a lost or faulted wheel is
+   unavailable and its command is zeroed; fault reset is a rising
    edge of controlword bit 7 sent at most ``max_fault_resets`` times, ``fault_reset_interval_s``
    apart; after a reset the controlword walks the CiA 402 path back to Operation enabled;
 3. write each node's RxPDO into its PREALLOCATED ``can.Message`` (the kernel writes the
@@ -14,6 +15,13 @@ Never blocking and never issuing an SDO (bring-up is :mod:`flightsw.drivers.epos
    the TxPDOs answering it carry the state sampled at it), and the master heartbeat when due;
    a send error (bus error / bus-off) is counted and sending backs off (doubling, capped);
 4. publish SI values (spin sign applied) into a :class:`flightsw.ports.WheelStatePayload`.
+
+Availability is also an event stream: when a wheel that was available stops being so (not
+in a safe stop) the driver records a ``wheel_lost`` event with its cause
+(:data:`flightsw.ports.LOSS_CAUSES`: ``heartbeat``, ``pdo_timeout``, ``drive_fault``;
+``bus_error`` is the wheel task's, when the bus itself raises), and ``wheel_recovered`` when
+it is back. The events go to ``avail_events`` (dicts, built outside the kernel, on the change
+only); ``loss_count`` / ``loss_cause`` count them per wheel for the telemetry.
 
 Every CiA 402 value the kernel uses (states, controlwords) comes from :mod:`cia402`; numba
 freezes the module-level ints below as compile-time constants, so naming them costs nothing.
@@ -34,6 +42,8 @@ from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.sync import SYNC_COB_ID
 from flightsw.kernels import Layout, kernel
 from flightsw.nbptr import carray, p_u8 as _p_u8
+from flightsw.ports import (CAUSE_BUS_ERROR, CAUSE_DRIVE_FAULT, CAUSE_HEARTBEAT, CAUSE_PDO_TIMEOUT,
+                            LOSS_CAUSES)
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 _S_U16 = struct.Struct("<H")
@@ -70,6 +80,8 @@ B_LOST = STATE_FLAGS.field("lost", "n")
 B_FAULTED = STATE_FLAGS.field("faulted", "n")
 B_PULSE = STATE_FLAGS.field("reset_pulse", "n")       # a fault-reset edge is due
 B_RECOV = STATE_FLAGS.field("_recovering", "n")       # faulted since the last Operation enabled
+B_PDO_STALE = STATE_FLAGS.field("pdo_stale", "n")     # the last SYNCs went unanswered (PDO timeout)
+B_AV_CHANGED = STATE_FLAGS.field("_avail_changed", "n")   # availability changed in this cycle
 STATE_I64 = Layout("EPOS4 driver counters", dtype=np.int64)
 I_RESETS = STATE_I64.field("fault_resets", "n")       # fault resets sent since Operation enabled
 I_LOST_N = STATE_I64.field("lost_count", "n")
@@ -83,6 +95,7 @@ def state_blocks(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 _F_LOST = 1
 _F_FAULT = 2
+_F_AVAIL = 4              # a wheel's availability changed (outside a safe stop)
 _MODE_VELOCITY, _MODE_TORQUE, _MODE_CURRENT = 0, 1, 2
 # CiA 402 states (cia402.State) and controlwords (cia402.CW_*) as plain ints for the kernel
 _N_STATES = len(State)
@@ -116,10 +129,12 @@ _GARBAGE_STATES = (int(State.UNKNOWN), int(State.NOT_READY_TO_SWITCH_ON))
 
 
 @kernel
-def _cycle_kernel(f64, flags, i64, state, sw, msgs, cwtab, counters, t, hb_limit, reset_interval,
-                  max_resets, safe, sending, mode, kt, rated, vmax):
+def _cycle_kernel(f64, flags, i64, state, sw, msgs, cwtab, counters, t, t_sync, hb_limit,
+                  reset_interval, max_resets, safe, sending, mode, kt, rated, vmax):
     """Supervise every node and write its RxPDO payload (``msgs``: the frames' bytearray
-    addresses); returns the _F_* flags of state changes. ``counters[0]`` counts the cycles."""
+    addresses); returns the _F_* flags of state changes. ``counters[0]`` counts the cycles.
+    ``t_sync``: the last SYNC sent (its answers are in); a node whose last answered SYNC is
+    more than ``hb_limit`` older has timed out (PDO timeout)."""
     n = f64.shape[1]
     cmd = f64[F_CMD]
     direc = f64[F_DIR]
@@ -133,6 +148,9 @@ def _cycle_kernel(f64, flags, i64, state, sw, msgs, cwtab, counters, t, hb_limit
     faulted_a = flags[B_FAULTED]
     pulse = flags[B_PULSE]
     recov = flags[B_RECOV]
+    stale_a = flags[B_PDO_STALE]
+    changed = flags[B_AV_CHANGED]
+    t_sample = f64[F_T_SAMPLE]
     resets = i64[I_RESETS]
     lost_n = i64[I_LOST_N]
     fault_n = i64[I_FAULT_N]
@@ -155,7 +173,14 @@ def _cycle_kernel(f64, flags, i64, state, sw, msgs, cwtab, counters, t, hb_limit
         if recov[i] != 0 and st == _S_OE:
             recov[i] = 0
             resets[i] = 0                 # back in Operation enabled: the retry budget is restored
-        ok = (not lost) and st == _S_OE and not safe
+        # (a node never heard from, t_sample -inf, is not "timed out": bring-up decides it)
+        stale = t_sample[i] != -np.inf and (t_sync - t_sample[i]) > hb_limit
+        stale_a[i] = 1 if stale else 0
+        ok = (not lost) and (not stale) and st == _S_OE and not safe
+        ch = (avail[i] != 0) != ok and not safe
+        changed[i] = 1 if ch else 0
+        if ch:
+            flags |= _F_AVAIL
         avail[i] = 1 if ok else 0
         if not sending:
             continue
@@ -202,7 +227,8 @@ def _cycle_kernel(f64, flags, i64, state, sw, msgs, cwtab, counters, t, hb_limit
 
 
 @kernel
-def _publish_kernel(f64, flags, sw, o_speed, o_cur, o_sw, o_av, o_ts, o_age, t):
+def _publish_kernel(f64, flags, sw, o_speed, o_cur, o_sw, o_av, o_ts, o_age, t, loss_n, loss_c,
+                    o_loss_n, o_loss_c):
     """The readouts into a WheelStatePayload's arrays (``o_*``); ``o_age`` = t - sample time."""
     n = f64.shape[1]
     speed = f64[F_SPEED]
@@ -216,6 +242,8 @@ def _publish_kernel(f64, flags, sw, o_speed, o_cur, o_sw, o_av, o_ts, o_age, t):
         o_av[i] = avail[i]
         o_ts[i] = ts[i]
         o_age[i] = t - ts[i]
+        o_loss_n[i] = loss_n[i]
+        o_loss_c[i] = loss_c[i]
 
 
 def _buffer_address(ba: bytearray):
@@ -395,12 +423,13 @@ class Cyclic:
             self._await_sync_answers(t)
         sending = t >= self.t_resume
         flags = _cycle_kernel(self._f64, self._flags, self._i64, self.state, self.statusword,
-                              self._msg_addr, self._cw_tab, self._counters, t, self._hb_limit_s,
+                              self._msg_addr, self._cw_tab, self._counters, t, self.t_last_sync,
+                              self._hb_limit_s,
                               self.fault_reset_interval_s, self.max_fault_resets, self.safe_stopping,
                               sending, self._mode_code, self.kt, self.rated_torque_Nm,
                               self.max_speed_rad_s)
         if flags:
-            self._report(flags)          # state changes only: strings are built here, not per cycle
+            self._report(flags, t)       # state changes only: strings are built here, not per cycle
         if not sending:
             return                      # bus error back-off
         if self.backoff_s and t >= self.t_resume + 1.0:
@@ -416,8 +445,15 @@ class Cyclic:
         self.t_last_sync = t
         self._master_heartbeat(t)
 
-    def _report(self, flags: int) -> None:
+    def _report(self, flags: int, t: float) -> None:
         hb_limit = self._hb_limit_s
+        if flags & _F_AVAIL:
+            for i in range(self.n):
+                if self._avail_changed[i]:
+                    if self.available[i]:
+                        self.wheel_event("wheel_recovered", i, t, None)
+                    else:
+                        self.wheel_event("wheel_lost", i, t, self._loss_cause(i))
         for i in range(self.n):
             nid = self.node_ids[i]
             if flags & _F_LOST and self.lost_count[i] != self._seen_lost[i]:
@@ -429,10 +465,40 @@ class Cyclic:
                 self.events.append(f"node {nid}: fault (statusword 0x{int(self.statusword[i]):04X}, "
                                    f"last EMCY 0x{code:04X} {emcy.error_name(code)})")
 
+    def _loss_cause(self, i: int) -> int:
+        """Why wheel ``i`` is unavailable (a LOSS_CAUSES code; heartbeat first: a silent node
+        answers no SYNC either)."""
+        if self.lost[i]:
+            return CAUSE_HEARTBEAT
+        if self.pdo_stale[i]:
+            return CAUSE_PDO_TIMEOUT
+        return CAUSE_DRIVE_FAULT          # faulted, or out of Operation enabled (statusword)
+
+    def wheel_event(self, name: str, i: int, t: float, cause: int | None) -> None:
+        """Record a ``wheel_lost`` (``cause``: a LOSS_CAUSES code) or ``wheel_recovered`` event
+        of wheel ``i`` (rare: allocates)."""
+        ev = {"event": name, "wheel": i + 1, "node": int(self.node_ids[i]), "t_s": float(t)}
+        if cause is not None:
+            ev["cause"] = LOSS_CAUSES[cause]
+            ev["statusword"] = f"0x{int(self.statusword[i]):04X}"
+            self.loss_count[i] = (int(self.loss_count[i]) + 1) & 0xFF
+            self.loss_cause[i] = cause
+        self.avail_events.append(ev)
+
+    def bus_failed(self, t: float) -> None:
+        """The bus itself raised in the cycle (interface gone, hub down): every wheel not
+        already down is unavailable, cause ``bus_error`` (the wheel task calls this)."""
+        self.bus_errors += 1
+        for i in range(self.n):
+            if self.available[i] and not self.safe_stopping:
+                self.wheel_event("wheel_lost", i, t, CAUSE_BUS_ERROR)
+            self.available[i] = False
+
     def publish(self, out, t: float) -> None:
         """Copy the readouts into a WheelStatePayload (allocation-free)."""
         _publish_kernel(self._f64, self._flags, self.statusword, out.speed_rad_s, out.current_A,
-                        out.statusword, out.available, out.t_sample_s, out.age_s, t)
+                        out.statusword, out.available, out.t_sample_s, out.age_s, t,
+                        self.loss_count, self.loss_cause, out.loss_count, out.loss_cause)
         out.t_publish_s = t
 
     # ------------------------------------------------------------------ safe stop

@@ -34,7 +34,8 @@ from flightsw.drivers.epos4.bringup import BringUp, BringUpError
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.cyclic import (REJECT_REASONS, RPM_PER_RAD_S, Cyclic, _MODE_CURRENT,
                                            _MODE_TORQUE, _MODE_VELOCITY, state_blocks)
-from flightsw.drivers.epos4.cyclic import (B_AVAIL, B_ENABLED, B_FAULTED, B_LOST, B_PULSE, B_RECOV,
+from flightsw.drivers.epos4.cyclic import (B_AV_CHANGED, B_AVAIL, B_ENABLED, B_FAULTED, B_LOST,
+                                           B_PDO_STALE, B_PULSE, B_RECOV,
                                            F_CMD, F_CURRENT, F_DIR, F_SPEED, F_SW_F, F_T_HB,
                                            F_T_RESET, F_T_SAMPLE, I_FAULT_N, I_LOST_N, I_RESETS)
 
@@ -112,6 +113,8 @@ class Epos4Driver(BringUp, Cyclic):
         self.nmt_state = np.zeros(n, dtype=np.int16)
         self.available = b[B_AVAIL]
         self.lost = b[B_LOST]
+        self.pdo_stale = b[B_PDO_STALE]
+        self._avail_changed = b[B_AV_CHANGED]
         self.faulted = b[B_FAULTED]
         self.fault_resets = c[I_RESETS]
         self.t_last_reset = f[F_T_RESET]
@@ -127,6 +130,12 @@ class Epos4Driver(BringUp, Cyclic):
         self._dir_f = [float(x) for x in self.directions]       # Python floats for the decode
         self._counters = np.zeros(4, dtype=np.int64)             # [0] cycles
         self.events: list[str] = []        # appended outside the steady cycle (state changes only)
+        # availability as events (wheel_lost / wheel_recovered dicts, cyclic.Cyclic.wheel_event;
+        # the wheel task logs and empties it) and, per wheel, the losses so far (mod 256) and
+        # the cause of the last one (flightsw.ports.LOSS_CAUSES), which the telemetry carries
+        self.avail_events: list[dict] = []
+        self.loss_count = np.zeros(n, dtype=np.uint8)
+        self.loss_cause = np.zeros(n, dtype=np.uint8)
         self.rejects = {r: 0 for r in REJECT_REASONS}
         self.bus_errors = 0
         self.backoff_s = 0.0
