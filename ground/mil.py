@@ -43,6 +43,7 @@ import numpy as np
 import structlog
 
 from flightsw import topology
+from ground import interrupt as _interrupt
 from ground.dynamics import Propagator
 from ground.effects import TruthEffects
 from ground.guidance import Guidance
@@ -115,7 +116,9 @@ class Progress:
 
 
 class MilResult(SimpleNamespace):
-    """ts (TimeSeries), wall_time_s, realtime_ratio, switch_times_s, prop (final truth)."""
+    """ts (TimeSeries), wall_time_s, realtime_ratio, switch_times_s, prop (final truth),
+    interrupted (the signal that stopped the run early, :mod:`ground.interrupt`; None: ran to
+    the end)."""
 
 
 def phi_of(fault_task, n: int):
@@ -167,7 +170,11 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
     prog = Progress(label or sc.file.name, sc.file.duration_s, enabled=(False if quiet else progress))
     t0 = time.perf_counter()
     seq = 0
+    interrupted = None
     for k in range(steps + 1):
+        if _interrupt.requested() is not None:      # SIGINT / SIGTERM: stop here, keep the rows so far
+            interrupted = _interrupt.requested()
+            break
         t = k * dt
         clock.t_s = t
         orbit_rv(t, el, r_N, v_N)
@@ -208,7 +215,8 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
     if errors:
         raise RuntimeError("closing the control-law tasks: " + "; ".join(errors))
     return MilResult(ts=ts, wall_time_s=wall, realtime_ratio=sc.file.duration_s / wall,
-                     switch_times_s=guid.switch_times_s, prop=prop, phi_exposed=phi_src is not None)
+                     switch_times_s=guid.switch_times_s, prop=prop, phi_exposed=phi_src is not None,
+                     interrupted=interrupted)
 
 
 def _phi_from_ratio(u_cmd, u_app, enabled, phi):

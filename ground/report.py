@@ -261,9 +261,9 @@ def status_lines(metrics: dict) -> list[str]:
     out = []
     if st == "interrupted":
         out.append(f"**Status: interrupted** by {metrics.get('interrupted_by', 'a signal')} at "
-                   f"t = {_fmt(metrics.get('time_reached_s'))} s of the planned "
-                   f"{_fmt(metrics.get('planned_duration_s'))} s: the results below are those of the "
-                   f"periods run until then.")
+                   f"t = {_fmt(metrics.get('time_reached_s'), '{:.1f}')} s of the planned "
+                   f"{_fmt(metrics.get('planned_duration_s'), '{:.1f}')} s: the results below are those "
+                   f"of the periods run until then.")
     elif st == "degraded":
         out.append("**Status: degraded**: the run went to its end, but with wheel outages.")
     elif st == "flight_exited":

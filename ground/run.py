@@ -34,9 +34,14 @@ def run_mil_mode(sc, args) -> dict:
             sc.file, duration_s=min(args.duration, sc.file.duration_s)))
     res = run_mil(sc, quiet=args.quiet)
     base = None
-    if sc.file.baseline and not args.no_baseline:
+    if sc.file.baseline and not args.no_baseline and res.interrupted is None:
         bsc = with_controller(sc, gamma=0.0, k_icl=0.0)
-        base = run_mil(bsc, quiet=args.quiet, label=f"{sc.file.name} (non-adaptive baseline)").ts
+        bres = run_mil(bsc, quiet=args.quiet, label=f"{sc.file.name} (non-adaptive baseline)")
+        base = bres.ts if bres.interrupted is None else None
+    from ground import interrupt
+    if interrupt.requested() is not None:        # SIGINT / SIGTERM: the report of what ran
+        return _report_partial(sc, args, res, _interrupted_mark(res.interrupted or interrupt.requested(),
+                                                                sc.file.duration_s), write_report)
     m = write_report(args.out, sc, res.ts, res.wall_time_s, res.realtime_ratio, res.switch_times_s,
                      baseline=base, make_plots=not args.no_plots)
     if not res.phi_exposed:
@@ -78,41 +83,62 @@ def run_sil_mode(sc, args) -> dict:
     except SilError as e:
         raise RuntimeError(str(e)) from None
     status = getattr(res, "status", "completed")
+    if status == "interrupted":
+        return _report_partial(sc, args, res, _interrupted_mark(res.interrupted, res.planned_duration_s),
+                               write_report, write_sil_report)
     if status == "flight_exited":
         return _report_flight_exited(sc, args, res, write_report, write_sil_report)
     dur = float(res.ts.col("time_s")[-1])
     import dataclasses
     sc_run = dataclasses.replace(sc, file=dataclasses.replace(sc.file, duration_s=dur))
     m = write_report(args.out, sc_run, res.ts, res.wall_time_s, res.realtime_ratio, res.switch_times_s,
-                     baseline=None, make_plots=not args.no_plots, mode=args.mode)
-    m["status"] = status
+                     baseline=None, make_plots=not args.no_plots, mode=args.mode,
+                     status={"status": status}, wheel_outages=getattr(res, "wheel_outages", None))
     return write_sil_report(args.out, sc_run, res, m, make_plots=not args.no_plots)
 
 
-def _report_flight_exited(sc, args, res, write_report, write_sil_report):
-    """The flight service died mid-run: the report of the periods it answered, marked
-    ``"status": "flight_exited"`` with its exit code, then an error (exit 1)."""
+def _interrupted_mark(signum: int, planned_duration_s: float) -> dict:
+    from ground.interrupt import signal_name
+    return {"status": "interrupted", "interrupted_by": signal_name(signum), "signal": int(signum),
+            "planned_duration_s": float(planned_duration_s)}
+
+
+def _report_partial(sc, args, res, mark: dict, write_report, write_sil_report=None) -> dict:
+    """The report of the periods a run that ended early ran (``res``: a MIL or SIL result),
+    with ``mark`` (how it ended: ``status`` ...) in metrics.json and summary.md; with fewer
+    than two periods, metrics.json holds ``mark`` and the reason, and timeseries.csv the rows."""
     import dataclasses
     import json
     out = Path(args.out)
     rows = res.ts.rows
     t_end = float(res.ts.col("time_s")[-1]) if rows else 0.0
-    mark = {"status": "flight_exited", "flight_exit_code": res.flight_exit_code, "periods_answered": rows,
-            "time_reached_s": t_end}
+    mark = {**mark, "periods_answered": rows, "time_reached_s": t_end}
     try:
         if rows < 2:
             raise ValueError("fewer than two periods answered")
         sc_run = dataclasses.replace(sc, file=dataclasses.replace(sc.file, duration_s=t_end))
         m = write_report(out, sc_run, res.ts, res.wall_time_s, res.realtime_ratio, res.switch_times_s,
-                         baseline=None, make_plots=not args.no_plots)
-        m.update(mark)
-        write_sil_report(out, sc_run, res, m, make_plots=not args.no_plots)
+                         baseline=None, make_plots=not args.no_plots, mode=args.mode, status=mark,
+                         wheel_outages=getattr(res, "wheel_outages", None))
+        if write_sil_report is not None:
+            m = write_sil_report(out, sc_run, res, m, make_plots=not args.no_plots)
     except (ValueError, IndexError, ZeroDivisionError) as e:
         out.mkdir(parents=True, exist_ok=True)
         if rows:
             res.ts.write_csv(out / "timeseries.csv")
-        (out / "metrics.json").write_text(json.dumps({**mark, "scenario": sc.file.name, "note": str(e)},
-                                                     indent=2) + "\n")
+        m = {**mark, "scenario": sc.file.name, "note": str(e)}
+        (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    return m
+
+
+def _report_flight_exited(sc, args, res, write_report, write_sil_report):
+    """The flight service died mid-run: the report of the periods it answered, marked
+    ``"status": "flight_exited"`` with its exit code, then an error (exit 1)."""
+    out = Path(args.out)
+    rows = res.ts.rows
+    t_end = float(res.ts.col("time_s")[-1]) if rows else 0.0
+    _report_partial(sc, args, res, {"status": "flight_exited", "flight_exit_code": res.flight_exit_code},
+                    write_report, write_sil_report)
     raise RuntimeError(f"the flight service exited with code {res.flight_exit_code} at t = {t_end:.1f} s "
                        f"(its stderr: {res.flight_stderr or 'empty'}); wrote the report of the {rows} periods "
                        f"it answered to {out / 'metrics.json'} (status flight_exited)")
@@ -187,8 +213,18 @@ def main(argv: list[str]) -> int:
     sc = load_or_report(load_scenario, args.scenario)
     if sc is None:
         return 2
+    from ground import interrupt
     try:
-        m = RUNNERS[args.mode](sc, args)
+        # SIGINT / SIGTERM: the periods stop at a boundary, the flight gets its orderly stop,
+        # the report of what ran is written with status interrupted; exit 130 / 143, one line
+        with interrupt.handling(), interrupt.soft():
+            m = RUNNERS[args.mode](sc, args)
+    except interrupt.Interrupted as e:       # while starting (or a second signal): nothing ran to keep
+        _write_interrupted_marker(sc, args, e.signum)
+        print(interrupt.exit_line("groundsim run", e.signum,
+                                  f"no period ran; wrote {Path(args.out) / 'metrics.json'} (status interrupted)"),
+              file=sys.stderr)
+        return e.exit_code
     except NotImplementedError as e:
         print(f"groundsim run: {e}", file=sys.stderr)
         return 2
@@ -198,10 +234,37 @@ def main(argv: list[str]) -> int:
     except RuntimeError as e:
         print(f"groundsim run: error: {e}", file=sys.stderr)
         return 1
+    sig = interrupt.requested()
+    if sig is not None:
+        what = (f"stopped at t = {m.get('time_reached_s', 0.0):.1f} s of {m.get('planned_duration_s', 0.0):.0f} s; "
+                if m.get("status") == "interrupted" else "after the run had ended; ")
+        print(interrupt.exit_line("groundsim run", sig, what + f"wrote {Path(args.out) / 'metrics.json'} "
+                                  f"(status {m.get('status')})"), file=sys.stderr)
+        return 128 + sig
     print(f"{sc.file.name}: wrote {Path(args.out) / 'metrics.json'}")
     for line in summary_lines(m):
         print(line)
     return 0
+
+
+def _write_interrupted_marker(sc, args, signum: int) -> None:
+    """metrics.json of a run interrupted before its first period (unless a report of periods
+    that did run is already there)."""
+    import json
+    out = Path(args.out)
+    try:
+        m = json.loads((out / "metrics.json").read_text())
+        if m.get("status") == "interrupted" and m.get("periods_answered"):
+            return
+    except (OSError, ValueError):
+        pass
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").write_text(json.dumps({**_interrupted_mark(signum, sc.file.duration_s),
+                                                      "periods_answered": 0, "time_reached_s": 0.0,
+                                                      "scenario": sc.file.name}, indent=2) + "\n")
+    except OSError:
+        pass
 
 
 SUMMARY_KEYS = ("lambda_cross_time_s", "theta_hat_final", "mean_error_degraded_pct", "mean_error_healthy_pct",
@@ -213,7 +276,7 @@ def summary_lines(m: dict) -> list[str]:
     """The lines ``groundsim run`` prints from a run's metrics (a value a run could not
     compute is "not available", in a list too: a short run's effectiveness_true)."""
     na = m.get("not_applicable") or {}
-    lines = []
+    lines = [f"  status: {m['status']}"] if m.get("status") else []
     for k in SUMMARY_KEYS:
         v = m.get(k)
         if v is None:
@@ -223,4 +286,7 @@ def summary_lines(m: dict) -> list[str]:
         elif isinstance(v, list):
             v = "[" + ", ".join("not available" if x is None else f"{x:.4f}" for x in v) + "]"
         lines.append(f"  {k}: {v}")
+    if m.get("wheel_outages"):
+        from ground.wheel_outages import describe
+        lines.append(f"  wheel_outages: {describe(m['wheel_outages'])}")
     return lines

@@ -61,6 +61,7 @@ from flightsw.configschema import to_dict
 from flightsw.control.mrp import subtract as mrp_subtract
 from flightsw.link.auth import write_key_file
 from flightsw.netutil import free_udp_port
+from ground import interrupt
 from ground.dynamics import Propagator
 from ground.effects import TruthEffects
 from ground.guidance import Guidance
@@ -69,6 +70,7 @@ from ground.mil import Progress, SimClock, phi_of
 from ground.orbit import orbit_rv
 from ground.plant_step import PlantStep
 from ground.timeseries import TimeSeries
+from ground.wheel_outages import OutageTracker
 
 WHEEL_FEEDBACK = ("commanded", "measured-speed", "measured-current", "observer")
 HIL_STEPS = ("a", "b", "c")
@@ -136,7 +138,8 @@ class DrivesProcess:
     (``--clock sync`` under lockstep pacing: the drives' time is the flight's SYNCs; ``wall``
     under real time). The flight service connects to the hub with ``can.interface: remote``,
     so its process holds only what the embedded computer runs. ``drives.pid`` in ``work`` names
-    the emulator process (tests kill it to cut the drives off)."""
+    the emulator process (tests kill it to cut the drives off), ``hub.pid`` the hub (killing it
+cuts the cable)."""
 
     def __init__(self, sc, work: Path, emulator: str | None, pacing: str, start_timeout_s: float = 120.0):
         self.work = work
@@ -153,6 +156,7 @@ class DrivesProcess:
                 raise SilError(f"the CAN bus hub did not start (code {self.hub.poll()}): "
                                f"{(work / 'bushub.stderr.txt').read_text(errors='replace')[-500:]}")
             self.url = line
+            (work / "hub.pid").write_text(f"{self.hub.pid}\n")
             cmd = [sys.executable, "-m", "flightsw.drivers.epos4.emulator", "--interface", "remote",
                    "--channel", self.url, "--nodes", *map(str, sc.flight.wheels.node_ids),
                    "--clock", "sync" if pacing == "lockstep" else "wall",
@@ -171,6 +175,8 @@ class DrivesProcess:
                                    f"{self.stderr_path.read_text(errors='replace')[-800:]}")
                 if time.monotonic() > deadline:
                     raise SilError(f"the emulated drives did not start within {start_timeout_s:.0f} s")
+                if interrupt.requested() is not None:          # SIGINT / SIGTERM while starting
+                    raise interrupt.Interrupted(interrupt.requested())
                 time.sleep(0.05)
         except BaseException:
             self.stop()
@@ -236,7 +242,11 @@ class FlightProcess:
         self.pid = self.proc.pid
         self.ready_at: float | None = None        # time.monotonic() when READY=1 arrived
         self.notifications: list[str] = []
-        self._wait_ready(ready_timeout_s)
+        try:
+            self._wait_ready(ready_timeout_s)
+        except interrupt.Interrupted:
+            self.stop(timeout_s=10.0)             # SIGTERM while it starts: the orderly stop
+            raise
         self._reader = threading.Thread(target=self._drain_notify, daemon=True)
         self._reader.start()
 
@@ -252,6 +262,8 @@ class FlightProcess:
             if self.proc.poll() is not None:
                 raise SilError(f"flightsw exited with code {self.proc.returncode} before READY=1; "
                                f"stderr: {self.stderr_tail()}")
+            if interrupt.requested() is not None:     # SIGINT / SIGTERM to the ground meanwhile
+                raise interrupt.Interrupted(interrupt.requested())
             try:
                 msg = self.notify.recv(4096).decode(errors="replace")
             except socket.timeout:
@@ -466,6 +478,10 @@ def run_sil(sc, out_dir: str | Path, opts: SilOptions | None = None) -> SimpleNa
         if opts.flight is None:
             proc = FlightProcess(cfg_path, work)
         return _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, ground_port)
+    except interrupt.Interrupted:
+        if proc is not None:
+            proc.stop(timeout_s=10.0)         # a signal: the flight's orderly stop, not SIGKILL
+        raise
     finally:
         link.close()
         if proc is not None and proc.proc.poll() is None:
@@ -665,6 +681,7 @@ class SilLoop:
         self.t0 = time.perf_counter()
         self.t_wall0 = time.monotonic()
         self.held = PeriodInputs(n, self.x.size)   # the period whose copy and records wait
+        self.outages = OutageTracker(n)       # wheel outages from the telemetry (wheel_outages)
 
     # ---- the loop -----------------------------------------------------------------------
     def run(self) -> None:
@@ -678,12 +695,16 @@ class SilLoop:
     def _periods(self) -> None:
         dt = self.dt
         for k in range(self.steps + 1):
+            if interrupt.requested() is not None:      # SIGINT / SIGTERM: stop at this boundary
+                break
             if self.flight_exited():
                 break
             t = k * dt
             self.ground_step(t)
             tlm = self.exchange(k, t)
             if self.flight_rc is not None:
+                break
+            if tlm is None and interrupt.requested() is not None:
                 break
             if tlm is None:                   # real time, nothing heard from the flight yet
                 self.prop.step(dt)
@@ -801,6 +822,8 @@ class SilLoop:
             if p is None and proc is not None and proc.proc.poll() is not None:
                 self.flight_rc = proc.proc.returncode     # the flight died: report what we have
                 return None
+            if p is None and interrupt.requested() is not None:
+                return None                       # a signal while waiting: the loop stops
             if p is None and rem > FLIGHT_POLL_S:
                 continue
             if p is None:
@@ -878,6 +901,7 @@ class SilLoop:
         row[b + 4] = self.du
         row[b + 5] = self.dth
         row[b + 6] = float(sum(1 << i for i, a in enumerate(tlm.available) if a))
+        self.outages.update(t, tlm.available, tlm.wheel_loss_count, tlm.wheel_loss_cause)
 
     # ---- 6. the wheels on the body ------------------------------------------------------
     def wheel_torque(self, k: int, t: float, tlm, ground_drives: bool) -> bool:
@@ -958,7 +982,8 @@ class SilLoop:
         self.prog.done()
         if self.live is not None:
             self.live.close()
-        if ts.rows == 0 and flight_rc is None:
+        interrupted = interrupt.requested()
+        if ts.rows == 0 and flight_rc is None and interrupted is None:
             raise SilError(f"no telemetry from the flight service at {host}:{flight_port}; it sends to its "
                            f"link.ground_port, which must be this run's --listen port ({ground_port})")
         # orderly stop of the service; its final records and counters
@@ -969,7 +994,7 @@ class SilLoop:
             events = proc.events()
         eff = None
         eff_extra = {}
-        if opts.flight is None and opts.emulator is not None:
+        if opts.flight is None and opts.emulator is not None and ts.rows >= 2:
             u_ctl = np.column_stack([ts.col(f"u_cmd{i + 1}_Nm") for i in range(n)])     # the controller's u
             t_col = ts.col("time_s")
             eff = effectiveness_true(out / "flight" / TRUTH_LOG, t_col, u_ctl,
@@ -985,8 +1010,13 @@ class SilLoop:
                     if t_ev is not None and t_ev < t_col[-1] else None),
                 "effectiveness_true_after_events_from_s": t_ev,
                 "command_rms_last_600_s_Nm": [float(v) for v in np.sqrt(np.mean(u_ctl[in_last] ** 2, axis=0))]}
+        outages = self.outages.outages()
         status = "completed" if flight_rc is None else "flight_exited"
-        if flight_rc is not None:             # an error, not progress: said even with --quiet
+        if status == "completed" and outages:
+            status = "degraded"               # a wheel was lost: not a clean run, whatever its numbers
+        if interrupted is not None:           # (a terminal's Ctrl-C also stops the flight, its own way)
+            status = "interrupted"
+        if flight_rc is not None and interrupted is None:    # an error, not progress: said even with --quiet
             print(f"groundsim: flight service exited with code {flight_rc} at t = {ts.rows * dt - dt if ts.rows else 0.0:.1f} s "
                   f"of {duration:.0f} s; stderr: {proc.stderr_tail(4)}", file=sys.stderr, flush=True)
         return SimpleNamespace(ts=ts, extra=self.extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
@@ -996,6 +1026,7 @@ class SilLoop:
                                flight_exit_code=rc, flight_events=events, est_seqs=self.est_seqs,
                                answer_latency_s=np.array(self.answer_lat),
                                work=out / "flight", estimator=self.estimator.name, opts=opts, status=status,
+                               wheel_outages=outages, interrupted=interrupted, planned_duration_s=duration,
                                flight_stderr=proc.stderr_tail(6) if proc is not None and flight_rc is not None else "")
 
 

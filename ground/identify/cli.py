@@ -424,9 +424,15 @@ def main(argv: list[str]) -> int:
                     help="a log in another tool's convention: which of its columns hold what, in "
                          "which units and forms (see ground/identify/columns.py)")
     a = ap.parse_args(argv)
+    from ground import interrupt
     try:
-        r = identify(a.log, a.model, a.out, a.screen_samples, a.window_s, columns=a.columns,
-                     bic_threshold=a.bic_threshold)
+        with interrupt.handling():        # SIGINT / SIGTERM: one line, exit 130 / 143
+            r = identify(a.log, a.model, a.out, a.screen_samples, a.window_s, columns=a.columns,
+                         bic_threshold=a.bic_threshold)
+    except interrupt.Interrupted as e:
+        print(interrupt.exit_line("groundsim identify", e.signum, "the identification did not finish"),
+              file=sys.stderr)
+        return e.exit_code
     except (ConfigError, LogError) as e:
         print(f"groundsim identify: {e}", file=sys.stderr)
         return 2

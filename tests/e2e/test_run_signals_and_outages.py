@@ -1,0 +1,198 @@
+"""Nothing fails quietly: a ``groundsim run`` that is interrupted keeps its results, and a run
+whose drives die, stall or lose their bus says so.
+
+Real processes and real signals: ``groundsim run`` (``python -m ground.cli run``) as a
+subprocess, SIL (the real ``flightsw run`` child, lockstep over UDP); with
+``--emulator-process`` the drives and the CAN bus hub in processes of their own, whose pids
+the run writes (``flight/drives.pid``, ``flight/hub.pid``).
+
+1. SIGTERM / SIGINT to ``groundsim run`` once its periods run (and at least 10 s of wall time
+   after its start): exit 143 / 130 with one line on stderr, no traceback; metrics.json
+   parses with ``status: interrupted``; timeseries.csv parses and holds every period the
+   metrics say ran; summary.md says interrupted; the flight child got the orderly stop
+   (its log's ``stopped`` event: SIGTERM, exit code 0), not SIGKILL.
+2. The drives SIGKILLed: ``status: degraded``, ``wheel_outages`` names wheels 1-4 from the
+   loss to the end (not recovered), the flight's log has a ``wheel_lost`` (heartbeat) per wheel.
+3. The drives SIGSTOPped for 3 s then SIGCONT: each wheel's outage has a from and a to time
+   (recovered), the flight's log has ``wheel_lost`` then ``wheel_recovered`` per wheel.
+4. The CAN bus hub SIGKILLed: the telemetry's availability mask goes to 0 and stays there,
+   the flight's ``wheel_lost`` events say ``bus_error``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+N = 4
+
+
+def _start(out: Path, *extra: str, duration: float = 3000.0) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "ground.cli", "run", "--duration", repr(duration), "--estimator", "truth",
+           "--out", str(out), "--no-plots", "--quiet", *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def _wait_running(p: subprocess.Popen, out: Path, rows_bytes: int = 20000, timeout_s: float = 600.0) -> None:
+    """Until the flight's telemetry log shows the periods running (rows flushed)."""
+    deadline = time.monotonic() + timeout_s
+    logs = out / "flight" / "logs"
+    while time.monotonic() < deadline:
+        assert p.poll() is None, p.communicate()
+        files = list(logs.glob("telemetry-*.csv")) if logs.exists() else []
+        if files and files[0].stat().st_size > rows_bytes:
+            return
+        time.sleep(0.1)
+    p.kill()
+    pytest.fail("the run's periods did not start")
+
+
+def _finish(p: subprocess.Popen, timeout_s: float = 900.0) -> tuple[int, str, str]:
+    try:
+        o, e = p.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        o, e = p.communicate()
+        pytest.fail(f"groundsim run did not end; stderr: {e.decode(errors='replace')[-2000:]}")
+    return p.returncode, o.decode(errors="replace"), e.decode(errors="replace")
+
+
+def _flight_events(out: Path, name: str) -> list[dict]:
+    evs = []
+    for line in (out / "flight" / "flightsw.stdout.jsonl").read_text().splitlines():
+        if line.startswith("{"):
+            ev = json.loads(line)
+            if ev.get("event") == name:
+                evs.append(ev)
+    return evs
+
+
+def _sil_table(out: Path) -> dict:
+    path = out / "timeseries_sil.csv"
+    names = path.read_text().splitlines()[0].split(",")
+    a = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {k: a[:, i] for i, k in enumerate(names)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_into_a_sil_run_keeps_its_results(tmp_path, sig):
+    out = tmp_path / "run"
+    t_start = time.monotonic()
+    p = _start(out)
+    _wait_running(p, out)
+    while time.monotonic() - t_start < 10.0:        # (at least 10 s into the run, as a user would)
+        time.sleep(0.1)
+    p.send_signal(sig)
+    rc, stdout, stderr = _finish(p)
+    assert rc == 128 + sig, (rc, stderr)
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and f"interrupted by {signal.Signals(sig).name}" in lines[0], stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "interrupted" and m["interrupted_by"] == signal.Signals(sig).name
+    assert 0.0 < m["time_reached_s"] < m["planned_duration_s"] == 3000.0
+    # the time series parses and holds the periods run, up to the time reached
+    ts = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert ts.shape[0] == m["periods_answered"] >= 2
+    assert np.all(np.isfinite(ts))
+    assert ts[-1, 0] == pytest.approx(m["time_reached_s"], abs=1e-9)
+    assert np.allclose(np.diff(ts[:, 0]), 0.1, atol=1e-6)           # every period, none missing
+    assert "interrupted" in (out / "summary.md").read_text()
+    # the flight got the orderly stop: SIGTERM from the ground (SIGKILL would leave no "stopped")
+    stopped = _flight_events(out, "stopped")
+    assert len(stopped) == 1 and stopped[0]["signal"] == "SIGTERM", stopped
+    assert m["flight_exit_code"] == 0
+
+
+@pytest.mark.slow
+def test_drives_killed_degraded_with_outages_and_flight_events(tmp_path):
+    out = tmp_path / "kill"
+    p = _start(out, "--emulator-process", duration=400.0)
+    _wait_running(p, out, rows_bytes=60000)
+    os.kill(int((out / "flight" / "drives.pid").read_text()), signal.SIGKILL)
+    rc, stdout, stderr = _finish(p)
+    assert rc == 0, stderr
+    assert "status: degraded" in stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "degraded"
+    outs = m["wheel_outages"]
+    assert sorted(o["wheel"] for o in outs) == [1, 2, 3, 4]
+    t_end = m["duration_s"]
+    for o in outs:
+        assert o["cause"] == "heartbeat" and o["recovered"] is False
+        assert 0.0 < o["from_s"] < o["to_s"] == pytest.approx(t_end)
+    lost = _flight_events(out, "wheel_lost")
+    assert sorted(e["wheel"] for e in lost) == [1, 2, 3, 4] and {e["cause"] for e in lost} == {"heartbeat"}
+    assert _flight_events(out, "wheel_recovered") == []
+    # the flight lost each wheel no later than the ground saw it go (one control period, 0.1 s)
+    for o in outs:
+        e = [x for x in lost if x["wheel"] == o["wheel"]][0]
+        assert o["from_s"] - 0.1 - 1e-6 <= e["t_s"] <= o["from_s"] + 1e-6
+    # the telemetry said so: no wheel available from the first outage to the end
+    tab = _sil_table(out)
+    gone = tab["time_s"] >= max(o["from_s"] for o in outs) - 1e-9
+    assert gone.sum() > 10 and np.all(tab["available_mask"][gone] == 0)
+    # the health metrics leave the outage out: no wheel is "degraded" by being gone
+    assert m["degraded_wheels"] == [3]                 # paper-hil's phi_3 = 0.5, not [1, 2, 3, 4]
+    assert "Status: degraded" in (out / "summary.md").read_text()
+
+
+@pytest.mark.slow
+def test_drives_stopped_then_continued_outage_from_to(tmp_path):
+    out = tmp_path / "stop"
+    p = _start(out, "--emulator-process", duration=600.0)
+    _wait_running(p, out, rows_bytes=60000)
+    pid = int((out / "flight" / "drives.pid").read_text())
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(3.0)
+    os.kill(pid, signal.SIGCONT)
+    rc, stdout, stderr = _finish(p)
+    assert rc == 0, stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "degraded"
+    outs = m["wheel_outages"]
+    assert sorted(o["wheel"] for o in outs) == [1, 2, 3, 4]
+    for o in outs:
+        assert o["recovered"] is True and 0.0 < o["from_s"] < o["to_s"] < m["duration_s"]
+    lost, back = _flight_events(out, "wheel_lost"), _flight_events(out, "wheel_recovered")
+    assert sorted(e["wheel"] for e in lost) == [1, 2, 3, 4] == sorted(e["wheel"] for e in back)
+    for o in outs:
+        lo = [e for e in lost if e["wheel"] == o["wheel"]][0]
+        bk = [e for e in back if e["wheel"] == o["wheel"]][0]
+        assert lo["t_s"] < bk["t_s"]
+        assert o["from_s"] - 0.1 - 1e-6 <= lo["t_s"] <= o["from_s"] + 1e-6
+        assert o["to_s"] - 0.1 - 1e-6 <= bk["t_s"] <= o["to_s"] + 1e-6
+    tab = _sil_table(out)
+    o = outs[0]
+    inside = (tab["time_s"] >= o["from_s"] - 1e-9) & (tab["time_s"] < o["to_s"] - 1e-9)
+    after = tab["time_s"] >= max(x["to_s"] for x in outs) - 1e-9
+    assert np.all(tab["available_mask"][inside].astype(int) & 1 == 0)
+    assert np.all(tab["available_mask"][after] == 15)
+
+
+@pytest.mark.slow
+def test_bus_hub_killed_clears_the_availability_mask(tmp_path):
+    out = tmp_path / "hub"
+    p = _start(out, "--emulator-process", duration=400.0)
+    _wait_running(p, out, rows_bytes=60000)
+    os.kill(int((out / "flight" / "hub.pid").read_text()), signal.SIGKILL)
+    rc, stdout, stderr = _finish(p)
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] != "completed"
+    lost = _flight_events(out, "wheel_lost")
+    assert sorted(e["wheel"] for e in lost) == [1, 2, 3, 4] and {e["cause"] for e in lost} == {"bus_error"}
+    tab = _sil_table(out)
+    t_lost = max(e["t_s"] for e in lost)
+    after = tab["time_s"] >= t_lost + 0.1 - 1e-9
+    assert after.sum() > 10 and np.all(tab["available_mask"][after] == 0)      # was 15 to the end
+    assert tab["available_mask"][0] == 15 or tab["time_s"][0] == 0.0
+    assert sorted(o["wheel"] for o in m["wheel_outages"]) == [1, 2, 3, 4]
