@@ -4,7 +4,8 @@ whose drives die, stall or lose their bus says so.
 Real processes and real signals: ``groundsim run`` (``python -m ground.cli run``) as a
 subprocess, SIL (the real ``flightsw run`` child, lockstep over UDP); with
 ``--emulator-process`` the drives and the CAN bus hub in processes of their own, whose pids
-the run writes (``flight/drives.pid``, ``flight/hub.pid``).
+the run writes (``flight/drives.pid``, ``flight/hub.pid``; the hub is also found as the run's
+child in /proc).
 
 1. SIGTERM / SIGINT to ``groundsim run`` once its periods run (and at least 10 s of wall time
    after its start): exit 143 / 130 with one line on stderr, no traceback; metrics.json
@@ -73,6 +74,17 @@ def _flight_events(out: Path, name: str) -> list[dict]:
             if ev.get("event") == name:
                 evs.append(ev)
     return evs
+
+
+def _child_pid(parent: int, needle: str) -> int:
+    """The pid of ``parent``'s child whose command line contains ``needle`` (/proc)."""
+    kids = []
+    for task in Path(f"/proc/{parent}/task").iterdir():
+        kids += (task / "children").read_text().split()
+    for k in kids:
+        if needle in Path(f"/proc/{k}/cmdline").read_bytes().replace(b"\0", b" ").decode():
+            return int(k)
+    raise AssertionError(f"no child of {parent} runs {needle}")
 
 
 def _sil_table(out: Path) -> dict:
@@ -184,7 +196,9 @@ def test_bus_hub_killed_clears_the_availability_mask(tmp_path):
     out = tmp_path / "hub"
     p = _start(out, "--emulator-process", duration=400.0)
     _wait_running(p, out, rows_bytes=60000)
-    os.kill(int((out / "flight" / "hub.pid").read_text()), signal.SIGKILL)
+    hub = _child_pid(p.pid, "flightsw.drivers.epos4.bushub")
+    assert (out / "flight" / "hub.pid").read_text().strip() == str(hub)
+    os.kill(hub, signal.SIGKILL)
     rc, stdout, stderr = _finish(p)
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] != "completed"
@@ -196,3 +210,76 @@ def test_bus_hub_killed_clears_the_availability_mask(tmp_path):
     assert after.sum() > 10 and np.all(tab["available_mask"][after] == 0)      # was 15 to the end
     assert tab["available_mask"][0] == 15 or tab["time_s"][0] == 0.0
     assert sorted(o["wheel"] for o in m["wheel_outages"]) == [1, 2, 3, 4]
+
+
+def _wait_progress(p: subprocess.Popen, timeout_s: float = 600.0) -> None:
+    """Until the run prints its second progress line (``--progress-every``; the first comes
+    at t = 0): its periods run."""
+    deadline = time.monotonic() + timeout_s
+    seen = 0
+    while time.monotonic() < deadline:
+        line = p.stdout.readline().decode(errors="replace")
+        if line.startswith("progress:"):
+            seen += 1
+            if seen == 2:
+                return
+        if not line and p.poll() is not None:
+            pytest.fail(f"the run ended before any progress: {p.stderr.read().decode(errors='replace')[-2000:]}")
+    p.kill()
+    pytest.fail("no progress line")
+
+
+def _check_interrupted(p, out: Path, sig, mode: str) -> dict:
+    rc = p.wait(600)
+    err = p.stderr.read().decode(errors="replace")
+    assert rc == 128 + sig, (rc, err)
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and f"interrupted by {signal.Signals(sig).name}" in lines[0], err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "interrupted" and m["mode"] == mode
+    ts = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert ts.shape[0] == m["periods_answered"] >= 2 and np.all(np.isfinite(ts))
+    assert ts[-1, 0] == pytest.approx(m["time_reached_s"], abs=1e-9) and m["time_reached_s"] < m["planned_duration_s"]
+    assert "interrupted" in (out / "summary.md").read_text()
+    return m
+
+
+@pytest.mark.slow
+def test_sigterm_into_a_mil_run_keeps_its_results(tmp_path):
+    """MIL: the same contract (a paper-hil made 200 000 s long, so the signal comes mid-run)."""
+    import yaml
+    scen = yaml.safe_load((Path(__file__).resolve().parents[2] / "ground" / "scenarios" / "paper-hil.yaml").read_text())
+    scen["duration_s"] = 200000.0
+    scen["satellite"] = str(Path(__file__).resolve().parents[2] / "ground" / "scenarios" / scen["satellite"])
+    scen_path = tmp_path / "long.yaml"
+    scen_path.write_text(yaml.safe_dump(scen))
+    out = tmp_path / "mil"
+    p = subprocess.Popen([sys.executable, "-m", "ground.cli", "run", "--mode", "mil", "--scenario", str(scen_path),
+                          "--out", str(out), "--no-plots", "--progress-every", "0.5"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+    _wait_progress(p)
+    p.send_signal(signal.SIGTERM)
+    m = _check_interrupted(p, out, signal.SIGTERM, "mil")
+    assert m["planned_duration_s"] == 200000.0
+
+
+@pytest.mark.slow
+def test_sigint_into_a_hil_run_keeps_its_results_and_the_service(flight_config, service, key_file, ports,
+                                                                  tmp_path):
+    """HIL against a service started on its own (the bench set-up, real-time pacing): the
+    report of the periods run, and the service, not ours to stop, keeps running."""
+    svc = service(flight_config(), tag="bench")
+    out = tmp_path / "hil"
+    p = subprocess.Popen([sys.executable, "-m", "ground.cli", "run", "--mode", "hil", "--pacing", "realtime",
+                          "--flight", f"127.0.0.1:{ports['flight']}", "--key-file", str(key_file),
+                          "--listen", f"127.0.0.1:{ports['ground']}", "--duration", "600", "--estimator", "truth",
+                          "--no-plots", "--progress-every", "0.5", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+    _wait_progress(p)
+    time.sleep(2.0)                           # a few more periods (not a bound: any number >= 2 will do)
+    p.send_signal(signal.SIGINT)
+    m = _check_interrupted(p, out, signal.SIGINT, "hil")
+    assert m["flight_exit_code"] is None
+    assert svc.alive()
+    assert svc.terminate() == 0
