@@ -177,6 +177,11 @@ def not_applicable(m: dict, mode: str = "mil") -> dict:
     of a bare None/dash by the CLI and summary.md)."""
     out = {}
     deg = bool(m.get("degraded_wheels"))
+    if m.get("health_metrics_exclude"):       # null because the outages left nothing to judge
+        for k in ("mean_error_degraded_pct", "mean_error_healthy_pct", "degraded_within_0p05_time_s"):
+            if m.get(k) is None and (k != "mean_error_degraded_pct" or deg):
+                out[k] = ("the wheels' rows in the metric window all lie in wheel outages (wheel_outages: "
+                          "an unavailable wheel is not an estimate)")
     if m.get("max_torque_degraded_pct") is None:
         if not deg:
             out["max_torque_degraded_pct"] = "no degraded wheel"
@@ -188,7 +193,8 @@ def not_applicable(m: dict, mode: str = "mil") -> dict:
     for k in ("mean_error_degraded_pct", "degraded_within_0p05_time_s"):
         if m.get(k) is None and not deg:
             out[k] = "no degraded wheel"
-    if m.get("mean_error_healthy_pct") is None and m.get("mean_error_per_wheel_pct") is not None:
+    if (m.get("mean_error_healthy_pct") is None and m.get("mean_error_per_wheel_pct") is not None
+            and "mean_error_healthy_pct" not in out):
         out["mean_error_healthy_pct"] = "no healthy wheel"
     if m.get("lambda_cross_time_s") is None:
         out["lambda_cross_time_s"] = "lambda_min(S_YY) never reached lambda_bar (the ICL term never switched on)"
