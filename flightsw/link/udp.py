@@ -109,7 +109,11 @@ A_ALLOW_PORT = ARENA.field("allow_port", MAX_ALLOW, np.int64)   # 0: any port
 A_LOCK = ARENA.field("lock", L_SIZE, np.int64)             # L_* slots: the ground locked onto
 A_LOCKF = ARENA.field("lockf", 2, np.float64)              # wall time of its last valid packet, release after
 A_TS = ARENA.field("ts", 2, np.int64)                      # struct timespec (the per-poll time budget)
-A_TX = ARENA.field("tx", wire.TELEMETRY_SIZE, np.uint8)    # outgoing telemetry
+# outgoing telemetry (its first wire.TELEMETRY_SIZE bytes). Sized by MAX_DATAGRAM, not by the
+# packet: the kernels freeze the A_* offsets at compile time and numba's cache is keyed on
+# this file only, so a telemetry layout change in wire.py must not move A_SLOTS under a
+# cached kernel (it did: replays accepted until the cache was cleared)
+A_TX = ARENA.field("tx", wire.MAX_DATAGRAM, np.uint8)
 A_SLOTS = ARENA.field("slots", "W", np.int64)              # replay window (W = link.replay_window)
 
 
@@ -348,7 +352,7 @@ class FlightEndpoint:
         pfd[4] = POLLIN
         pfd[8:12] = np.frombuffer(np.int32(self._fd).tobytes(), np.uint8)
         pfd[12] = POLLIN
-        self._tx = view("tx")
+        self._tx = view("tx")[:wire.TELEMETRY_SIZE]
         self._txf = self._tx.view(np.float64)
         self._key_id = keys.current.key_id
         self.sim_time_s = -1.0          # newest valid simulation time (-1: none yet)
