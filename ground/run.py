@@ -214,13 +214,15 @@ def main(argv: list[str]) -> int:
     if sc is None:
         return 2
     from ground import interrupt
+    import time
+    t_start = time.time()
     try:
         # SIGINT / SIGTERM: the periods stop at a boundary, the flight gets its orderly stop,
         # the report of what ran is written with status interrupted; exit 130 / 143, one line
         with interrupt.handling(), interrupt.soft():
             m = RUNNERS[args.mode](sc, args)
     except interrupt.Interrupted as e:       # while starting (or a second signal): nothing ran to keep
-        _write_interrupted_marker(sc, args, e.signum)
+        _write_interrupted_marker(sc, args, e.signum, t_start)
         print(interrupt.exit_line("groundsim run", e.signum,
                                   f"no period ran; wrote {Path(args.out) / 'metrics.json'} (status interrupted)"),
               file=sys.stderr)
@@ -247,20 +249,22 @@ def main(argv: list[str]) -> int:
     return 0
 
 
-def _write_interrupted_marker(sc, args, signum: int) -> None:
-    """metrics.json of a run interrupted before its first period (unless a report of periods
-    that did run is already there)."""
+def _write_interrupted_marker(sc, args, signum: int, t_start: float) -> None:
+    """metrics.json of a run interrupted before its first period (unless this command already
+    wrote the report of periods that did run: a second signal while it wrote the plots)."""
     import json
     out = Path(args.out)
     try:
-        m = json.loads((out / "metrics.json").read_text())
-        if m.get("status") == "interrupted" and m.get("periods_answered"):
+        path = out / "metrics.json"
+        m = json.loads(path.read_text())
+        if path.stat().st_mtime >= t_start and m.get("status") == "interrupted" and m.get("periods_answered"):
             return
     except (OSError, ValueError):
         pass
     try:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "metrics.json").write_text(json.dumps({**_interrupted_mark(signum, sc.file.duration_s),
+        planned = sc.file.duration_s if args.duration is None else min(args.duration, sc.file.duration_s)
+        (out / "metrics.json").write_text(json.dumps({**_interrupted_mark(signum, planned),
                                                       "periods_answered": 0, "time_reached_s": 0.0,
                                                       "scenario": sc.file.name}, indent=2) + "\n")
     except OSError:
