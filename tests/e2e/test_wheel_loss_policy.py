@@ -39,6 +39,8 @@ def test_wheel_loss_policy_in_a_sil_run(tmp_path, policy):
     ev = [(e["event"], e.get("wheel"), e.get("cause")) for e in r.flight_events
           if e.get("event") in ("wheel_lost", "wheel_recovered")]
     assert ev == [("wheel_lost", 2, "heartbeat"), ("wheel_recovered", 2, None)]
+    # the telemetry carries it: per wheel the losses so far and the last one's cause (heartbeat: 1)
+    assert r.last_tlm.wheel_loss_count == (0, 1, 0, 0) and r.last_tlm.wheel_loss_cause == (0, 1, 0, 0)
     names = r.extra_names
     t = r.ts.col("time_s")
     safe = r.extra[:, names.index("safe_mode")]
