@@ -25,6 +25,7 @@ import numpy as np
 
 from flightsw.control.mrp import mrp_C_into
 from flightsw.link import wire
+from flightsw.ports import SystemStatePayload
 from ground.environment import Environment, EnvironmentConfig
 from ground.sensors import SensorConfig, SensorSuite
 
@@ -203,8 +204,8 @@ class SensorsForFlight:
     def health(self) -> dict:
         """The estimator's health for metrics.json (the flight's counters, as last reported)."""
         a = self.last_attitude
-        names = {0: "nominal", 1: "stale_estimate", 2: "task_exception", 3: "shutdown",
-                 4: "estimator_starved", 5: "estimator_diverged"}
+        names = {getattr(SystemStatePayload, k): "nominal" if k == "REASON_NONE" else k[len("REASON_"):].lower()
+                 for k in dir(SystemStatePayload) if k.startswith("REASON_")}
         state_names = {0: "waiting", 1: "running", 2: "starved", 3: "diverged"}
         d = {"reports": self.reports, "reports_not_of_their_period": self.mismatched_reports,
              "periods_by_safe_reason": {names.get(k, str(k)): v for k, v in sorted(self.safe_reasons.items())},
