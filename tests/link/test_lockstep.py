@@ -37,7 +37,7 @@ def test_lockstep_ticks_follow_packet_time(keyring):
             for k in range(n_ticks):
                 t = t_sim0 + k * T
                 gl.send_estimate(t, (0.001 * k, 0.0, 0.0), (0.0, 0.0, 0.0), lockstep=True)
-                tlm = gl.receive(5.0)
+                tlm = gl.receive(60.0)      # a bound on a hang: the first tick may compile the link kernels
                 if tlm is None:
                     errors.append(f"no telemetry for t = {t}")
                     return
