@@ -75,6 +75,12 @@ def compute_metrics(ts: TimeSeries, lambda_bar: float, settle_s: float, switch_t
     m["phi_final"] = [float(v) for v in phi[-1]]
     m["degraded_wheels"] = [int(i + 1) for i in np.nonzero(deg)[0]]
     m["window_start_s"] = float((t_lam or 0.0) + settle_s)
+    m["duration_s"] = float(t[-1]) if t.size else 0.0
+    m["lambda_bar"] = float(lambda_bar)
+    m["theta_hat_max_error_final"] = float(np.max(np.abs(th[-1] - phi[-1])))
+    # the degraded wheels' error where the window starts and at the end: is it still decaying?
+    m["error_degraded_pct_window_start"] = (float(err[w][0, deg].mean()) if deg.any() and w.any() else None)
+    m["error_degraded_pct_final"] = float(err[-1, deg].mean()) if deg.any() else None
     if w.any():
         m["mean_error_degraded_pct"] = float(err[w][:, deg].mean()) if deg.any() else None
         m["mean_error_healthy_pct"] = float(err[w][:, ~deg].mean()) if (~deg).any() else None
@@ -156,11 +162,93 @@ def _fmt(v, f="{:.3g}"):
     return str(v)
 
 
+def plain_s(v) -> str:
+    """A time as a reader writes it: ``1480 s``, ``745.1 s``, ``0.25 s`` (no exponent)."""
+    if v is None:
+        return "—"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(plain_s(x).removesuffix(" s") for x in v) + "] s"
+    v = float(v)
+    if not math.isfinite(v):
+        return f"{v} s"
+    txt = f"{v:.1f}" if abs(v) >= 1.0 else f"{v:.3g}"
+    return (txt[:-2] if txt.endswith(".0") else txt) + " s"
+
+
+def md_cell(text) -> str:
+    """A Markdown table cell: ``|`` escaped (``|σ_BR|`` would end the cell), no line breaks."""
+    return str(text).replace("\\|", "|").replace("|", "\\|").replace("\n", " ")
+
+
+# a window shorter than this makes a time mean over it mean little (a few periods of the
+# slowest dynamics the metrics look at: the slews take ~100 s to settle)
+SHORT_WINDOW_S = 300.0
+
+# reference checks of the scenario file's ``reference`` (besides the journal's table 3):
+# reference key -> (what, the metric it bounds, at most)
+REFERENCE_BOUNDS = {
+    "theta_hat_max_error_final": ("max over the wheels of |θ̂ − φ| at the end", "theta_hat_max_error_final"),
+}
+
+
+def reference_verdicts(metrics: dict, reference: dict, duration_s: float | None = None) -> list[tuple[str, str]]:
+    """``[(what, verdict)]`` for each checkable reference: "met: 0.037 ≤ 0.04" / "not met: …";
+    a reference stated at a time the run does not reach is "not judged" with the reason."""
+    ref = dict(reference or {})
+    out = []
+    at = ref.get("at_s")
+    for key, (what, mkey) in REFERENCE_BOUNDS.items():
+        if ref.get(key) is None:
+            continue
+        bound = float(ref[key])
+        what_at = what + (f" (by {plain_s(at)})" if at is not None else "")
+        v = metrics.get(mkey)
+        if at is not None and duration_s is not None and duration_s + 1e-6 < float(at):
+            out.append((what_at, f"not judged: the run ends at {plain_s(duration_s)}, the reference is at "
+                                 f"{plain_s(at)} (ours at the end: {_fmt(v, '{:.3g}')})"))
+        elif v is None:
+            out.append((what_at, "not judged: the run gives no value"))
+        else:
+            ok = v <= bound
+            out.append((what_at, f"{'met' if ok else 'not met'}: {v:.3g} {'≤' if ok else '>'} {bound:g}"))
+    return out
+
+
+def journal_verdict(key: str, ours, journal) -> str:
+    """One cell: whether ours meets the journal's number by the stated tolerance, with the
+    numbers and the ratio ours / journal (``ground.paper_report.TOLERANCES``)."""
+    from ground.paper_report import TOLERANCES
+    if journal is None or ours is None or key not in TOLERANCES or TOLERANCES[key][2] is None:
+        return "—"
+    _, tol, check = TOLERANCES[key]
+    ok = bool(check(ours, journal))
+    word = "met" if ok else "not met"
+    if key == "lambda_cross_time_s":
+        return f"{word}: {plain_s(ours)}, {abs(ours - journal):.0f} s from the journal's ({tol})"
+    ratio = f" ({ours / journal:.2g}× the journal's)" if journal else ""
+    return f"{word}: {ours:.3g} {'≤' if ok else '>'} {journal:g}{ratio}"
+
+
+def _why_degraded_above_healthy(m: dict) -> str | None:
+    """The one-line reason when the degraded wheels' mean error is above the healthy wheels'
+    (the journal's table has it the other way round)."""
+    d, h = m.get("mean_error_degraded_pct"), m.get("mean_error_healthy_pct")
+    a, e = m.get("error_degraded_pct_window_start"), m.get("error_degraded_pct_final")
+    if d is None or h is None or d <= h or a is None or e is None:
+        return None
+    if a > e:
+        return (f"Why the degraded wheels' error is above the healthy wheels': their estimate is still converging "
+                f"inside the window ({a:.3g} % at its start, {e:.3g} % at the end), and the time mean keeps that "
+                f"tail.")
+    return (f"The degraded wheels' error is above the healthy wheels' and not decaying in the window "
+            f"({a:.3g} % at its start, {e:.3g} % at the end): the estimate has settled off the truth.")
+
+
 def summary_markdown(name: str, description: str, metrics: dict, reference: dict, effects: str,
                      mode: str = "mil") -> str:
     ref = dict(reference or {})
     na = metrics.get("not_applicable") or {}
-    rows = [("λ crosses λ̄ (s)", "lambda_cross_time_s"),
+    rows = [("λ crosses λ̄", "lambda_cross_time_s"),
             ("mean estimation error, degraded (%)", "mean_error_degraded_pct"),
             ("mean estimation error, healthy (%)", "mean_error_healthy_pct"),
             ("max torque degraded wheel vs non-adaptive (%)", "max_torque_degraded_pct")]
@@ -168,59 +256,84 @@ def summary_markdown(name: str, description: str, metrics: dict, reference: dict
 
     def ours(key):
         v = metrics.get(key)
-        return f"not applicable ({na[key]})" if v is None and key in na else _fmt(v)
+        if v is None and key in na:
+            return f"not applicable ({na[key]})"
+        return plain_s(v) if key.endswith("_s") else _fmt(v)
 
+    duration = metrics.get("duration_s")
+    w0 = metrics.get("window_start_s")
+    heading = ("Ours beside the journal's table 3" if has_paper else "Health-estimation metrics")
     out = [f"# {name}", "", description, "", f"Truth effects: {effects}", "",
-           "## Journal table 3 metrics (definitions: `ground/report.py` docstring)", "",
-           f"Metric window: from {_fmt(metrics.get('window_start_s'))} s to the end of the run.", ""]
+           f"## {heading}", "", "Definitions: the docstring of `ground/report.py`.", "",
+           f"Metric window: from {plain_s(w0)} to the end of the run"
+           + (f" ({plain_s(duration)})." if duration is not None else "."), ""]
+    if w0 is not None and duration is not None:
+        span = duration - w0
+        if span <= 0:
+            out += [f"**Warning**: the run ends before the metric window starts ({plain_s(duration)} < "
+                    f"{plain_s(w0)}): there are no mean errors; run the scenario's full duration.", ""]
+        elif span < SHORT_WINDOW_S:
+            out += [f"**Warning**: the metric window is only {plain_s(span)} long (under {plain_s(SHORT_WINDOW_S)}): "
+                    "the mean errors over it mean little; run the scenario's full duration.", ""]
     if has_paper:
-        out += ["| metric | this run | paper |", "|---|---|---|"]
+        out += ["| metric | this run | paper | verdict |", "|---|---|---|---|"]
         for label, key in rows:
             pv = ref.get(key)
-            out.append(f"| {label} | {ours(key)} | {_fmt(pv) if pv is not None else 'not reported'} |")
+            paper = (plain_s(pv) if key.endswith("_s") else _fmt(pv)) if pv is not None else "not reported"
+            out.append(f"| {md_cell(label)} | {md_cell(ours(key))} | {md_cell(paper)} | "
+                       f"{md_cell(journal_verdict(key, metrics.get(key), pv))} |")
     else:
         out += ["| metric | this run |", "|---|---|"]
         for label, key in rows:
-            out.append(f"| {label} | {ours(key)} |")
+            out.append(f"| {md_cell(label)} | {md_cell(ours(key))} |")
         out += ["", "The paper reports none of these numbers for this scenario, so there is no paper column."]
+    why = _why_degraded_above_healthy(metrics)
+    if why:
+        out += ["", why]
+    verdicts = reference_verdicts(metrics, ref, duration)
+    if verdicts:
+        out += ["", "| reference | verdict |", "|---|---|"]
+        out += [f"| {md_cell(w)} | {md_cell(v)} |" for w, v in verdicts]
     if ref.get("source"):
-        out += ["", f"Paper reference: {ref['source']}."]
+        out += ["", f"Reference: {ref['source']}."]
     out += ["", "## Other results", "",
             f"- θ̂ final: {_fmt(metrics['theta_hat_final'], '{:.4f}')} (truth φ {_fmt(metrics['phi_final'], '{:.3g}')})",
-            f"- degraded wheels within 0.05 of the truth from: {ours('degraded_within_0p05_time_s')} s",
-            f"- error-MRP peaks after the switches {_fmt(metrics['switch_times_s'])} s: "
+            f"- degraded wheels within 0.05 of the truth from: {ours('degraded_within_0p05_time_s')}",
+            f"- error-MRP peaks after the switches at {plain_s(metrics['switch_times_s'])}: "
             f"{_fmt(metrics['peak_error_after_switch'])}; back under {ATT_TOL} after "
-            f"{_fmt(metrics['settle_after_switch_s'])} s",
+            f"{plain_s(metrics['settle_after_switch_s'])}",
             f"- final |σ_BR|: {_fmt(metrics['attitude_error_final'])}",
-            f"- λ at the end: {_fmt(metrics['lambda_final'])}",
-            f"- max |u| commanded: {_fmt(metrics['max_abs_torque_Nm'])} N·m (limit {_fmt(metrics['torque_limit_Nm'])})",
-            f"- {mode.upper()} wall time {_fmt(metrics.get('wall_time_s'))} s, real-time ratio "
+            f"- λ at the end: {_fmt(metrics['lambda_final'])} {LAMBDA_UNIT} (λ̄ = "
+            f"{_fmt(metrics.get('lambda_bar'))} {LAMBDA_UNIT})",
+            f"- max |u| commanded: {_fmt(metrics['max_abs_torque_Nm'])} N·m (limit {_fmt(metrics['torque_limit_Nm'])} N·m)",
+            f"- {mode.upper()} wall time {plain_s(metrics.get('wall_time_s'))}, real-time ratio "
             f"{_fmt(metrics.get('realtime_ratio'), '{:.0f}')}×",
             ""]
     return "\n".join(out)
 
 
-def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries | None = None,
-          title: str = "") -> list[str]:
-    """The journal's figures for one run, each titled ``title: what``: error MRP (log scale,
-    with the 0.01 settling line), body rates, wheel speeds, lambda with lambda_bar, theta_hat
-    with the truth, torques (and the non-adaptive baseline's)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+LAMBDA_UNIT = "N²·m²·s²"       # S_YY = Σ 𝒴ᵢᵀ𝒴ᵢ, 𝒴 = ∫ G diag(u) dτ in N·m·s
+
+
+def figures(ts: TimeSeries, lambda_bar: float, baseline: TimeSeries | None = None, title: str = "",
+            events=None, torque_limit_Nm: float | None = None) -> dict:
+    """The journal's figures for one run, ``{file name: Figure}``, each titled ``title: what``
+    and with the run's events marked (:mod:`ground.plotting`): error MRP (log scale, with the
+    0.01 settling line), body rates, wheel speeds, λ with λ̄ (its value), θ̂ with the truth φ
+    (both in the legend), commanded torques with the torque limit (and the non-adaptive
+    baseline's)."""
+    from ground import plotting as gp
+    plt = gp.pyplot()
 
     t = ts.col("time_s")
     n = ts.n
-    files = []
+    figs = {}
     pre = f"{title}: " if title else ""
 
-    def save(fig, ax, name, what):
+    def done(fig, ax, name, what, legend_kw=None):
         ax.set_title(pre + what, fontsize=10)
-        fig.tight_layout()
-        p = out_dir / name
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        files.append(name)
+        gp.legend(ax, **(legend_kw or {}))
+        figs[name] = fig
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
     s_br = np.column_stack([ts.col(f"sigma_BR{j}") for j in (1, 2, 3)])
@@ -229,49 +342,81 @@ def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries
     ax.semilogy(t, np.maximum(np.linalg.norm(s_br, axis=1), 1e-12), color="k", lw=1.0, label="|σ_BR|")
     ax.axhline(ATT_TOL, color="r", ls="--", lw=1, label=f"{ATT_TOL} (settled)")
     ax.set_ylim(1e-9, 2.0)
-    ax.set_xlabel("t (s)"); ax.set_ylabel("error MRP"); ax.legend(fontsize=7, ncol=5); ax.grid(alpha=.3, which="both")
-    save(fig, ax, "error_mrp.png", "attitude error MRP σ_BR (log scale)")
+    gp.mark_events(ax, events)
+    gp.time_axis(ax)
+    ax.set_ylabel(gp.label("error MRP |σ_BR|", "-"))
+    done(fig, ax, "error_mrp.png", "attitude error MRP σ_BR (log scale)", {"ncol": 4})
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for c in "xyz":
         ax.plot(t, ts.col(f"omega_BN_B_{c}"), label=f"ω_{c}")
-    ax.set_xlabel("t (s)"); ax.set_ylabel("body rate (rad/s)"); ax.legend(); ax.grid(alpha=.3)
-    save(fig, ax, "body_rates.png", "body rates ω_BN (body frame)")
+    gp.mark_events(ax, events)
+    gp.time_axis(ax)
+    ax.set_ylabel(gp.label("body rate ω_BN", "rad/s"))
+    done(fig, ax, "body_rates.png", "body rates ω_BN (body frame)", {"ncol": 3})
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for i in range(n):
         ax.plot(t, ts.col(f"Omega{i + 1}_rad_s"), label=f"Ω_{i + 1}")
-    ax.set_xlabel("t (s)"); ax.set_ylabel("wheel speed (rad/s)"); ax.legend(); ax.grid(alpha=.3)
-    save(fig, ax, "wheel_speeds.png", "wheel speeds")
+    gp.mark_events(ax, events)
+    gp.time_axis(ax)
+    ax.set_ylabel(gp.label("wheel speed Ω", "rad/s"))
+    done(fig, ax, "wheel_speeds.png", "wheel speeds", {"ncol": 3})
     fig, ax = plt.subplots(figsize=(7, 3.5))
     lam = ts.col("lambda_min")
     ax.semilogy(t, np.maximum(lam, 1e-16), label="λ_min(S_YY)")
-    ax.axhline(lambda_bar, color="k", ls="--", label="λ̄")
-    ax.set_xlabel("t (s)"); ax.set_ylabel("λ"); ax.legend(); ax.grid(alpha=.3)
-    save(fig, ax, "lambda.png", "finite excitation λ_min(S_YY) and the threshold λ̄")
+    ax.axhline(lambda_bar, color="k", ls="--", label=f"λ̄ = {lambda_bar:.3g} {LAMBDA_UNIT}")
+    gp.mark_events(ax, events)
+    gp.time_axis(ax)
+    ax.set_ylabel(gp.label("λ_min(S_YY)", LAMBDA_UNIT))
+    done(fig, ax, "lambda.png", "finite excitation λ_min(S_YY) and the threshold λ̄")
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for i in range(n):
-        l, = ax.plot(t, ts.col(f"theta_hat{i + 1}"), label=f"θ̂_{i + 1}")
-        ax.plot(t, ts.col(f"phi{i + 1}"), ls="--", color=l.get_color(), lw=1)
-    ax.set_xlabel("t (s)"); ax.set_ylabel("health (θ̂ solid, truth dashed)"); ax.legend(); ax.grid(alpha=.3)
-    save(fig, ax, "theta_hat.png", "health estimates θ̂ and the truth φ")
+        line, = ax.plot(t, ts.col(f"theta_hat{i + 1}"), label=f"θ̂_{i + 1}")
+        ax.plot(t, ts.col(f"phi{i + 1}"), ls="--", color=line.get_color(), lw=1,
+                label=f"φ_{i + 1} (truth)")
+    gp.mark_events(ax, events)
+    gp.time_axis(ax)
+    ax.set_ylabel(gp.label("health θ̂, φ", "-"))
+    done(fig, ax, "theta_hat.png", "health estimates θ̂ (solid) and the truth φ (dashed)", {"ncol": 3})
     fig, axs = plt.subplots(2 if baseline is not None else 1, 1, figsize=(7, 6 if baseline is not None else 3.5),
                             sharex=True, squeeze=False)
     for i in range(n):
         axs[0, 0].plot(t, 1e3 * ts.col(f"u_cmd{i + 1}_Nm"), label=f"u_{i + 1}")
-    axs[0, 0].set_ylabel("u, adaptive (mN·m)"); axs[0, 0].legend(); axs[0, 0].grid(alpha=.3)
     if baseline is not None:
         tb = baseline.col("time_s")
         for i in range(n):
             axs[1, 0].plot(tb, 1e3 * baseline.col(f"u_cmd{i + 1}_Nm"), label=f"u_{i + 1}")
-        axs[1, 0].set_ylabel("u, non-adaptive (mN·m)"); axs[1, 0].grid(alpha=.3)
-    axs[-1, 0].set_xlabel("t (s)")
-    save(fig, axs[0, 0], "torques.png", "commanded wheel torques" + (" (top: adaptive, bottom: non-adaptive)"
-                                                                    if baseline is not None else ""))
-    return files
+        axs[0, 0].set_ylabel(gp.label("u, adaptive", "mN·m"))
+        axs[1, 0].set_ylabel(gp.label("u, non-adaptive", "mN·m"))
+    else:
+        axs[0, 0].set_ylabel(gp.label("u commanded", "mN·m"))
+    for k, a in enumerate(axs[:, 0]):
+        if torque_limit_Nm:
+            for sgn in (1.0, -1.0):
+                a.axhline(sgn * 1e3 * torque_limit_Nm, color="k", lw=0.8, ls="--",
+                          label=f"limit ±{1e3 * torque_limit_Nm:g} mN·m" if sgn > 0 else "_nolegend_",
+                          gid="torque_limit")
+        gp.mark_events(a, events, legend=(k == 0), text=(k == 0))
+        gp.time_axis(a, bottom=(k == len(axs) - 1))
+    if baseline is not None:
+        gp.legend(axs[1, 0], ncol=3)
+    done(fig, axs[0, 0], "torques.png", "commanded wheel torques" + (" (top: adaptive, bottom: non-adaptive)"
+                                                                  if baseline is not None else ""), {"ncol": 3})
+    return figs
+
+
+def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries | None = None,
+          title: str = "", events=None, torque_limit_Nm: float | None = None) -> list[str]:
+    """:func:`figures` written to ``out_dir``; returns the file names."""
+    from ground.plotting import save_all
+    return save_all(figures(ts, lambda_bar, baseline, title, events, torque_limit_Nm), out_dir)
 
 
 def write_report(out_dir: str | Path, sc, ts: TimeSeries, wall_time_s: float, realtime_ratio: float,
                  switch_times_s, baseline: TimeSeries | None = None, make_plots: bool = True,
-                 mode: str = "mil") -> dict:
+                 mode: str = "mil", events=None) -> dict:
+    """Metrics, time series, summary.md and (``make_plots``) the plots of one run; ``events``
+    (:class:`ground.run_events.RunEvents`) are the marks on the plots, by default those the
+    time series and the scenario give (switches, λ crossing, faults, eclipse)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     m = compute_metrics(ts, sc.controller.lambda_bar, sc.file.metrics.settle_s, switch_times_s,
@@ -287,7 +432,11 @@ def write_report(out_dir: str | Path, sc, ts: TimeSeries, wall_time_s: float, re
     m["truth_effects"] = eff
     m["mode"] = mode
     m["not_applicable"] = not_applicable(m, mode)
-    m["plots"] = (plots(ts, out, sc.controller.lambda_bar, baseline, title=f"{sc.file.name} ({mode.upper()})")
+    if make_plots and events is None:
+        from ground.run_events import from_run
+        events = from_run(ts, sc, switch_times_s)
+    m["plots"] = (plots(ts, out, sc.controller.lambda_bar, baseline, title=f"{sc.file.name} ({mode.upper()})",
+                        events=events, torque_limit_Nm=sc.satellite.wheels.max_torque_Nm)
                   if make_plots else [])
     (out / "metrics.json").write_text(json.dumps(m, indent=2, allow_nan=False, default=_json_default) + "\n")
     (out / "summary.md").write_text(summary_markdown(sc.file.name, sc.file.description, m, sc.file.reference, eff,

@@ -111,70 +111,96 @@ def sil_metrics(res, sc) -> dict:
     return m
 
 
-def sil_plots(res, sc, out: Path) -> list[str]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def sil_figures(res, sc, events=None) -> dict:
+    """The SIL/HIL figures, ``{file name: Figure}``, the time plots with the run's events marked
+    (:mod:`ground.plotting`): per wheel the commanded, simulated and measured speed (three
+    curves on top of each other) above a residual panel (measured − commanded, simulated −
+    commanded); the estimation error; the controller execution time and the round trip (log
+    axes: both span decades)."""
+    from ground import plotting as gp
+    plt = gp.pyplot()
 
     n = sc.n_wheels
     t = res.ts.col("time_s")
-    files = []
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.0 * n), sharex=True)
+    figs = {}
+    fig, axes = plt.subplots(2 * n, 1, figsize=(9, 2.6 * n), sharex=True, squeeze=False,
+                             gridspec_kw={"height_ratios": [2.2, 1.0] * n})
     om_sim = res.ts.cols("Omega", "_rad_s")
     om_meas = _cols(res, "Omega_meas", n)
     om_cmd = _cols(res, "Omega_cmd", n)
-    for i, ax in enumerate(np.atleast_1d(axes)):
+    for i in range(n):
+        ax, rx = axes[2 * i, 0], axes[2 * i + 1, 0]
         ax.plot(t, om_cmd[:, i], lw=1.0, label="commanded")
         ax.plot(t, om_sim[:, i], lw=1.0, ls="--", label="simulated")
         ax.plot(t, om_meas[:, i], lw=0.7, alpha=0.8, label="measured (drive)")
-        ax.set_ylabel(f"Ω{i + 1} [rad/s]")
-        ax.grid(alpha=0.3)
-    np.atleast_1d(axes)[0].legend(loc="best", fontsize=8)
-    np.atleast_1d(axes)[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{sc.file.name}: wheel speeds, commanded, simulated, measured")
-    fig.tight_layout()
-    p = out / "wheel_speeds_sil.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    files.append(p.name)
+        ax.set_ylabel(gp.label(f"Ω{i + 1}", "rad/s"))
+        rx.plot(t, om_meas[:, i] - om_cmd[:, i], lw=0.7, color="tab:green", label="measured − commanded")
+        rx.plot(t, om_sim[:, i] - om_cmd[:, i], lw=0.7, ls="--", color="tab:orange", label="simulated − commanded")
+        rx.axhline(0.0, color="k", lw=0.5)
+        rx.set_ylabel(gp.label(f"ΔΩ{i + 1}", "rad/s"))
+        gp.mark_events(ax, events, legend=(i == 0), text=(i == 0))
+        gp.mark_events(rx, events, legend=False, text=False)
+        gp.time_axis(ax, bottom=False)
+        gp.time_axis(rx, bottom=(i == n - 1))
+    gp.legend(axes[0, 0], ncol=4)
+    gp.legend(axes[1, 0], ncol=2)
+    fig.suptitle(f"{sc.file.name}: wheel speeds, commanded, simulated, measured, and their residuals")
+    figs["wheel_speeds_sil.png"] = fig
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
-    a1.semilogy(t, np.maximum(_col(res, "att_est_err_deg"), 1e-6), lw=0.8)
-    a1.set_ylabel("attitude error [deg]")
-    a2.semilogy(t, np.maximum(_col(res, "rate_est_err_rad_s"), 1e-9), lw=0.8)
-    a2.set_ylabel("|ω̂ − ω| [rad/s]")
-    a2.set_xlabel("time [s]")
-    for a in (a1, a2):
-        a.grid(alpha=0.3, which="both")
+    a1.semilogy(t, np.maximum(_col(res, "att_est_err_deg"), 1e-6), lw=0.8, label="attitude estimate error")
+    a1.set_ylabel(gp.label("attitude error", "deg"))
+    a2.semilogy(t, np.maximum(_col(res, "rate_est_err_rad_s"), 1e-9), lw=0.8, label="|ω̂ − ω|")
+    a2.set_ylabel(gp.label("|ω̂ − ω|", "rad/s"))
+    gp.mark_events(a1, events)
+    gp.mark_events(a2, events, legend=False, text=False)
+    gp.time_axis(a1, bottom=False)
+    gp.time_axis(a2)
+    gp.legend(a1, ncol=3)
     fig.suptitle(f"{sc.file.name}: estimation error ({res.estimator})")
-    fig.tight_layout()
-    p = out / "estimation_error.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    files.append(p.name)
+    figs["estimation_error.png"] = fig
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
     ex = _col(res, "ctrl_exec_last_us")
     ex = ex[np.isfinite(ex) & (ex > 0)]
     if ex.size:
-        a1.hist(ex, bins=np.logspace(np.log10(max(ex.min(), 0.1)), np.log10(ex.max() * 1.01), 60))
+        a1.hist(ex, bins=_log_bins(ex))
         a1.set_xscale("log")
-    a1.set_xlabel("controller execution time [µs]")
-    a1.set_ylabel("control steps")
+        a1.set_yscale("log")
+    a1.set_xlabel(gp.label("controller execution time", "µs"))
+    a1.set_ylabel(gp.label("control steps", "count"))
     a1.set_title(f"median {np.median(ex):.1f} µs, max {np.max(ex):.1f} µs" if ex.size else "no data")
     lat = res.answer_latency_s * 1e3
-    a2.hist(lat, bins=60)
-    a2.set_xlabel("estimate → answer round trip [ms]")
-    a2.set_title(f"median {np.median(lat):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms")
+    lat = lat[np.isfinite(lat) & (lat > 0)]
+    if lat.size:
+        a2.hist(lat, bins=_log_bins(lat))
+        a2.set_xscale("log")
+        a2.set_yscale("log")
+    a2.set_xlabel(gp.label("estimate → answer round trip", "ms"))
+    a2.set_ylabel(gp.label("periods", "count"))
+    a2.set_title(f"median {np.median(lat):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms" if lat.size else "no data")
     for a in (a1, a2):
-        a.grid(alpha=0.3)
-    fig.suptitle(f"{sc.file.name}: controller execution time and link round trip")
-    fig.tight_layout()
-    p = out / "timing_histogram.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    files.append(p.name)
-    return files
+        a.grid(alpha=0.3, which="both")
+    fig.suptitle(f"{sc.file.name}: controller execution time and link round trip (log axes)")
+    figs["timing_histogram.png"] = fig
+    return figs
+
+
+def _log_bins(x, n: int = 60):
+    lo = max(float(np.min(x)), 1e-3)
+    hi = max(float(np.max(x)) * 1.01, lo * 1.1)
+    return np.logspace(np.log10(lo), np.log10(hi), n)
+
+
+def sil_events(res, sc, metrics: dict | None = None):
+    """The run's events with what only SIL/HIL knows: safe-mode intervals and wheel outages."""
+    from ground.run_events import from_run
+    return from_run(res.ts, sc, res.switch_times_s, res.extra, res.extra_names, metrics=metrics)
+
+
+def sil_plots(res, sc, out: Path, events=None) -> list[str]:
+    from ground.plotting import save_all
+    return save_all(sil_figures(res, sc, events if events is not None else sil_events(res, sc)), out)
 
 
 def write_sil_report(out_dir, sc, res, base_metrics: dict, make_plots: bool = True) -> dict:
@@ -185,13 +211,22 @@ def write_sil_report(out_dir, sc, res, base_metrics: dict, make_plots: bool = Tr
     from ground.report import not_applicable
     m["not_applicable"] = not_applicable(m, m["mode"])
     if make_plots:
-        m["plots"] = list(m.get("plots", [])) + sil_plots(res, sc, out)
+        ev = sil_events(res, sc, m)
+        if ev.safe_mode or ev.wheel_outages:
+            # the MIL report's plots were drawn from the time series alone: again with these marks
+            from ground.report import plots
+            plots(res.ts, out, sc.controller.lambda_bar, None, title=f"{sc.file.name} ({m['mode'].upper()})",
+                  events=ev, torque_limit_Nm=sc.satellite.wheels.max_torque_Nm)
+        m["plots"] = list(m.get("plots", [])) + sil_plots(res, sc, out, ev)
     names = ["time_s"] + res.extra_names
     np.savetxt(out / "timeseries_sil.csv", np.column_stack([res.ts.col("time_s"), res.extra]),
                delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    eff, th = m.get("effectiveness_true"), m.get("theta_hat_final")
+    if eff and th and all(v is not None for v in eff):
+        m["theta_hat_max_error_vs_effectiveness"] = float(max(abs(a - b) for a, b in zip(th, eff)))
     (out / "metrics.json").write_text(json.dumps(m, indent=2, allow_nan=False, default=_default) + "\n")
     with open(out / "summary.md", "a") as fh:
-        fh.write(_markdown(m))
+        fh.write(_markdown(m, sc.file.reference))
     return m
 
 
@@ -213,7 +248,8 @@ def _na(m: dict, key: str):
     return v
 
 
-def _markdown(m: dict) -> str:
+def _markdown(m: dict, reference: dict | None = None) -> str:
+    from ground.report import md_cell
     e = m["estimation_error"]
     seq = m["sequence"]
     lines = [
@@ -234,4 +270,11 @@ def _markdown(m: dict) -> str:
         f"| flight service exit code | {m['flight_exit_code']} |",
         "",
     ]
+    bound = (reference or {}).get("theta_hat_max_error_vs_effectiveness")
+    if bound is not None:
+        v = m.get("theta_hat_max_error_vs_effectiveness")
+        what = "max over the wheels of |θ̂ − the drive's true effectiveness| (emulator truth log)"
+        verdict = ("not judged: no effectiveness from the emulator's truth log" if v is None else
+                   f"{'met' if v <= bound else 'not met'}: {v:.3g} {'≤' if v <= bound else '>'} {bound:g}")
+        lines += ["| reference | verdict |", "|---|---|", f"| {md_cell(what)} | {md_cell(verdict)} |", ""]
     return "\n".join(lines)
