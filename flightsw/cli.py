@@ -6,6 +6,7 @@ Each subcommand lives in its own module and is imported only when asked for, so 
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import sys
 
@@ -16,6 +17,18 @@ SUBCOMMANDS = {
     "bench": ("flightsw.bench:main", "benchmarks: scheduler | wheels | controller | cycle (JSON)"),
     "wheels": ("flightsw.wheels_cli:main", "bench tools for the drives: scan | test"),
 }
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """The help style of every ``flightsw`` and ``groundsim`` subcommand: each option's help
+    ends with its default (argparse's ArgumentDefaultsHelpFormatter), except where the help
+    already states it or there is none to state (no value, a flag that is off)."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        if "default" in h.lower() or any(action.default is v for v in (None, False, argparse.SUPPRESS)):
+            return h
+        return super()._get_help_string(action)
 
 
 def check_config_main(argv: list[str]) -> int:
@@ -30,8 +43,9 @@ def check_config_main(argv: list[str]) -> int:
     """
     from flightsw.config import ConfigError, emulated_hardware, load_flight_config, runs_wheels
 
-    ap = argparse.ArgumentParser(prog="flightsw check-config")
-    ap.add_argument("file")
+    ap = argparse.ArgumentParser(prog="flightsw check-config", formatter_class=HelpFormatter,
+                                 description="Validate a flight config as the service would take it.")
+    ap.add_argument("file", help="the flight config YAML (e.g. config/flightsw.yaml)")
     args = ap.parse_args(argv)
     try:
         cfg = load_flight_config(args.file, require_hardware=True)
@@ -90,8 +104,11 @@ def dispatch(prog: str, table: dict, argv: list[str] | None) -> int:
         print(f"usage: {prog} COMMAND [options]\n\ncommands:")
         for name, (_, helptext) in table.items():
             print(f"  {name:<14} {helptext}")
+        print(f"\n'{prog} COMMAND --help' shows a command's options and their defaults.")
         if argv and argv[0] not in ("-h", "--help"):
-            print(f"\n{prog}: unknown command {argv[0]!r}", file=sys.stderr)
+            near = difflib.get_close_matches(argv[0], list(table), n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            print(f"\n{prog}: unknown command {argv[0]!r}{hint}", file=sys.stderr)
             return 2
         return 0 if argv else 2
     target, _ = table[argv[0]]

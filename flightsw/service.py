@@ -273,8 +273,12 @@ def _bringup_failure(cfg, exc: BaseException) -> str:
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="flightsw run", description="run the flight service")
-    ap.add_argument("--config", required=True, help="the service's YAML file")
+    from flightsw.cli import HelpFormatter
+    ap = argparse.ArgumentParser(prog="flightsw run", formatter_class=HelpFormatter,
+                                 description="Run the flight service (what systemd starts).")
+    ap.add_argument("--config", required=True,
+                    help="the service's YAML file; the documented default is config/flightsw.yaml "
+                         "(check it first: flightsw check-config FILE)")
     ap.add_argument("--duration", type=float, default=None, help="stop after S seconds of clock time")
     ap.add_argument("--lockstep", action="store_true", help="clock: simulation time from the ground link")
     ap.add_argument("--parent-pid", type=int, default=None,

@@ -31,6 +31,7 @@ import uuid
 from pathlib import Path
 
 import numpy as np
+from flightsw.cli import HelpFormatter
 
 BIAS_SIGNS = (1.0, -1.0, -1.0, 1.0)
 
@@ -174,9 +175,11 @@ def _table(rows) -> str:
 def scan_main(argv) -> int:
     from flightsw.configschema import load_or_report
     from flightsw.clock import WallClock
-    ap = argparse.ArgumentParser(prog="flightsw wheels scan")
-    ap.add_argument("--config")
-    ap.add_argument("--json", action="store_true")
+    ap = argparse.ArgumentParser(prog="flightsw wheels scan", formatter_class=HelpFormatter,
+                                 description="Which drives answer on the CAN bus.")
+    ap.add_argument("--config", help="the flight config (its can and wheels sections); default: the built-in "
+                                     "defaults (virtual bus, builtin emulator)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--timeout", type=float, default=0.5, help="boot-up wait per node, s")
     ap.add_argument("--interface", help="python-can interface, e.g. socketcan (overrides can.interface; "
                                         "any but 'virtual' means real drives: no emulator)")
@@ -331,10 +334,13 @@ def _plot(path, t, cmd, meas, model, profile):
 def test_main(argv) -> int:
     from flightsw.configschema import load_or_report
     from flightsw.drivers.epos4.driver import BringUpError
-    ap = argparse.ArgumentParser(prog="flightsw wheels test")
-    ap.add_argument("--config")
-    ap.add_argument("--profile", choices=("velocity", "torque"), required=True)
-    ap.add_argument("--out", required=True)
+    ap = argparse.ArgumentParser(prog="flightsw wheels test", formatter_class=HelpFormatter,
+                                 description="The seed paper's HIL-a response test of the drives.")
+    ap.add_argument("--config", help="the flight config (its can and wheels sections); default: the built-in "
+                                     "defaults (virtual bus, builtin emulator)")
+    ap.add_argument("--profile", choices=("velocity", "torque"), required=True,
+                    help="velocity: speed steps through the velocity loop; torque: torque steps")
+    ap.add_argument("--out", required=True, help="output directory (wheels_test.csv, .png, .json)")
     ap.add_argument("--period", type=float, default=0.01, help="SYNC period, s")
     ap.add_argument("--time-constant", type=float, default=0.05, help="model velocity-loop time constant, s")
     args = ap.parse_args(argv)

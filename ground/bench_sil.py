@@ -50,10 +50,12 @@ def _one_sil(sc, out: Path, emulator_process: bool, duration_s) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="groundsim bench sil", description=__doc__.split("\n\n")[0])
+    from flightsw.cli import HelpFormatter
+    ap = argparse.ArgumentParser(prog="groundsim bench sil", description=__doc__.split("\n\n")[0],
+                                 formatter_class=HelpFormatter)
     ap.add_argument("--runs", type=int, default=3, help="SIL runs (default 3; the median is reported)")
     ap.add_argument("--duration", type=float, default=None, help="shorten the scenario (default: its 4000 s)")
-    ap.add_argument("--scenario", default="paper-hil")
+    ap.add_argument("--scenario", default="paper-hil", help="shipped scenario name or a path to a YAML file")
     ap.add_argument("--emulator-process", action="store_true",
                     help="also run each round with the drives in their own process")
     ap.add_argument("--out", default=None, help="keep the runs' folders here (default: a temporary folder)")

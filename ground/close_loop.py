@@ -296,11 +296,13 @@ def markdown(r: dict, plots: bool) -> str:
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="groundsim close-loop", description=__doc__.splitlines()[0])
+    from flightsw.cli import HelpFormatter
+    ap = argparse.ArgumentParser(prog="groundsim close-loop", description=__doc__.splitlines()[0],
+                                 formatter_class=HelpFormatter)
     ap.add_argument("--scenario", required=True, help="shipped scenario name or a path to a YAML file")
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--window-s", type=float, default=1.0, help="identification window (s)")
-    ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--no-plots", action="store_true", help="write no PNG plots (metrics and tables only)")
     a = ap.parse_args(argv)
     try:
         r = close_loop(a.scenario, a.out, a.window_s, not a.no_plots)

@@ -29,10 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ground.report import md_cell
+
 JOURNAL_CASES = tuple(f"journal-case{i}" for i in range(1, 6))
 
-NOT_AVAILABLE = ("not available to this project: DESIGN section 3 (and the scenario file's reference) "
-                 "quotes the journal's numbers for case 1 only")
+NOT_AVAILABLE = ("not available to this project: the scenario file's reference quotes the journal's numbers "
+                 "for case 1 only")
 
 # metric -> (label, tolerance text, check(ours, journal) -> bool)
 TOLERANCES = {
@@ -189,7 +191,7 @@ def _slow_tail_why(res, m) -> str:
             f"rate is set by Γ K₁ S_YY, i.e. by how much the attitude profile has excited the data), so from 0.05 "
             f"at {t[ib]:.0f} s it takes ln 5 / rate ≈ {math.log(5) / rate:.0f} s more to reach 0.01 "
             f"(measured: {_f(m.get('degraded_within_0p01_time_s'))} s). The journal's ≈1450 s is read off its figure "
-            f"(DESIGN section 3, 'about'); the issue's check, 0.05 by 1600 s, is met "
+            f"(an 'about'); this project's check, 0.05 by 1600 s, is met "
             f"({_f(m.get('degraded_within_0p05_time_s'))} s).")
 
 
@@ -310,7 +312,7 @@ def _case5_notes(sc, res, m, case1_ts=None) -> list[str]:
     s5 = case5_summary(sc, res, case1_ts)
     m["case5"] = s5
     c = sc.controller
-    out = [f"Goal (issue 17): θ̂_{s5['wheel']} within 0.05 of φ_{s5['wheel']}(t) over the last 1000 s: max error "
+    out = [f"Goal: θ̂_{s5['wheel']} within 0.05 of φ_{s5['wheel']}(t) over the last 1000 s: max error "
            f"{s5['max_abs_error_last_1000_s']:.3g} ({'met' if s5['max_abs_error_last_1000_s'] < 0.05 else 'NOT met'}); "
            f"θ̂ at the end {s5['theta_hat_end']:.4f} against φ = {s5['phi_end']:.3f}.",
            f"ICL memory: exponential forgetting, {c.icl_forgetting_s:g} s, instead of the journal's truncation and "
@@ -367,12 +369,21 @@ def _fv(v):
     return str(v)
 
 
+def _ratio(e: dict) -> str:
+    """`` (ours / journal ×)`` beside "within" where both are single numbers: "yes" alone hides
+    whether ours is just under the journal's or a hundred times below it."""
+    o, j = e.get("ours"), e.get("journal")
+    if e.get("within_tolerance") is None or not isinstance(o, (int, float)) or not isinstance(j, (int, float)) or not j:
+        return ""
+    return f" ({o / j:.2g}× the journal's)"
+
+
 def table_markdown(tables: dict, notes: dict, windows: dict, figures: dict) -> str:
     out = ["# Journal cases 1–5, ours beside the journal's table 3", "",
            "MIL (`groundsim report journal`), θ̂ bounded to [0, 1]. Metric definitions: `ground/report.py`. "
            "The journal does not state its metric window; ours is stated per case. "
            "A dash in the journal column: the journal's number is not available to this project "
-           "(DESIGN section 3 quotes case 1 only).", ""]
+           "(the scenario files quote case 1 only).", ""]
     for case, t in tables.items():
         out += [f"## {case}", "", f"Metric window: {windows[case]}.", "",
                 "| metric | ours | journal | tolerance | within |", "|---|---|---|---|---|"]
@@ -380,10 +391,11 @@ def table_markdown(tables: dict, notes: dict, windows: dict, figures: dict) -> s
             label = TOLERANCES.get(k, (k,))[0]
             if k.startswith("max_torque_degraded_pct_wheel"):
                 label = f"max \\|u\\| wheel {k.rsplit('wheel', 1)[1]} after convergence, % of non-adaptive"
-            within = {True: "yes", False: "**no**", None: "—"}[e["within_tolerance"]]
+            within = {True: "yes", False: "**no**", None: "—"}[e["within_tolerance"]] + _ratio(e)
             j = _fv(e["journal"]) if e["journal"] is not None else "—"
             extra = f" ({e['note'].split('; journal:')[0]})" if k.startswith("max_torque") and e.get("note") else ""
-            out.append(f"| {label}{extra} | {_fv(e['ours'])} | {j} | {e['tolerance'] or '—'} | {within} |")
+            out.append("| " + " | ".join(md_cell(c) for c in (f"{label}{extra}", _fv(e["ours"]), j,
+                                                              e["tolerance"] or "—", within)) + " |")
         out += [""] + [f"- {n}" for n in notes[case]] + [""]
         out += ["Figures: " + ", ".join(f"[{f}]({case}/{f})" for f in figures[case]), ""]
     return "\n".join(out)
@@ -396,7 +408,7 @@ def journal_main(argv: list[str]) -> int:
                     help="shorten every case to S simulated seconds (a quick check; the table's numbers then "
                          "do not compare with the journal's)")
     ap.add_argument("--cases", default=",".join(JOURNAL_CASES), help="comma-separated subset (default all five)")
-    ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--no-plots", action="store_true", help="write no PNG plots (tables only)")
     args = ap.parse_args(argv)
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     bad = [c for c in cases if c not in JOURNAL_CASES]

@@ -131,10 +131,12 @@ def write_states(path: str | Path, t: np.ndarray, x: np.ndarray) -> None:
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="groundsim replay", description=__doc__.split("\n\n")[1])
-    ap.add_argument("--satellite", required=True)
-    ap.add_argument("--torques", required=True)
-    ap.add_argument("--out", required=True)
+    from flightsw.cli import HelpFormatter
+    ap = argparse.ArgumentParser(prog="groundsim replay", description=__doc__.split("\n\n")[1],
+                                 formatter_class=HelpFormatter)
+    ap.add_argument("--satellite", required=True, help="the satellite YAML (format: ground/satellite.py)")
+    ap.add_argument("--torques", required=True, help="recorded wheel torques, CSV (time_s, u1..uN in N·m)")
+    ap.add_argument("--out", required=True, help="the propagated states, CSV")
     ap.add_argument("--max-step", type=float, default=0.01, help="largest RK4 sub-step, s (default 0.01)")
     args = ap.parse_args(argv)
     if not args.max_step > 0:

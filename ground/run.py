@@ -122,10 +122,18 @@ RUNNERS = {"mil": run_mil_mode, "sil": run_sil_mode, "hil": run_sil_mode}
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="groundsim run")
+    from flightsw.cli import HelpFormatter
+    ap = argparse.ArgumentParser(prog="groundsim run", formatter_class=HelpFormatter,
+                                 description="Run a scenario closed loop and write its report folder.",
+                                 epilog="modes: mil: the flight tasks and the truth in one process (fastest, no "
+                                        "link, no drives); sil: flightsw run as a subprocess on loopback, the "
+                                        "authenticated UDP link in lockstep, emulated EPOS4 drives on its virtual "
+                                        "CAN bus; hil: the same loop against a service already running elsewhere "
+                                        "(--flight HOST:PORT --key-file K), e.g. on the Jetson with real drives")
     ap.add_argument("--scenario", default="paper-hil", help="shipped scenario name or a path to a YAML file "
                     "(default: paper-hil)")
-    ap.add_argument("--mode", default="sil", choices=sorted(RUNNERS), help="default: sil")
+    ap.add_argument("--mode", default="sil", choices=sorted(RUNNERS),
+                    help="mil | sil | hil (see modes below); default: sil")
     ap.add_argument("--out", default="runs/latest", help="output directory (created; default runs/latest)")
     g = ap.add_argument_group("sil / hil")
     g.add_argument("--hil-step", default="c", choices=["a", "b", "c"],
@@ -143,7 +151,9 @@ def main(argv: list[str]) -> int:
                         "(default 0.3 s)")
     g.add_argument("--takeover-s", type=float, default=0.0,
                    help="HIL-c: the ground's controller copy drives until this time, then the flight's")
-    g.add_argument("--estimator", default="mekf", choices=["mekf", "truth"])
+    g.add_argument("--estimator", default="mekf", choices=["mekf", "truth"],
+                   help="what the flight receives as its estimate: the ground's MEKF on simulated sensors, "
+                        "or the true attitude and rate")
     g.add_argument("--flight", default=None, help="HOST:PORT of a running flightsw (real HIL)")
     g.add_argument("--key-file", default=None, help="with --flight: the pre-shared link key")
     g.add_argument("--listen", default=None, metavar="HOST:PORT",
@@ -167,7 +177,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--progress-every", type=float, default=None, metavar="S",
                     help="when stdout is not a terminal: one progress line every S wall seconds (default 10)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the non-adaptive comparison run")
-    ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--no-plots", action="store_true", help="write no PNG plots (metrics, time series, summary only)")
     args = ap.parse_args(argv)
     import math
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):

@@ -293,7 +293,7 @@ def seed_main(argv: list[str]) -> int:
                     help="shorten the lockstep runs to S simulated seconds (a quick check)")
     ap.add_argument("--profile-seconds", type=float, default=120.0, metavar="S",
                     help="length of the real-time profiled HIL-a run (default 120 s)")
-    ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--quiet", action="store_true", help="no progress line")
     args = ap.parse_args(argv)
     for opt, v in (("--duration", args.duration), ("--profile-seconds", args.profile_seconds)):
         if v is not None and not v > 0:

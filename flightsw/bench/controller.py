@@ -16,6 +16,7 @@ import numpy as np
 from flightsw.config import ControllerConfig, EffectConfig, FaultProfileConfig, FlightConfig
 from flightsw.control.icl import ICLController, ICLParams
 from flightsw.control.reference import ReferenceICLController
+from flightsw.cli import HelpFormatter
 
 
 def _make(n_wheels=4, full=False):
@@ -165,9 +166,9 @@ def run(seconds: float = 2.0, alloc: bool = True) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="flightsw bench controller")
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("--seconds", type=float, default=2.0)
+    ap = argparse.ArgumentParser(prog="flightsw bench controller", formatter_class=HelpFormatter)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--seconds", type=float, default=2.0, help="how long the controller step is timed, s")
     ap.add_argument("--no-alloc", action="store_true", help="skip the allocation count")
     a = ap.parse_args(argv)
     res = run(a.seconds, alloc=not a.no_alloc)

@@ -31,6 +31,7 @@ from hashlib import sha256
 from pathlib import Path
 
 import numpy as np
+from flightsw.cli import HelpFormatter
 
 TASK_ORDER = ("link_in", "controller", "fault_injection", "command_conversion", "flight_log", "wheels",
               "link_out")
@@ -198,9 +199,9 @@ def run(seconds: float) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="flightsw bench cycle")
+    ap = argparse.ArgumentParser(prog="flightsw bench cycle", formatter_class=HelpFormatter)
     ap.add_argument("--json", action="store_true", help="print one JSON object (default: also a summary)")
-    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--seconds", type=float, default=10.0, help="how long the cycle is timed, s")
     ap.add_argument("--no-alloc", action="store_true", help="skip the allocation count (a child process)")
     args = ap.parse_args(argv)
     res = run(args.seconds)

@@ -35,6 +35,7 @@ import numpy as np
 from flightsw.bench.alloc import allocations_per_cycle
 from flightsw.clock import LockstepClock, WallClock
 from flightsw.scheduler import Scheduler, current_policy, setup_realtime
+from flightsw.cli import HelpFormatter
 
 PERIOD_S = 0.01
 
@@ -247,14 +248,15 @@ def run_bench(seconds: float, policy: str = "fifo", priority: int = 80, cpu: int
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="flightsw bench scheduler")
+    ap = argparse.ArgumentParser(prog="flightsw bench scheduler", formatter_class=HelpFormatter)
     ap.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
-    ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--policy", choices=("fifo", "other"), default="fifo")
-    ap.add_argument("--priority", type=int, default=80)
+    ap.add_argument("--seconds", type=float, default=60.0, help="how long each side runs, s")
+    ap.add_argument("--policy", choices=("fifo", "other"), default="fifo",
+                    help="scheduling policy of the timed thread (fifo: SCHED_FIFO, needs CAP_SYS_NICE)")
+    ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority, 1..99")
     ap.add_argument("--cpu", type=int, default=None, help="pin both to this CPU")
-    ap.add_argument("--no-cyclictest", action="store_true")
-    ap.add_argument("--no-alloc", action="store_true")
+    ap.add_argument("--no-cyclictest", action="store_true", help="skip the cyclictest (rt-tests) comparison")
+    ap.add_argument("--no-alloc", action="store_true", help="skip the allocation count")
     args = ap.parse_args(argv)
     if not args.seconds > 0:
         print("error: --seconds: must be > 0", file=sys.stderr)

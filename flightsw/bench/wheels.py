@@ -22,6 +22,7 @@ import time
 
 import can
 import numpy as np
+from flightsw.cli import HelpFormatter
 
 IDS = (1, 2, 3, 4)
 
@@ -187,9 +188,9 @@ def factory_message():
 
 def main(argv: list[str]) -> int:
     from flightsw.bench.alloc import allocations_per_cycle
-    ap = argparse.ArgumentParser(prog="flightsw bench wheels")
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("--cycles", type=int, default=3000)
+    ap = argparse.ArgumentParser(prog="flightsw bench wheels", formatter_class=HelpFormatter)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--cycles", type=int, default=3000, help="SYNC cycles timed (after 200 warm-up cycles)")
     args = ap.parse_args(argv)
     clk, emu, drv = _setup()
     for _ in range(200):

@@ -106,7 +106,7 @@ def main(argv: list[str]) -> int:
                     help="tcp://HOST:PORT of a Dask scheduler, or 'jobqueue' for the SPEC's cluster section")
     ap.add_argument("--only", type=int, default=None, metavar="K", help="run run K alone (full report in OUT/run-K)")
     ap.add_argument("--quiet", action="store_true", help="no progress output")
-    ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--no-plots", action="store_true", help="write no PNG plots (tables only)")
     ap.add_argument("--log-every", type=float, default=30.0, help="seconds between progress log lines "
                     "when stderr is not a terminal (default 30)")
     args = ap.parse_args(argv)

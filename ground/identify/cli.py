@@ -413,13 +413,17 @@ def identify(log_path, model_path, out=None, screen_samples=8000, window_s=1.0, 
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="groundsim identify", description=__doc__.splitlines()[0])
+    from flightsw.cli import HelpFormatter
+    ap = argparse.ArgumentParser(prog="groundsim identify", description=__doc__.splitlines()[0],
+                                 formatter_class=HelpFormatter)
     ap.add_argument("log", help="wheel or spacecraft log (CSV)")
     ap.add_argument("--model", required=True, help="model YAML (wheel: ... or a satellite file)")
     ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--screen-samples", type=int, default=8000)
+    ap.add_argument("--screen-samples", type=int, default=8000,
+                    help="wheel level: samples per wheel the effect selection runs on")
     ap.add_argument("--window-s", type=float, default=1.0, help="spacecraft level: window length")
-    ap.add_argument("--bic-threshold", type=float, default=10.0)
+    ap.add_argument("--bic-threshold", type=float, default=10.0,
+                    help="an effect is kept when it lowers the BIC by more than this")
     ap.add_argument("--columns", metavar="MAP.yaml", default=None,
                     help="a log in another tool's convention: which of its columns hold what, in "
                          "which units and forms (see ground/identify/columns.py)")

@@ -1,5 +1,5 @@
 name: journal-case1-constant-torque
-description: "Journal case 1 with a constant body torque of 2e-5 N m per axis in the truth (DESIGN section 3); the controller does not model it."
+description: "Journal case 1 with a constant body torque of 2e-5 N m per axis in the truth; the controller does not model it."
 satellite: satellite-journal.yaml
 controller:
   K: 0.5

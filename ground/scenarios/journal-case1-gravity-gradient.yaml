@@ -1,5 +1,5 @@
 name: journal-case1-gravity-gradient
-description: "Journal case 1 with the gravity-gradient torque in the truth; the controller does not model it (issue 6: found, barely matters to the health estimates)."
+description: "Journal case 1 with the gravity-gradient torque in the truth; the controller does not model it (groundsim identify finds it; it barely matters to the health estimates)."
 satellite: satellite-journal.yaml
 controller:
   K: 0.5

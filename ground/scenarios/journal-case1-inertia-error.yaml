@@ -1,5 +1,5 @@
 name: journal-case1-inertia-error
-description: "Journal case 1 with the truth's J_xx 10 % above the controller's (satellite file) J; issue 9: groundsim close-loop gives the controller the identified J."
+description: "Journal case 1 with the truth's J_xx 10 % above the controller's (satellite file) J; groundsim close-loop gives the controller the identified J."
 satellite: satellite-journal.yaml
 controller:
   K: 0.5

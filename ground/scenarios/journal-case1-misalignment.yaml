@@ -1,5 +1,5 @@
 name: journal-case1-misalignment
-description: "Journal case 1 with wheel 1's spin axis tilted 2 degrees in the truth; the controller's G is the nominal one (issue 9: groundsim close-loop gives the controller the identified axis)."
+description: "Journal case 1 with wheel 1's spin axis tilted 2 degrees in the truth; the controller's G is the nominal one (groundsim close-loop gives the controller the identified axis)."
 satellite: satellite-journal.yaml
 controller:
   K: 0.5

@@ -1,5 +1,5 @@
 name: journal-case1-wheel-friction
-description: "Journal case 1 with Coulomb friction of 0.2 mN m in every wheel in the truth; the controller does not model it (issue 6: groundsim close-loop)."
+description: "Journal case 1 with Coulomb friction of 0.2 mN m in every wheel in the truth; the controller does not model it (see groundsim close-loop)."
 satellite: satellite-journal.yaml
 controller:
   K: 0.5

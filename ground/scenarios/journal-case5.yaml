@@ -1,5 +1,5 @@
 name: journal-case5
-description: "Journal case 5 (as reproduced here): 4 wheels, wheel 3 health decays logarithmically from 500 s and drops to 0.2. The journal truncates the ICL sums and resets them periodically; here the memory forgets exponentially (120 s) and a null-motion excitation of the wheels, gated by the model residual, keeps information coming in the nadir hold, where the attitude profile carries almost none, while the model does not explain the data (issue 17)."
+description: "Journal case 5 (as reproduced here): 4 wheels, wheel 3 health decays logarithmically from 500 s and drops to 0.2. The journal truncates the ICL sums and resets them periodically; here the memory forgets exponentially (120 s) and a null-motion excitation of the wheels, gated by the model residual, keeps information coming in the nadir hold, where the attitude profile carries almost none, while the model does not explain the data."
 satellite: satellite-journal.yaml
 controller:
   K: 0.5

@@ -1,5 +1,5 @@
 name: paper-hil-physical-failure
-description: "Seed paper HIL set-up in HIL-b with a physically induced failure (issue 10): no fault injection (commands unscaled); in the emulated drive wheel 3's torque constant falls to 50 % at t = 600 s. Current commands with the model-based inverse of the identified deadband and friction (a velocity loop would hide a torque-constant loss). Run with --hil-step b --wheel-feedback observer | measured-speed | measured-current."
+description: "Seed paper HIL set-up in HIL-b with a physically induced failure: no fault injection (commands unscaled); in the emulated drive wheel 3's torque constant falls to 50 % at t = 600 s. Current commands with the model-based inverse of the identified deadband and friction (a velocity loop would hide a torque-constant loss). Run with --hil-step b --wheel-feedback observer | measured-speed | measured-current."
 satellite: satellite-paper-hil.yaml
 emulator: emulator/paper-hil-physical-failure.yaml
 wheel_model: wheel-models/ec60-faithful-current.yaml
@@ -38,4 +38,5 @@ control_period_s: 0.1
 max_step_s: 0.05
 baseline: false
 reference:
-  source: "issue 10: theta_hat_3 within 0.05 of wheel 3's true effectiveness (emulator truth log), healthy within 0.05 of theirs"
+  source: "this project's goal for a failure inside the drive: theta_hat_3 within 0.05 of wheel 3's true effectiveness (emulator truth log), healthy within 0.05 of theirs"
+  theta_hat_max_error_vs_effectiveness: 0.05   # max_i |theta_hat_i - effectiveness_true_i| at the end

@@ -24,4 +24,4 @@ duration_s: 4000
 control_period_s: 0.1
 max_step_s: 0.05
 reference:
-  source: "seed paper / DESIGN section 3: theta_hat_3 only reaches about 0.75 by 4000 s"
+  source: "seed paper (its own gains in simulation): theta_hat_3 only reaches about 0.75 by 4000 s"

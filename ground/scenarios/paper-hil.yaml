@@ -24,4 +24,6 @@ duration_s: 4000
 control_period_s: 0.1
 max_step_s: 0.05
 reference:
-  source: "DESIGN section 3 (checked numerically): theta_hat within 0.04 of the truth by 4000 s"
+  source: "this project's check of the seed paper's HIL set-up in simulation: theta_hat within 0.04 of the truth by 4000 s"
+  theta_hat_max_error_final: 0.04    # max_i |theta_hat_i - phi_i| at the end of the run
+  at_s: 4000
