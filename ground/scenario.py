@@ -183,7 +183,10 @@ def resolve(name_or_path: str) -> Path:
         return p
     q = SCENARIO_DIR / f"{name_or_path}.yaml"
     if not q.exists():
-        raise ConfigError(name_or_path, "", "no such scenario (shipped: "
+        import difflib
+        near = difflib.get_close_matches(name_or_path, available(), n=1)
+        hint = f"did you mean {near[0]!r}? " if near else ""
+        raise ConfigError(name_or_path, "scenario", f"no such scenario ({hint}shipped: "
                           + ", ".join(available()) + "; or give a path to a .yaml file)")
     return q
 

@@ -660,7 +660,7 @@ class SilLoop:
         self.prog = Progress(f"{sc.file.name} ({'sil' if opts.flight is None else 'hil'}, step {opts.hil_step})",
                              duration, enabled=(False if opts.quiet else None))
         self.realtime = opts.pacing == "realtime"
-        self.live = LiveView(opts.live, opts.live_rate_hz, n) if opts.live else None
+        self.live = LiveView(opts.live, opts.live_rate_hz, n, sc.controller.lambda_bar) if opts.live else None
         self.flight_rc = None                 # the service's exit code if it died under us
         self.t0 = time.perf_counter()
         self.t_wall0 = time.monotonic()
@@ -694,7 +694,7 @@ class SilLoop:
             self.answer_lat.append(arrived - self.t_send)
             self.last = tlm
             if self.live is not None:
-                self.live.maybe_send(t, tlm, self.x, self.w_hat, self.s_hat, self.guid)
+                self.live.maybe_send(t, tlm, self.x, self.w_hat, self.s_hat, self.guid, self.phi_rec)
             ground_drives = self.opts.hil_step == "a" or t < self.opts.takeover_s
             self.hold(k, t, tlm, ground_drives)
             # the ground's copy and the records of this period wait until the next estimate
@@ -1030,11 +1030,14 @@ def make_observer(opts, cfg, n: int, dt: float):
 class LiveView:
     """Optional live telemetry for people at the bench: one UDP JSON datagram per
     ``1/rate_hz`` of simulated time, ``{"timestamp": t_sim_s, "<name>_<unit>": value, ...}``
-    (SI-suffixed flat keys, the form PlotJuggler's UDP/JSON source reads). Sent by the
-    ground after it has the flight's answer, so it is off the flight's critical path; a send
-    that fails is counted and dropped. Off unless ``--live HOST:PORT`` is given."""
+    (SI-suffixed flat keys, the form PlotJuggler's UDP/JSON source reads; the fields are
+    listed in docs/guide/using.md). Numbers are JSON numbers, states are JSON booleans
+    (``safe_mode``, ``icl_active``, ``wheelI_available``), the guidance mode is its number
+    (``guidance_mode``: 0 inertial, 1 nadir). Sent by the ground after it has the flight's
+    answer, so it is off the flight's critical path; a send that fails is counted and
+    dropped. Off unless ``--live HOST:PORT`` is given."""
 
-    def __init__(self, target: str, rate_hz: float, n: int):
+    def __init__(self, target: str, rate_hz: float, n: int, lambda_bar: float = math.inf):
         host, _, port = target.rpartition(":")
         self.addr = (host or "127.0.0.1", int(port))
         self.period = 1.0 / rate_hz
@@ -1044,8 +1047,10 @@ class LiveView:
         self.sock.setblocking(False)
         self.sent = 0
         self.dropped = 0
+        self.lambda_bar = float(lambda_bar)
 
-    def maybe_send(self, t, tlm, x, w_hat, s_hat, guid) -> None:
+    def maybe_send(self, t, tlm, x, w_hat, s_hat, guid, phi=None) -> None:
+        """``phi``: the truth health of the last recorded period (beside θ̂)."""
         if t + 1e-9 < self.next_t:
             return
         self.next_t = t + self.period
@@ -1061,8 +1066,15 @@ class LiveView:
             d[f"wheel{i + 1}_torque_cmd_Nm"] = float(tlm.torque_cmd_Nm[i])
             d[f"wheel{i + 1}_current_A"] = float(tlm.current_A[i])
             d[f"theta_hat{i + 1}"] = float(tlm.theta_hat[i])
+            if phi is not None:
+                d[f"phi{i + 1}"] = float(phi[i])
+            d[f"wheel{i + 1}_available"] = bool(tlm.available[i])
+        sb = tlm.sigma_BR
+        d["sigma_BR_norm"] = math.sqrt(float(sb[0]) ** 2 + float(sb[1]) ** 2 + float(sb[2]) ** 2)
         d["lambda_min"] = float(tlm.lambda_min)
-        d["safe_mode"] = 1.0 if tlm.safe_mode else 0.0
+        d["icl_active"] = bool(tlm.lambda_min >= self.lambda_bar)
+        d["guidance_mode"] = int(guid.mode)
+        d["safe_mode"] = bool(tlm.safe_mode)
         d["ctrl_exec_us"] = float(tlm.ctrl_exec_last_us)
         try:
             self.sock.sendto(json.dumps(d).encode(), self.addr)

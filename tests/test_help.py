@@ -109,3 +109,12 @@ def test_flight_run_help_names_the_default_config_and_ground_run_explains_modes(
     flat = " ".join(text.split())
     for mode in ("mil:", "sil:", "hil:"):
         assert mode in flat, mode
+
+
+@pytest.mark.quick
+def test_a_misspelt_scenario_gets_did_you_mean(capsys):
+    from ground.run import main
+    assert main(["--scenario", "paper-hl", "--out", "unused"]) == 2
+    err = capsys.readouterr().err
+    assert "did you mean 'paper-hil'?" in err
+    assert "<root>" not in err
