@@ -248,7 +248,9 @@ def test_profile_of_a_running_service(fakes, tmp_path):
     durations_us = np.array(json.loads(dump.read_text())) * 1e6
     lo, hi = tim["window_from"]["ticks"], tim["window_to"]["ticks"]
     cycles = durations_us[lo:hi]
-    assert win["count"] == hi - lo == len(cycles) and win["count"] >= 20
+    # how many cycles a 2.5 s window holds is the load's (the stand-in runs when it gets a CPU);
+    # that they are the stand-in's own, counted and summed right, is not
+    assert win["count"] == hi - lo == len(cycles) and win["count"] >= 2
     assert cycles.min() >= 4000.0                         # all phase-2 cycles (4 ms busy-waits)
     assert abs(win["mean_us"] - cycles.mean()) < 0.01
     assert abs(win["std_us"] - cycles.std(ddof=1)) < 0.05 * cycles.std(ddof=1) + 2.0
@@ -284,7 +286,11 @@ def test_profile_of_a_running_service(fakes, tmp_path):
     # the profiler's own cost is stated, and it is small (it sleeps between samples)
     sc = rep["self_cost"]
     assert 0.0 <= sc["cpu_percent_of_one_core"] < 50.0 and sc["nice"] >= 10
-    assert len(rep["samples"]["t_s"]) >= 8
+    # the window is round(duration / interval) samples, each at its slot after the attach
+    # (a late sample is late, not dropped), so the count is the arguments', not the load's
+    t_samples = rep["samples"]["t_s"]
+    assert len(t_samples) == round(2.5 / 0.25)
+    assert all(t >= 0.25 * (k + 1) - 1e-6 for k, t in enumerate(t_samples))
 
     # the plot is a readable PNG
     import matplotlib

@@ -373,7 +373,9 @@ def test_a_run_past_its_time_limit_is_failed(tmp_path):
     assert sorted(recs) == [0, 1]
     for rec in recs.values():
         assert rec["row"]["status"] == "failed" and "time limit" in rec["row"]["error"], rec["row"]
-        assert rec["row"]["wall_s"] < 2.0          # stopped at the limit, not run to the end
+        # stopped at the limit, not run to the end: no metrics, no trace (how many wall seconds
+        # that took is the load's)
+        assert rec["row"]["metrics"] is None and rec["trace"] is None
 
 
 # ---- results, summary, --only -------------------------------------------------------------

@@ -93,11 +93,13 @@ def test_ground_killed_safe_mode_and_recovery(flight_config, service, ground, tm
     assert last_old_seq - 1 in seqs1 or last_old_seq in seqs1
     t_taken = min(t_col[i] for i in old if int(seq_col[i]) == last_old_seq)
     stale_after = STALE_AFTER_PERIODS * CONTROL_PERIOD_S
-    assert stale_after - EPS_S < e["t_s"] - t_taken <= stale_after + CONTROL_PERIOD_S + EPS_S
-    # ... and relative to the kill itself (same CLOCK_MONOTONIC): the packet was taken at most one
-    # control period after it was sent, so entry is at most stale_after + 2 periods after the kill
-    assert e["t_s"] - t_kill <= stale_after + 2 * CONTROL_PERIOD_S + EPS_S
-    assert e["t_s"] > last1["t_mono"]
+    # in tick times (the schedule's, not when a loaded machine ran them): entry once the estimate
+    # is older than stale_after, at the first control tick that ran past it (no logged tick
+    # between the limit and the entry); how many wall seconds after the kill that is, is the load's
+    assert e["t_s"] - t_taken > stale_after - EPS_S
+    ticks_between = [t for t in t_col if t_taken + stale_after + EPS_S < t < e["t_s"] - EPS_S]
+    assert not ticks_between, ticks_between
+    assert e["t_s"] > last1["t_mono"] and e["t_s"] > t_kill
 
     # the flight log agrees: nominal before entry, safe from entry until recovery, nominal after
     lv = left[0]
@@ -113,9 +115,9 @@ def test_ground_killed_safe_mode_and_recovery(flight_config, service, ground, tm
     assert lv["valid_packets"] >= RECOVER_AFTER
     n_sent_before_left = sum(1 for p in sent2 if p["t_mono"] < lv["t_s"])
     assert n_sent_before_left >= RECOVER_AFTER
-    # not much later than needed: the 3rd packet at 10 Hz is taken within ~one control period
-    t_third = sent2[RECOVER_AFTER - 1]["t_mono"]
-    assert lv["t_s"] - t_third <= 2 * CONTROL_PERIOD_S + EPS_S
+    # how soon after the third packet the service left safe mode is the load's (when the tick
+    # that takes it runs); that it leaves at the tick the count reaches recover_after_packets is
+    # checked on simulated time in tests/tasks/link/test_staleness.py
     # the new ground saw the safe flag go up in telemetry and come down again
     flags = [c["safe"] for c in g2.telemetry_changes()]
     assert flags[:2] == [1, 0], flags

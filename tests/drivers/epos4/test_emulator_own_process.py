@@ -35,14 +35,21 @@ def _wait_for_line(stream, text, timeout_s=60.0):
     return False
 
 
-def _run_enabled(bus, nodes, clock, target=50.0, seconds=3.0):
+def _run_enabled(bus, nodes, clock, target=50.0, cycles=150, give_up_s=120.0):
+    """Bring the drives up, command ``target`` rad/s and cycle until every drive is enabled and
+    measured at the target (at least ``cycles`` cycles; a loaded machine only takes longer:
+    ``give_up_s`` bounds a hang, it is not the check)."""
     drv = Epos4Driver(bus, nodes, clock, cycle_period_s=0.02, heartbeat_producer_ms=HB_MS, bringup_timeout_s=10.0)
     drv.bring_up()
     drv.cmd[:] = target
-    t_end = time.monotonic() + seconds
-    while time.monotonic() < t_end:
+    give_up = time.monotonic() + give_up_s
+    k = 0
+    while time.monotonic() < give_up:
         drv.cycle(clock.now())
         time.sleep(0.02)
+        k += 1
+        if k >= cycles and np.all(np.abs(drv.speed_rad_s - target) < 5.0) and np.all(drv.available):
+            break
     assert all(drv.state[i] == int(State.OPERATION_ENABLED) for i in range(len(nodes))), drv.state
     assert np.all(drv.available)
     assert np.all(np.abs(drv.speed_rad_s - target) < 5.0), drv.speed_rad_s     # measured over the bus
