@@ -48,11 +48,15 @@ def test_momentum_conserved_and_energy_equals_work_over_4000_s():
     T0 = p.kinetic_energy()
     max_rel = 0.0
     switched = 0
+    max_s2 = 0.0
     for k in range(40000):
         p.m[:] = torque_profile(k, 4)
-        s_before = float(p.sigma_BN @ p.sigma_BN)
+        prev = p.sigma_BN.copy()
         p.step(0.1)
-        if float(p.sigma_BN @ p.sigma_BN) < 0.5 * s_before and s_before > 0.5:
+        max_s2 = max(max_s2, float(p.sigma_BN @ p.sigma_BN))
+        # the shadow switch at |sigma| = 1: sigma -> -sigma / |sigma|^2, a jump to the opposite
+        # side of the sphere (no smooth motion in 0.1 s turns sigma by more than 90 degrees)
+        if float(prev @ prev) > 0.9 and float(prev @ p.sigma_BN) < 0.0:
             switched += 1
         if k % 1000 == 0:
             max_rel = max(max_rel, np.linalg.norm(p.momentum_N() - H0) / np.linalg.norm(H0))
@@ -64,8 +68,10 @@ def test_momentum_conserved_and_energy_equals_work_over_4000_s():
     assert abs(W) > 1e-3 * T0          # the torques did real work ...
     assert abs(dT - W) < 1e-9 * max(abs(W), T0)   # ... and it all shows up as energy
     assert p.work[1] == 0.0
-    # the wheels moved a lot and the MRP went through its shadow switch at least once
-    assert switched >= 1 or np.all(np.abs(p.sigma_BN) <= 1.0)
+    # the MRP went through its shadow switch at least once (so the invariants above hold across
+    # it), and it stayed inside the unit sphere at every step
+    assert switched >= 1, switched
+    assert max_s2 <= 1.0 + 1e-12
 
 
 def test_shadow_set_keeps_mrp_inside_unit_sphere_and_attitude_continuous():

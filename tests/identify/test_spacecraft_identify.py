@@ -33,17 +33,18 @@ def test_one_undeclared_effect(tmp_path, effect, wheel, params, noise, capsys):
     assert [(e["name"], e["wheel"]) for e in r["effects"]] == [(effect, wheel)]
     (key, truth), = params.items()
     est = r["effects"][0]["parameters"][key]
-    np.testing.assert_allclose(est, truth, rtol=0.2, atol=0.2 * np.max(np.abs(truth)))
+    # each component within 20 % of its own truth: a tolerance scaled by the largest component
+    # (2e-5) let an estimate of 0 pass for the smallest (z of the constant torque, 5e-6)
+    np.testing.assert_allclose(est, truth, rtol=0.2, atol=0.0)
     b = r["error_before"]["overall"]["torque_residual_Nm"]
     a = r["error_after"]["overall"]["torque_residual_Nm"]
     assert a <= 0.5 * b
     # health estimated jointly: at the truth once the effect is in the model
     np.testing.assert_allclose(r["health"], PHI_TRUTH, atol=0.01)
-    with capsys.disabled():
-        print(f"\n  spacecraft {effect} wheel {wheel}: truth {truth}, found {est}, "
-              f"RMS torque residual {b:.3g} -> {a:.3g} N·m ({a / b:.3f}), "
-              f"health {np.round(r['health'], 4).tolist()} (without it "
-              f"{np.round(r['health_before'], 4).tolist()})")
+    print(f"\n  spacecraft {effect} wheel {wheel}: truth {truth}, found {est}, "
+          f"RMS torque residual {b:.3g} -> {a:.3g} N·m ({a / b:.3f}), "
+          f"health {np.round(r['health'], 4).tolist()} (without it "
+          f"{np.round(r['health_before'], 4).tolist()})")
     out = json.loads((tmp_path / "out" / "identification.json").read_text())
     assert out["level"] == "spacecraft" and len(out["health"]) == 4
     assert (tmp_path / "out" / "model.yaml").exists() and (tmp_path / "out" / "report.md").exists()

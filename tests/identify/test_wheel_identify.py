@@ -37,17 +37,15 @@ def test_one_undeclared_effect(tmp_path, mode, effect, key, truth, wheel, capsys
     ch = max(e["evidence"]["rms_before"], key=lambda c: e["evidence"]["rms_before"][c]
              / max(e["evidence"]["rms_after"][c], 1e-300))
     b, a = e["evidence"]["rms_before"][ch], e["evidence"]["rms_after"][ch]
-    with capsys.disabled():
-        print(f"\n  {mode} {effect} wheel {wheel}: truth {truth:g}, found {est:.4g} "
-              f"({100 * (est - truth) / truth:+.1f} %), RMS {ch} {b:.3g} -> {a:.3g} "
-              f"({a / b:.2f}); all found: {found}")
+    print(f"\n  {mode} {effect} wheel {wheel}: truth {truth:g}, found {est:.4g} "
+          f"({100 * (est - truth) / truth:+.1f} %), RMS {ch} {b:.3g} -> {a:.3g} "
+          f"({a / b:.2f}); all found: {found}")
     if effect == "speed_quantization":
         from identify_gen import SPEED_NOISE_RAD_S
         floor = np.sqrt(truth ** 2 / 12 + SPEED_NOISE_RAD_S ** 2)
         a_vel = e["evidence"]["rms_after"]["velocity_rad_s"]
-        with capsys.disabled():
-            print(f"  quantization: step {est:.5g} (truth {truth}), velocity RMS after {a_vel:.4g}"
-                  f" = {a_vel / floor:.3f} x floor {floor:.4g}")
+        print(f"  quantization: step {est:.5g} (truth {truth}), velocity RMS after {a_vel:.4g}"
+              f" = {a_vel / floor:.3f} x floor {floor:.4g}")
         assert abs(est - truth) <= 0.05 * truth
         assert a_vel <= 1.5 * floor
     else:

@@ -17,12 +17,11 @@ def _run(tmp_path, name):
 
 
 def _report(r, capsys):
-    with capsys.disabled():
-        print(f"\n  {r['scenario']}: healthy {r['mean_error_healthy_pct_before']:.3f} -> "
-              f"{r['mean_error_healthy_pct_after']:.3f} % (truth model "
-              f"{r['mean_error_healthy_pct_truth_model']:.3f}), degraded "
-              f"{r['mean_error_degraded_pct_before']:.3f} -> {r['mean_error_degraded_pct_after']:.3f} %"
-              f" (truth model {r['mean_error_degraded_pct_truth_model']:.3f})")
+    print(f"\n  {r['scenario']}: healthy {r['mean_error_healthy_pct_before']:.3f} -> "
+          f"{r['mean_error_healthy_pct_after']:.3f} % (truth model "
+          f"{r['mean_error_healthy_pct_truth_model']:.3f}), degraded "
+          f"{r['mean_error_degraded_pct_before']:.3f} -> {r['mean_error_degraded_pct_after']:.3f} %"
+          f" (truth model {r['mean_error_degraded_pct_truth_model']:.3f})")
     # identified again with the updated model (the effect declared): nothing left to add
     assert r["identification_after_closing"]["effects"] == []
     for k in ("healthy", "degraded"):

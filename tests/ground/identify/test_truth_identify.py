@@ -66,10 +66,9 @@ def test_vocabulary_effects_found(tmp_path, mode, alignment, truth, wheel, want,
         est = found[(name, wheel)]["parameters"][key]
         assert abs(est - value) <= 0.2 * value, (name, est)
     ch, b, a = _held_out_ratio(r, wheel)
-    with capsys.disabled():
-        print(f"\n  truth {mode}/{alignment} {truth} wheel {wheel}: " + ", ".join(
-            f"{n} {found[(n, wheel)]['parameters'][k]:.4g} (truth {v:g})" for n, k, v in want)
-            + f"; held-out {ch} {b:.3g} -> {a:.3g} ({a / b:.3f})")
+    print(f"\n  truth {mode}/{alignment} {truth} wheel {wheel}: " + ", ".join(
+        f"{n} {found[(n, wheel)]['parameters'][k]:.4g} (truth {v:g})" for n, k, v in want)
+        + f"; held-out {ch} {b:.3g} -> {a:.3g} ({a / b:.3f})")
     assert a <= 0.5 * b
 
 
@@ -91,10 +90,9 @@ def test_wheel_effects_outside_vocabulary(tmp_path, mode, truth, wheel, words, c
     assert all(e["wheel"] == wheel for e in r["unexplained"])
     # no vocabulary effect offered as the whole answer
     assert all(not e["explains_all"] for e in r["effects"])
-    with capsys.disabled():
-        print(f"\n  outside {truth} wheel {wheel}: effects "
-              f"{[(e['name'], e['parameters']) for e in r['effects']]}, unexplained "
-              f"{[(e['channel'], e['signature'][:40], round(e['rms'], 5)) for e in ent[:3]]}")
+    print(f"\n  outside {truth} wheel {wheel}: effects "
+          f"{[(e['name'], e['parameters']) for e in r['effects']]}, unexplained "
+          f"{[(e['channel'], e['signature'][:40], round(e['rms'], 5)) for e in ent[:3]]}")
 
 
 def _sc(tmp_path, **kw):
@@ -124,9 +122,8 @@ def test_spacecraft_viscous_friction_found(tmp_path, capsys):
     assert abs(est - 1e-6) < 0.2e-6 and r["unexplained"] == []
     b = r["error_before"]["overall"]["torque_residual_Nm"]
     a = r["error_after"]["overall"]["torque_residual_Nm"]
-    with capsys.disabled():
-        print(f"\n  spacecraft viscous wheel 2: {est:.4g} (truth 1e-6), held-out torque residual "
-              f"{b:.3g} -> {a:.3g} ({a / b:.3f})")
+    print(f"\n  spacecraft viscous wheel 2: {est:.4g} (truth 1e-6), held-out torque residual "
+          f"{b:.3g} -> {a:.3g} ({a / b:.3f})")
     assert a <= 0.5 * b
 
 
@@ -143,9 +140,8 @@ def test_spacecraft_effects_outside_vocabulary(tmp_path, kw, words, capsys):
     assert words in r["unexplained"][0]["signature"], [e["signature"] for e in r["unexplained"]]
     assert all(not e["explains_all"] for e in r["effects"])
     assert r["health_reliable"] is False
-    with capsys.disabled():
-        print(f"\n  outside spacecraft {kw}: effects {[e['name'] for e in r['effects']]}, "
-              f"unexplained {[e['signature'][:45] for e in r['unexplained']]}")
+    print(f"\n  outside spacecraft {kw}: effects {[e['name'] for e in r['effects']]}, "
+          f"unexplained {[e['signature'][:45] for e in r['unexplained']]}")
 
 
 def _tilted_axes(wheel: int, deg: float):
@@ -169,9 +165,8 @@ def test_spacecraft_axis_misalignment_found(tmp_path, capsys):
     tilt_err = np.degrees(np.arccos(np.clip(s_est @ G[:, 0], -1, 1)))
     b = r["error_before"]["overall"]["torque_residual_Nm"]
     a = r["error_after"]["overall"]["torque_residual_Nm"]
-    with capsys.disabled():
-        print(f"\n  misalignment wheel 1 (2°): tilt found {e['tilt_deg']:.3f}°, axis error "
-              f"{tilt_err:.3f}°, held-out torque residual {b:.3g} -> {a:.3g} ({a / b:.3f})")
+    print(f"\n  misalignment wheel 1 (2°): tilt found {e['tilt_deg']:.3f}°, axis error "
+          f"{tilt_err:.3f}°, held-out torque residual {b:.3g} -> {a:.3g} ({a / b:.3f})")
     assert abs(e["tilt_deg"] - 2.0) <= 0.4 and tilt_err < 0.4
     assert a <= 0.5 * b
 
@@ -186,10 +181,9 @@ def test_spacecraft_inertia_error_found(tmp_path, capsys):
     truth = J - tm.J_SC
     b = r["error_before"]["overall"]["torque_residual_Nm"]
     a = r["error_after"]["overall"]["torque_residual_Nm"]
-    with capsys.disabled():
-        print(f"\n  inertia error J_xx +10 %: ΔJ_xx {dJ[0, 0]:.5g} (truth {truth[0, 0]:.5g}), "
-              f"max other |ΔJ| {np.max(np.abs(dJ - np.diag([dJ[0, 0], 0, 0]))):.2g}; "
-              f"{e['inertia_scale']['note']}; held-out {b:.3g} -> {a:.3g} ({a / b:.3f})")
+    print(f"\n  inertia error J_xx +10 %: ΔJ_xx {dJ[0, 0]:.5g} (truth {truth[0, 0]:.5g}), "
+          f"max other |ΔJ| {np.max(np.abs(dJ - np.diag([dJ[0, 0], 0, 0]))):.2g}; "
+          f"{e['inertia_scale']['note']}; held-out {b:.3g} -> {a:.3g} ({a / b:.3f})")
     assert abs(dJ[0, 0] - truth[0, 0]) <= 0.2 * truth[0, 0]
     assert np.max(np.abs(dJ - np.diag([dJ[0, 0], 0, 0]))) < 0.2 * truth[0, 0]
     assert e["inertia_scale"]["separable"] is True
@@ -212,10 +206,9 @@ def test_friction_every_wheel_speeds_held_degraded_wheel(tmp_path, alignment, ca
     assert r["unexplained"] == [] and r["health_reliable"] is True
     b = r["error_before"]["overall"]["torque_residual_Nm"]
     a = r["error_after"]["overall"]["torque_residual_Nm"]
-    with capsys.disabled():
-        print(f"\n  friction every wheel, held speeds, {alignment}: {fr}, health "
-              f"{np.round(r['health'], 4).tolist()} (before {np.round(r['health_before'], 3).tolist()}),"
-              f" held-out {b:.3g} -> {a:.3g} ({a / b:.3f})")
+    print(f"\n  friction every wheel, held speeds, {alignment}: {fr}, health "
+          f"{np.round(r['health'], 4).tolist()} (before {np.round(r['health_before'], 3).tolist()}),"
+          f" held-out {b:.3g} -> {a:.3g} ({a / b:.3f})")
     assert a <= 0.5 * b
 
 
@@ -232,7 +225,6 @@ def test_inertia_scale_not_separable_says_so(tmp_path, capsys):
     sc = e["inertia_scale"]
     dJ = np.array(e["parameters"]["delta_J_kg_m2"])
     along = float(np.sum(dJ * tm.J_SC)) / float(np.sum(tm.J_SC * tm.J_SC))
-    with capsys.disabled():
-        print(f"\n  inertia error, noisy wheel speeds: {sc['note']}; ΔJ_xx reported {dJ[0, 0]:.4g}")
+    print(f"\n  inertia error, noisy wheel speeds: {sc['note']}; ΔJ_xx reported {dJ[0, 0]:.4g}")
     assert sc["separable"] is False and "cannot separate" in sc["note"]
     assert abs(along) < 1e-9

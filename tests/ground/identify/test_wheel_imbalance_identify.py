@@ -118,14 +118,13 @@ def test_wheel_imbalance_found_at_20_hz(tmp_path, capsys):
     a = r["error_after"]["overall"]["torque_residual_Nm"]
     e = r["effects"][0] if r["effects"] else {"parameters": {}}
     p = e["parameters"]
-    with capsys.disabled():
-        print(f"\n  imbalance wheel {WHEEL} (U_d {U_D:g} kg·m², φ {PHASE}) at 20 Hz, max |Ω|·dt "
-              f"{np.max(np.abs(O)) * dt:.3g} rad: found {found}, U_d {p.get('dynamic_kg_m2')}, "
-              f"φ {p.get('phase_rad')}, held-out torque residual {b:.3g} -> {a:.3g} "
-              f"({a / b:.3f}), body torque residual over its floor "
-              f"{[round(j['rms_over_floor'], 3) for j in r['noise']['before'][:3]]} -> "
-              f"{[round(j['rms_over_floor'], 3) for j in r['noise']['after'][:3]]}, unexplained "
-              f"{[u['signature'][:50] for u in r['unexplained']]}")
+    print(f"\n  imbalance wheel {WHEEL} (U_d {U_D:g} kg·m², φ {PHASE}) at 20 Hz, max |Ω|·dt "
+          f"{np.max(np.abs(O)) * dt:.3g} rad: found {found}, U_d {p.get('dynamic_kg_m2')}, "
+          f"φ {p.get('phase_rad')}, held-out torque residual {b:.3g} -> {a:.3g} "
+          f"({a / b:.3f}), body torque residual over its floor "
+          f"{[round(j['rms_over_floor'], 3) for j in r['noise']['before'][:3]]} -> "
+          f"{[round(j['rms_over_floor'], 3) for j in r['noise']['after'][:3]]}, unexplained "
+          f"{[u['signature'][:50] for u in r['unexplained']]}")
     assert found == [("wheel_imbalance", WHEEL)], found
     assert abs(p["dynamic_kg_m2"] - U_D) <= 0.2 * U_D
     dphi = (p["phase_rad"] - PHASE + math.pi) % (2 * math.pi) - math.pi
@@ -152,11 +151,10 @@ def test_wheel_imbalance_too_coarse_log_says_so(tmp_path, capsys):
     tm.spacecraft_model(model)
     r = identify(log, model, tmp_path / "out")
     s1 = r["imbalance_sampling"][0]
-    with capsys.disabled():
-        print(f"\n  imbalance wheel 1 at 10 Hz, |Ω|·dt {np.min(np.abs(O[:, 0])) * dt:.3g}.."
-              f"{np.max(np.abs(O[:, 0])) * dt:.3g} rad: effects {[x['name'] for x in r['effects']]}"
-              f", sampling note: {s1['note']}; unexplained "
-              f"{[u['signature'][:50] for u in r['unexplained']]}")
+    print(f"\n  imbalance wheel 1 at 10 Hz, |Ω|·dt {np.min(np.abs(O[:, 0])) * dt:.3g}.."
+          f"{np.max(np.abs(O[:, 0])) * dt:.3g} rad: effects {[x['name'] for x in r['effects']]}"
+          f", sampling note: {s1['note']}; unexplained "
+          f"{[u['signature'][:50] for u in r['unexplained']]}")
     assert s1["identifiable"] is False and "unidentifiable at this sample rate" in s1["note"]
     assert all(x["name"] != "wheel_imbalance" for x in r["effects"])
 
@@ -169,10 +167,9 @@ def test_static_imbalance_at_a_transverse_lever_arm_is_unexplained(tmp_path, cap
                   u_scale=0.15, axial_kg_m2=3e-7)
     tm.spacecraft_model(model)
     r = identify(log, model, tmp_path / "out")
-    with capsys.disabled():
-        print(f"\n  axial turning torque wheel 2: effects "
-              f"{[(e['name'], e['wheel'], e['explains_all']) for e in r['effects']]}, unexplained "
-              f"{[(u['signature'][:45], u['wheel']) for u in r['unexplained']]}")
+    print(f"\n  axial turning torque wheel 2: effects "
+          f"{[(e['name'], e['wheel'], e['explains_all']) for e in r['effects']]}, unexplained "
+          f"{[(u['signature'][:45], u['wheel']) for u in r['unexplained']]}")
     assert r["unexplained"], "no unexplained entry"
     u = r["unexplained"][0]
     assert "rotor-angle harmonic" in u["signature"] and u["wheel"] == 2, r["unexplained"]
