@@ -111,12 +111,14 @@ def test_case5_tracks_the_changing_health_with_forgetting_and_null_motion_excita
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 17 goal not met: with the residual-gated excitation (ref 3e-7 N m, "
-                   "+-150 rad/s, forgetting 120 s) the excitation is off from ~2850 s and theta_hat_3 is within 6.3e-5 "
-                   "of phi_3 over the last 1000 s, but max |sigma_BR| there is 1.19e-7 (at 3000 s, decaying to 1.8e-8 "
-                   "at 4000 s) against case 1's 9.1e-9: the body motion G (Phi - Theta_hat) P x while theta_hat "
-                   "converges after the last slew (2000-2850 s) leaves a slowly decaying attitude error, and "
-                   "theta_hat_3 - phi_3 = 6e-5 misallocates the hold torque (about 1.3e-4 |sigma_BR| per unit error)")
+# Why not: with the residual-gated excitation (ref 3e-7 N m, +-150 rad/s, forgetting 120 s) the
+# excitation is off from ~2850 s and theta_hat_3 is within 6.3e-5 of phi_3 over the last 1000 s,
+# but max |sigma_BR| there is 1.19e-7 (at 3000 s, decaying to 1.8e-8 at 4000 s) against case 1's
+# 9.1e-9: the body motion G (Phi - Theta_hat) P x while theta_hat converges after the last slew
+# (2000-2850 s) leaves a slowly decaying attitude error, and theta_hat_3 - phi_3 = 6e-5
+# misallocates the hold torque (about 1.3e-4 |sigma_BR| per unit error).
+@pytest.mark.xfail(strict=True, reason="case 5's final hold: |sigma_BR| 1.2e-7 vs case 1's 9.1e-9 "
+                                       "(slow decay after the last slew; see the comment)")
 def test_case5_final_hold_attitude_no_worse_than_case1(case1):
     _, r5, _ = _metrics("journal-case5")
     _, r1, _ = case1
