@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.report import md_cell
+from ground.report import md_cell, plain_s
 
 JOURNAL_CASES = tuple(f"journal-case{i}" for i in range(1, 6))
 
@@ -369,12 +369,15 @@ def _fv(v):
     return str(v)
 
 
-def _ratio(e: dict) -> str:
-    """`` (ours / journal ×)`` beside "within" where both are single numbers: "yes" alone hides
-    whether ours is just under the journal's or a hundred times below it."""
+def _ratio(key: str, e: dict) -> str:
+    """Beside "within" where ours and the journal's are single numbers: ``(0.012× the
+    journal's)``, for a time ``(25.1 s after the journal's)``: "yes" alone hides whether ours
+    is just under the journal's or a hundred times below it."""
     o, j = e.get("ours"), e.get("journal")
     if e.get("within_tolerance") is None or not isinstance(o, (int, float)) or not isinstance(j, (int, float)) or not j:
         return ""
+    if key.endswith("_time_s"):
+        return f" ({plain_s(abs(o - j))} {'after' if o >= j else 'before'} the journal's)"
     return f" ({o / j:.2g}× the journal's)"
 
 
@@ -391,7 +394,7 @@ def table_markdown(tables: dict, notes: dict, windows: dict, figures: dict) -> s
             label = TOLERANCES.get(k, (k,))[0]
             if k.startswith("max_torque_degraded_pct_wheel"):
                 label = f"max \\|u\\| wheel {k.rsplit('wheel', 1)[1]} after convergence, % of non-adaptive"
-            within = {True: "yes", False: "**no**", None: "—"}[e["within_tolerance"]] + _ratio(e)
+            within = {True: "yes", False: "**no**", None: "—"}[e["within_tolerance"]] + _ratio(k, e)
             j = _fv(e["journal"]) if e["journal"] is not None else "—"
             extra = f" ({e['note'].split('; journal:')[0]})" if k.startswith("max_torque") and e.get("note") else ""
             out.append("| " + " | ".join(md_cell(c) for c in (f"{label}{extra}", _fv(e["ours"]), j,

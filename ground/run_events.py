@@ -56,9 +56,10 @@ def intervals(t: np.ndarray, on: np.ndarray, label: str) -> list[Interval]:
     return out
 
 
-def eclipse_intervals(t: np.ndarray, orbit, env_cfg=None, step_s: float = 10.0) -> list[Interval]:
-    """Eclipse intervals of the orbit over the run's time span, the shadow evaluated every
-    ``step_s`` (the marks are for the eye; eclipse lasts tens of minutes)."""
+def eclipse_intervals(t: np.ndarray, orbit, env_cfg=None, max_points: int = 2000) -> list[Interval]:
+    """Eclipse intervals of the orbit over the run's sample times ``t``, the shadow evaluated
+    at every sample, or at every k-th when there are more than ``max_points`` (a 4000 s run at
+    0.1 s: every 2 s; the marks are for the eye, eclipse lasts tens of minutes)."""
     from ground.environment import Environment, EnvironmentConfig
     from ground.orbit import orbit_rv
 
@@ -68,8 +69,10 @@ def eclipse_intervals(t: np.ndarray, orbit, env_cfg=None, step_s: float = 10.0) 
     env = Environment(env_cfg or EnvironmentConfig())
     if not env.cfg.eclipse:
         return []
-    grid = np.arange(float(t[0]), float(t[-1]) + step_s, step_s)
-    grid[-1] = min(grid[-1], float(t[-1]))
+    stride = max(1, -(-t.size // max_points))
+    grid = t[::stride]
+    if grid[-1] != t[-1]:
+        grid = np.append(grid, t[-1])
     el = orbit.elements()
     r = np.empty(3)
     v = np.empty(3)
