@@ -132,27 +132,28 @@ def _run(sc, out_dir: Path, make_plots: bool) -> tuple[dict, object]:
     return m, res.ts
 
 
-def _plot_theta(path: Path, runs: dict) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def _plot_theta(path: Path, runs: dict, sc=None) -> None:
+    """θ̂ of each run (before / after closing the loop / with the truth model) over the truth,
+    the events of the first run marked (scenario ``sc``: its schedule and orbit)."""
+    from ground import plotting as gp
+    plt = gp.pyplot()
     fig, ax = plt.subplots(figsize=(9, 4.5))
     styles = {"before": "-", "after": "--", "truth model": ":"}
     for label, ts in runs.items():
         t, th = ts.col("time_s"), ts.cols("theta_hat")
         for i in range(th.shape[1]):
-            ax.plot(t, th[:, i], styles.get(label, "-"), color=f"C{i}",
-                    label=f"θ̂{i + 1} {label}" if True else None, lw=1)
+            ax.plot(t, th[:, i], styles.get(label, "-"), color=f"C{i}", label=f"θ̂{i + 1} {label}", lw=1)
     ts = next(iter(runs.values()))
     phi = ts.cols("phi")
     for i in range(phi.shape[1]):
-        ax.plot(ts.col("time_s"), phi[:, i], color=f"C{i}", alpha=0.3, lw=3)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("θ̂ (thick faint: truth φ)")
-    ax.legend(ncol=3, fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+        ax.plot(ts.col("time_s"), phi[:, i], color=f"C{i}", alpha=0.3, lw=3, label=f"φ{i + 1} (truth)")
+    if sc is not None:
+        from ground.run_events import from_run
+        gp.mark_events(ax, from_run(ts, sc, [float(s.start_s) for s in sc.file.schedule[1:]]))
+    gp.time_axis(ax)
+    ax.set_ylabel(gp.label("health θ̂, φ", "-"))
+    gp.legend(ax, ncol=3)
+    gp.save(fig, path)
 
 
 def close_loop(scenario: str, out, window_s: float = 1.0, make_plots: bool = True) -> dict:
@@ -237,7 +238,7 @@ def close_loop(scenario: str, out, window_s: float = 1.0, make_plots: bool = Tru
             f"window; see the *_steady_* figures for the steady state.")
     if make_plots:
         _plot_theta(out / "theta_hat.png", {"before": ts_before, "after": ts_after,
-                                            "truth model": ts_truth})
+                                            "truth model": ts_truth}, sc)
     (out / "close_loop.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "report.md").write_text(markdown(result, make_plots))
     return result

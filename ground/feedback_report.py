@@ -74,9 +74,8 @@ def main(argv=None) -> int:
     lines += ["", "Runs: " + ", ".join(r["dir"] for r in table)]
     (out / "feedback_report.md").write_text("\n".join(lines) + "\n")
     (out / "feedback_report.json").write_text(json.dumps(table, indent=2) + "\n")
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ground import plotting as gp
+    plt = gp.pyplot()
     fig, axes = plt.subplots(len(runs), 1, figsize=(9, 2.6 * len(runs)), sharex=True, squeeze=False)
     for ax, r, row in zip(axes[:, 0], runs, table):
         ts = r["ts"]
@@ -89,12 +88,11 @@ def main(argv=None) -> int:
                 ax.axhline(row["effectiveness_true_after_events"][i], color=ln.get_color(), ls="--", lw=1.0)
         ax.set_title(f"{row['method']} (true effectiveness, emulator truth log: dotted last 600 s, "
                      f"dashed from the last event)", fontsize=9)
-        ax.set_ylabel("θ̂")
+        ax.set_ylabel(gp.label("θ̂", "-"))
         ax.legend(fontsize=7, ncol=4)
-    axes[-1, 0].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(out / "feedback_theta.png", dpi=110)
-    plt.close(fig)
+        gp.time_axis(ax, bottom=False)
+    gp.time_axis(axes[-1, 0])
+    gp.save(fig, out / "feedback_theta.png")
     print("\n".join(lines))
     return 0
 

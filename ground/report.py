@@ -218,8 +218,12 @@ def journal_verdict(key: str, ours, journal) -> str:
     """One cell: whether ours meets the journal's number by the stated tolerance, with the
     numbers and the ratio ours / journal (``ground.paper_report.TOLERANCES``)."""
     from ground.paper_report import TOLERANCES
-    if journal is None or ours is None or key not in TOLERANCES or TOLERANCES[key][2] is None:
-        return "—"
+    if journal is None:
+        return "not judged (the paper does not report it)"
+    if ours is None:
+        return "not judged (no value in this run)"
+    if key not in TOLERANCES or TOLERANCES[key][2] is None:
+        return "not judged (no tolerance stated)"
     _, tol, check = TOLERANCES[key]
     ok = bool(check(ours, journal))
     word = "met" if ok else "not met"

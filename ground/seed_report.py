@@ -127,16 +127,21 @@ def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0, quie
 
 
 def _fig(plt, name, out, fig, files):
-    fig.tight_layout()
-    fig.savefig(out / name, dpi=110)
-    plt.close(fig)
-    files.append(name)
+    from ground.plotting import save
+    files.append(save(fig, out / name))
+
+
+def _events(r, scenario: str):
+    """The run's events (switches, λ crossing, faults, eclipse; SIL: safe mode, outages)."""
+    from ground.run_events import from_run
+    from ground.scenario import load_scenario
+    return from_run(r.ts, load_scenario(scenario), r.switch_times_s, r.extra, r.extra_names)
 
 
 def figures(out: Path, runs: dict, deadband_res, hil_a) -> list[str]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ground import plotting as gp
+    from ground.report import LAMBDA_UNIT
+    plt = gp.pyplot()
     files = []
     # health and lambda, paper-hil (K_ICL 10) and the seed's gains (K_ICL 1)
     fig, axs = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
@@ -149,16 +154,22 @@ def figures(out: Path, runs: dict, deadband_res, hil_a) -> list[str]:
         t = r.ts.col("time_s")
         for i in range(r.ts.n):
             l, = ax.plot(t, r.ts.col(f"theta_hat{i + 1}"), label=f"θ̂_{i + 1}")
-            ax.plot(t, r.ts.col(f"phi{i + 1}"), ls="--", lw=1, color=l.get_color())
+            ax.plot(t, r.ts.col(f"phi{i + 1}"), ls="--", lw=1, color=l.get_color(), label=f"φ_{i + 1} (truth)")
+        gp.mark_events(ax, _events(r, key))
         ax.set_title(f"{key}: health θ̂ (solid), truth (dashed)", fontsize=10)
-        ax.set_xlabel("t (s)"); ax.grid(alpha=.3)
+        gp.time_axis(ax)
+        gp.legend(ax, ncol=3, fontsize=6)
         ax2.semilogy(t, np.maximum(r.ts.col("lambda_min"), 1e-16), label=key)
-    axs[0].set_ylabel("health"); axs[0].legend(fontsize=8)
+    axs[0].set_ylabel(gp.label("health θ̂, φ", "-"))
     fig.suptitle("Seed set-up (SIL, HIL-b, commanded wheel feedback): RW health estimation")
     _fig(plt, "health.png", out, fig, files)
-    ax2.axhline(1e-7, color="k", ls="--", label="λ̄")
+    ax2.axhline(1e-7, color="k", ls="--", label=f"λ̄ = 1e-07 {LAMBDA_UNIT}")
+    if runs.get("paper-hil") is not None:
+        gp.mark_events(ax2, _events(runs["paper-hil"], "paper-hil"))
     ax2.set_title("Seed set-up: finite excitation λ_min(S_YY)", fontsize=10)
-    ax2.set_xlabel("t (s)"); ax2.set_ylabel("λ"); ax2.legend(fontsize=8); ax2.grid(alpha=.3)
+    gp.time_axis(ax2)
+    ax2.set_ylabel(gp.label("λ_min(S_YY)", LAMBDA_UNIT))
+    gp.legend(ax2)
     _fig(plt, "lambda.png", out, fig2, files)
     # HIL-a wheel-speed tracking
     if hil_a is not None:
@@ -170,9 +181,10 @@ def figures(out: Path, runs: dict, deadband_res, hil_a) -> list[str]:
             ax.plot(t, hil_a.extra[:, names.index(f"Omega_cmd{i + 1}")], lw=1, label="commanded")
             ax.plot(t, hil_a.ts.col(f"Omega{i + 1}_rad_s"), lw=1, ls="--", label="simulated")
             ax.plot(t, hil_a.extra[:, names.index(f"Omega_meas{i + 1}")], lw=.7, label="measured (drive)")
-            ax.set_ylabel(f"Ω{i + 1} (rad/s)"); ax.grid(alpha=.3)
-        axs[0].legend(fontsize=8)
-        axs[-1].set_xlabel("t (s)")
+            ax.set_ylabel(gp.label(f"Ω{i + 1}", "rad/s"))
+            gp.mark_events(ax, _events(hil_a, "paper-hil"), legend=(i == 0), text=(i == 0))
+            gp.time_axis(ax, bottom=(i == n - 1))
+        gp.legend(axs[0], ncol=4)
         fig.suptitle("HIL-a (paper-hil): wheel speed, commanded vs simulated vs measured by the drive")
         _fig(plt, "hil_a_wheel_speeds.png", out, fig, files)
     # HIL-b methods
@@ -182,8 +194,13 @@ def figures(out: Path, runs: dict, deadband_res, hil_a) -> list[str]:
         if r is not None:
             ax.plot(r.ts.col("time_s"), r.ts.col("theta_hat3"), label=f"{m}")
     ax.axhline(0.5, color="k", ls=":", label="truth φ₃ = 0.5")
+    first = next((runs.get(f"hil-b-{m}") for m in METHODS if runs.get(f"hil-b-{m}") is not None), None)
+    if first is not None:
+        gp.mark_events(ax, _events(first, "paper-hil"))
     ax.set_title("HIL-b, three wheel-feedback methods: θ̂₃ (paper-hil)", fontsize=10)
-    ax.set_xlabel("t (s)"); ax.set_ylabel("θ̂₃"); ax.legend(fontsize=8); ax.grid(alpha=.3)
+    gp.time_axis(ax)
+    ax.set_ylabel(gp.label("θ̂₃", "-"))
+    gp.legend(ax)
     _fig(plt, "hil_b_methods.png", out, fig, files)
     # deadband
     if deadband_res is not None:
@@ -196,7 +213,7 @@ def figures(out: Path, runs: dict, deadband_res, hil_a) -> list[str]:
         a1.axhspan(-1e3 * DEADBAND_A, 1e3 * DEADBAND_A, color="0.85", label=f"drive deadband ±{1e3 * DEADBAND_A:.0f} mA")
         for i in range(n):
             a1.plot(t, -1e3 * r.ts.col(f"u_cmd{i + 1}_Nm") / kt, lw=.8, label=f"I_cmd,{i + 1}")
-        a1.set_ylabel("current command (mA)"); a1.legend(fontsize=7, ncol=5); a1.grid(alpha=.3)
+        a1.set_ylabel(gp.label("current command", "mA")); a1.legend(fontsize=7, ncol=5); gp.time_axis(a1, bottom=False)
         a1.set_title("Current commands I = −u / K_t against the deadband (paper-hil, current mode, HIL-a)",
                      fontsize=10)
         for i in range(n):
@@ -204,7 +221,7 @@ def figures(out: Path, runs: dict, deadband_res, hil_a) -> list[str]:
             a2.plot(t, r.ts.col(f"Omega{i + 1}_rad_s"), lw=.8, ls="--", color=l.get_color())
         a2.set_title("Speed the wheels reached (solid) vs the simulated wheels the loop closes on (dashed)",
                      fontsize=10)
-        a2.set_ylabel("wheel speed (rad/s)"); a2.set_xlabel("t (s)"); a2.legend(fontsize=7, ncol=4); a2.grid(alpha=.3)
+        a2.set_ylabel(gp.label("wheel speed", "rad/s")); gp.time_axis(a2); a2.legend(fontsize=7, ncol=4)
         _fig(plt, "deadband.png", out, fig, files)
     return files
 

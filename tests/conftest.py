@@ -34,3 +34,32 @@ def _run_jit_switched(script: str, args, jit: bool, timeout_s: float = 900.0) ->
 def jit_switched():
     """``jit_switched(script, args, jit, timeout_s=900)``: see the module docstring."""
     return _run_jit_switched
+
+
+# ---- the quick subset (tools/run-tests --quick) ------------------------------------------------
+# Everything not marked slow, hardware or index, except the folders and files below (end to end,
+# campaigns, deployment, the profiler, identification on 4000 s logs, the paper reports, MEKF
+# statistics) and the tests that start a child process to count allocations or run with the
+# JIT off; a test marked ``quick`` explicitly is in whatever its file. About 3 minutes on 2
+# cores; the whole suite (tools/run-tests) is what CI runs.
+QUICK_EXCLUDED_PATHS = (
+    "tests/e2e/", "tests/campaign/", "tests/deploy/", "tests/ground/identify/", "tests/test_deploy.py",
+    "tests/test_profile.py", "tests/test_nojit.py", "tests/test_sdnotify.py", "tests/test_warmup.py",
+    "tests/ground/test_paper_report.py", "tests/ground/test_mekf.py", "tests/ground/test_markdown_tables.py",
+    "tests/identify/test_flightsw_wheel_log.py", "tests/drivers/epos4/test_emulator_nojit.py",
+    "tests/drivers/epos4/test_emulator_own_process.py", "tests/ground/test_progress.py",
+    "tests/control/test_icl_closed_loop.py", "tests/ground/test_replay.py", "tests/test_kernels.py",
+)
+QUICK_EXCLUDED_NAMES = ("allocat", "nojit", "plain_python", "million_ticks", "imbalance", "two_undeclared")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.get_closest_marker("quick"):
+            continue
+        if any(item.get_closest_marker(m) for m in ("slow", "hardware", "index")):
+            continue
+        rel = Path(str(item.fspath)).resolve().relative_to(ROOT).as_posix()
+        if rel.startswith(QUICK_EXCLUDED_PATHS) or any(s in item.name for s in QUICK_EXCLUDED_NAMES):
+            continue
+        item.add_marker(pytest.mark.quick)

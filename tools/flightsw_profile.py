@@ -729,14 +729,14 @@ def write_plot(rep: dict, path: Path) -> None:
     if rep["samples"].get("service_cpu_percent"):
         ax.plot(rep["samples"]["t_s"], rep["samples"]["service_cpu_percent"], "k--",
                 label="flightsw process")
-    ax.set_ylabel("CPU (%)")
+    ax.set_ylabel("CPU [%]")
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title("CPU per core (dotted: baseline, before the service)")
     ax = axes[1]
     for src, style in ((rep.get("baseline_samples") or {}, ":"), (rep["samples"], "-")):
         if src.get("t_s"):
             ax.plot(src["t_s"], src["mem_percent"], style, color="C0")
-    ax.set_ylabel("memory (%)")
+    ax.set_ylabel("memory [%]")
     ax = axes[2]
     tim = rep["timing"]
     if tim["status"] == "ok":
@@ -755,8 +755,8 @@ def write_plot(rep: dict, path: Path) -> None:
         ax.legend(loc="upper right", fontsize=8)
     else:
         ax.text(0.5, 0.5, "no timing telemetry", ha="center", va="center", transform=ax.transAxes)
-    ax.set_ylabel("execution time (ms)")
-    ax.set_xlabel("time since attach (s)")
+    ax.set_ylabel("execution time [ms]")
+    ax.set_xlabel("t since attach [s]")
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.png")
     fig.savefig(tmp, dpi=80)

@@ -113,9 +113,8 @@ def write_summary(out: Path, camp, records, engine_desc: str, wall_s: float | No
 
 
 def make_plots(out: Path, camp, records) -> list[str]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ground import plotting as gp
+    plt = gp.pyplot()
 
     pdir = out / "plots"
     pdir.mkdir(exist_ok=True)
@@ -123,10 +122,7 @@ def make_plots(out: Path, camp, records) -> list[str]:
     oks = [r for r in records if r["row"]["status"] == "ok"]
 
     def save(fig, name):
-        fig.tight_layout()
-        fig.savefig(pdir / name, dpi=100)
-        plt.close(fig)
-        files.append(f"plots/{name}")
+        files.append(f"plots/{gp.save(fig, pdir / name)}")
 
     # histograms
     ms = [m for m in HIST_METRICS if any(_num((r["row"].get("metrics") or {}).get(m)) is not None for r in oks)]
@@ -209,7 +205,7 @@ def make_plots(out: Path, camp, records) -> list[str]:
                 band(axs[i, 0], th[d_i, i, :] - phi[d_i, i, :], f"degraded ({int(d_i.sum())} runs)")
             axs[i, 0].set_ylabel(f"θ̂_{i + 1} − φ_{i + 1}"); axs[i, 0].grid(alpha=.3)
             axs[i, 0].legend(fontsize=7, loc="upper right")
-        axs[-1, 0].set_xlabel("t (s)")
+        axs[-1, 0].set_xlabel(gp.T_LABEL)
         fig.suptitle(f"θ̂ − φ envelope (median, 5–95 %) over {len(same)} runs", fontsize=10)
         save(fig, "envelope_theta_hat.png")
         fig, axs = plt.subplots(2 if err_deg is not None else 1, 1, figsize=(8, 6 if err_deg is not None else 3.2),
@@ -221,6 +217,6 @@ def make_plots(out: Path, camp, records) -> list[str]:
             band(axs[1, 0], err_deg, "max |θ̂−φ| degraded")
             axs[1, 0].axhline(0.05, color="k", ls="--", lw=1, label="0.05")
             axs[1, 0].set_ylabel("degraded-wheel error"); axs[1, 0].grid(alpha=.3); axs[1, 0].legend(fontsize=8)
-        axs[-1, 0].set_xlabel("t (s)")
+        axs[-1, 0].set_xlabel(gp.T_LABEL)
         save(fig, "envelope_attitude_error.png")
     return files

@@ -80,13 +80,12 @@ def effect_record(step, problem) -> dict:
 
 
 def plot_effect(path: Path, title: str, t, before, after, xlabel, x, ylabel) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ground import plotting as gp
+    plt = gp.pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     ax[0].plot(t, before, ",", alpha=0.5, label="before")
     ax[0].plot(t, after, ",", alpha=0.5, label="after")
-    ax[0].set_xlabel("time (s)")
+    ax[0].set_xlabel(gp.T_LABEL)
     ax[0].set_ylabel(ylabel)
     ax[0].legend(markerscale=20)
     ax[1].plot(x, before, ",", alpha=0.5, label="before")
@@ -94,9 +93,7 @@ def plot_effect(path: Path, title: str, t, before, after, xlabel, x, ylabel) -> 
     ax[1].set_xlabel(xlabel)
     ax[1].set_ylabel(ylabel)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    gp.save(fig, path)
 
 
 def markdown(result: dict, plots: list[str]) -> str:

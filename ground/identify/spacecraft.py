@@ -679,4 +679,4 @@ class SpacecraftProblem:
             return "|window-mean ω̇| (rad/s²)", np.linalg.norm(self.omega_step / self.T, axis=1)
         if term.effect == "gravity_gradient":
             return "gravity-gradient torque |.| (N·m)", np.linalg.norm(self.gg, axis=1)
-        return "time (s)", self.t_mid
+        return "t [s]", self.t_mid
