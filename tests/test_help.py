@@ -35,6 +35,7 @@ SUBCOMMANDS = [
     ("groundsim bench campaign", "ground.bench:main", ["campaign"]),
     ("groundsim bench identify", "ground.bench:main", ["identify"]),
     ("groundsim bench sil", "ground.bench:main", ["sil"]),
+    ("flightsw-profile", "tools.flightsw_profile:main", []),
 ]
 
 

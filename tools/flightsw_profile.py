@@ -289,7 +289,7 @@ def parse_args(argv):
     who.add_argument("--wait-timeout", type=float, default=60.0, metavar="S",
                      help="give up waiting after S seconds (default 60)")
     ap.add_argument("--baseline-seconds", type=float, default=0.0, metavar="S",
-                    help="first sample the idle system for S seconds (service not running)")
+                    help="first sample the idle system for S seconds (service not running; default 0: no baseline)")
     ap.add_argument("--duration", type=float, default=30.0, metavar="S",
                     help="profile length in seconds (default 30)")
     ap.add_argument("--interval", type=float, default=1.0, metavar="S",
