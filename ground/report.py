@@ -248,6 +248,21 @@ def _why_degraded_above_healthy(m: dict) -> str | None:
             f"({a:.3g} % at its start, {e:.3g} % at the end): the estimate has settled off the truth.")
 
 
+def window_warning(metrics: dict) -> str | None:
+    """What is wrong with the metric window, if anything: empty, or under SHORT_WINDOW_S."""
+    w0, duration = metrics.get("window_start_s"), metrics.get("duration_s")
+    if w0 is None or duration is None:
+        return None
+    span = duration - w0
+    if span <= 0:
+        return (f"the run ends before the metric window starts ({plain_s(duration)} < {plain_s(w0)}): "
+                "there are no mean errors; run the scenario's full duration.")
+    if span < SHORT_WINDOW_S:
+        return (f"the metric window is only {plain_s(span)} long (under {plain_s(SHORT_WINDOW_S)}): the mean "
+                "errors over it mean little; run the scenario's full duration.")
+    return None
+
+
 def summary_markdown(name: str, description: str, metrics: dict, reference: dict, effects: str,
                      mode: str = "mil") -> str:
     ref = dict(reference or {})
@@ -271,14 +286,9 @@ def summary_markdown(name: str, description: str, metrics: dict, reference: dict
            f"## {heading}", "", "Definitions: the docstring of `ground/report.py`.", "",
            f"Metric window: from {plain_s(w0)} to the end of the run"
            + (f" ({plain_s(duration)})." if duration is not None else "."), ""]
-    if w0 is not None and duration is not None:
-        span = duration - w0
-        if span <= 0:
-            out += [f"**Warning**: the run ends before the metric window starts ({plain_s(duration)} < "
-                    f"{plain_s(w0)}): there are no mean errors; run the scenario's full duration.", ""]
-        elif span < SHORT_WINDOW_S:
-            out += [f"**Warning**: the metric window is only {plain_s(span)} long (under {plain_s(SHORT_WINDOW_S)}): "
-                    "the mean errors over it mean little; run the scenario's full duration.", ""]
+    warning = window_warning(metrics)
+    if warning:
+        out += [f"**Warning**: {warning}", ""]
     if has_paper:
         out += ["| metric | this run | paper | verdict |", "|---|---|---|---|"]
         for label, key in rows:
@@ -436,6 +446,7 @@ def write_report(out_dir: str | Path, sc, ts: TimeSeries, wall_time_s: float, re
     m["truth_effects"] = eff
     m["mode"] = mode
     m["not_applicable"] = not_applicable(m, mode)
+    m["metric_window_warning"] = window_warning(m)
     if make_plots and events is None:
         from ground.run_events import from_run
         events = from_run(ts, sc, switch_times_s)

@@ -233,4 +233,6 @@ def summary_lines(m: dict) -> list[str]:
         elif isinstance(v, list):
             v = "[" + ", ".join("not available" if x is None else f"{x:.4f}" for x in v) + "]"
         lines.append(f"  {k}: {v}")
+    if m.get("metric_window_warning"):
+        lines.append(f"  warning: {m['metric_window_warning']}")
     return lines

@@ -31,8 +31,9 @@ def test_the_checker_finds_an_unescaped_pipe():
 @pytest.mark.quick
 def test_mil_summary_tables_verdicts_and_the_short_window_warning(tmp_path):
     out = tmp_path / "case1"
-    _groundsim("run", "--mode", "mil", "--scenario", "journal-case1", "--duration", "1500", "--out", str(out),
-               "--quiet", "--no-plots")
+    r = _groundsim("run", "--mode", "mil", "--scenario", "journal-case1", "--duration", "1500", "--out", str(out),
+                   "--quiet", "--no-plots")
+    assert "warning: the metric window is only 49.9 s long" in r.stdout
     md = (out / "summary.md").read_text()
     t = tables(md)
     assert t and t[0][0] == ["metric", "this run", "paper", "verdict"]
@@ -43,7 +44,7 @@ def test_mil_summary_tables_verdicts_and_the_short_window_warning(tmp_path):
     assert re.match(r"(met|not met): [0-9.]+ (≤|>) 6\.38 \([0-9.e-]+× the journal's\)$", healthy[3]), healthy
     # window 1450.1 s .. 1500 s: 50 s
     assert "**Warning**: the metric window is only 49.9 s long" in md
-    assert "e+0" not in md and "DESIGN" not in md
+    assert not re.search(r"e[+-]\d+ s\b", md) and "DESIGN" not in md      # times without exponents
 
 
 @pytest.mark.slow
@@ -55,7 +56,7 @@ def test_sil_summary_says_met_for_paper_hil_in_plain_times(tmp_path):
     verdict = [r for tab in t for r in tab if r[0].startswith("max over the wheels of")]
     assert verdict and verdict[0][1] in ("met: 0.037 ≤ 0.04",), verdict
     assert "Why the degraded wheels' error is above the healthy wheels'" in md
-    assert "e+0" not in md and "DESIGN" not in md and "issue 1" not in md
+    assert not re.search(r"e[+-]\d+ s\b", md) and "DESIGN" not in md and "issue 1" not in md
 
 
 def test_journal_table_md_renders_and_gives_the_ratio(tmp_path):
