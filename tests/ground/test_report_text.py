@@ -35,3 +35,18 @@ def test_no_degraded_wheel_and_no_lambda_crossing_are_stated():
     na = not_applicable(m, "mil")
     assert na["max_torque_degraded_pct"] == "no degraded wheel" == na["mean_error_degraded_pct"]
     assert "never" in na["lambda_cross_time_s"]
+
+
+def test_times_plain_and_a_reference_judged_only_where_the_run_reaches():
+    from ground.report import md_cell, plain_s, reference_verdicts
+    assert [plain_s(v) for v in (1480.0, 745.1, 0.25, 2000.0)] == ["1480 s", "745.1 s", "0.25 s", "2000 s"]
+    assert plain_s([720.0, 1440.0]) == "[720, 1440] s"
+    assert md_cell("|σ_BR| at the end") == "\\|σ_BR\\| at the end" == md_cell("\\|σ_BR\\| at the end")
+    ref = {"theta_hat_max_error_final": 0.04, "at_s": 4000}
+    (what, v), = reference_verdicts({"theta_hat_max_error_final": 0.037}, ref, 4000.0)
+    assert v == "met: 0.037 ≤ 0.04" and "by 4000 s" in what
+    (_, v), = reference_verdicts({"theta_hat_max_error_final": 0.0412}, ref, 4000.0)
+    assert v == "not met: 0.0412 > 0.04"
+    (_, v), = reference_verdicts({"theta_hat_max_error_final": 0.2}, ref, 1500.0)
+    assert v.startswith("not judged: the run ends at 1500 s, the reference is at 4000 s")
+    assert reference_verdicts({"theta_hat_max_error_final": 0.2}, {"source": "x"}, 4000.0) == []
