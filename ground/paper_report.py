@@ -378,9 +378,8 @@ def excitation_cost_per_window(ts, ts_ref, sc) -> list[dict]:
 def case5_tracking_figure(out_dir: Path, s5: dict) -> str:
     """case5_tracking.png: theta_hat of the decaying wheel against phi(t), and |theta_hat - phi| (log) with
     the 0.05 line, for this law and the fixed-memory law, during the decay and after."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ground import plotting as gp
+    plt = gp.pyplot()
     tr = s5["tracking_trace"]
     t = np.array(tr["time_s"])
     phi = np.array(tr["phi"])
@@ -393,16 +392,13 @@ def case5_tracking_figure(out_dir: Path, s5: dict) -> str:
         axs[1].semilogy(t, np.maximum(np.abs(th - phi), 1e-7), color=f"C{i}", label=key)
     axs[1].axhline(0.05, color="r", ls=":", lw=1, label="0.05")
     axs[1].axvline(1000.0, color="grey", ls=":", lw=1)
-    axs[0].set_ylabel("health"); axs[1].set_ylabel(f"|θ̂_{w} − φ_{w}|"); axs[1].set_xlabel("t (s)")
+    axs[0].set_ylabel(gp.label("health", "-")); axs[1].set_ylabel(gp.label(f"|θ̂_{w} − φ_{w}|", "-"))
+    axs[1].set_xlabel(gp.T_LABEL)
     axs[1].set_ylim(1e-6, 1.0)
     for ax in axs:
         ax.grid(alpha=.3, which="both"); ax.legend(fontsize=7)
     axs[0].set_title(f"journal-case5 (MIL): θ̂_{w} while wheel {w}'s health decays", fontsize=10)
-    fig.tight_layout()
-    name = "case5_tracking.png"
-    fig.savefig(out_dir / name, dpi=110)
-    plt.close(fig)
-    return name
+    return gp.save(fig, out_dir / "case5_tracking.png")
 
 
 def _case5_notes(sc, res, m, case1_ts=None) -> list[str]:
