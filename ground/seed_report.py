@@ -171,21 +171,16 @@ def figures(out: Path, runs: dict, deadband_res, hil_a) -> list[str]:
     ax2.set_ylabel(gp.label("λ_min(S_YY)", LAMBDA_UNIT))
     gp.legend(ax2)
     _fig(plt, "lambda.png", out, fig2, files)
-    # HIL-a wheel-speed tracking
+    # HIL-a wheel-speed tracking: the SIL report's figure (three curves over each other, and the
+    # residual panels under them)
     if hil_a is not None:
-        n = hil_a.ts.n
-        fig, axs = plt.subplots(n, 1, figsize=(9, 2.0 * n), sharex=True)
-        t = hil_a.ts.col("time_s")
-        names = hil_a.extra_names
-        for i, ax in enumerate(axs):
-            ax.plot(t, hil_a.extra[:, names.index(f"Omega_cmd{i + 1}")], lw=1, label="commanded")
-            ax.plot(t, hil_a.ts.col(f"Omega{i + 1}_rad_s"), lw=1, ls="--", label="simulated")
-            ax.plot(t, hil_a.extra[:, names.index(f"Omega_meas{i + 1}")], lw=.7, label="measured (drive)")
-            ax.set_ylabel(gp.label(f"Ω{i + 1}", "rad/s"))
-            gp.mark_events(ax, _events(hil_a, "paper-hil"), legend=(i == 0), text=(i == 0))
-            gp.time_axis(ax, bottom=(i == n - 1))
-        gp.legend(axs[0], ncol=4)
-        fig.suptitle("HIL-a (paper-hil): wheel speed, commanded vs simulated vs measured by the drive")
+        from ground.scenario import load_scenario
+        from ground.sil_report import sil_figures
+        figs = sil_figures(hil_a, load_scenario("paper-hil"), _events(hil_a, "paper-hil"))
+        fig = figs.pop("wheel_speeds_sil.png")
+        for other in figs.values():
+            plt.close(other)
+        fig.suptitle("HIL-a (paper-hil): wheel speed, commanded vs simulated vs measured by the drive, residuals")
         _fig(plt, "hil_a_wheel_speeds.png", out, fig, files)
     # HIL-b methods
     fig, ax = plt.subplots(figsize=(7, 3.5))

@@ -137,6 +137,12 @@ def sil_figures(res, sc, events=None) -> dict:
         rx.plot(t, om_meas[:, i] - om_cmd[:, i], lw=0.7, color="tab:green", label="measured − commanded")
         rx.plot(t, om_sim[:, i] - om_cmd[:, i], lw=0.7, ls="--", color="tab:orange", label="simulated − commanded")
         rx.axhline(0.0, color="k", lw=0.5)
+        # scaled to the 99th percentile: the spin-up transient would flatten the rest
+        res_abs = np.abs(np.concatenate([om_meas[:, i] - om_cmd[:, i], om_sim[:, i] - om_cmd[:, i]]))
+        res_abs = res_abs[np.isfinite(res_abs)]
+        if res_abs.size:
+            lim = 1.2 * max(float(np.percentile(res_abs, 99)), 1e-6)
+            rx.set_ylim(-lim, lim)
         rx.set_ylabel(gp.label(f"ΔΩ{i + 1}", "rad/s"))
         gp.mark_events(ax, events, legend=(i == 0), text=(i == 0))
         gp.mark_events(rx, events, legend=False, text=False)
