@@ -78,3 +78,17 @@ def test_journal_table_md_renders_and_gives_the_ratio(tmp_path):
     for case in ("journal-case1", "journal-case2"):
         tables((out / case / "summary.md").read_text())
     assert "DESIGN" not in md
+
+
+@pytest.mark.quick
+def test_the_user_guide_tables_render_and_list_every_live_field():
+    text = (ROOT / "docs" / "guide" / "using.md").read_text()
+    t = tables(text)
+    live = next(tab for tab in t if tab[0] == ["field", "type", "what"])
+    listed = " ".join(r[0] for r in live[1:])
+    # the fields ground.sil.LiveView sends (read from its source, not from a run)
+    src = (ROOT / "ground" / "sil.py").read_text()
+    body = src[src.index("class LiveView"):src.index("def close(self)", src.index("class LiveView"))]
+    keys = set(re.findall(r'd\[f?"([a-zA-Z_]+)', body))
+    for k in keys:
+        assert k.split("{")[0] in listed, k
