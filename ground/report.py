@@ -257,7 +257,7 @@ def journal_verdict(key: str, ours, journal) -> str:
     ok = bool(check(ours, journal))
     word = "met" if ok else "not met"
     if key == "lambda_cross_time_s":
-        return f"{word}: {plain_s(ours)}, {abs(ours - journal):.0f} s from the journal's ({tol})"
+        return f"{word}: {plain_s(ours)}, {plain_s(abs(ours - journal))} from the journal's ({tol})"
     ratio = f" ({ours / journal:.2g}× the journal's)" if journal else ""
     return f"{word}: {ours:.3g} {'≤' if ok else '>'} {journal:g}{ratio}"
 
