@@ -92,3 +92,13 @@ def test_the_user_guide_tables_render_and_list_every_live_field():
     keys = set(re.findall(r'd\[f?"([a-zA-Z_]+)', body))
     for k in keys:
         assert k.split("{")[0] in listed, k
+
+
+@pytest.mark.quick
+def test_every_markdown_file_of_the_repository_renders_its_tables():
+    files = [ROOT / "README.md"] + sorted((ROOT / "docs").rglob("*.md"))
+    for f in files:
+        try:
+            tables(f.read_text())
+        except AssertionError as e:
+            raise AssertionError(f"{f.relative_to(ROOT)}: {e}") from None
