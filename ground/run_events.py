@@ -87,8 +87,12 @@ def _outages_from_metrics(metrics: dict | None, t_end: float) -> list[Interval]:
     """``metrics["wheel_outages"]``: a list of mappings with a wheel and start/end times (the
     keys read: ``wheel``, ``start_s``/``from_s``/``start``, ``end_s``/``to_s``/``end``; a
     missing end: still out at the end of the run)."""
+    raw = (metrics or {}).get("wheel_outages") or []
+    if isinstance(raw, dict):          # {wheel: [[start, end], ...] or [{start_s, end_s}, ...]}
+        raw = [dict(o, wheel=w) if isinstance(o, dict) else {"wheel": w, "start_s": o[0], "end_s": o[1]}
+               for w, lst in raw.items() for o in (lst or []) if isinstance(o, (dict, list, tuple))]
     out = []
-    for o in (metrics or {}).get("wheel_outages") or []:
+    for o in raw:
         if not isinstance(o, dict):
             continue
         a = next((o[k] for k in ("start_s", "from_s", "start", "t_start_s") if o.get(k) is not None), None)

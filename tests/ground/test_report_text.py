@@ -50,3 +50,12 @@ def test_times_plain_and_a_reference_judged_only_where_the_run_reaches():
     (_, v), = reference_verdicts({"theta_hat_max_error_final": 0.2}, ref, 1500.0)
     assert v.startswith("not judged: the run ends at 1500 s, the reference is at 4000 s")
     assert reference_verdicts({"theta_hat_max_error_final": 0.2}, {"source": "x"}, 4000.0) == []
+
+
+def test_wheel_outages_of_the_metrics_become_intervals():
+    from ground.run_events import _outages_from_metrics
+    (a,) = _outages_from_metrics({"wheel_outages": [{"wheel": 3, "start_s": 300.1, "end_s": None}]}, 1800.0)
+    assert (a.start_s, a.end_s, a.open_end, a.label) == (300.1, 1800.0, True, "wheel 3 out")
+    (b,) = _outages_from_metrics({"wheel_outages": {"2": [[300.0, 500.0]]}}, 1800.0)
+    assert (b.start_s, b.end_s, b.open_end, b.label) == (300.0, 500.0, False, "wheel 2 out")
+    assert _outages_from_metrics({}, 10.0) == [] == _outages_from_metrics({"wheel_outages": None}, 10.0)
