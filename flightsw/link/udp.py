@@ -16,8 +16,12 @@ One ground at a time: the first authenticated, valid estimate locks the endpoint
 source address and port (``ground_locked`` event, ``ground_sock`` connected to it). While
 that ground is live, valid estimates from anywhere else are rejected as ``other_ground``
 (before the replay window, which they cannot move); once it has been silent for the link's
-staleness time (wall clock), the next valid sender takes the lock with a fresh replay
-window (a restarted ground gets back in; the event names the previous one). Sequence
+staleness time (wall clock), the next valid sender takes the lock (a restarted ground gets
+back in; the event names the previous one) -- but only with a sequence number above every one
+the endpoint has accepted since it started, under any key and from any sender: the replay
+window survives a change of lock, so a captured datagram re-sent from another port after a
+silence is ``replay`` or ``old`` and never moves the lock (senders start their sequence at
+their start time in microseconds, so a restarted ground is above its predecessor). Sequence
 numbers ahead of the receiver's clock in microseconds are rejected as ``ahead``. The socket calls are
 the C library's ``recvfrom`` (``MSG_DONTWAIT | MSG_TRUNC``, so an oversized datagram reports its
 real length), ``poll`` and ``send``, called from numba kernels through ctypes with preallocated
@@ -169,18 +173,20 @@ def _drain(fd, p, nslots, n_allow, now_s, max_age_s, max_n, budget_ns):
             counters[r] += 1
             continue
         # authenticated and valid: the one ground we are locked onto, or (after that ground was
-        # silent for lockf[1] s of wall time, or before any) a new lock with a fresh window
+        # silent for lockf[1] s of wall time, or before any) a new lock
         if lock[L_LOCKED] == 0 or lock[L_IP] != ip or lock[L_PORT] != port:
             if lock[L_LOCKED] != 0 and now_s - lockf[0] <= lockf[1]:
                 counters[wire.R_OTHER_GROUND] += 1
                 lock[L_OTHER] += 1
                 continue
-            r = wire.check_sequence(wire._rd_u64(rx, 16), replay, slots, now_s, max_age_s)
-            if r == wire.R_OLD or r == wire.R_REPLAY:
-                replay[0] = -1              # a new ground: its own replay window
-                for i in range(nslots):
-                    slots[i] = -1
-                r = wire.check_sequence(wire._rd_u64(rx, 16), replay, slots, now_s, max_age_s)
+            # a new ground only with a sequence above every one accepted so far (under any
+            # key, from any sender): the window is the endpoint's, not the sender's, so a
+            # packet once accepted, re-sent from another port after a silence, is a replay
+            seq = wire._rd_u64(rx, 16)
+            if seq <= replay[0]:
+                r = wire.R_REPLAY if seq > replay[0] - nslots and slots[seq % nslots] == seq else wire.R_OLD
+            else:
+                r = wire.check_sequence(seq, replay, slots, now_s, max_age_s)
             if r != wire.OK:
                 counters[r] += 1
                 continue
