@@ -288,6 +288,12 @@ def main(argv: list[str]) -> int:
     cfg = load_or_report(load_flight_config, args.config, require_hardware=True)
     if cfg is None:
         return 2
+    from flightsw.instance import InstanceBusy, claim
+    try:
+        _instance_locks = claim(cfg)     # held (open) until the process ends  # noqa: F841
+    except InstanceBusy as e:
+        print(f"error: {args.config}: {e}", file=sys.stderr)
+        return 2
 
     log = flog.configure(cfg.logging.level)
     # `kill -USR1 <pid>`: every thread's Python stack on stderr (the journal), for a service that
