@@ -18,14 +18,16 @@ Needs the ``campaign`` extra (``pip install '.[campaign]'``: pyarrow for the tab
 ``--scheduler``); without pyarrow it exits 2 saying so before any run (``--only K`` writes no
 table and runs without it).
 
-Exit codes: 0 all runs on disk, 1 stopped before the end, 2 bad SPEC / arguments / the
-``campaign`` extra not installed.
+Exit codes: 0 all runs on disk, 1 runs missing at the end, 2 bad SPEC / arguments / the
+``campaign`` extra not installed, 143 / 130 stopped by SIGTERM / SIGINT (the records on disk
+kept, the runs finished in flight recorded; the same command resumes).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -98,6 +100,22 @@ def run_only(camp, out: Path, k: int, no_plots: bool) -> int:
 
 
 def main(argv: list[str]) -> int:
+    """The command, with SIGTERM / SIGINT outside the runs (loading the SPEC, writing the
+    tables) a one-line stop too: 143 / 130, no traceback, the records on disk kept."""
+    from ground.campaign.engine import Stopped, _install_stop_handlers, _restore
+    old = _install_stop_handlers()
+    try:
+        return _main(argv)
+    except (Stopped, KeyboardInterrupt) as e:
+        name = str(e) if isinstance(e, Stopped) else "SIGINT"
+        print(f"\ngroundsim campaign: stopped ({name}); the records on disk are kept: run the same "
+              "command again to finish", file=sys.stderr)
+        return 128 + int(getattr(signal.Signals, name, signal.SIGINT))
+    finally:
+        _restore(old)
+
+
+def _main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="groundsim campaign")
     ap.add_argument("spec", help="campaign SPEC YAML (see ground/campaign/spec.py)")
     ap.add_argument("--out", required=True, help="output folder (resumed when it holds this campaign)")
@@ -130,7 +148,7 @@ def main(argv: list[str]) -> int:
         print(f"groundsim campaign: error: {problem}", file=sys.stderr)
         return 2
 
-    from ground.campaign.engine import DaskEngine, LocalEngine, Progress, execute, jobqueue_cluster
+    from ground.campaign.engine import DaskEngine, LocalEngine, Progress, execute, jobqueue_cluster, recover_handover
     from ground.campaign.store import RunStore
     store = RunStore(out)
     try:
@@ -146,11 +164,12 @@ def main(argv: list[str]) -> int:
         elif args.scheduler:
             engine = DaskEngine(address=args.scheduler)
         else:
-            engine = LocalEngine(args.workers or os.cpu_count() or 1)
+            engine = LocalEngine(args.workers or os.cpu_count() or 1, private_fds=store.private_fds())
     except RuntimeError as e:
         print(f"groundsim campaign: error: {e}", file=sys.stderr)
         store.close()
         return 2
+    recover_handover(store)             # the runs a killed campaign's workers had finished
     done = store.done()
     todo = [k for k in range(camp.file.runs) if k not in done]
     prog = Progress(camp.file.runs, camp.file.runs - len(todo), log_every_s=args.log_every, enabled=not args.quiet)
@@ -179,5 +198,5 @@ def main(argv: list[str]) -> int:
     if counts["stopped"]:
         print(f"stopped ({counts['stopped']}): run the same command again to finish the "
               f"{camp.file.runs - n_disk} missing runs", file=sys.stderr)
-        return 1
+        return 128 + int(getattr(signal.Signals, counts["stopped"], signal.SIGTERM))
     return 0 if n_disk == camp.file.runs else 1

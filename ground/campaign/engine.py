@@ -2,8 +2,11 @@
 
 The driver (:func:`execute`) is the same for both: it submits the runs that have no file in
 ``OUT/runs/``, writes each record the moment its result arrives (:class:`RunStore`, atomic),
-shows progress, and stops cleanly on SIGTERM/SIGINT (in-flight runs are dropped and rerun by
-the next start). A dead worker:
+shows progress, and stops cleanly on SIGTERM/SIGINT (runs whose worker had finished are
+recorded, the others dropped and rerun by the next start). Pool workers die with the driver
+(``PR_SET_PDEATHSIG``, however the driver ends) and keep no copy of the folder's lock, so a
+resume after SIGKILL needs no clean-up; a run finished by a worker whose driver died is
+recorded by the next start (:func:`recover_handover`), not run again. A dead worker:
 
 - local pool: the pool breaks (``BrokenProcessPool``); the driver starts a new pool and
   resubmits the runs that were in flight; a run in flight at ``MAX_POOL_BREAKS`` breaks is
@@ -114,26 +117,90 @@ def _run_handed_over_by_file(camp, k: int, out_dir: str) -> str:
     return str(path)
 
 
+def _die_with_driver(driver_pid: int) -> None:
+    """A pool worker ends when the campaign's driver does, however it ends (SIGKILL too):
+    ``PR_SET_PDEATHSIG`` (Linux; tied to the forking thread, the driver's main thread, which
+    forks the whole pool at its start) and, where that is not available, a thread that
+    watches the parent's pid. Checked once now too: the driver may be gone already."""
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        armed = libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        armed = False
+    if os.getppid() != driver_pid:
+        os._exit(1)
+    if not armed:
+        import threading
+
+        def watch():
+            while os.getppid() == driver_pid:
+                time.sleep(0.5)
+            os._exit(1)
+        threading.Thread(target=watch, name="driver-watch", daemon=True).start()
+
+
+def _worker_start(driver_pid: int, inherited_fds: tuple[int, ...]):
+    """Pool initializer: die with the driver, let go of the descriptors the fork copied that
+    are the driver's alone (the folder's lock: a worker holding a copy kept the lock after
+    the driver died), then import and JIT-compile (from numba's cache) before the first run.
+    SIGTERM / SIGINT back to their defaults: the driver's stop handlers are its own."""
+    _die_with_driver(driver_pid)
+    for fd in inherited_fds:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C reaches the group: the driver stops us
+    _warm_up()
+
+
 def _warm_up():
-    """Pool initializer: import and JIT-compile (from numba's cache) before the first run."""
+    """Import and JIT-compile (from numba's cache) before the first run."""
     import ground.mil  # noqa: F401
     import ground.report  # noqa: F401
+
+
+def recover_handover(store) -> int:
+    """Record the runs whose worker finished and handed its record over (a whole file in
+    OUT/handover) but whose driver did not record it (stopped, SIGKILLed); remove the rest
+    (half-written files). Returns the number of runs recorded. Called at the start of a
+    campaign and after its pool has stopped: a finished run is never lost nor run twice."""
+    import pickle
+    d = store.out / HANDOVER_DIR
+    if not d.is_dir():
+        return 0
+    n = 0
+    for path in sorted(d.glob("run-*.pickle")):
+        try:
+            with open(path, "rb") as f:
+                rec = pickle.load(f)
+            k = int(rec["row"]["run"])
+        except Exception:            # noqa: BLE001 - unreadable: the run is simply run again
+            continue
+        if not store.path(k).exists():
+            store.write(rec)
+            n += 1
+    shutil.rmtree(d, ignore_errors=True)
+    return n
 
 
 class LocalEngine:
     name = "local"
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int, private_fds: tuple[int, ...] = ()):
         self.workers = workers
+        self.private_fds = tuple(private_fds)    # the driver's descriptors a worker must not keep
         self.pool = None
-        self._handover = None            # OUT/HANDOVER_DIR: the records on their way to the driver
 
     def start(self):
         import multiprocessing as mp
-        self.pool = cf.ProcessPoolExecutor(self.workers, mp_context=mp.get_context("fork"), initializer=_warm_up)
+        self.pool = cf.ProcessPoolExecutor(self.workers, mp_context=mp.get_context("fork"), initializer=_worker_start,
+                                           initargs=(os.getpid(), self.private_fds))
 
     def submit_run(self, camp, k: int, out_dir: str):
-        self._handover = Path(out_dir) / HANDOVER_DIR
         return self.pool.submit(_run_handed_over_by_file, camp, k, out_dir)
 
     def wait(self, futs, timeout):
@@ -172,8 +239,6 @@ class LocalEngine:
         for p in procs:
             p.join(5)
         self.pool = None
-        if self._handover is not None:       # the records of runs dropped in flight
-            shutil.rmtree(self._handover, ignore_errors=True)
 
     def describe(self) -> str:
         return f"local process pool, {self.workers} worker(s)"
@@ -310,4 +375,6 @@ def execute(camp, store, engine, todo: list[int], progress: Progress, on_record=
     finally:
         _restore(old)
         engine.stop()
+        # runs the pool finished whose records had not reached us (a stop): kept, not rerun
+        counts["done"] += recover_handover(store)
     return counts

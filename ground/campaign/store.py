@@ -74,6 +74,10 @@ class RunStore:
         else:
             atomic_write_text(meta, json.dumps(want, indent=2) + "\n")
 
+    def private_fds(self) -> tuple[int, ...]:
+        """Descriptors of this process alone (the lock): a forked worker closes its copies."""
+        return () if self._lock_fd is None else (self._lock_fd,)
+
     def close(self) -> None:
         if self._lock_fd is not None:
             os.close(self._lock_fd)

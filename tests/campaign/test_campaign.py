@@ -260,6 +260,38 @@ def test_dask_cluster_gives_the_local_pool_rows_and_survives_a_killed_worker(tmp
 
 # ---- stop and resume ---------------------------------------------------------------------
 
+GONE_AFTER_S = 5.0        # every process of a SIGKILLed campaign is gone this long after the kill
+
+
+def kill_campaign(proc) -> list:
+    """SIGKILL the campaign's driver; returns its processes (pool workers...) still alive
+    GONE_AFTER_S later (killed then, so that a failing test leaves none behind)."""
+    import psutil
+    children = psutil.Process(proc.pid).children(recursive=True)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+    _, alive = psutil.wait_procs(children, timeout=GONE_AFTER_S)
+    left = [(c.pid, c.name()) for c in alive if c.is_running()]
+    for c in alive:
+        try:
+            c.kill()
+        except psutil.NoSuchProcess:
+            pass
+    return left
+
+
+def recover_finished_handover(out: Path) -> set[int]:
+    """The runs a killed campaign's workers finished and handed over (whole files in
+    OUT/handover) without the driver recording them: the next start must record these."""
+    import pickle
+    got = set()
+    for p in (out / "handover").glob("run-*.pickle") if (out / "handover").is_dir() else []:
+        try:
+            got.add(int(pickle.loads(p.read_bytes())["row"]["run"]))
+        except Exception:
+            pass
+    return got
+
 def test_sigkill_then_restart_runs_every_run_once_and_finished_ones_never_again(tmp_path):
     import psutil
     # 1000 s runs (0.2 s each here at the fastest): the five left after the third cannot all
@@ -268,30 +300,27 @@ def test_sigkill_then_restart_runs_every_run_once_and_finished_ones_never_again(
     out = tmp_path / "out"
     proc = subprocess.Popen(GROUNDSIM + ["campaign", str(spec), "--out", str(out), "--workers", "2", "--quiet"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    children = []
     try:
         wait_for(lambda: len(records(out)) >= 3, 180, "three finished runs")
-        children = psutil.Process(proc.pid).children(recursive=True)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(10)
+        left = kill_campaign(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
-    psutil.wait_procs(children, timeout=30)           # orphaned pool workers end with the pipe
-    for c in children:
-        if c.is_running():
-            c.kill()
+    # the pool workers died with the driver: nothing to clean up by hand (they used to live
+    # on, holding the folder's lock, and every resume was refused)
+    assert not left, left
     before = {k: (out / "runs" / f"run-{k:05d}.json").read_bytes() for k in records(out)}
+    handed = recover_finished_handover(out) - set(before)     # finished, not yet recorded
     assert 3 <= len(before) < 8
     r = campaign(spec, "--out", out, "--workers", "2")
     assert r.returncode == 0, r.stderr
-    assert f"{len(before)} already on disk" in r.stderr
+    assert f"{len(before) + len(handed)} already on disk" in r.stderr
     recs = records(out)
     assert sorted(recs) == list(range(8))
     for k, raw in before.items():                       # not rewritten
         assert (out / "runs" / f"run-{k:05d}.json").read_bytes() == raw
     a = attempts(out)
-    assert all(a[k] == 1 for k in before), a            # finished before the kill: started once only
+    assert all(a[k] == 1 for k in set(before) | handed), a   # finished before the kill: started once only
     assert all(a.get(k, 0) >= 1 for k in range(8))
     import pyarrow.parquet as pq
     t = pq.read_table(out / "results.parquet")
@@ -318,8 +347,8 @@ def test_sigterm_stops_cleanly_and_the_rerun_finishes(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode == 1, e
-    assert "run the same command again" in e
+    assert proc.returncode == 128 + signal.SIGTERM, e
+    assert "run the same command again" in e and "Traceback" not in e
     n = len(records(out))
     assert n < 6
     import pyarrow.parquet as pq
@@ -328,6 +357,66 @@ def test_sigterm_stops_cleanly_and_the_rerun_finishes(tmp_path):
     assert r.returncode == 0, r.stderr
     assert sorted(records(out)) == list(range(6))
     assert not (out / "handover").exists()            # the pool's hand-over files are gone
+
+
+def test_sigkilled_three_times_at_random_points_then_resumed_every_run_recorded_once(tmp_path):
+    import random
+    rng = random.Random(28)
+    spec = write_spec(tmp_path, runs=14, duration_s=1000)
+    out = tmp_path / "out"
+    cmd = GROUNDSIM + ["campaign", str(spec), "--out", str(out), "--workers", "2", "--quiet"]
+    recorded_at_kill: list[set[int]] = []
+    for i in range(3):
+        n0 = len(records(out))
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        try:
+            # a resume must start (no "another campaign process" refusal) and make progress
+            wait_for(lambda: len(records(out)) > n0 or proc.poll() is not None, 180, f"progress of start {i}")
+            assert proc.poll() is None, proc.communicate()[1].decode()
+            time.sleep(rng.uniform(0.0, 1.0))       # a random point of the campaign
+            if proc.poll() is not None:
+                break                                # it finished first: nothing left to kill
+            left = kill_campaign(proc)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert not left, f"kill {i}: still alive {GONE_AFTER_S} s after: {left}"
+        recorded_at_kill.append((set(records(out)) | recover_finished_handover(out), attempts(out)))
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    recs = records(out)
+    assert sorted(recs) == list(range(14))
+    assert all(recs[k]["row"]["run"] == k for k in recs)
+    a = attempts(out)
+    for kill, (done, a_then) in enumerate(recorded_at_kill):
+        # finished before a kill (recorded, or handed over by its worker): never started again
+        assert all(a[k] == a_then[k] for k in done), (kill, {k: (a_then[k], a[k]) for k in done if a[k] != a_then[k]})
+    # at most the two runs in the two workers' hands are lost to each kill and run again
+    assert sum(a.values()) <= 14 + 2 * len(recorded_at_kill), a
+    assert not (out / "handover").exists()
+
+
+def test_sigint_stops_with_130_keeps_the_records_and_says_how_to_resume(tmp_path):
+    spec = write_spec(tmp_path, runs=6, duration_s=1000)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(GROUNDSIM + ["campaign", str(spec), "--out", str(out), "--workers", "2"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: len(records(out)) >= 1, 120, "one finished run")
+        proc.send_signal(signal.SIGINT)
+        o, e = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, e
+    assert "run the same command again" in e and "Traceback" not in e and "KeyboardInterrupt" not in e, e
+    n = len(records(out))
+    assert 1 <= n < 6
+    assert all(r["row"]["status"] == "ok" for r in records(out).values())   # no run recorded as failed by the stop
+    r = campaign(spec, "--out", out, "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    assert sorted(records(out)) == list(range(6))
 
 
 # ---- failures ----------------------------------------------------------------------------
