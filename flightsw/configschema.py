@@ -89,20 +89,86 @@ class _LinedDict(dict):
 _Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
 
 
-def read_yaml(path: str | Path) -> Any:
-    """Parse a YAML file, turning every failure into a ConfigError naming the file."""
+# every YAML file the tools read (configs, scenarios, emulator truths, campaign SPECs, models)
+# is a few kB; these bound what a wrong or hostile file can cost before it is refused
+MAX_YAML_BYTES = 16 * 2**20
+MAX_YAML_NODES = 200_000         # nodes with every alias expanded (an alias bomb: 9**10)
+
+
+def read_text_file(path: str | Path, max_bytes: int = MAX_YAML_BYTES, what: str = "file") -> str:
+    """The UTF-8 text of a regular file of at most ``max_bytes``; ConfigError naming the file
+    otherwise (missing, a device such as /dev/zero, a directory, too big, binary)."""
+    import os
+    import stat
     p = Path(path)
     try:
-        text = p.read_text()
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK)
     except FileNotFoundError:
         raise ConfigError(p, "", "file not found") from None
     except OSError as e:
         raise ConfigError(p, "", f"cannot read: {e.strerror}") from None
     try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a device or pipe"
+            raise ConfigError(p, "", f"not a regular {what} ({kind})")
+        if st.st_size > max_bytes:
+            raise ConfigError(p, "", f"{st.st_size} bytes: too large for a {what} (at most {max_bytes})")
+        chunks, n = [], 0
+        while True:
+            b = os.read(fd, 1 << 20)
+            if not b:
+                break
+            n += len(b)
+            if n > max_bytes:
+                raise ConfigError(p, "", f"more than {max_bytes} bytes: too large for a {what}")
+            chunks.append(b)
+    except OSError as e:
+        raise ConfigError(p, "", f"cannot read: {e.strerror}") from None
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if b"\0" in data:
+        raise ConfigError(p, "", f"a binary file, not a text {what} (NUL byte at offset {data.index(0)})")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise ConfigError(p, "", f"not UTF-8 text (byte {e.start}): a binary file?") from None
+
+
+def _expanded_nodes(node, memo: dict) -> int:
+    """Nodes of the YAML graph counted as if every alias were a copy (shared nodes memoized)."""
+    k = id(node)
+    if k in memo:
+        return memo[k]
+    memo[k] = 1                      # (a recursive alias counts once)
+    if isinstance(node, yaml.MappingNode):
+        n = 1 + sum(_expanded_nodes(a, memo) + _expanded_nodes(b, memo) for a, b in node.value)
+    elif isinstance(node, yaml.SequenceNode):
+        n = 1 + sum(_expanded_nodes(v, memo) for v in node.value)
+    else:
+        n = 1
+    memo[k] = n
+    return n
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Parse a YAML file, turning every failure into a ConfigError naming the file (also: not
+    a regular text file, larger than MAX_YAML_BYTES, aliases expanding past MAX_YAML_NODES)."""
+    p = Path(path)
+    text = read_text_file(p, what="YAML file")
+    try:
         loader = _Loader(text)
         loader.name = str(p)
         try:
-            return loader.get_single_data()
+            node = loader.get_single_node()
+            if node is None:
+                return None
+            size = _expanded_nodes(node, {})
+            if size > MAX_YAML_NODES:
+                raise ConfigError(p, "", f"YAML aliases expand to {size} nodes (at most {MAX_YAML_NODES}): "
+                                  "an alias bomb?")
+            return loader.construct_document(node)
         finally:
             loader.dispose()
     except ConfigError:
