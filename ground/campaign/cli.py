@@ -111,8 +111,23 @@ def main(argv: list[str]) -> int:
         print(f"\ngroundsim campaign: stopped ({name}); the records on disk are kept: run the same "
               "command again to finish", file=sys.stderr)
         return 128 + int(getattr(signal.Signals, name, signal.SIGINT))
+    except OSError as e:                 # a full disk, a read-only folder: the records written stay
+        where = e.filename or args_out(argv)
+        print(f"groundsim campaign: error: {where}: {e.strerror or e}; the records on disk are kept "
+              "(free space, then run the same command again)", file=sys.stderr)
+        return 1
     finally:
         _restore(old)
+
+
+def args_out(argv: list[str]) -> str:
+    """--out's value in argv (for an error raised before or outside argparse's result)."""
+    for i, a in enumerate(argv):
+        if a == "--out" and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--out="):
+            return a.split("=", 1)[1]
+    return "--out"
 
 
 def _main(argv: list[str]) -> int:
@@ -139,6 +154,10 @@ def _main(argv: list[str]) -> int:
             raise ConfigError("--scheduler", "--scheduler", f"expected tcp://HOST:PORT or jobqueue, got {args.scheduler!r}")
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    from ground.cli_checks import first, out_dir, scheduler_reachable
+    if (problem := first(out_dir("--out", args.out), scheduler_reachable("--scheduler", args.scheduler))) is not None:
+        print(f"error: {problem}", file=sys.stderr)
         return 2
     out = Path(args.out)
     if args.only is not None:

@@ -211,6 +211,52 @@ def criteria_metric_keys() -> set[str]:
     return set(m) | {"wall_time_s", "realtime_ratio"}
 
 
+def _metric_shape(metric: str, n_wheels: int):
+    """What a run's ``metric`` holds: ("list", length) for a per-wheel (or fixed-length) list,
+    ("number", None) for a number, (None, None) when the 4-wheel sample run does not tell."""
+    from ground.report import compute_metrics
+    from ground.timeseries import TimeSeries
+    ts = TimeSeries(4, 3)
+    z = np.zeros(4); x = np.zeros(10)
+    for k in range(3):
+        ts.record(float(k), 0.0, x, np.zeros(3), np.zeros(3), z, z, np.ones(4), np.ones(4), 0.0, 0.0,
+                  np.zeros(3))
+    v = compute_metrics(ts, 1e-7, 0.0, [], 2.0, None, 0.02).get(metric)
+    if isinstance(v, (list, tuple)):
+        return "list", (n_wheels if len(v) == 4 else len(v))
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return "number", None
+    return None, None
+
+
+def _check_criterion(path, name: str, line, metric: str, idx, thr: float, n_wheels: int) -> None:
+    """A criterion a run can meet: a finite threshold, an index into a list metric within its
+    length (a wheel of this scenario), no index on a number, an index on a list."""
+    where = f"criteria.{name}"
+    if not math.isfinite(thr):
+        raise ConfigError(path, where, f"threshold must be a finite number, got {thr} (never met)", line)
+    kind, length = _metric_shape(metric, n_wheels)
+    if kind == "list" and idx is None:
+        raise ConfigError(path, where, f"{metric} is a list of {length}: name one, {metric}[0..{length - 1}]", line)
+    if kind == "list" and not 0 <= idx < length:
+        raise ConfigError(path, where, f"{metric}[{idx}]: {metric} has {length} entries "
+                          f"(indices 0..{length - 1}; the scenario has {n_wheels} wheels)", line)
+    if kind == "number" and idx is not None:
+        raise ConfigError(path, where, f"{metric} is a number, not a list: drop [{idx}]", line)
+
+
+def _check_first_run(camp) -> None:
+    """Run 0's scenario must build (a SPEC whose draws cannot is refused before any run)."""
+    from ground.scenario import build_scenario
+    try:
+        scen, _, _, _ = draw_run(camp, 0)
+        build_scenario(scen, f"{camp.source} run 0")
+    except ConfigError as e:
+        raise ConfigError(camp.source, "parameters", f"run 0 cannot be built: {e.key}: {e.reason}") from None
+    except (ValueError, TypeError, KeyError, IndexError) as e:
+        raise ConfigError(camp.source, "parameters", f"run 0 cannot be built: {type(e).__name__}: {e}") from None
+
+
 # -- loading -------------------------------------------------------------------------------
 
 def resolved_scenario_data(sc) -> dict:
@@ -300,13 +346,17 @@ def load_campaign(path: str | Path) -> Campaign:
             thr = float(num)
         except ValueError:
             raise ConfigError(path, f"criteria.{name}", f"threshold {num!r} is not a number", line) from None
-        crits.append(Criterion(name, metric, None if idx is None else int(idx), op, thr, text.strip()))
+        idx = None if idx is None else int(idx)
+        _check_criterion(path, name, line, metric, idx, thr, sc.satellite.G().shape[1])
+        crits.append(Criterion(name, metric, idx, op, thr, text.strip()))
     # the fingerprint: what decides the runs (a resume with a changed SPEC would mix campaigns)
     spec_d = {k: v for k, v in to_dict(cf).items() if k not in ("cluster", "description")}   # not the results
     fp_src = json.dumps({"spec": spec_d, "base": base, "emulator": emu}, sort_keys=True, default=str)
     fp = hashlib.sha256(fp_src.encode()).hexdigest()[:16]
-    return Campaign(file=cf, source=str(path), scenario_path=str(scen_path), base_scenario=base,
+    camp = Campaign(file=cf, source=str(path), scenario_path=str(scen_path), base_scenario=base,
                     base_emulator=emu, criteria=tuple(crits), fingerprint=fp)
+    _check_first_run(camp)
+    return camp
 
 
 def _resolved_emulator(cf: CampaignFile, path: Path, data) -> dict:

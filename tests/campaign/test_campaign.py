@@ -422,7 +422,9 @@ def test_sigint_stops_with_130_keeps_the_records_and_says_how_to_resume(tmp_path
 # ---- failures ----------------------------------------------------------------------------
 
 def test_failing_runs_are_recorded_and_the_others_complete(tmp_path):
-    spec = write_spec(tmp_path, name="fail", runs=8, duration_s=100, parameters={
+    # seed 5: run 0 builds (a SPEC whose first run cannot is refused before any run) and the
+    # eight runs draw all three kinds
+    spec = write_spec(tmp_path, name="fail", runs=8, duration_s=100, seed=5, parameters={
         "fault_injection[0].value": {"dist": "uniform", "low": 0.5, "high": 1.5},       # > 1: invalid
         "satellite.initial.omega_rad_s[0]": {"dist": "choice", "values": [0.001, 1.0e+200]}})   # overflow
     out = tmp_path / "out"
