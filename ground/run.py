@@ -169,6 +169,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--no-baseline", action="store_true", help="skip the non-adaptive comparison run")
     ap.add_argument("--no-plots", action="store_true")
     args = ap.parse_args(argv)
+    from ground.cli_checks import run_args
+    if (problem := run_args(args)) is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     import math
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         print(f"error: --duration: must be a number of seconds > 0, got {args.duration:g}", file=sys.stderr)

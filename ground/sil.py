@@ -501,13 +501,22 @@ def _plain_yaml(x):
     return x
 
 
+# the largest standard error of a wheel's effectiveness ratio that is still reported: above it
+# the window holds next to no command against the torque the wheel puts on the body anyway
+# (a 20 s run: commands of 1e-4 N m against 5e-3 N m of spin-up torque, ratios of 3.8 and -1.8
+# with errors of 2.5 to 3.9), and the ratio says nothing; it is "not available" (None)
+EFFECTIVENESS_MAX_STDERR = 0.25
+
+
 def effectiveness_true(truth_log_path, t_cmd_s, u_cmd_Nm, max_torque_Nm: float, window_s: float = 600.0,
                        node_ids=None) -> list[float | None] | None:
     """Per wheel, delivered over commanded torque over the last ``window_s`` of the run: the
     least-squares ratio sum(tau_body * u) / sum(u^2), with tau_body the torque the wheel put on
     the body over each SYNC period (the emulator's truth log) and u the saturated command in
     force during it (the control tick before the SYNC row: a command sent at t_k is applied at
-    the SYNC of t_k and acts until t_k+1)."""
+    the SYNC of t_k and acts until t_k+1). None for a wheel with no command in the window, or
+    whose ratio's standard error (the residual's RMS over the command's norm) passes
+    EFFECTIVENESS_MAX_STDERR."""
     from flightsw.drivers.epos4.emulator import read_truth_log
     try:
         log = read_truth_log(truth_log_path)
@@ -533,7 +542,13 @@ def effectiveness_true(truth_log_path, t_cmd_s, u_cmd_Nm, max_torque_Nm: float, 
         tb = log[f"tau_body_{ids[i]}"][ok]
         uc = u[k[ok], i]
         den = float(np.dot(uc, uc))
-        out.append(float(np.dot(tb, uc) / den) if den > 0 else None)      # None: no command in the window
+        if not den > 0:
+            out.append(None)                 # no command in the window
+            continue
+        ratio = float(np.dot(tb, uc) / den)
+        res = tb - ratio * uc
+        stderr = math.sqrt(float(np.dot(res, res)) / max(1, uc.size - 1) / den)
+        out.append(ratio if stderr <= EFFECTIVENESS_MAX_STDERR else None)   # None: next to no command
     return out
 
 
