@@ -424,6 +424,10 @@ def main(argv: list[str]) -> int:
                     help="a log in another tool's convention: which of its columns hold what, in "
                          "which units and forms (see ground/identify/columns.py)")
     a = ap.parse_args(argv)
+    from ground.cli_checks import identify_args
+    if (problem := identify_args(a)) is not None:
+        print(f"groundsim identify: error: {problem}", file=sys.stderr)
+        return 2
     try:
         r = identify(a.log, a.model, a.out, a.screen_samples, a.window_s, columns=a.columns,
                      bic_threshold=a.bic_threshold)

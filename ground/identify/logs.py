@@ -54,8 +54,27 @@ class SpacecraftLog:
         return self.u_Nm.shape[1]
 
 
+MAX_LOG_BYTES = 512 * 2**20     # a log is read whole (about 3x its size in memory at the peak)
+MIN_ROWS = 50                   # fewer rows fit noise: every effect's parameters and a clean BIC
+MAX_ABS_VALUE = 1e15            # no wheel or spacecraft quantity in SI units comes near this
+MAX_GAP_STEPS = 1000.0          # a time step this many times the median one is a gap, not a log
+
+
 def _decode_check(p: Path) -> None:
-    """A file that is not UTF-8 (a spreadsheet's export, a binary file): name the line."""
+    """A file that is not UTF-8 (a spreadsheet's export, a binary file): name the line. Not a
+    regular file (/dev/zero), or larger than MAX_LOG_BYTES: refused before it is read."""
+    import stat
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise LogError(p, "file not found") from None
+    except OSError as e:
+        raise LogError(p, f"cannot read: {e.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise LogError(p, "not a regular file (a device, pipe or folder)")
+    if st.st_size > MAX_LOG_BYTES:
+        raise LogError(p, f"{st.st_size} bytes: larger than the {MAX_LOG_BYTES} a log may have "
+                          "(decimate it or split it by time)")
     try:
         raw = p.read_bytes()
     except FileNotFoundError:
@@ -79,7 +98,7 @@ def _read(path, columns=None) -> tuple[list[str], np.ndarray]:
         from ground.identify.columns import read_mapped
         names, data, lines = read_mapped(p, columns, LogError)
         return names, _check_rows(p, names, data, lines)
-    with p.open(encoding="utf-8") as f:
+    with p.open(encoding="utf-8-sig") as f:         # (a spreadsheet's BOM)
         header = f.readline()
         rest = f.read()
     names = [h.strip() for h in header.strip().split(",")]
@@ -100,7 +119,7 @@ def _read(path, columns=None) -> tuple[list[str], np.ndarray]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             data = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2, dtype=float,
-                              encoding="utf-8")
+                              encoding="utf-8-sig")
     except ValueError as e:
         msg = str(e)
         # numpy names the line 1-based counting the header ("... at line N") or the data row
@@ -118,22 +137,35 @@ def _read(path, columns=None) -> tuple[list[str], np.ndarray]:
         raise LogError(p, "no data rows (the file has only a header)", 2)
     if data.shape[1] != len(names):
         raise LogError(p, f"rows have {data.shape[1]} fields, the header {len(names)}", 2)
-    bad = ~np.isfinite(data)
-    if bad.any():
-        r, c = np.argwhere(bad)[0]
-        raise LogError(p, f"value is {data[r, c]} (not a finite number)", int(r) + 2, names[c])
     return names, _check_rows(p, names, data, np.arange(data.shape[0]) + 2)
 
 
 def _check_rows(p, names, data, lines) -> np.ndarray:
-    """Time increasing, enough rows; ``lines``: each row's line in the file (1-based)."""
+    """Finite, plausible numbers, time increasing without gaps, enough rows; ``lines``: each
+    row's line in the file (1-based)."""
+    bad = ~np.isfinite(data)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise LogError(p, f"value is {data[r, c]} (not a finite number)", int(lines[r]), names[c])
+    big = np.abs(data) > MAX_ABS_VALUE
+    if big.any():
+        r, c = np.argwhere(big)[0]
+        raise LogError(p, f"value {data[r, c]:g} is beyond {MAX_ABS_VALUE:g} (a corrupt cell?)", int(lines[r]), names[c])
+    if data.shape[1] > 1 and bool(np.all(np.ptp(data[:, 1:], axis=0) == 0)):
+        raise LogError(p, "every signal column is constant (all "
+                          f"{data[0, 1]:g}): nothing to identify from")
+    if data.shape[0] < MIN_ROWS:
+        raise LogError(p, f"only {data.shape[0]} rows: too short to identify anything (at least {MIN_ROWS})")
     t = data[:, 0]
     dt = np.diff(t)
     if (dt <= 0).any():
         r = int(np.argmax(dt <= 0))
         raise LogError(p, f"time_s is not increasing ({t[r + 1]!r} after {t[r]!r})", int(lines[r + 1]), "time_s")
-    if data.shape[0] < 10:
-        raise LogError(p, f"only {data.shape[0]} rows: too short to identify anything")
+    step = float(np.median(dt))
+    if (dt > MAX_GAP_STEPS * step).any():
+        r = int(np.argmax(dt > MAX_GAP_STEPS * step))
+        raise LogError(p, f"a gap of {dt[r]:g} s in time_s after {t[r]!r} (the median step is {step:g} s): "
+                          "identify each part on its own", int(lines[r + 1]), "time_s")
     return data
 
 
@@ -174,6 +206,11 @@ def read_wheel_log(path, mode: str, columns=None) -> WheelLog:
         cmd.append(_col(path, names, data, f"rw{i}_{want}", f" ({mode} mode)"))
         vel.append(_col(path, names, data, f"rw{i}_velocity_rad_s"))
         cur.append(_col(path, names, data, f"rw{i}_current_A"))
+        if np.ptp(vel[-1]) == 0 and np.ptp(cur[-1]) == 0:
+            # a wheel that never moved and drew no current: no fit can see anything in it
+            raise LogError(path, f"wheel {i}: rw{i}_velocity_rad_s and rw{i}_current_A are constant "
+                                 f"({vel[-1][0]:g}, {cur[-1][0]:g}) in every row: nothing to identify "
+                                 "(a wheel that was off: leave its columns out)", None, f"rw{i}_velocity_rad_s")
     return WheelLog(str(path), mode, np.ascontiguousarray(data[:, 0]),
                     np.ascontiguousarray(np.array(cmd)), np.ascontiguousarray(np.array(vel)),
                     np.ascontiguousarray(np.array(cur)))
