@@ -198,8 +198,9 @@ def _check_key_text(key: str) -> bool:
     return "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in split_key(key)).lstrip(".") == key
 
 
-def criteria_metric_keys() -> set[str]:
-    """The metrics.json keys one run produces (from ground.report, on a 3-sample series)."""
+def _sample_metrics() -> dict:
+    """The metrics of a 4-wheel, 3-sample series (ground.report): which keys a run has, and
+    what kind of value each holds."""
     from ground.report import compute_metrics
     from ground.timeseries import TimeSeries
     ts = TimeSeries(4, 3)
@@ -207,21 +208,18 @@ def criteria_metric_keys() -> set[str]:
     for k in range(3):
         ts.record(float(k), 0.0, x, np.zeros(3), np.zeros(3), z, z, np.ones(4), np.ones(4), 0.0, 0.0,
                   np.zeros(3))
-    m = compute_metrics(ts, 1e-7, 0.0, [], 2.0, None, 0.02)
-    return set(m) | {"wall_time_s", "realtime_ratio"}
+    return compute_metrics(ts, 1e-7, 0.0, [], 2.0, None, 0.02)
+
+
+def criteria_metric_keys() -> set[str]:
+    """The metrics.json keys one run produces."""
+    return set(_sample_metrics()) | {"wall_time_s", "realtime_ratio"}
 
 
 def _metric_shape(metric: str, n_wheels: int):
     """What a run's ``metric`` holds: ("list", length) for a per-wheel (or fixed-length) list,
     ("number", None) for a number, (None, None) when the 4-wheel sample run does not tell."""
-    from ground.report import compute_metrics
-    from ground.timeseries import TimeSeries
-    ts = TimeSeries(4, 3)
-    z = np.zeros(4); x = np.zeros(10)
-    for k in range(3):
-        ts.record(float(k), 0.0, x, np.zeros(3), np.zeros(3), z, z, np.ones(4), np.ones(4), 0.0, 0.0,
-                  np.zeros(3))
-    v = compute_metrics(ts, 1e-7, 0.0, [], 2.0, None, 0.02).get(metric)
+    v = _sample_metrics().get(metric)
     if isinstance(v, (list, tuple)):
         return "list", (n_wheels if len(v) == 4 else len(v))
     if isinstance(v, (int, float)) and not isinstance(v, bool):

@@ -62,31 +62,36 @@ MAX_GAP_STEPS = 1000.0          # a time step this many times the median one is 
 
 def _decode_check(p: Path) -> None:
     """A file that is not UTF-8 (a spreadsheet's export, a binary file): name the line. Not a
-    regular file (/dev/zero), or larger than MAX_LOG_BYTES: refused before it is read."""
+    regular file (/dev/zero), or larger than MAX_LOG_BYTES: refused before it is read. Read in
+    chunks (the memory of one chunk, whatever the file's size)."""
+    import codecs
     import stat
     try:
         st = p.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise LogError(p, "not a regular file (a device, pipe or folder)")
+        if st.st_size > MAX_LOG_BYTES:
+            raise LogError(p, f"{st.st_size} bytes: larger than the {MAX_LOG_BYTES} a log may have "
+                              "(decimate it or split it by time)")
+        dec = codecs.getincrementaldecoder("utf-8")()
+        offset, lines = 0, 1
+        with open(p, "rb") as f:
+            while True:
+                chunk = f.read(1 << 24)
+                try:
+                    dec.decode(chunk, final=not chunk)
+                except UnicodeDecodeError as e:
+                    at = max(0, e.start - len(dec.getstate()[0]))      # (bytes held from the last chunk)
+                    raise LogError(p, f"not UTF-8 text (byte 0x{chunk[at]:02x} at offset {offset + at}); "
+                                      "save the log as UTF-8 CSV", lines + chunk.count(b"\n", 0, at)) from None
+                if not chunk:
+                    break
+                offset += len(chunk)
+                lines += chunk.count(b"\n")
     except FileNotFoundError:
         raise LogError(p, "file not found") from None
     except OSError as e:
         raise LogError(p, f"cannot read: {e.strerror}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise LogError(p, "not a regular file (a device, pipe or folder)")
-    if st.st_size > MAX_LOG_BYTES:
-        raise LogError(p, f"{st.st_size} bytes: larger than the {MAX_LOG_BYTES} a log may have "
-                          "(decimate it or split it by time)")
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise LogError(p, "file not found") from None
-    except OSError as e:
-        raise LogError(p, f"cannot read: {e.strerror}") from None
-    try:
-        raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        line = raw.count(b"\n", 0, e.start) + 1
-        raise LogError(p, f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); "
-                          "save the log as UTF-8 CSV", line) from None
 
 
 def _read(path, columns=None) -> tuple[list[str], np.ndarray]:
@@ -100,21 +105,24 @@ def _read(path, columns=None) -> tuple[list[str], np.ndarray]:
         return names, _check_rows(p, names, data, lines)
     with p.open(encoding="utf-8-sig") as f:         # (a spreadsheet's BOM)
         header = f.readline()
-        rest = f.read()
-    names = [h.strip() for h in header.strip().split(",")]
-    if not header.strip() or not names or names[0] != "time_s":
-        raise LogError(p, "the first line must be a CSV header starting with time_s (a log in "
-                          "another tool's convention: describe it with --columns MAP.yaml)", 1)
-    if len(set(names)) != len(names):
-        dup = next(n for n in names if names.count(n) > 1)
-        raise LogError(p, f"duplicate column {dup!r} in the header", 1)
-    if not rest.strip():
+        names = [h.strip() for h in header.strip().split(",")]
+        if not header.strip() or not names or names[0] != "time_s":
+            raise LogError(p, "the first line must be a CSV header starting with time_s (a log in "
+                              "another tool's convention: describe it with --columns MAP.yaml)", 1)
+        if len(set(names)) != len(names):
+            dup = next(n for n in names if names.count(n) > 1)
+            raise LogError(p, f"duplicate column {dup!r} in the header", 1)
+        # rows with the wrong number of fields, named by their own line (1-based, header = 1),
+        # one line at a time (the file is not held as text)
+        any_row = False
+        for k, row in enumerate(f):
+            if row.strip():
+                any_row = True
+                if row.count(",") + 1 != len(names):
+                    raise LogError(p, f"malformed row: {row.count(',') + 1} fields, the header has "
+                                      f"{len(names)} (a truncated or joined row?)", k + 2)
+    if not any_row:
         raise LogError(p, "no data rows (the file has only a header)", 2)
-    # rows with the wrong number of fields, named by their own line (1-based, header = 1)
-    for k, row in enumerate(rest.splitlines()):
-        if row.strip() and row.count(",") + 1 != len(names):
-            raise LogError(p, f"malformed row: {row.count(',') + 1} fields, the header has "
-                              f"{len(names)} (a truncated or joined row?)", k + 2)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

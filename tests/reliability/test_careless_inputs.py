@@ -267,3 +267,35 @@ def test_a_20_s_sil_run_says_effectiveness_not_available(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["effectiveness_true"] == [None, None, None, None], m["effectiveness_true"]
     assert "effectiveness_true: [not available, not available, not available, not available]" in r.stdout
+
+
+def test_identify_reads_a_big_log_in_at_most_twice_its_size(tmp_path):
+    """A 2e6-row wheel log (~150 MB): the read's peak memory above the imports stays under
+    twice the file's size (the text is checked a chunk or a line at a time, never held whole;
+    it was 2.8x before)."""
+    import numpy as np
+    n = 2_000_000
+    t = np.arange(n) * 0.01
+    cols = [t] + [np.sin(t * (i + 1)) * 100 for i in range(6)]
+    hdr = ("time_s,rw1_cmd_velocity_rad_s,rw1_velocity_rad_s,rw1_current_A,"
+           "rw2_cmd_velocity_rad_s,rw2_velocity_rad_s,rw2_current_A")
+    big = tmp_path / "big.csv"
+    np.savetxt(big, np.column_stack(cols), delimiter=",", header=hdr, comments="", fmt="%.9g")
+    # the peak from the kernel's VmHWM of this process (ru_maxrss would carry the parent's
+    # peak across fork and exec)
+    code = ("import sys\n"
+            "def hwm():\n"
+            "    for line in open('/proc/self/status'):\n"
+            "        if line.startswith('VmHWM:'):\n"
+            "            return int(line.split()[1]) * 1024\n"
+            "from ground.identify.logs import read_wheel_log\n"
+            "base = hwm()\n"
+            "log = read_wheel_log(sys.argv[1], 'velocity')\n"
+            "assert log.t_s.size == int(sys.argv[2]), log.t_s.size\n"
+            "print(hwm() - base)\n")
+    r = subprocess.run([sys.executable, "-c", code, str(big), str(n)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    grew = int(r.stdout.strip())
+    size = big.stat().st_size
+    print("ratio", grew / size)
+    assert grew <= 2.0 * size, f"peak grew {grew / 1e6:.0f} MB reading a {size / 1e6:.0f} MB log"
