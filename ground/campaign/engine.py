@@ -145,7 +145,9 @@ def _worker_start(driver_pid: int, inherited_fds: tuple[int, ...]):
     """Pool initializer: die with the driver, let go of the descriptors the fork copied that
     are the driver's alone (the folder's lock: a worker holding a copy kept the lock after
     the driver died), then import and JIT-compile (from numba's cache) before the first run.
-    SIGTERM / SIGINT back to their defaults: the driver's stop handlers are its own."""
+    The driver's stop handlers are its own: SIGTERM back to the default, SIGINT ignored (a
+    Ctrl-C reaches the whole process group; the driver stops the workers, and a run is never
+    recorded as failed by the stop)."""
     _die_with_driver(driver_pid)
     for fd in inherited_fds:
         try:
@@ -153,7 +155,7 @@ def _worker_start(driver_pid: int, inherited_fds: tuple[int, ...]):
         except OSError:
             pass
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C reaches the group: the driver stops us
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _warm_up()
 
 
