@@ -396,6 +396,31 @@ def test_sigkilled_three_times_at_random_points_then_resumed_every_run_recorded_
     assert not (out / "handover").exists()
 
 
+def test_sigkilled_sil_campaign_leaves_no_flight_service_behind(tmp_path):
+    """A SIL campaign's workers each run a flight service (a grandchild of the driver): a
+    SIGKILL of the driver takes the workers (PR_SET_PDEATHSIG) and the services (their own
+    --parent-pid stop) with it."""
+    import psutil
+    spec = write_spec(tmp_path, name="sil", runs=2, duration_s=2000, mode="sil", time_limit_s=600)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(GROUNDSIM + ["campaign", str(spec), "--out", str(out), "--workers", "2", "--quiet"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+    def services():
+        try:
+            return [c for c in psutil.Process(proc.pid).children(recursive=True)
+                    if "flightsw.cli" in " ".join(c.cmdline())]
+        except psutil.Error:
+            return []
+    try:
+        wait_for(lambda: len(services()) == 2, 300, "two flight services running")
+        left = kill_campaign(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not left, left
+
+
 def test_sigint_stops_with_130_keeps_the_records_and_says_how_to_resume(tmp_path):
     spec = write_spec(tmp_path, runs=6, duration_s=1000)
     out = tmp_path / "out"
