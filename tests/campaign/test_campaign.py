@@ -367,7 +367,7 @@ def test_sigkilled_three_times_at_random_points_then_resumed_every_run_recorded_
     cmd = GROUNDSIM + ["campaign", str(spec), "--out", str(out), "--workers", "2", "--quiet"]
     recorded_at_kill: list[set[int]] = []
     for i in range(3):
-        n0 = len(records(out))
+        n0 = len(set(records(out)) | recover_finished_handover(out))     # (the start records the handed over)
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         try:
             # a resume must start (no "another campaign process" refusal) and make progress
@@ -393,6 +393,8 @@ def test_sigkilled_three_times_at_random_points_then_resumed_every_run_recorded_
         assert all(a[k] == a_then[k] for k in done), (kill, {k: (a_then[k], a[k]) for k in done if a[k] != a_then[k]})
     # at most the two runs in the two workers' hands are lost to each kill and run again
     assert sum(a.values()) <= 14 + 2 * len(recorded_at_kill), a
+    print(f"{len(recorded_at_kill)} SIGKILLs at {[len(d) for d, _ in recorded_at_kill]} runs done: 14/14 recorded "
+          f"once, {sum(a.values())} runs started ({sum(a.values()) - 14} again, cut mid-run)")
     assert not (out / "handover").exists()
 
 
