@@ -325,7 +325,7 @@ def _plot(path, t, cmd, meas, model, profile):
             ax.plot(t, cmd[:, i], ":", label="command")
         ax.set_ylabel(f"rw{i + 1} Ω [rad/s]")
         ax.legend(loc="best", fontsize=7)
-    axes[-1, 0].set_xlabel("t [s]")        # the reports' label style (ground/plotting.py)
+    axes[-1, 0].set_xlabel("t [s]")        # the reports' label style (ground/report/plotting.py)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

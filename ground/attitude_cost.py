@@ -25,7 +25,7 @@ def _fv(v, nd=3) -> str:
 
 
 def markdown(res: dict) -> str:
-    from ground.seed_report import SEED_TABLE2
+    from ground.report.seed import SEED_TABLE2
     c = res["cycle"]
     w = c.get("with_attitude") or {}
     L = ["# The on-board attitude task's cost", "",
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         al + "_flight_code_on_board", n1=500, n2=1500, warm=100)["allocations_per_cycle"]
     if not args.no_profile:
         from ground.scenario import load_scenario
-        from ground.seed_report import profile_service
+        from ground.report.seed import profile_service
         sc = load_scenario("paper-hil")
         for est in ("mekf", "flight"):
             (out / est).mkdir(parents=True, exist_ok=True)

@@ -10,7 +10,7 @@ SUBCOMMANDS = {
     "replay": ("ground.replay:main", "open-loop propagation of recorded wheel torques"),
     "identify": ("ground.identify.cli:main", "find the effect the model lacks from a log"),
     "close-loop": ("ground.close_loop:main", "run, identify, add the effect, run again, compare"),
-    "report": ("ground.paper_report:main", "both papers side by side: report journal | report seed --out DIR"),
+    "report": ("ground.report.papers:main", "both papers side by side: report journal | report seed --out DIR"),
     "campaign": ("ground.campaign.cli:main", "Monte Carlo campaign of a scenario (local pool or Dask)"),
     "bench": ("ground.bench:main", "benchmarks of the ground tools (JSON): identify, campaign, sil"),
 }

@@ -3,7 +3,7 @@
 Closes the identification loop of issue 6 inside the system, in MIL:
 
 1. *before*: run the scenario (:func:`ground.mil.run_mil`); DIR/before/ holds its report
-   (:func:`ground.report.write_report`: metrics.json, timeseries.csv, summary.md, plots).
+   (:func:`ground.report.run.write_report`: metrics.json, timeseries.csv, summary.md, plots).
 2. export the run's spacecraft-level log (DIR/before/spacecraft_log.csv,
    :func:`ground.identify.logs.spacecraft_log_from_timeseries`) and the model the controller
    had (the satellite file plus the controller's configured ``effects``,
@@ -20,7 +20,7 @@ Closes the identification loop of issue 6 inside the system, in MIL:
    effects; the floor the closed loop can reach with this controller and metric window.
 
 DIR/close_loop.json: ``effects`` (what was added), ``mean_error_healthy_pct_before/after``,
-``mean_error_degraded_pct_before/after`` (ground.report definitions: window from λ crossing +
+``mean_error_degraded_pct_before/after`` (ground.report.run definitions: window from λ crossing +
 ``metrics.settle_s`` to the end), the same over the last quarter of the run
 (``..._steady_...``, where the law's own convergence transient has died out), the truth-model
 run's figures, the identification RMS errors before/after and the final θ̂. DIR/report.md
@@ -124,7 +124,7 @@ def steady_errors(ts, fraction: float = 0.25) -> dict:
 
 def _run(sc, out_dir: Path, make_plots: bool) -> tuple[dict, object]:
     from ground.mil import run_mil
-    from ground.report import write_report
+    from ground.report.run import write_report
     res = run_mil(sc, quiet=True)
     m = write_report(out_dir, sc, res.ts, res.wall_time_s, res.realtime_ratio, res.switch_times_s,
                      baseline=None, make_plots=make_plots)
@@ -135,7 +135,7 @@ def _run(sc, out_dir: Path, make_plots: bool) -> tuple[dict, object]:
 def _plot_theta(path: Path, runs: dict, sc=None) -> None:
     """θ̂ of each run (before / after closing the loop / with the truth model) over the truth,
     the events of the first run marked (scenario ``sc``: its schedule and orbit)."""
-    from ground import plotting as gp
+    from ground.report import plotting as gp
     plt = gp.pyplot()
     fig, ax = plt.subplots(figsize=(9, 4.5))
     styles = {"before": "-", "after": "--", "truth model": ":"}
@@ -148,7 +148,7 @@ def _plot_theta(path: Path, runs: dict, sc=None) -> None:
     for i in range(phi.shape[1]):
         ax.plot(ts.col("time_s"), phi[:, i], color=f"C{i}", alpha=0.3, lw=3, label=f"φ{i + 1} (truth)")
     if sc is not None:
-        from ground.run_events import from_run
+        from ground.report.run_events import from_run
         gp.mark_events(ax, from_run(ts, sc, [float(s.start_s) for s in sc.file.schedule[1:]]))
     gp.time_axis(ax)
     ax.set_ylabel(gp.label("health θ̂, φ", "-"))
@@ -266,7 +266,7 @@ def markdown(r: dict, plots: bool) -> str:
           f"| omega_rad_s | {_f(ib['omega_rad_s'])} | {_f(ia['omega_rad_s'])} |", "",
           f"Effects still found after closing the loop: "
           f"{[e['name'] for e in r['identification_after_closing']['effects']] or 'none'}.", "",
-          "## Health-estimate error (%, ground/report.py definitions)", "",
+          "## Health-estimate error (%, ground/report/run.py definitions)", "",
           "| | before | after | truth model in the controller |", "|---|---|---|---|",
           f"| healthy, window from {r['metric_window_start_s']:.0f} s | {_f(r['mean_error_healthy_pct_before'])} | "
           f"{_f(r['mean_error_healthy_pct_after'])} | {_f(r['mean_error_healthy_pct_truth_model'])} |",

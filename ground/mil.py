@@ -239,7 +239,7 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
         raise RuntimeError("closing the control-law tasks: " + "; ".join(errors))
     extra = {}
     if on_board:
-        from ground.sil_report import _in_eclipse
+        from ground.report.sil import _in_eclipse
         ecl = _in_eclipse(sc, ts.col("time_s"))
         e = {"attitude_rms_deg": float(np.sqrt(np.nanmean(att_err ** 2))),
              "attitude_max_deg": float(np.nanmax(att_err))}

@@ -1,7 +1,7 @@
 """`groundsim run [--scenario NAME|FILE] [--mode sil|mil|hil] [--out DIR] ...`.
 
 Runs a scenario closed loop and writes DIR/metrics.json, DIR/timeseries.csv, DIR/summary.md
-and the plots (see :mod:`ground.report`, :mod:`ground.sil_report`). A mode maps to a runner
+and the plots (see :mod:`ground.report.run`, :mod:`ground.report.sil`). A mode maps to a runner
 function in ``RUNNERS``:
 
 - ``sil`` (the default): ``flightsw run`` as a subprocess on loopback, lockstep over the
@@ -25,7 +25,7 @@ from flightsw.configschema import ConfigError, load_or_report
 
 def run_mil_mode(sc, args) -> dict:
     from ground.mil import run_mil
-    from ground.report import write_report
+    from ground.report.run import write_report
     from ground.scenario import with_controller
 
     if args.duration is not None:                 # --duration shortens the scenario in every mode
@@ -65,9 +65,9 @@ def _emulator_choice(sc, arg):
 
 
 def run_sil_mode(sc, args) -> dict:
-    from ground.report import write_report
+    from ground.report.run import write_report
     from ground.sil import SilError, SilOptions, run_sil
-    from ground.sil_report import write_sil_report
+    from ground.report.sil import write_sil_report
 
     if args.mode == "hil" and not args.flight:
         raise NotImplementedError("--mode hil needs --flight HOST:PORT and --key-file (a running flightsw)")

@@ -22,7 +22,7 @@ A scenario is YAML, shipped ones live in ``ground/scenarios/`` and are selected 
     baseline: true                   # also run a non-adaptive controller (theta_hat held at
                                      # its initial value) for the torque comparison
     reference: {...}                 # the paper's own numbers, shown next to ours
-    metrics: {settle_s: 730}         # see ground.report
+    metrics: {settle_s: 730}         # see ground.report.run
     emulator: FILE                   # SIL/HIL-b: the emulator truth file (relative to the
                                      # scenario file) the run uses unless --emulator is given
     wheel_model: FILE                # HIL-b observer: the identified wheel model file (relative

@@ -63,7 +63,7 @@ class RunResult:
     columns and units: :mod:`ground.timeseries`); ``sil``: ``timeseries_sil.csv`` in SIL/HIL
     (measured wheels, estimation errors, timing, safe mode; None in MIL); ``baseline``: the
     non-adaptive run's time series when one was run (MIL); ``metrics``: ``metrics.json``
-    (definitions: :mod:`ground.report`); ``summary``: ``summary.md``; ``plots``: the PNGs."""
+    (definitions: :mod:`ground.report.run`); ``summary``: ``summary.md``; ``plots``: the PNGs."""
     out: Path
     metrics: dict[str, Any]
     timeseries: pd.DataFrame

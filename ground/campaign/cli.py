@@ -73,7 +73,7 @@ def missing_extra() -> str | None:
 def run_only(camp, out: Path, k: int, no_plots: bool) -> int:
     from ground.campaign.runner import run_one
     from ground.campaign.store import RunStore
-    from ground.report import write_report
+    from ground.report.run import write_report
 
     if not 0 <= k < camp.file.runs:
         print(f"error: --only {k}: the campaign has runs 0..{camp.file.runs - 1}", file=sys.stderr)

@@ -162,7 +162,7 @@ def _worker_start(driver_pid: int, inherited_fds: tuple[int, ...]):
 def _warm_up():
     """Import and JIT-compile (from numba's cache) before the first run."""
     import ground.mil  # noqa: F401
-    import ground.report  # noqa: F401
+    import ground.report.run  # noqa: F401
 
 
 def recover_handover(store) -> int:

@@ -2,7 +2,7 @@
 
 ``run_one(campaign, k, out_dir)`` draws run k's parameters from (campaign seed, k), builds the
 scenario (an invalid draw is a failed run, not a crash), runs it in MIL or SIL under the
-campaign's wall-time limit, computes the metrics of :mod:`ground.report` and returns a record
+campaign's wall-time limit, computes the metrics of :mod:`ground.report.run` and returns a record
 ``{"row": {...}, "trace": {...}}``. It never raises for a run's own failure: the row's
 ``status`` is ``failed`` and ``error`` says why (exception, non-finite result, time limit).
 A SIL run with a wheel outage (:mod:`ground.wheel_outages`) is ``degraded``: its metrics are
@@ -126,7 +126,7 @@ def run_one(camp, k: int, out_dir: str | None = None, on_result=None) -> dict:
     ``on_result(sc, ts, wall_s, switch_times, baseline)``, if given, sees the raw result of an
     ok run (``groundsim campaign --only K`` writes the full report with it)."""
     from ground.campaign.spec import draw_run
-    from ground.report import compute_metrics
+    from ground.report.run import compute_metrics
 
     _note_attempt(out_dir, k)
     t_start = time.time()

@@ -203,9 +203,9 @@ def _check_key_text(key: str) -> bool:
 
 
 def _sample_metrics() -> dict:
-    """The metrics of a 4-wheel, 3-sample series (ground.report): which keys a run has, and
+    """The metrics of a 4-wheel, 3-sample series (ground.report.run): which keys a run has, and
     what kind of value each holds."""
-    from ground.report import compute_metrics
+    from ground.report.run import compute_metrics
     from ground.timeseries import TimeSeries
     ts = TimeSeries(4, 3)
     z = np.zeros(4); x = np.zeros(10)

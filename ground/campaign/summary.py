@@ -147,7 +147,7 @@ def _tracking_table(camp, records) -> list[str]:
     out = ["", "## Tracking a changing health", "",
            "Per run whose degraded health changed over time: its largest decay rate |dφ/dt|, the largest lag "
            "max |θ̂ − φ| of the degraded wheels from the λ crossing to the end, and max |σ_BR| from the λ "
-           "crossing on outside the first 300 s after each guidance switch (definitions: `ground/report.py`).", "",
+           "crossing on outside the first 300 s after each guidance switch (definitions: `ground/report/run.py`).", "",
            "| run | " + " | ".join(f"`{k}`" for k in keys) + " | decay rate (1/s) | lag after λ | \\|σ_BR\\| max in holds |",
            "|---|" + "---|" * len(keys) + "---|---|---|"]
     for r in sorted(runs, key=sort_key):
@@ -208,7 +208,7 @@ def _plot_lag_vs_decay_rate(plt, camp, records, save) -> None:
 
 
 def make_plots(out: Path, camp, records) -> list[str]:
-    from ground import plotting as gp
+    from ground.report import plotting as gp
     plt = gp.pyplot()
 
     pdir = out / "plots"

@@ -80,7 +80,7 @@ def effect_record(step, problem) -> dict:
 
 
 def plot_effect(path: Path, title: str, t, before, after, xlabel, x, ylabel) -> None:
-    from ground import plotting as gp
+    from ground.report import plotting as gp
     plt = gp.pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     ax[0].plot(t, before, ",", alpha=0.5, label="before")

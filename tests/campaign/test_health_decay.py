@@ -48,7 +48,7 @@ def test_tracking_metrics_against_a_hand_made_series():
     """A ramp of wheel 2 from 1 to 0.4 over 100 s from t = 50 s, theta_hat lagging it by 20 s, lambda
     crossing at 30 s, one guidance switch at 60 s: rate 0.006 1/s, lag 0.12, and the hold attitude error
     the largest |sigma_BR| outside [60 s, 360 s)."""
-    from ground.report import HOLD_AFTER_SWITCH_S, compute_metrics
+    from ground.report.run import HOLD_AFTER_SWITCH_S, compute_metrics
     from ground.timeseries import TimeSeries
     n, dt = 4, 0.5
     t = np.arange(0.0, 500.0 + dt / 2, dt)

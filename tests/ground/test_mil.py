@@ -14,7 +14,7 @@ for _m in ("flightsw.tasks.controller", "flightsw.tasks.fault_injection", "fligh
     pytest.importorskip(_m, reason=f"{_m} not written yet")
 
 from ground.mil import run_mil           # noqa: E402
-from ground.report import compute_metrics   # noqa: E402
+from ground.report.run import compute_metrics   # noqa: E402
 from ground.scenario import load_scenario   # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -124,7 +124,7 @@ def test_case5_tracks_the_changing_health_with_forgetting_and_null_motion_excita
     s_br = np.linalg.norm(np.column_stack([r.ts.col(f"sigma_BR{j}") for j in (1, 2, 3)]), axis=1)
     assert s_br[last].max() < 0.01                      # the excitation keeps the final hold settled
     if sc.controller.null_excitation_residual_ref_Nm > 0:     # gated: off once the model explains the data
-        from ground.paper_report import excitation_cost
+        from ground.report.papers import excitation_cost
         swing = excitation_cost(r.ts, r.ts, sc.controller.null_excitation_period_s)["with"]["wheel_speed_swing_rad_s"]
         assert swing < 0.01 * sc.controller.null_excitation_rad_s
     jv = with_controller(sc, icl_mode="truncate", reset_period_s=1000.0, icl_forgetting_s=0.0,

@@ -152,7 +152,7 @@ def test_bad_scenario_key_names_line(tmp_path):
 
 
 def test_report_metrics_from_synthetic_series(tmp_path):
-    from ground.report import compute_metrics
+    from ground.report.run import compute_metrics
     from ground.timeseries import TimeSeries
     n = 4
     dt = 0.1

@@ -5,7 +5,7 @@ A 90 s paper-hil variant that has every event a run can have in 90 s: a guidance
 fault), node 3 silent from 60 s (a wheel outage; wheel 3's truth health is 0 from then), and
 an orbit phased so that eclipse begins inside the run. The event times are found here from
 the files the run wrote (timeseries.csv, timeseries_sil.csv) and from the shadow geometry
-evaluated independently; the figures' marks (artists tagged by gid, ground.plotting) must sit
+evaluated independently; the figures' marks (artists tagged by gid, ground.report.plotting) must sit
 at them. Safe mode cannot be caused in a lockstep SIL run (the link is never stale), so its
 spans are checked on a safe-mode column set by the test.
 """
@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 import yaml
 
-from ground import plotting
-from ground.report import figures
-from ground.run_events import from_run
+from ground.report import plotting
+from ground.report.run import figures
+from ground.report.run_events import from_run
 from ground.sil import SilOptions, run_sil
-from ground.sil_report import sil_events, sil_figures
+from ground.report.sil import sil_events, sil_figures
 
 SC_DIR = Path(__file__).resolve().parents[2] / "ground" / "scenarios"
 DURATION_S = 90.0

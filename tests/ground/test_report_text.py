@@ -1,5 +1,5 @@
 """What the report says when a metric does not apply (issue 17): the reason, never None or a dash."""
-from ground.report import not_applicable, summary_markdown
+from ground.report.run import not_applicable, summary_markdown
 
 BASE = {"theta_hat_final": [1.0, 1.0, 0.5, 1.0], "phi_final": [1.0, 1.0, 0.5, 1.0], "degraded_wheels": [3],
         "degraded_within_0p05_time_s": 900.0, "switch_times_s": [720.0], "peak_error_after_switch": [0.7],
@@ -38,7 +38,7 @@ def test_no_degraded_wheel_and_no_lambda_crossing_are_stated():
 
 
 def test_times_plain_and_a_reference_judged_only_where_the_run_reaches():
-    from ground.report import md_cell, plain_s, reference_verdicts
+    from ground.report.run import md_cell, plain_s, reference_verdicts
     assert [plain_s(v) for v in (1480.0, 745.1, 0.25, 2000.0)] == ["1480 s", "745.1 s", "0.25 s", "2000 s"]
     assert plain_s([720.0, 1440.0]) == "[720, 1440] s"
     assert md_cell("|σ_BR| at the end") == "\\|σ_BR\\| at the end" == md_cell("\\|σ_BR\\| at the end")
@@ -53,7 +53,7 @@ def test_times_plain_and_a_reference_judged_only_where_the_run_reaches():
 
 
 def test_wheel_outages_of_the_metrics_become_intervals():
-    from ground.run_events import _outages_from_metrics
+    from ground.report.run_events import _outages_from_metrics
     (a,) = _outages_from_metrics({"wheel_outages": [{"wheel": 3, "start_s": 300.1, "end_s": None}]}, 1800.0)
     assert (a.start_s, a.end_s, a.open_end, a.label) == (300.1, 1800.0, True, "wheel 3 out")
     (b,) = _outages_from_metrics({"wheel_outages": {"2": [[300.0, 500.0]]}}, 1800.0)

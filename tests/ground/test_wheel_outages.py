@@ -1,9 +1,9 @@
 """Wheel outages from the telemetry (ground/wheel_outages.py) and the health metrics that leave
-them out (ground/report.py compute_metrics(exclude=...))."""
+them out (ground/report/run.py compute_metrics(exclude=...))."""
 import numpy as np
 import pytest
 
-from ground.report import compute_metrics, not_applicable
+from ground.report.run import compute_metrics, not_applicable
 from ground.timeseries import TimeSeries
 from ground.wheel_outages import OutageTracker, describe, outage_mask
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ground.run_events import RunEvents
+from ground.report.run_events import RunEvents
 
 T_LABEL = "t [s]"
 DPI = 110

@@ -3,7 +3,7 @@
 ``journal``: runs journal cases 1-5 in MIL (each with its non-adaptive baseline where the
 scenario asks for one) and writes
 
-- ``DIR/<case>/``: the run's report folder (:func:`ground.report.write_report`: metrics.json,
+- ``DIR/<case>/``: the run's report folder (:func:`ground.report.run.write_report`: metrics.json,
   timeseries.csv, summary.md) with the journal's figures, titled: error MRP on a log scale
   with the 0.01 line, body rates, wheel speeds, torques (adaptive and non-adaptive), theta_hat
   with the truth, lambda with lambda_bar;
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.report import md_cell, plain_s
+from ground.report.run import md_cell, plain_s
 
 JOURNAL_CASES = tuple(f"journal-case{i}" for i in range(1, 6))
 
@@ -69,7 +69,7 @@ def _shortened(sc, duration_s: float | None):
 def run_case(name: str, out_dir: Path, duration_s: float | None = None, make_plots: bool = True):
     """MIL run of one case (plus its non-adaptive baseline), report folder out_dir/name."""
     from ground.mil import run_mil
-    from ground.report import write_report
+    from ground.report.run import write_report
     from ground.scenario import load_scenario, with_controller
 
     sc = _shortened(load_scenario(name), duration_s)
@@ -342,7 +342,7 @@ def tracking_windows(ts, wheel: int) -> list[dict]:
 
 
 def _holds(t, switch_times_s):
-    from ground.report import HOLD_AFTER_SWITCH_S
+    from ground.report.run import HOLD_AFTER_SWITCH_S
     hold = np.ones(t.size, dtype=bool)
     for ts_ in switch_times_s:
         hold &= ~((t >= ts_) & (t < ts_ + HOLD_AFTER_SWITCH_S))
@@ -378,7 +378,7 @@ def excitation_cost_per_window(ts, ts_ref, sc) -> list[dict]:
 def case5_tracking_figure(out_dir: Path, s5: dict) -> str:
     """case5_tracking.png: theta_hat of the decaying wheel against phi(t), and |theta_hat - phi| (log) with
     the 0.05 line, for this law and the fixed-memory law, during the decay and after."""
-    from ground import plotting as gp
+    from ground.report import plotting as gp
     plt = gp.pyplot()
     tr = s5["tracking_trace"]
     t = np.array(tr["time_s"])
@@ -503,7 +503,7 @@ def _ratio(key: str, e: dict) -> str:
 
 def table_markdown(tables: dict, notes: dict, windows: dict, figures: dict) -> str:
     out = ["# Journal cases 1–5, ours beside the journal's table 3", "",
-           "MIL (`groundsim report journal`), θ̂ bounded to [0, 1]. Metric definitions: `ground/report.py`. "
+           "MIL (`groundsim report journal`), θ̂ bounded to [0, 1]. Metric definitions: `ground/report/run.py`. "
            "The journal does not state its metric window; ours is stated per case. "
            "A dash in the journal column: the journal's number is not available to this project "
            "(the scenario files quote case 1 only).", ""]
@@ -593,7 +593,7 @@ def main(argv: list[str]) -> int:
     if which == "journal":
         return journal_main(rest)
     if which == "seed":
-        from ground.seed_report import seed_main
+        from ground.report.seed import seed_main
         return seed_main(rest)
     print(f"error: groundsim report: unknown report {which!r} (journal, seed)", file=sys.stderr)
     return 2

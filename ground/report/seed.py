@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]      # the repository (the profiler runs from there)
 
 # The seed paper's table "Jetson Nano Performance Metrics" (AAS 25-778; /work/shared/seed): mean, max, std
 SEED_TABLE2 = {
@@ -131,20 +131,20 @@ def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0, quie
 
 
 def _fig(plt, name, out, fig, files):
-    from ground.plotting import save
+    from ground.report.plotting import save
     files.append(save(fig, out / name))
 
 
 def _events(r, scenario: str):
     """The run's events (switches, λ crossing, faults, eclipse; SIL: safe mode, outages)."""
-    from ground.run_events import from_run
+    from ground.report.run_events import from_run
     from ground.scenario import load_scenario
     return from_run(r.ts, load_scenario(scenario), r.switch_times_s, r.extra, r.extra_names)
 
 
 def figures(out: Path, runs: dict, deadband_res, hil_a) -> list[str]:
-    from ground import plotting as gp
-    from ground.report import LAMBDA_UNIT
+    from ground.report import plotting as gp
+    from ground.report.run import LAMBDA_UNIT
     plt = gp.pyplot()
     files = []
     # health and lambda, paper-hil (K_ICL 10) and the seed's gains (K_ICL 1)
@@ -179,7 +179,7 @@ def figures(out: Path, runs: dict, deadband_res, hil_a) -> list[str]:
     # residual panels under them)
     if hil_a is not None:
         from ground.scenario import load_scenario
-        from ground.sil_report import sil_figures
+        from ground.report.sil import sil_figures
         figs = sil_figures(hil_a, load_scenario("paper-hil"), _events(hil_a, "paper-hil"))
         fig = figs.pop("wheel_speeds_sil.png")
         for other in figs.values():

@@ -1,6 +1,6 @@
-"""Side-by-side report of HIL-b wheel-feedback methods on the same scenario (issue 10).
+"""Side-by-side report of HIL-b wheel-feedback methods on the same scenario.
 
-    python -m ground.feedback_report RUN_DIR [RUN_DIR ...] --out DIR
+    python -m ground.report.feedback RUN_DIR [RUN_DIR ...] --out DIR
 
 Each RUN_DIR is the ``--out`` of a ``groundsim run --hil-step b --wheel-feedback METHOD``; the
 report (DIR/feedback_report.md, DIR/feedback_theta.png) lists per method: stable or not
@@ -47,7 +47,7 @@ def rows(runs: list[dict]) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m ground.feedback_report")
+    ap = argparse.ArgumentParser(prog="python -m ground.report.feedback")
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     lines += ["", "Runs: " + ", ".join(r["dir"] for r in table)]
     (out / "feedback_report.md").write_text("\n".join(lines) + "\n")
     (out / "feedback_report.json").write_text(json.dumps(table, indent=2) + "\n")
-    from ground import plotting as gp
+    from ground.report import plotting as gp
     plt = gp.pyplot()
     fig, axes = plt.subplots(len(runs), 1, figsize=(9, 2.6 * len(runs)), sharex=True, squeeze=False)
     for ax, r, row in zip(axes[:, 0], runs, table):

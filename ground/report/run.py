@@ -302,8 +302,8 @@ def reference_verdicts(metrics: dict, reference: dict, duration_s: float | None 
 
 def journal_verdict(key: str, ours, journal) -> str:
     """One cell: whether ours meets the journal's number by the stated tolerance, with the
-    numbers and the ratio ours / journal (``ground.paper_report.TOLERANCES``)."""
-    from ground.paper_report import TOLERANCES
+    numbers and the ratio ours / journal (``ground.report.papers.TOLERANCES``)."""
+    from ground.report.papers import TOLERANCES
     if journal is None:
         return "not judged (the paper does not report it)"
     if ours is None:
@@ -371,7 +371,7 @@ def summary_markdown(name: str, description: str, metrics: dict, reference: dict
     out = [f"# {name}", "", description, ""]
     out += status_lines(metrics)
     out += [f"Truth effects: {effects}", "",
-           f"## {heading}", "", "Definitions: the docstring of `ground/report.py`.", "",
+           f"## {heading}", "", "Definitions: the docstring of `ground/report/run.py`.", "",
            f"Metric window: from {plain_s(w0)} to the end of the run"
            + (f" ({plain_s(duration)})." if duration is not None else "."), ""]
     warning = window_warning(metrics)
@@ -441,11 +441,11 @@ LAMBDA_UNIT = "N²·m²·s²"       # S_YY = Σ 𝒴ᵢᵀ𝒴ᵢ, 𝒴 = ∫ G 
 def figures(ts: TimeSeries, lambda_bar: float, baseline: TimeSeries | None = None, title: str = "",
             events=None, torque_limit_Nm: float | None = None) -> dict:
     """The journal's figures for one run, ``{file name: Figure}``, each titled ``title: what``
-    and with the run's events marked (:mod:`ground.plotting`): error MRP (log scale, with the
+    and with the run's events marked (:mod:`ground.report.plotting`): error MRP (log scale, with the
     0.01 settling line), body rates, wheel speeds, λ with λ̄ (its value), θ̂ with the truth φ
     (both in the legend), commanded torques with the torque limit (and the non-adaptive
     baseline's)."""
-    from ground import plotting as gp
+    from ground.report import plotting as gp
     plt = gp.pyplot()
 
     t = ts.col("time_s")
@@ -530,7 +530,7 @@ def figures(ts: TimeSeries, lambda_bar: float, baseline: TimeSeries | None = Non
 def plots(ts: TimeSeries, out_dir: Path, lambda_bar: float, baseline: TimeSeries | None = None,
           title: str = "", events=None, torque_limit_Nm: float | None = None) -> list[str]:
     """:func:`figures` written to ``out_dir``; returns the file names."""
-    from ground.plotting import save_all
+    from ground.report.plotting import save_all
     return save_all(figures(ts, lambda_bar, baseline, title, events, torque_limit_Nm), out_dir)
 
 
@@ -539,7 +539,7 @@ def write_report(out_dir: str | Path, sc, ts: TimeSeries, wall_time_s: float, re
                  mode: str = "mil", events=None, status: dict | None = None,
                  wheel_outages: list | None = None) -> dict:
     """Metrics, time series, summary.md and (``make_plots``) the plots of one run; ``events``
-    (:class:`ground.run_events.RunEvents`) are the marks on the plots, by default those the
+    (:class:`ground.report.run_events.RunEvents`) are the marks on the plots, by default those the
     time series and the scenario give (switches, λ crossing, faults, eclipse). ``status``: keys
     that say how the run ended (``status``, ``interrupted_by``, ...), put in the metrics before
     summary.md is written; ``wheel_outages``: the SIL run's, left out of the health metrics."""
@@ -568,7 +568,7 @@ def write_report(out_dir: str | Path, sc, ts: TimeSeries, wall_time_s: float, re
     m["not_applicable"] = not_applicable(m, mode)
     m["metric_window_warning"] = window_warning(m)
     if make_plots and events is None:
-        from ground.run_events import from_run
+        from ground.report.run_events import from_run
         events = from_run(ts, sc, switch_times_s)
     m["plots"] = (plots(ts, out, sc.controller.lambda_bar, baseline, title=f"{sc.file.name} ({mode.upper()})",
                         events=events, torque_limit_Nm=sc.satellite.wheels.max_torque_Nm)

@@ -1,6 +1,6 @@
 """The SIL/HIL part of the report: link health, estimation, wheels, timing.
 
-Adds to the MIL report (:func:`ground.report.write_report`, same metrics and plots):
+Adds to the MIL report (:func:`ground.report.run.write_report`, same metrics and plots):
 
 - ``metrics.json`` keys: ``mode``, ``hil_step``, ``wheel_feedback`` (= ``feedback_method``),
   ``effectiveness_true`` (per wheel, the torque the emulated wheel delivered over the torque
@@ -142,11 +142,11 @@ def _in_eclipse(sc, t) -> np.ndarray | None:
 
 def sil_figures(res, sc, events=None) -> dict:
     """The SIL/HIL figures, ``{file name: Figure}``, the time plots with the run's events marked
-    (:mod:`ground.plotting`): per wheel the commanded, simulated and measured speed (three
+    (:mod:`ground.report.plotting`): per wheel the commanded, simulated and measured speed (three
     curves on top of each other) above a residual panel (measured − commanded, simulated −
     commanded); the estimation error; the controller execution time and the round trip (log
     axes: both span decades)."""
-    from ground import plotting as gp
+    from ground.report import plotting as gp
     plt = gp.pyplot()
 
     n = sc.n_wheels
@@ -229,12 +229,12 @@ def _log_bins(x, n: int = 60):
 
 def sil_events(res, sc, metrics: dict | None = None):
     """The run's events with what only SIL/HIL knows: safe-mode intervals and wheel outages."""
-    from ground.run_events import from_run
+    from ground.report.run_events import from_run
     return from_run(res.ts, sc, res.switch_times_s, res.extra, res.extra_names, metrics=metrics)
 
 
 def sil_plots(res, sc, out: Path, events=None) -> list[str]:
-    from ground.plotting import save_all
+    from ground.report.plotting import save_all
     return save_all(sil_figures(res, sc, events if events is not None else sil_events(res, sc)), out)
 
 
@@ -243,13 +243,13 @@ def write_sil_report(out_dir, sc, res, base_metrics: dict, make_plots: bool = Tr
     m = dict(base_metrics)
     m.update(sil_metrics(res, sc))
     m["wall_time_s"] = float(res.wall_time_s)
-    from ground.report import not_applicable
+    from ground.report.run import not_applicable
     m["not_applicable"] = not_applicable(m, m["mode"])
     if make_plots:
         ev = sil_events(res, sc, m)
         if ev.safe_mode or ev.wheel_outages:
             # the MIL report's plots were drawn from the time series alone: again with these marks
-            from ground.report import plots
+            from ground.report.run import plots
             plots(res.ts, out, sc.controller.lambda_bar, None, title=f"{sc.file.name} ({m['mode'].upper()})",
                   events=ev, torque_limit_Nm=sc.satellite.wheels.max_torque_Nm)
         m["plots"] = list(m.get("plots", [])) + sil_plots(res, sc, out, ev)
@@ -290,7 +290,7 @@ def _outages(m: dict) -> str:
 
 
 def _markdown(m: dict, reference: dict | None = None) -> str:
-    from ground.report import md_cell
+    from ground.report.run import md_cell
     e = m["estimation_error"]
     seq = m["sequence"]
     lines = [
