@@ -18,7 +18,7 @@ layer                         where the effect's math lives
 ============================  ===============================================================
 
 An effect added here for identification is known at once, by name and parameters, to every
-layer that lists it in ``layers``; ``tests/test_effect_table.py`` fails until each of those
+layer that lists it in ``layers``; ``tests/flightsw/test_effect_table.py`` fails until each of those
 layers accepts it (and implements it: the test checks that it changes the layer's model), and
 fails if a layer accepts a name the table does not give it.
 

@@ -22,11 +22,11 @@ The options:
   kernel creates arrays (``np.empty`` & co. need NRT and fail to compile here: a kernel
   writes into arrays its caller preallocated). numba spells the switch ``_nrt=False``, a
   private option that its maintainers do not promise to keep: this module is the only place
-  that names it, and ``tests/test_kernels.py`` fails at once if numba stops honouring it.
+  that names it, and ``tests/flightsw/test_kernels.py`` fails at once if numba stops honouring it.
 - ``error_model="python"`` (numba's default, stated): a float division by zero raises
   ``ZeroDivisionError`` as it does in plain Python, so a kernel behaves the same compiled
   and under ``NUMBA_DISABLE_JIT=1``. No ``fastmath``: the compiled arithmetic is IEEE like
-  Python's (the MIL case-1 result matches the plain-Python run, ``tests/test_nojit.py``).
+  Python's (the MIL case-1 result matches the plain-Python run, ``tests/flightsw/test_nojit.py``).
 - ``nogil``: off by default (a kernel called from the one scheduler thread has no reason to
   release the GIL, and keeping it keeps the buffers single-threaded); ``@kernel(nogil=True)``
   for a kernel that blocks in a system call (the link's ``poll``).

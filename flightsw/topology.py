@@ -17,7 +17,7 @@ they receive the ports they read and write from their builder.
 
 :data:`PORT_MAP` is the whole truth of what flows between tasks: for each port (attribute of
 :class:`Ports`), its payload class, the tasks that write it and the tasks that read it
-(``tests/test_topology.py`` checks every task against it). The control period every task
+(``tests/flightsw/test_topology.py`` checks every task against it). The control period every task
 uses is ``cfg.scheduler.control_period_s`` (:mod:`flightsw.config`).
 
 The context carries what builders share, as declared fields only (see :class:`BuildContext`).

@@ -43,12 +43,18 @@ def jit_switched():
 # JIT off; a test marked ``quick`` explicitly is in whatever its file. About 3 minutes on 2
 # cores; the whole suite (tools/run-tests) is what CI runs.
 QUICK_EXCLUDED_PATHS = (
-    "tests/e2e/", "tests/campaign/", "tests/deploy/", "tests/ground/identify/", "tests/test_deploy.py",
-    "tests/test_profile.py", "tests/test_nojit.py", "tests/test_sdnotify.py", "tests/test_warmup.py",
-    "tests/ground/test_paper_report.py", "tests/ground/test_mekf.py", "tests/ground/test_markdown_tables.py",
-    "tests/identify/test_flightsw_wheel_log.py", "tests/drivers/epos4/test_emulator_nojit.py",
-    "tests/drivers/epos4/test_emulator_own_process.py", "tests/ground/test_progress.py",
-    "tests/control/test_icl_closed_loop.py", "tests/ground/test_replay.py", "tests/test_kernels.py",
+    "tests/e2e/", "tests/ground/campaign/", "tests/deploy/",
+    # identification on long logs (the rest of tests/ground/identify/ is quick)
+    "tests/ground/identify/test_basilisk_log.py", "tests/ground/identify/test_close_loop_model_effects.py",
+    "tests/ground/identify/test_foreign_log.py", "tests/ground/identify/test_input_problems.py",
+    "tests/ground/identify/test_noise_judgement.py", "tests/ground/identify/test_stickslip_identify.py",
+    "tests/ground/identify/test_truth_identify.py", "tests/ground/identify/test_truth_model_effects.py",
+    "tests/ground/identify/test_wheel_imbalance_identify.py",
+    "tests/flightsw/test_profile.py", "tests/flightsw/test_nojit.py", "tests/flightsw/test_sdnotify.py", "tests/flightsw/test_warmup.py",
+    "tests/ground/report/test_paper_report.py", "tests/ground/test_mekf.py", "tests/ground/report/test_markdown_tables.py",
+    "tests/ground/identify/test_flightsw_wheel_log.py", "tests/flightsw/drivers/epos4/test_emulator_nojit.py",
+    "tests/flightsw/drivers/epos4/test_emulator_own_process.py", "tests/ground/test_progress.py",
+    "tests/flightsw/control/test_icl_closed_loop.py", "tests/ground/test_replay.py", "tests/flightsw/test_kernels.py",
 )
 QUICK_EXCLUDED_NAMES = ("allocat", "nojit", "plain_python", "million_ticks", "imbalance", "two_undeclared")
 

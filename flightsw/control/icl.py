@@ -38,7 +38,7 @@ One step at time t_k (inputs sampled at t_k):
    excitation ICL needs in directions the pinv allocation never excites: u = (G Theta^)^+ u_d
    lies in Theta^ range(G^T), and for the journal's 6-wheel array G diag(d) G^T = 0 for
    d = [-1, 1, -1, 1, -1, 1], so with theta_hat = 1 the data Y theta~ = G diag(u) theta~ is blind
-   to theta~ = d and lambda_min(S_YY) = 0 whatever the manoeuvre (see tests/control).
+   to theta~ = d and lambda_min(S_YY) = 0 whatever the manoeuvre (see tests/flightsw/control).
    Then each component is saturated to +-max_torque_Nm.
 5. theta_hat_dot = 1/4 Gamma Y^T J^-T B^T r + Gamma K1 (S_YU - S_YY theta_hat) [if active],
    Y = G diag(u) with the saturated u. Integrator "euler" (the paper) or "rk2" (Heun: the

@@ -3,7 +3,7 @@ inertial frame N, from the position and time the GPS receiver gives (the SENSORS
 
 Written for the flight computer, as simple as a real one's, and independent of the ground's
 truth models (ground/environment.py): no code is shared; the two are compared in
-tests/tasks/test_attitude.py and in docs/attitude-on-board.md.
+tests/flightsw/tasks/test_attitude.py and in docs/attitude-on-board.md.
 
 Field: a tilted dipole from the flight's own coefficient table (the degree-1 Gauss
 coefficients of IGRF-13, epoch 2020: g10, g11, h11 in nT, reference radius 6371.2 km). The

@@ -27,7 +27,7 @@ the C library's ``recvfrom`` (``MSG_DONTWAIT | MSG_TRUNC``, so an oversized data
 real length), ``poll`` and ``send``, called from numba kernels through ctypes with preallocated
 buffers: Python's ``recvfrom_into`` would build an address tuple and strings per datagram,
 ``select``/``poll`` a list per call. Everything a valid packet touches is preallocated, so
-``poll()`` allocates nothing (``tests/link/test_wire.py::test_zero_allocations_per_packet`` proves it with
+``poll()`` allocates nothing (``tests/flightsw/link/test_wire.py::test_zero_allocations_per_packet`` proves it with
 the benchmarks' allocation counter).
 
 Rejections are counted by reason (``counters()`` -> dict, read outside the cycle). The

@@ -117,7 +117,7 @@ def test_ground_killed_safe_mode_and_recovery(flight_config, service, ground, tm
     assert n_sent_before_left >= RECOVER_AFTER
     # how soon after the third packet the service left safe mode is the load's (when the tick
     # that takes it runs); that it leaves at the tick the count reaches recover_after_packets is
-    # checked on simulated time in tests/tasks/link/test_staleness.py
+    # checked on simulated time in tests/flightsw/tasks/link/test_staleness.py
     # the new ground saw the safe flag go up in telemetry and come down again
     flags = [c["safe"] for c in g2.telemetry_changes()]
     assert flags[:2] == [1, 0], flags

@@ -1,4 +1,0 @@
-"""Fixtures of the link tests (defined in linkkit.py, shared with tests/tasks/link)."""
-from __future__ import annotations
-
-from linkkit import keyring, pair  # noqa: F401 (fixtures)
