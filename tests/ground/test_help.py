@@ -31,6 +31,7 @@ SUBCOMMANDS = [
     ("groundsim close-loop", "ground.close_loop:main", []),
     ("groundsim report journal", "ground.report.papers:main", ["journal"]),
     ("groundsim report seed", "ground.report.papers:main", ["seed"]),
+    ("groundsim results", "ground.report.results:main", []),
     ("groundsim campaign", "ground.campaign.cli:main", []),
     ("groundsim bench campaign", "ground.bench:main", ["campaign"]),
     ("groundsim bench identify", "ground.bench:main", ["identify"]),
