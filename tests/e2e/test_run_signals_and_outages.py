@@ -139,11 +139,16 @@ def test_drives_killed_degraded_with_outages_and_flight_events(tmp_path):
     outs = m["wheel_outages"]
     assert sorted(o["wheel"] for o in outs) == [1, 2, 3, 4]
     t_end = m["duration_s"]
+    # a killed process stops its heartbeat and its TxPDOs at once: both supervisions have the
+    # same limit (2 producer periods), and which fires first depends on where the kill falls
+    # between the last heartbeat and the last answered SYNC (seen: pdo_timeout on a machine
+    # at load 10). Either is a true cause; a drive fault or a bus error would not be.
+    dead = {"heartbeat", "pdo_timeout"}
     for o in outs:
-        assert o["cause"] == "heartbeat" and o["recovered"] is False
+        assert o["cause"] in dead and o["recovered"] is False
         assert 0.0 < o["from_s"] < o["to_s"] == pytest.approx(t_end)
     lost = _flight_events(out, "wheel_lost")
-    assert sorted(e["wheel"] for e in lost) == [1, 2, 3, 4] and {e["cause"] for e in lost} == {"heartbeat"}
+    assert sorted(e["wheel"] for e in lost) == [1, 2, 3, 4] and {e["cause"] for e in lost} <= dead
     assert _flight_events(out, "wheel_recovered") == []
     # the flight lost each wheel no later than the ground saw it go (one control period, 0.1 s)
     for o in outs:
