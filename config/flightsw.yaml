@@ -76,7 +76,7 @@ wheels:                        # EPOS4 Compact 50/5 CAN + EC 60 flat, one node p
   calibration: []              # per node: {node_id, speed_scale, current_scale, current_offset_A}
   on_wheel_lost: continue      # a wheel lost (wheel_lost event): continue on the others | safe_mode (held until back)
 
-controller:                    # the adaptive ICL law (DESIGN section 2); the seed's HIL set-up
+controller:                    # the adaptive ICL law (docs/design.md §2); the seed's HIL set-up
   inertia_kg_m2: [[0.30, 0, 0], [0, 0.42, 0], [0, 0, 0.42]]
   spin_axes: [[0.5774, 0.5774, 0.5774], [-0.5774, 0.5774, 0.5774], [0.5774, -0.5774, 0.5774], [-0.5774, -0.5774, 0.5774]]
   wheel_inertia_kg_m2: 8.1e-5
@@ -85,7 +85,7 @@ controller:                    # the adaptive ICL law (DESIGN section 2); the se
   alpha: 0.03
   beta: 5.0e-3
   gamma: 100.0
-  k_icl: 10.0                  # the seed used 1; 10 converges within 0.05 by 4000 s (DESIGN section 3)
+  k_icl: 10.0                  # the seed used 1; 10 converges within 0.05 by 4000 s (docs/design.md §3)
   lambda_bar: 1.0e-7           # ICL switches on once lambda_min(S_YY) reaches this
   theta_min: 0.0               # box projection of the health estimates
   theta_max: 1.5

@@ -259,7 +259,7 @@ class EffectConfig:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Controller: the adaptive ICL law (DESIGN section 2), gains and the spacecraft model."""
+    """Controller: the adaptive ICL law (docs/design.md §2), gains and the spacecraft model."""
     inertia_kg_m2: Mat3 = ((0.30, 0.0, 0.0), (0.0, 0.42, 0.0), (0.0, 0.0, 0.42))
     spin_axes: tuple[Vec3, ...] = field(default=(
         (0.5774, 0.5774, 0.5774), (-0.5774, 0.5774, 0.5774),
@@ -359,7 +359,7 @@ class CommandConfig:
     """Command conversion: torque -> velocity or current commands for the drives."""
     mode: Literal["velocity", "current"] = "velocity"
     deadband_compensation_A: float = field(default=0.0, metadata=rng(ge=0))
-    # current mode, issue 10: "sign" adds sign(I) * deadband_compensation_A (the seed's law);
+    # current mode: "sign" adds sign(I) * deadband_compensation_A (the seed's law);
     # "model" inverts the identified drive model: motor current for -u plus the friction at the
     # measured speed, then the deadband inverse, linear within +-deadband_smoothing_A (continuous)
     deadband_inverse: Literal["sign", "model"] = "sign"

@@ -165,7 +165,7 @@ class BuildContext:
     # builder): the topology runs them at the end of that task's rate group, after the group's
     # own tasks. They stand for devices on the bus, which answer the master's SYNC while its
     # cycle goes on: the group's telemetry (link_out) does not wait for them, and what they
-    # send is read at the next tick, as before (issue 14: in lockstep SIL the emulator's work
+    # send is read at the next tick, as before (in lockstep SIL the emulator's work
     # then overlaps the ground's step instead of adding to the round trip)
     extra_tasks: list = field(default_factory=list)
 

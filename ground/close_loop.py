@@ -1,6 +1,6 @@
 """`groundsim close-loop --scenario NAME|FILE --out DIR [--window-s 1] [--no-plots]`.
 
-Closes the identification loop of issue 6 inside the system, in MIL:
+Closes the identification loop inside the system, in MIL:
 
 1. *before*: run the scenario (:func:`ground.mil.run_mil`); DIR/before/ holds its report
    (:func:`ground.report.write_report`: metrics.json, timeseries.csv, summary.md, plots).

@@ -1,4 +1,4 @@
-"""Truth dynamics: rigid body with N reaction wheels (DESIGN section 2), fixed-step RK4.
+"""Truth dynamics: rigid body with N reaction wheels (docs/design.md §2), fixed-step RK4.
 
 State vector ``x = [omega_BN_B (3), sigma_BN (3), Omega (N)]``::
 

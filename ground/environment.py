@@ -1,6 +1,6 @@
 """Environment models for the sensors: tilted-dipole geomagnetic field, fixed sun direction.
 
-Magnetic field (DESIGN section 5): the n = 1 terms of IGRF-13 for epoch 2020,
+Magnetic field (docs/design.md §5): the n = 1 terms of IGRF-13 for epoch 2020,
 g10 = -29404.8, g11 = -1450.9, h11 = 4652.5 nT. The degree-1 potential
 V = a (a/r)^2 [g10 cos(theta) + (g11 cos(phi) + h11 sin(phi)) sin(theta)] equals
 a^3 (m . r) / r^3 with the Earth-fixed vector m = (g11, h11, g10), so

@@ -1,4 +1,4 @@
-"""Side-by-side report of HIL-b wheel-feedback methods on the same scenario (issue 10).
+"""Side-by-side report of HIL-b wheel-feedback methods on the same scenario.
 
     python -m ground.feedback_report RUN_DIR [RUN_DIR ...] --out DIR
 

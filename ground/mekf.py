@@ -1,4 +1,4 @@
-"""Multiplicative extended Kalman filter (Lefferts, Markley, Shuster 1982), DESIGN section 5.
+"""Multiplicative extended Kalman filter (Lefferts, Markley, Shuster 1982), docs/design.md §5.
 
 State: the attitude quaternion q of B relative to N (vector part first, scalar last; the
 attitude matrix A(q) = (q4^2 - |e|^2) I + 2 e e^T - 2 q4 [e x] is C_BN) and the gyro bias b.

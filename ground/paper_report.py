@@ -10,7 +10,7 @@ scenario asks for one) and writes
 - ``DIR/table.json``: ``{case: {metric: {"ours": x, "journal": y, "window_s": [a, b],
   "tolerance": text, "within_tolerance": bool | null, "note": text}}}``. The journal's numbers
   come from the scenario file's ``reference`` (one place: ``ground/scenarios/journal-case*.yaml``,
-  taken from DESIGN section 3); where the journal's value is not available it is null and
+  taken from docs/design.md §3); where the journal's value is not available it is null and
   ``note`` says why. Nothing here invents a journal number;
 - ``DIR/table.md``: the same as tables, the metric window of each case, and for each case
   where ours differs from the journal by more than the stated tolerance, or where the journal

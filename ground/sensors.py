@@ -1,6 +1,6 @@
 """Attitude sensors at the paper's rates: gyro 10 Hz, magnetometer 2 Hz, sun sensor 2 Hz.
 
-Gyro (Farrenkopf model, DESIGN section 5): omega_meas = omega + b + eta_v, b_dot = eta_u, with
+Gyro (Farrenkopf model, docs/design.md §5): omega_meas = omega + b + eta_v, b_dot = eta_u, with
 angle random walk ``gyro_arw`` = sigma_v (rad/s^0.5) and rate random walk ``gyro_rrw`` = sigma_u
 (rad/s^1.5). Sampled every dt = 1/rate: b_{k+1} = b_k + sigma_u sqrt(dt) n_k and the reading
 omega_k + b_k + (sigma_v / sqrt(dt)) m_k (white noise of the rate averaged over dt; the

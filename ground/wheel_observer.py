@@ -1,4 +1,4 @@
-"""Wheel observer for HIL-b (DESIGN section 8): per wheel a Kalman filter whose Ω and Ω̇ are
+"""Wheel observer for HIL-b (docs/design.md §8): per wheel a Kalman filter whose Ω and Ω̇ are
 consistent with what the drive reports, for the ground's equations of motion.
 
 Model (per wheel, continuous time, state x = [Ω, d, y])::

@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 UNIT = ROOT / "deploy" / "flightsw.service"
 CAN_UNIT = ROOT / "deploy" / "rwhil-can@.service"
 CONFIG = ROOT / "config" / "flightsw.yaml"
-MAX_EXPOSURE = 3.0          # issue 12 item 6: `systemd-analyze security` exposure at most 3.0
+MAX_EXPOSURE = 3.0          # `systemd-analyze security` exposure at most 3.0
 INSTALL_EXEC = "/opt/rwhil/.venv/bin/flightsw"
 
 REQUIRED = {

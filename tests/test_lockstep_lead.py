@@ -1,4 +1,4 @@
-"""scheduler.lockstep_lead_s (issue 14): ticks due at most lead_s past the simulation time run
+"""scheduler.lockstep_lead_s: ticks due at most lead_s past the simulation time run
 without waiting; a rate group with link_in never runs before its estimate."""
 from __future__ import annotations
 

@@ -234,7 +234,7 @@ def test_topology_and_service_share_one_manager():
 
 
 def test_modes_is_the_only_writer_of_the_system_state():
-    """The plain fact of issue 13 item 3, outside the payload's own constructor."""
+    """The plain fact, outside the payload's own constructor."""
     out = subprocess.run(["grep", "-rn", "--include=*.py", r"safe_mode = \|safe_reason = \|safe_entries +=",
                           "flightsw"], cwd=ROOT, capture_output=True, text=True).stdout
     writers = {ln.split(":", 1)[0] for ln in out.splitlines()}

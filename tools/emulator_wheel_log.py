@@ -1,4 +1,4 @@
-"""A wheel log from the EPOS4 emulator's physics, for ``groundsim identify`` (issue 10).
+"""A wheel log from the EPOS4 emulator's physics, for ``groundsim identify``.
 
     python -m tools.emulator_wheel_log --truth ground/scenarios/emulator/ec60-faithful.yaml \
         --mode current --out runs/ec60-faithful-current.csv [--duration 400]

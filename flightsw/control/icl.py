@@ -1,4 +1,4 @@
-"""The adaptive attitude controller with integral concurrent learning (ICL), DESIGN section 2.
+"""The adaptive attitude controller with integral concurrent learning (ICL), docs/design.md §2.
 
 A pure law: no I/O, no ports, no logging. Inputs and outputs are preallocated numpy views
 written/read in place; ``step(t_s)`` runs one numba kernel and allocates nothing.
@@ -47,7 +47,7 @@ One step at time t_k (inputs sampled at t_k):
    implemented as clipping each component to [theta_min, theta_max] after the update
    (the discrete form of zeroing the outward component of theta_hat_dot on the boundary).
 
-Time-varying health (issue 17, journal case 5; both off by default):
+Time-varying health (journal case 5; both off by default):
 - ``icl_forgetting_s`` = tau > 0: exponential forgetting of the ICL memory instead of a hard
   reset: S_YY <- exp(-ds/tau) S_YY + Y_i^T Y_i, S_YU <- exp(-ds/tau) S_YU + Y_i^T b_i (a sample
   of age a weighs exp(-a/tau)). With forgetting, the ICL term stays on once lambda_min has
@@ -144,10 +144,10 @@ class ICLParams:
     viscous_Nm_s_per_rad: np.ndarray = None  # (N,) known viscous friction per wheel
     gravity_gradient_scale: float = 0.0      # 0: not modelled
     constant_torque_Nm: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    icl_forgetting_s: float = 0.0            # issue 17: 0 = off
-    null_excitation_rad_s: float = 0.0       # issue 17: 0 = off
+    icl_forgetting_s: float = 0.0            # 0 = off
+    null_excitation_rad_s: float = 0.0       # 0 = off
     null_excitation_period_s: float = 60.0
-    null_excitation_residual_ref_Nm: float = 0.0  # issue 17: 0 = full amplitude always
+    null_excitation_residual_ref_Nm: float = 0.0  # 0 = full amplitude always
     icl_forgetting_min_s: float = 0.0        # memory at full misfit (0 = the memory is icl_forgetting_s always)
     icl_convergence_s: float = 0.0           # normalised ICL gain: time constant (0 = the gain gamma k_icl)
 
@@ -252,11 +252,11 @@ P_visc = PAR.field("visc", "n")
 P_gg = PAR.field("gg")
 P_tc = PAR.field("tc", 3)
 P_dt = PAR.field("dt")
-P_tforget = PAR.field("tforget")                # issue 17: forgetting, null-motion excitation
+P_tforget = PAR.field("tforget")                # forgetting, null-motion excitation
 P_nexa = PAR.field("nexa")
 P_nexw = PAR.field("nexw")
 P_nexv = PAR.field("nexv", "n")
-P_nexref = PAR.field("nexref")                  # issue 17: residual-gated excitation
+P_nexref = PAR.field("nexref")                  # residual-gated excitation
 P_tfmin = PAR.field("tfmin")               # memory at full misfit (residual-tied forgetting)
 P_tconv = PAR.field("tconv")                    # normalised ICL gain's time constant
 
@@ -287,8 +287,8 @@ B_frozen = BUF.field("frozen")
 B_scr = BUF.field("scr", 3 * 16)
 B_jac = BUF.field("jac", ("n", "n"))
 B_tmpn = BUF.field("tmpn", (4, "n"))
-B_latch = BUF.field("latch")                    # issue 17: the latched ICL switch
-B_nexg = BUF.field("nexg")                      # issue 17: residual gate
+B_latch = BUF.field("latch")                    # the latched ICL switch
+B_nexg = BUF.field("nexg")                      # residual gate
 B_nexr = BUF.field("nexr")
 B_lsv = BUF.field("lsv", (2, "n"))              # normalised ICL gain: its two n-vectors
 
@@ -613,13 +613,13 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
                 for j in range(n):
                     acc -= G[i * n + j] * up[j] * ds * th[j]
                 res[i] = acc / ds
-            if par[L[P_nexref]] > 0.0:              # issue 17: r2 <- low-pass of |res|^2 (time constant T)
+            if par[L[P_nexref]] > 0.0:              # r2 <- low-pass of |res|^2 (time constant T)
                 kf = ds * par[L[P_nexw]] / (2.0 * math.pi)
                 kf = 1.0 if kf > 1.0 else kf
                 buf[L[B_nexr]] += kf * (res[0] * res[0] + res[1] * res[1] + res[2] * res[2] - buf[L[B_nexr]])
             if buf[L[B_frozen]] == 0.0:
                 tforget = par[L[P_tforget]]
-                if tforget > 0.0:                   # issue 17: exponential forgetting
+                if tforget > 0.0:                   # exponential forgetting
                     tfmin = par[L[P_tfmin]]
                     if tfmin > 0.0 and par[L[P_nexref]] > 0.0:
                         # residual-tied memory: the forgetting rate moves from 1/tforget (the model
@@ -644,7 +644,7 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
                         SYY[j * n + k] += yj0 * yk0 + yj1 * yk1 + yj2 * yk2
     lam = sym_eig_min(SYY, n, jac)
     active = lam >= lbar
-    if par[L[P_tforget]] > 0.0:                     # issue 17: latched once switched on
+    if par[L[P_tforget]] > 0.0:                     # latched once switched on
         if active:
             buf[L[B_latch]] = 1.0
         elif buf[L[B_latch]] != 0.0:
@@ -680,7 +680,7 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
         for i in range(n):
             u[i] += kns * Jrw * unull[i]
     nexa = par[L[P_nexa]]
-    if nexa != 0.0:                                 # issue 17: null-motion excitation P^ x(t)
+    if nexa != 0.0:                                 # null-motion excitation P^ x(t)
         nexv = par[L[P_nexv]:L[P_nexv] + n]
         c = -nexa * math.cos(par[L[P_nexw]] * t_s)
         nexref = par[L[P_nexref]]
@@ -838,7 +838,7 @@ class ICLController:
         self.sigma_BR = view("B_sBR", 3)
         self.S_YY = view("B_SYY", n * n).reshape(n, n)
         self.S_YU = view("B_SYU", n)
-        self.excitation_gain = view("B_nexg", 1)      # issue 17: the misfit gain of the last step
+        self.excitation_gain = view("B_nexg", 1)      # the misfit gain of the last step
         self._i_havep = BUF.offset("havep", n=n)
         self._i_tres = BUF.offset("tres", n=n)
         self._i_frozen = BUF.offset("frozen", n=n)
@@ -867,7 +867,7 @@ class ICLController:
         lam = icl_step_kernel(self._buf, self._par, self._L, self._W, self.n, t_s, self.mean_motion)
         self.lambda_min = lam
         self.icl_active = lam >= self._lambda_bar
-        if self._latching:                     # the kernel's latch (issue 17), mirrored
+        if self._latching:                     # the kernel's latch, mirrored
             if self.icl_active:
                 self._latched = True
             elif self._latched:

@@ -1,4 +1,4 @@
-"""Modified Rodrigues parameters (MRP): the algebra the ICL controller needs (DESIGN section 2).
+"""Modified Rodrigues parameters (MRP): the algebra the ICL controller needs (docs/design.md §2).
 
 Kernels (``@kernel``) write into caller-provided arrays and allocate nothing; the
 thin Python wrappers (``B``, ``Bdot``, ...) allocate their result and are for tests, tools

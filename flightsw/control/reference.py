@@ -1,4 +1,4 @@
-"""A straightforward numpy implementation of the ICL law (DESIGN section 2).
+"""A straightforward numpy implementation of the ICL law (docs/design.md §2).
 
 The benchmark's yardstick and an independent check in the tests. Written from the formula
 text, not from :mod:`flightsw.control.icl`: matrices are built explicitly (skew matrices,
@@ -150,7 +150,7 @@ class ReferenceICLController:
                     self.S_YU = keep * self.S_YU + Yi.T @ bi
         lam = float(np.linalg.eigvalsh(self.S_YY)[0])
         active = lam >= p.lambda_bar
-        if p.icl_forgetting_s > 0:          # issue 17: on for good once switched on
+        if p.icl_forgetting_s > 0:          # on for good once switched on
             self._latched = self._latched or active
             active = self._latched
         if active and p.icl_mode == "truncate":
@@ -163,7 +163,7 @@ class ReferenceICLController:
             bias = np.zeros(self.n) if p.bias_speeds_rad_s is None else p.bias_speeds_rad_s
             Phat = np.eye(self.n) - np.linalg.pinv(A) @ A     # null space of G diag(theta_hat)
             u = u + p.null_space_gain * p.wheel_inertia_kg_m2 * Phat @ (W - bias)
-        if p.null_excitation_rad_s > 0:     # issue 17: null-motion excitation
+        if p.null_excitation_rad_s > 0:     # null-motion excitation
             w_ex = 2.0 * np.pi / p.null_excitation_period_s
             x = -p.wheel_inertia_kg_m2 * p.null_excitation_rad_s * w_ex * np.cos(w_ex * t_s) * self.excitation_vector()
             self.excitation_gain = 1.0

@@ -1,5 +1,5 @@
 """The MEKF's arithmetic: the kernels of the multiplicative extended Kalman filter (Lefferts,
-Markley, Shuster 1982; DESIGN section 5) and the :class:`MEKF` object that owns their arrays.
+Markley, Shuster 1982; docs/design.md §5) and the :class:`MEKF` object that owns their arrays.
 
 Both estimators use them: the flight's attitude task (flightsw/tasks/attitude.py) and the
 ground's sensors-and-MEKF estimator (ground/mekf.py, which imports them from here; the flight

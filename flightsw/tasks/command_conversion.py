@@ -1,5 +1,5 @@
 """Command conversion: torque_applied (the paper's u, torque of each wheel on the body) ->
-drive commands (DESIGN section 2).
+drive commands (docs/design.md §2).
 
 - velocity mode (what the paper settled on): tau = sat(u, max_torque); with u = -J_RW Omega_dot,
   Omega_dot_cmd = -tau / J_RW; forward Euler Omega_cmd += dt Omega_dot_cmd; |Omega_cmd| <=
@@ -7,7 +7,7 @@ drive commands (DESIGN section 2).
 - current mode: the motor torque on the wheel is -tau (reaction of u), so
   I = -tau / K_t (K_t in N m/A), plus the optional deadband compensation sign(I) * width when
   I != 0 (``deadband_inverse: sign``, the seed's law), then |I| <= max_current_A.
-  ``deadband_inverse: model`` inverts the identified drive model instead (issue 10): the motor
+  ``deadband_inverse: model`` inverts the identified drive model instead: the motor
   current that gives J Omega_dot = -tau against the friction at the measured speed,
   I_m = (-tau + T_c sign(Omega) + b Omega) / K_t, then the inverse of the deadband
   dz(I) = sign(I) max(|I| - w, 0), made continuous: I = I_m + sign(I_m) w for |I_m| >= eps,

@@ -1,4 +1,4 @@
-"""Fault injection: torque_applied = phi(t) * torque_cmd, per wheel (DESIGN section 2).
+"""Fault injection: torque_applied = phi(t) * torque_cmd, per wheel (docs/design.md §2).
 
 The controller never sees phi. Profiles (flightsw.config.FaultProfileConfig, 1-based wheel;
 several profiles on one wheel multiply; a wheel with no profile has phi = 1):

@@ -220,7 +220,7 @@ def build(cfg, ports, ctx):
                      modes=getattr(ctx, "modes", None), on_wheel_lost=w.on_wheel_lost)
 
     def _close():
-        if driver.await_answers:          # lockstep with the drives in another process (issue 14)
+        if driver.await_answers:          # lockstep with the drives in another process
             import structlog
             structlog.get_logger().info("lockstep_drive_answers", cycles=driver.cycles,
                                         cycles_waited=driver.answer_waits, timeouts=driver.answer_timeouts)

@@ -117,7 +117,7 @@ def _held_out_blocks(t_mid, T, hold) -> dict:
 
 def _fit_alignment(problems, dt, bic_threshold) -> dict:
     """Signed sub-period shift of the command column against the measured columns, one per
-    log (DESIGN §7: logs from other tools may put in a row a measurement that already
+    log (docs/design.md §7: logs from other tools may put in a row a measurement that already
     reflects that row's command). Scanned on the baseline model of each wheel, refined by a
     parabola; the log's shift is the median of the wheels' (with two wheels, the smaller in
     magnitude: one wheel's own delay must not become the log's alignment). Kept only when

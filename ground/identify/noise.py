@@ -1,4 +1,4 @@
-"""Judging a residual against its noise floor (DESIGN §7).
+"""Judging a residual against its noise floor (docs/design.md §7).
 
 Two questions per channel, answered from the data alone:
 
@@ -9,7 +9,7 @@ Two questions per channel, answered from the data alone:
   level: J Δω over a window) carry the difference of two samples of white rate noise; their
   floor comes from the raw rate samples (Δ³, :func:`white_sigma_from_samples`) through J.
 * **Is what is left white, with the right null?** A one-step difference of white noise has
-  lag-1 autocorrelation −0.5 (DESIGN §7): a plain Ljung–Box test calls every clean
+  lag-1 autocorrelation −0.5 (docs/design.md §7): a plain Ljung–Box test calls every clean
   spacecraft log coloured. :func:`whiteness` tests the lags 2..L with Bartlett's variance
   (1 + 2ρ₁²)/n, the variance of an MA(1) process's autocorrelations, and (for the white
   null of an output-error residual) lag 1 as well; the statistic is χ² with (L−1) or L

@@ -289,7 +289,7 @@ class WheelProblem:
                             "the noise")
             floor = noise.white_sigma(r)
             # a quantised speed (found or declared) carries rounding noise of variance q²/12 on
-            # top of the measurement noise (issue 9, item 9); in velocity mode the drive's loop
+            # top of the measurement noise; in velocity mode the drive's loop
             # sees the same rounding, so the current carries it times the loop gain
             q = float(self.params(f.terms, f.values)[P_QUANT])
             if q > 0 and ch == "velocity_rad_s":

@@ -8,7 +8,7 @@ controller:
   gamma: 100.0
   lambda_bar: 1.0e-7
   theta_min: 0.0
-  theta_max: 1.0     # health is an effectiveness: a wheel delivers at most its full torque (DESIGN section 2)
+  theta_max: 1.0     # health is an effectiveness: a wheel delivers at most its full torque (docs/design.md §2)
   theta_init: 1.0
   k_icl: 10.0
 fault_injection:

@@ -8,7 +8,7 @@ controller:
   gamma: 100.0
   lambda_bar: 1.0e-7
   theta_min: 0.0
-  theta_max: 1.0     # health is an effectiveness: a wheel delivers at most its full torque (DESIGN section 2)
+  theta_max: 1.0     # health is an effectiveness: a wheel delivers at most its full torque (docs/design.md §2)
   theta_init: 1.0
   k_icl: 10.0
 fault_injection:
@@ -29,7 +29,7 @@ reference:
   mean_error_degraded_pct: 1.38
   mean_error_healthy_pct: 6.38
   max_torque_degraded_pct: 6.46
-  # read off the journal's figures (DESIGN section 3, "results to reproduce")
+  # read off the journal's figures (docs/design.md §3, "results to reproduce")
   degraded_within_0p01_time_s: 1450
   peak_error_after_switch_range: [0.65, 0.86]
   settle_after_switch_s: 200

@@ -8,13 +8,13 @@ controller:
   gamma: 100.0
   lambda_bar: 1.0e-7
   theta_min: 0.0
-  theta_max: 1.0     # health is an effectiveness: a wheel delivers at most its full torque (DESIGN section 2)
+  theta_max: 1.0     # health is an effectiveness: a wheel delivers at most its full torque (docs/design.md §2)
   theta_init: 1.0
   k_icl: 10.0
   # Null-space term on the estimated array G diag(theta_hat) (flightsw/control/icl.py). Needed:
   # for this 6-wheel G, G diag(d) G^T = 0 with d = [-1, 1, -1, 1, -1, 1], so the pinv allocation
   # alone never excites theta~ = d and lambda_min(S_YY) stays ~2e-10 (ICL never switches on).
-  # Not in DESIGN's gain table (an added option, 1/s); the wheels relax to their initial speeds.
+  # Not in the gain table of docs/design.md §3 (an added option, 1/s); the wheels relax to their initial speeds.
   null_space_gain: 0.1
 fault_injection:
   - {wheel: 1, kind: step, value: 0.0, start_s: 300}

@@ -1,6 +1,6 @@
 """Identifiability of theta from the ICL data, and the null-space term on the estimated array.
 
-Findings of issue 4 (see flightsw/control/icl.py): with u = (G Theta^)^+ u_d the command lies in
+Findings (see flightsw/control/icl.py): with u = (G Theta^)^+ u_d the command lies in
 Theta^ range(G^T); for the journal's 6-wheel array G diag(d) G^T = 0 for d = [-1, 1, -1, 1, -1, 1],
 so the data cannot see theta~ = d while theta_hat = 1, whatever the manoeuvre.
 """

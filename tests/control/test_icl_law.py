@@ -27,13 +27,13 @@ CONFIGS = {
     "4w-truncate-reset": ControllerConfig(icl_mode="truncate", reset_period_s=1.0, lambda_bar=1e-9,
                                            max_torque_Nm=1.0),
     "6w": cfg6(max_torque_Nm=1.0, lambda_bar=1e-9),
-    # issue 17: forgetting memory (latched switch) and null-motion excitation
+    # forgetting memory (latched switch) and null-motion excitation
     "4w-forget-excite": ControllerConfig(icl_forgetting_s=5.0, null_excitation_rad_s=50.0,
                                          null_excitation_period_s=3.0, lambda_bar=1e-9, max_torque_Nm=1.0,
                                          theta_init=0.9, theta_max=1.0),
     "6w-forget-excite": cfg6(max_torque_Nm=1.0, lambda_bar=1e-9, icl_forgetting_s=2.0,
                              null_excitation_rad_s=30.0, null_excitation_period_s=5.0),
-    # issue 17: the excitation gated by the low-passed model residual (ref chosen so the gain moves, 0.4..0.8)
+    # the excitation gated by the low-passed model residual (ref chosen so the gain moves, 0.4..0.8)
     "4w-forget-excite-gated": ControllerConfig(icl_forgetting_s=5.0, null_excitation_rad_s=50.0,
                                                null_excitation_period_s=3.0, lambda_bar=1e-9, max_torque_Nm=1.0,
                                                theta_init=0.9, theta_max=1.0, null_excitation_residual_ref_Nm=0.03),
@@ -87,7 +87,7 @@ def test_law_matches_reference_trajectory(name):
 
 
 def test_u_d_against_direct_formula():
-    """u_d typed in from DESIGN section 2 with explicit matrices (gains from the config)."""
+    """u_d typed in from docs/design.md §2 with explicit matrices (gains from the config)."""
     c = ControllerConfig()
     p = ICLParams.from_config(c)
     ctl = ICLController(p, 0.1)

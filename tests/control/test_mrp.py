@@ -1,4 +1,4 @@
-"""MRP identities as property tests (DESIGN section 2)."""
+"""MRP identities as property tests (docs/design.md §2)."""
 import numpy as np
 from hypothesis import given, settings, strategies as st
 

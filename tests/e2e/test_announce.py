@@ -1,4 +1,4 @@
-"""An emulated bus is announced (issue 12, item 5): the service's ``started`` event and its
+"""An emulated bus is announced: the service's ``started`` event and its
 sd_notify STATUS say EMULATED when the wheels run on a virtual bus / the built-in emulator."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Careless input to groundsim (issue 12, item 7; the identify parts are elsewhere): each is
+"""Careless input to groundsim (the identify parts are elsewhere): each is
 exit 2 with file, line/key and reason, no traceback, nothing half-written; outputs share one
 file-mode policy."""
 from __future__ import annotations

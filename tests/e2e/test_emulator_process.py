@@ -1,4 +1,4 @@
-"""The emulated drives in a process of their own (issue 14: ``groundsim run --emulator-process``).
+"""The emulated drives in a process of their own (``groundsim run --emulator-process``).
 
 Three processes talk on loopback: the flight service (``can.interface: remote``, no emulator in
 it), the CAN bus hub (python-can-remote's server, :mod:`flightsw.drivers.epos4.bushub`) and the

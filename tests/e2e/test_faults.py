@@ -1,4 +1,4 @@
-"""End-to-end faults and data loss of the real service (issue 5, "How it is checked").
+"""End-to-end faults and data loss of the real service.
 
 ``flightsw run`` runs as a subprocess on the wall clock with the link on (loopback) and the
 builtin EPOS4 emulator; grounds are separate processes (SIGKILLed for real), the fuzzer sends

@@ -1,4 +1,4 @@
-"""A flood does not starve the real ground (issue 12, item 1), real processes on loopback.
+"""A flood does not starve the real ground, real processes on loopback.
 
 The running service (wall clock, 10 Hz control) is fed by a real ground process (10 Hz,
 from the configured ground address); a junk sender process floods the flight's port at the

@@ -1,4 +1,4 @@
-"""HIL-b with a physically induced wheel failure and observer feedback (issue 10), short run.
+"""HIL-b with a physically induced wheel failure and observer feedback, short run.
 
 The real ``flightsw run`` subprocess in lockstep with the ground, the emulated drives with the
 faithful EPOS4 chain, wheel 3's torque constant halved at t = 10 s in the drive (the emulator

@@ -1,4 +1,4 @@
-"""Orphans and dead flights (issue 12, item 4), with real processes on loopback.
+"""Orphans and dead flights, with real processes on loopback.
 
 - ``groundsim run --mode sil`` SIGKILLed mid-run: its ``flightsw`` child stops by itself
   (``--parent-pid``: PR_SET_PDEATHSIG + a parent-pid watch), in the orderly way (safe state,

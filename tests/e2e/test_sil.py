@@ -1,4 +1,4 @@
-"""End-to-end SIL tests (issue 5, "How it is checked"): real ``flightsw run`` subprocesses in
+"""End-to-end SIL tests: real ``flightsw run`` subprocesses in
 lockstep with the ground simulator over the authenticated UDP link, EPOS4 drives emulated
 on the service's virtual CAN bus.
 
@@ -274,7 +274,7 @@ def test_wheel_node_lost_mid_run(tmp_path):
 
 # --------------------------------------------------------------------------------------------
 # 4. the run's error paths (ground.sil.SilLoop and run_sil): a SilError that says what
-#    happened, never a NameError (issue 13, item 6); the run against nothing is
+#    happened, never a NameError; the run against nothing is
 #    tests/e2e/test_process_exits.py::test_no_telemetry_at_all_is_a_clear_error
 # --------------------------------------------------------------------------------------------
 

@@ -25,7 +25,7 @@ def dcm(s):
 
 
 def rhs(t, x, u, J, G, jrw):
-    """Independent statement of DESIGN section 2 (numpy, no shared code)."""
+    """Independent statement of docs/design.md §2 (numpy, no shared code)."""
     w, s, Om = x[0:3], x[3:6], x[6:]
     H = J @ w + jrw * G @ Om
     wdot = np.linalg.solve(J, -np.cross(w, H) + G @ u)

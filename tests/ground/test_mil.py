@@ -47,7 +47,7 @@ def test_case1_identifies_failed_wheel_by_1600_s(case1):
 
 
 def test_case1_table3_metrics_beat_the_journal(case1):
-    """The journal's table 3 for case 1 (DESIGN section 3): degraded 1.38 %, max torque on the
+    """The journal's table 3 for case 1 (docs/design.md §3): degraded 1.38 %, max torque on the
     degraded wheel 6.46 % of the non-adaptive controller's; with theta_hat bounded to [0, 1]."""
     sc, r, _ = case1                     # the module's one case-1 run; the baseline is its own
     from ground.scenario import with_controller

@@ -1,4 +1,4 @@
-"""What the report says when a metric does not apply (issue 17): the reason, never None or a dash."""
+"""What the report says when a metric does not apply: the reason, never None or a dash."""
 from ground.report import not_applicable, summary_markdown
 
 BASE = {"theta_hat_final": [1.0, 1.0, 0.5, 1.0], "phi_final": [1.0, 1.0, 0.5, 1.0], "degraded_wheels": [3],

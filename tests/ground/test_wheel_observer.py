@@ -1,4 +1,4 @@
-"""The HIL-b wheel observer against the emulator's true wheel acceleration (issue 10).
+"""The HIL-b wheel observer against the emulator's true wheel acceleration.
 
 The wheel is the emulator's physics (faithful EPOS4 chain: Hall edge timing, 5 Hz averaged
 speed, 50 Hz averaged current with noise, 300 mA deadband, friction), sampled as in the SIL
@@ -129,7 +129,7 @@ def test_observer_sees_torque_constant_loss():
 def test_measured_speed_chain_lag_at_the_attitude_loop_crossover():
     """Why a faithful chain does not destabilise paper-hil with --wheel-feedback measured-speed.
 
-    The attitude loop near sigma = 0 (DESIGN section 2 with B = I, sigma_dot = omega / 4):
+    The attitude loop near sigma = 0 (docs/design.md §2 with B = I, sigma_dot = omega / 4):
     sigma'' + (alpha + K) sigma' + (K alpha + beta) sigma = 0, open loop
     L(s) = ((alpha + K) s + K alpha + beta) / s^2. Seed HIL gains: crossover and phase margin
     computed here; the chain's lag at that frequency measured through the emulated drive with

@@ -10,7 +10,7 @@ from sc_gen import PHI_TRUTH, spacecraft_log, spacecraft_model_yaml
 
 # (effect, wheel, parameters, omega noise). The gravity-gradient torque of this orbit is
 # ~1.5e-7 N·m: below the 1 s-window noise floor of a 1e-6 rad/s rate noise, so its case
-# uses 5e-8 rad/s (see the report of issue 6: detectability).
+# uses 5e-8 rad/s (detectability: a smaller noise hides the term).
 CASES = [
     ("coulomb_friction", 2, {"torque_Nm": 2e-4}, 1e-6),
     ("viscous_friction", 1, {"coefficient_Nm_s_per_rad": 1e-6}, 1e-6),

@@ -16,7 +16,7 @@ CASES = [
     # the halving rule does not fit a quantisation: the rounding model cannot predict the
     # sub-step dither of the emulator's 1 ms loop (RMS 0.158 -> 0.143). It counts as found when
     # the step is within 5 % and the velocity residual after is within 1.5x the floor
-    # sqrt(q^2/12 + sigma^2) (issue 9, item 9); asserted below, strictly.
+    # sqrt(q^2/12 + sigma^2); asserted below, strictly.
     ("velocity", "speed_quantization", "step_rad_s", 0.5, 1),
     ("current", "torque_scale", "scale", 0.85, 2),
     ("current", "current_deadband", "width_A", 0.3, 1),

@@ -1,4 +1,4 @@
-"""One ground at a time (issue 12, item 2), on real loopback sockets.
+"""One ground at a time, on real loopback sockets.
 
 - an authenticated sender with sequence numbers ~1000 s ahead (of the clock in microseconds)
   must not lock out the real ground: rejected as ``ahead`` from the ground's own address (the

@@ -109,7 +109,7 @@ def test_unavailable_wheel_command_zeroed_and_resumes():
     assert abs(v[1] - (bias[1] - dt * u / jrw)) < 1e-9
 
 
-# ---- current mode with the model-based inverse (issue 10), through the emulated drive ----
+# ---- current mode with the model-based inverse, through the emulated drive ----
 
 def _track(u_of_t, inverse, deadband_A, coulomb_Nm, T=30.0, dt=0.1, omega0=100.0):
     """Requested body torque u(t) -> command conversion -> the emulator's wheel physics

@@ -1,4 +1,4 @@
-"""Plausibility gate of the controller task (issue 12, item 3).
+"""Plausibility gate of the controller task.
 
 An authenticated, in-range estimate burst (|omega| = 9.999 rad/s, inside the link's 10 rad/s
 range check) for 3 s at t = 100 s of the paper-hil scenario, closed loop over the real flight

@@ -58,7 +58,7 @@ class InProcessBus(can.BusABC):
     def send_frame(self, arbitration_id: int, data: bytes) -> None:
         """``send`` of a standard-ID data frame (not FD, no flags) given by its ID and payload:
         what each receiver gets is the Message ``send`` would make of it, without the sender's
-        own Message (the emulated drives send ~8 frames per SYNC this way; issue 14)."""
+        own Message (the emulated drives send ~8 frames per SYNC this way)."""
         if not self._open:
             raise can.CanOperationError("bus is shut down")
         data = bytes(data)

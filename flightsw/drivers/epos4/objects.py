@@ -1,4 +1,4 @@
-"""EPOS4 object dictionary: indices, types, access, defaults (DESIGN section 4).
+"""EPOS4 object dictionary: indices, types, access, defaults (docs/design.md §4).
 
 One table (:data:`OBJECTS`) is the single source for the emulator's dictionary, the driver's
 SDO configuration and the tests that build a ``canopen`` ObjectDictionary from it. Types are
@@ -8,8 +8,8 @@ longer than 4 bytes.
 
 Every entry names the source of its value and range (``source``): CiA 301 (communication
 profile), CiA 402 (drive profile), the EPOS4 Firmware Specification (maxon) as we know it
-(not checked against the document itself here; DESIGN section 4 is the project's reference),
-the motor data sheet (EC 60 flat, DESIGN section 4), or "emulator" where the value is this
+(not checked against the document itself here; docs/design.md §4 is the project's reference),
+the motor data sheet (EC 60 flat, docs/design.md §4), or "emulator" where the value is this
 emulator's own choice (a real drive answers its own value there). Defaults marked
 ``plus_node_id`` are base + node id (CiA 301 pre-defined connection set).
 """
@@ -30,7 +30,7 @@ TYPES = {
 CIA301 = "CiA 301"
 CIA402 = "CiA 402"
 EPOS4_FW = "EPOS4 Firmware Specification"
-MOTOR = "EC 60 flat data sheet (DESIGN 4)"
+MOTOR = "EC 60 flat data sheet (docs/design.md §4)"
 EMULATOR = "emulator"
 
 # objects the driver uses
@@ -77,7 +77,7 @@ SUPPORTED_DRIVE_MODES = 0x6502
 SIGNATURE_SAVE = 0x65766173   # "save" in ASCII, little endian (CiA 301 0x1010)
 SIGNATURE_LOAD = 0x64616F6C   # "load" (CiA 301 0x1011)
 DEVICE_NAME_EPOS4 = b"EPOS4"
-HALL_INCREMENTS_PER_POLE_PAIR = 6   # 3 Hall sensors: 6 edges per electrical turn (DESIGN 8)
+HALL_INCREMENTS_PER_POLE_PAIR = 6   # 3 Hall sensors: 6 edges per electrical turn (docs/design.md §8)
 
 MODE_PV = 3
 MODE_CSV = 9
@@ -140,7 +140,7 @@ def _pdo_objects() -> list[Obj]:
             Obj(TPDO_COMM + n, 2, f"TxPDO{n + 1} transmission type", "u8", "rw", 255, source=CIA301),
             # inhibit time, 100 us units: minimum gap between two event-driven (254/255) sends
             Obj(TPDO_COMM + n, 3, f"TxPDO{n + 1} inhibit time (100 us)", "u16", "rw", 0, source=CIA301),
-            # 8 entries: a classic CAN frame holds 64 bits (DESIGN 4 says 12; only 8 subs exist)
+            # 8 entries: a classic CAN frame holds 64 bits (docs/design.md §4 says 12; only 8 subs exist)
             Obj(RPDO_MAP + n, 0, f"RxPDO{n + 1} mapping: count", "u8", "rw", 1 if n == 0 else 0, 0, 8,
                 source=CIA301),
             Obj(TPDO_MAP + n, 0, f"TxPDO{n + 1} mapping: count", "u8", "rw", 1 if n == 0 else 0, 0, 8,
@@ -191,7 +191,7 @@ OBJECTS: tuple[Obj, ...] = tuple([
     Obj(MOTOR_DATA, 0, "Motor data: highest sub", "u8", "const", 5, source=EPOS4_FW),
     Obj(MOTOR_DATA, 1, "Nominal current (mA)", "u32", "rw", 7250, 1, 30000, source=MOTOR),
     Obj(MOTOR_DATA, 2, "Output current limit (mA)", "u32", "rw", 5000, 1, 30000, source=EPOS4_FW),
-    Obj(MOTOR_DATA, 3, "Number of pole pairs", "u8", "rw", 7, 1, 255, source=MOTOR),     # EC 60 flat 100 W (DESIGN §4), as the physics' Hall model
+    Obj(MOTOR_DATA, 3, "Number of pole pairs", "u8", "rw", 7, 1, 255, source=MOTOR),     # EC 60 flat 100 W (docs/design.md §4), as the physics' Hall model
     Obj(MOTOR_DATA, 4, "Thermal time constant winding (0.1 s)", "u16", "rw", 400, source=MOTOR),
     Obj(MOTOR_DATA, 5, "Torque constant (uNm/A)", "u32", "rw", 52500, 1, 10_000_000, source=MOTOR),
     Obj(CURRENT_ACTUAL, 1, "Current actual averaged (mA)", "i32", "ro", 0, pdo=True, source=EPOS4_FW),

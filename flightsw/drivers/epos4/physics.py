@@ -57,7 +57,7 @@ Torque on the body (the paper's u = −J_RW Ω̇): u = −(τ_m − τ_f), avera
 the last ``advance()`` call (= −J ΔΩ / duration); :meth:`WheelPhysics.take_delivered` gives the
 mean since its previous call (the emulator's truth log, one row per SYNC).
 
-Faithful measurement chain (issue 10; preset ``WheelTruth.ec60_flat_faithful``, each part off at 0):
+Faithful measurement chain (preset ``WheelTruth.ec60_flat_faithful``, each part off at 0):
 
 - ``hall_edges`` {pole_pairs, edge_error_rad, sample_period_s}: step 2's ω_h comes from Hall
   edge timing instead of Ω. 3 sensors give 6 edges per electrical turn, 6·p per revolution
@@ -144,7 +144,7 @@ class WheelTruth:
     transport_delay_s: float = 0.0                 # effect transport_delay {delay_s}
     current_noise_std_A: float = 0.0               # effect current_noise {std_A}
     quick_stop_decel_rad_s2: float = 500.0         # quick-stop ramp (0x6085 equivalent)
-    # the faithful measurement chain (issue 10; each part off at 0):
+    # the faithful measurement chain (each part off at 0):
     hall_pole_pairs: float = 0.0                   # effect hall_edges {pole_pairs}: speed from edge timing
     hall_edge_error_rad: float = 0.0               # effect hall_edges {edge_error_rad}: edge position error std (electrical)
     hall_sample_period_s: float = 0.0              # effect hall_edges {sample_period_s}: edge time quantum
@@ -217,10 +217,10 @@ class WheelTruth:
 
     @classmethod
     def ec60_flat_faithful(cls, **overrides) -> "WheelTruth":
-        """EC 60 flat + EPOS4 with the measurement chain of an EPOS4 on Hall sensors only (issue 10).
+        """EC 60 flat + EPOS4 with the measurement chain of an EPOS4 on Hall sensors only.
 
         Sources (see the module docstring, "Faithful measurement chain"): 7 pole pairs
-        (maxon EC 60 flat catalogue; DESIGN section 4), 6 Hall edges per electrical turn,
+        (maxon EC 60 flat catalogue; docs/design.md §4), 6 Hall edges per electrical turn,
         edges sampled by the 25 kHz current loop (40 us), Hall mounting error ~1 electrical
         degree (assumed), 0x30D3:01 a first-order low pass at 5 Hz (EPOS4 firmware
         specification, from memory: not verified here), 0x30D1:01 at 50 Hz (same), current
@@ -606,7 +606,7 @@ class WheelPhysics:
             s[S_HALL_DIR] = 1.0 if omega_rad_s >= 0 else -1.0
             s[S_T_EDGE] = s[S_T] - (delta / abs(omega_rad_s) if omega_rad_s != 0 else 1.0)
 
-    # -- physically induced failures (issue 10): they act on the wheel and drive, not the command
+    # -- physically induced failures: they act on the wheel and drive, not the command
     def set_torque_scale(self, scale: float) -> None:
         """Torque per ampere relative to the nominal K_t (a winding or magnet fault)."""
         self._p[P_SCALE] = scale

@@ -1,4 +1,4 @@
-"""The emulated drives' SYNC in their steady state, every node in one pass (issue 14).
+"""The emulated drives' SYNC in their steady state, every node in one pass.
 
 At every SYNC of a cyclic run each node applies its buffered RxPDOs, samples its readouts and
 sends its synchronous TxPDOs (``_Node.on_sync``). Once the nodes are running (NMT operational,

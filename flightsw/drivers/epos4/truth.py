@@ -46,7 +46,7 @@ class FaultEventConfig:
     EMCY 0x2310), ``bus_off`` (for ``duration_s``), ``recover`` (silent off, persistent cause
     cleared).
 
-    Physically induced wheel failures (issue 10; they act on the wheel and drive, never on the
+    Physically induced wheel failures (they act on the wheel and drive, never on the
     command, and send no EMCY unless a real EPOS4 would):
     ``torque_constant_loss`` (winding / magnet fault: the motor makes ``fraction`` of the
     nominal torque per ampere; the drive does not know), ``current_limit`` (the output current

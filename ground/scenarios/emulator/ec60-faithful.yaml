@@ -1,12 +1,12 @@
-# Emulator truth: EC 60 flat + EPOS4 50/5 with the faithful measurement chain (issue 10).
+# Emulator truth: EC 60 flat + EPOS4 50/5 with the faithful measurement chain.
 # Each part is an effect that can be switched off (0) here; the preset ec60_flat_faithful
 # (flightsw/drivers/epos4/physics.py, WheelTruth.ec60_flat_faithful) holds the same values.
 #
-# hall_edges: speed from Hall edge timing. pole_pairs 7: EC 60 flat (maxon catalogue; DESIGN
-#   section 4 "100 W variant: 7 pole pairs"; not verifiable in this build's reference store),
+# hall_edges: speed from Hall edge timing. pole_pairs 7: EC 60 flat (maxon catalogue; docs/design.md
+#   §4 "100 W variant: 7 pole pairs"; not verifiable in this build's reference store),
 #   6 edges per electrical turn -> 42 edges per revolution (0.150 rad apart);
 #   edge_error_rad 0.01745 (1 electrical degree, Hall sensor placement: assumed);
-#   sample_period_s 40e-6 (edges seen by the 25 kHz current loop, DESIGN section 4).
+#   sample_period_s 40e-6 (edges seen by the 25 kHz current loop, docs/design.md §4).
 # speed_filter: 0x30D3:01 "velocity actual averaged", first-order low pass at 5 Hz (EPOS4
 #   firmware specification, as remembered; not verified here): tau = 1/(2 pi 5) = 31.8 ms.
 # current_filter: 0x30D1:01 "current actual averaged", first-order at 50 Hz (same source): 3.18 ms;

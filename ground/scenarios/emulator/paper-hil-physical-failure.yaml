@@ -1,4 +1,4 @@
-# Emulator truth of the scenario paper-hil-physical-failure (issue 10): the faithful EPOS4 +
+# Emulator truth of the scenario paper-hil-physical-failure: the faithful EPOS4 +
 # EC 60 flat chain (see ec60-faithful.yaml for each value and its source), the wheels at the
 # paper's bias speeds, and the physically induced failure: at t = 600 s wheel 3's motor makes
 # half the torque per ampere (a winding / magnet fault). Nothing tells the flight software.

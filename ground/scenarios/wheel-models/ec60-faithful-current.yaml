@@ -1,4 +1,4 @@
-# Identified by groundsim identify (issue 10) from a current-mode log of the emulator with the faithful
+# Identified by groundsim identify from a current-mode log of the emulator with the faithful
 # chain (ground/scenarios/emulator/ec60-faithful.yaml; truth: deadband 0.3 A, Coulomb 2e-4 N m, viscous
 # 1e-7 N m s/rad, 0x30D3:01 filter 31.8 ms):
 #   python -m tools.emulator_wheel_log --truth ground/scenarios/emulator/ec60-faithful.yaml --mode current --out log.csv

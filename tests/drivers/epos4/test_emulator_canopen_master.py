@@ -1,4 +1,4 @@
-"""The emulated EPOS4 as a third-party CANopen master sees it (issue 15).
+"""The emulated EPOS4 as a third-party CANopen master sees it.
 
 The master is the `canopen` package with ITS OWN object dictionary, written here from the
 EPOS4 / CiA 301 / CiA 402 object lists (not from flightsw.drivers.epos4.objects), on a real

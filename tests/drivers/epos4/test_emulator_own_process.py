@@ -1,4 +1,4 @@
-"""The drives in a process of their own (issue 14), reached through python-can-remote's
+"""The drives in a process of their own, reached through python-can-remote's
 ``remote`` interface as the flight service reaches them (``can.interface: remote``):
 
 - ``python -m flightsw.drivers.epos4.emulator --serve 127.0.0.1:0`` (the emulator is the bus

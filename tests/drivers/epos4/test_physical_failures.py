@@ -1,4 +1,4 @@
-"""Physically induced wheel failures (issue 10) against the running emulator.
+"""Physically induced wheel failures against the running emulator.
 
 Real python-can virtual bus, our EPOS4 driver in current mode (CST), the emulator built from a
 real truth file with scheduled events, its truth log read back from disk. Each kind's delivered

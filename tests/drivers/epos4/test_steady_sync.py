@@ -163,7 +163,7 @@ def test_steady_pass_sends_and_leaves_what_the_per_node_path_does(mode):
 
 
 def _python_readouts(s, i_A, kt, rated):
-    """The conversions as the drive states them, in plain Python (the per-node code before issue 14)."""
+    """The conversions as the drive states them, in plain Python (the per-node code before the steady pass)."""
     def i32(v):
         return max(-2 ** 31, min(2 ** 31 - 1, v))
     rpm = 60.0 / (2.0 * math.pi)

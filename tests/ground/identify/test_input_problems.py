@@ -1,4 +1,4 @@
-"""Careless input to `groundsim identify` (issue 12 item 7): exit 2 with file, line/key and
+"""Careless input to `groundsim identify`: exit 2 with file, line/key and
 reason, nothing written; a number written 8e-5 is the number; a run's time series is read."""
 import json
 import subprocess
