@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from flightsw.configschema import ConfigError
-from ground.identify import engine, report
+from ground.identify import conventions, engine, report
 from ground.identify.logs import LogError, read_spacecraft_log, read_wheel_log
 from ground.identify.model import check_wheel_numbers, dump_yaml, load_model, model_with_effects
 
@@ -176,7 +176,11 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     n_screen = min(screen_samples, n_fit)
     screens = [WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_screen)
                for w in range(1, log.n_wheels + 1)]
-    alignment = _fit_alignment(screens, dt, opts.get("bic_threshold", 10.0))
+    # the logging conventions first, on the nominal model (an effect a convention explains
+    # is not an effect)
+    conv = conventions.fit_wheel(screens, dict(cfg.conventions))
+    readout = screens[0].sim.readout
+    alignment = conventions.alignment_record(conv, dt)
     effects, plots, tried, unexplained, noise_out = [], [], {}, [], {}
     before = {"velocity_rad_s": [], "current_A": []}
     after = {"velocity_rad_s": [], "current_A": []}
@@ -188,7 +192,7 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
         lat = screen._lattice()
         train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat)
         full = WheelProblem(log, w, cfg, list(cfg.effects), lattice=lat)
-        train.align_s = full.align_s = alignment["shift_s"]
+        train.sim.readout = full.sim.readout = readout
         base_fit = engine.fit(train, [])
         final = engine.fit(train, sel.final.terms, sel.final.values, sel.final.base) \
             if sel.final.terms else base_fit
@@ -246,7 +250,7 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     def overall(d):
         return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in d.items()}
     result = {"level": "wheel", "effects": effects, "unexplained": unexplained,
-              "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
+              "conventions": conv, "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
               "noise": noise_out,
               "error_before": {"overall": overall(before), "per_wheel": before},
               "error_after": {"overall": overall(after), "per_wheel": after},
@@ -303,10 +307,11 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     from ground.identify.spacecraft import SpacecraftProblem
     cfg = model.config
     log = read_spacecraft_log(log_path, cfg.n_wheels, columns)
-    prob = SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s)
+    prob, conv = conventions.fit_spacecraft(
+        lambda ws: SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s, wheel_speed=ws),
+        _interleaved_split, dict(cfg.conventions))
     nw = prob.T.shape[0]
     train, hold = _interleaved_split(nw)
-    prob.set_train(train if hold.size else None)
     dt = float(np.median(np.diff(log.t_s)))
     alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0))
     prob.theta_ref = np.array(engine.fit(prob, []).base)    # for the misalignment columns
@@ -333,7 +338,7 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     groups = prob.diagnostic_groups(rows=train if hold.size else slice(None))
     fl = max(j["noise_floor"] for j in js)
     ent = diagnose.diagnose("torque_residual_Nm", final.residuals[0], fl, groups, structured,
-                            float(np.median(prob.T)))
+                            float(np.median(prob.T)), series=3)
     for step in sel.steps:
         j = final.terms.index(step.term)
         st = engine.Step(step.term, engine.Fit(final.terms[: j + 1], final.base,
@@ -380,7 +385,11 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
                               "residual consistent with noise; uncertainty is the 1σ of the fit "
                               "(scaled by the residual's RMS over its floor when above 1)"),
               "health_before": [float(x) for x in base_fit.base],
-              "alignment": alignment, "noise": {"before": prob.judge(base_fit), "after": js},
+              "conventions": conv, "alignment": alignment,
+              "noise": {"before": prob.judge(base_fit), "after": js,
+                        "measurement_sigma": {"omega_rad_s": [float(x) for x in prob._sigma_omega],
+                                              "note": "white rate noise of the logged ω (Δ³ of "
+                                                      "the raw samples, robust)"}},
               "held_out": _held_out_blocks(prob.t_mid, prob.T[:, 0], hold),
               "error_before": errs(base_fit), "error_after": errs(final),
               "stop_reason": sel.stop_reason, "window_s": window_s,

@@ -56,17 +56,22 @@ def _lstsq_drop(r, X):
     return drop, coef, None
 
 
-def dominant_frequency(r: np.ndarray, dt: float) -> float:
-    x = r - r.mean()
-    p = np.abs(np.fft.rfft(x)) ** 2
+def dominant_frequency(r: np.ndarray, dt: float, series: int = 1) -> float:
+    """Frequency of the largest spectral peak. ``series``: r interleaves that many series
+    (spacecraft rows: x, y, z of each window); the spectrum is each series' own, summed (the
+    flattened array's spectrum would put a line f at (k + f)/series)."""
+    x = np.asarray(r, float)
+    x = x[: x.size - x.size % series].reshape(-1, series)
+    x = x - x.mean(axis=0)
+    p = (np.abs(np.fft.rfft(x, axis=0)) ** 2).sum(axis=1)
     if p.size < 3:
         return 0.0
     k = int(np.argmax(p[1:])) + 1
-    return float(k / (x.size * dt))
+    return float(k / (x.shape[0] * dt))
 
 
 def diagnose(channel: str, r: np.ndarray, sigma: float, groups: list[Group],
-             structured: bool, dt: float) -> list[dict]:
+             structured: bool, dt: float, series: int = 1) -> list[dict]:
     """Entries for one channel (see the module docstring)."""
     r = np.asarray(r, dtype=float).copy()
     n = r.size
@@ -103,7 +108,7 @@ def diagnose(channel: str, r: np.ndarray, sigma: float, groups: list[Group],
                                      "noise_floor": sigma}})
     rest = float(np.einsum("i,i->", r, r))
     if structured and (not entries or rest > n * s2 * 1.21):
-        f = dominant_frequency(r, dt)
+        f = dominant_frequency(r, dt, series)
         entries.append({"signature": "structured residual that matches no diagnostic signal "
                                      f"(dominant frequency {f:.4g} Hz)",
                         "wheel": None, "channel": channel,

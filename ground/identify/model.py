@@ -42,6 +42,8 @@ class WheelModel:
     torque_constant_Nm_per_A: float = field(metadata=rng(gt=0))
     velocity_loop_time_constant_s: float = field(default=0.05, metadata=rng(gt=0))
     effects: tuple[EffectSpec, ...] = ()
+    # logging conventions the model states (not fitted then): ground/identify/conventions.py
+    conventions: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,8 @@ class SpacecraftModel:
     wheels: WheelArrayConfig
     initial: InitialStateConfig = InitialStateConfig()
     effects: tuple[EffectSpec, ...] = ()
+    # logging conventions the model states (e.g. wheel_speed: relative | inertial)
+    conventions: dict[str, Any] = field(default_factory=dict)
 
     def validate(self):
         # the satellite file's own checks (symmetric positive definite inertia, ...)

@@ -162,8 +162,12 @@ class SpacecraftProblem:
     channels = ("torque_residual_Nm", "wheel_torque_residual_Nm")
     linear = True
 
-    def __init__(self, log, model, declared, window_s: float = 1.0):
+    def __init__(self, log, model, declared, window_s: float = 1.0, wheel_speed: str = "inertial"):
         self.log = log
+        # the logged wheel speed: inertial (the paper's Ω) or relative to the body (tachometers,
+        # Basilisk's Omega: the wheel's absolute spin is ĝᵢᵀω + Ωᵢ, DESIGN §7); friction acts on
+        # the relative speed, momentum and the wheel's own equation on the absolute one
+        self.wheel_speed = wheel_speed
         self.J = np.array(model.inertia_kg_m2, dtype=float)
         self.Jinv = np.linalg.inv(self.J)
         self.G = np.array(model.wheels.spin_axes, dtype=float).T
@@ -183,7 +187,8 @@ class SpacecraftProblem:
         self.T = (t[edges[1:]] - t[edges[:-1]])[:, None]
         self.t_mid = 0.5 * (t[edges[1:]] + t[edges[:-1]])
         w, O, u = log.omega_rad_s, log.Omega_rad_s, log.u_Nm
-        H = w @ self.J.T + self.J_RW * O @ self.G.T
+        O_abs = O + w @ self.G if wheel_speed == "relative" else O
+        H = w @ self.J.T + self.J_RW * O_abs @ self.G.T
         gyro = np.cross(w, H)
         self.omega_step = w[edges[1:]] - w[edges[:-1]]
         b = (self.omega_step @ self.J.T + _window_integral(t, gyro, edges)) / self.T
@@ -237,7 +242,7 @@ class SpacecraftProblem:
         # wheel rows: J_RW Ω̇_i = −(φ_i u_i + f_i(Ω_i)), window means: the wheel speeds carry
         # the health and the friction directly (also what the body cannot see: friction torques
         # that cancel through G's null space, the scale of J against θ)
-        self.Omega_step = O[edges[1:]] - O[edges[:-1]]
+        self.Omega_step = O_abs[edges[1:]] - O_abs[edges[:-1]]
         bw = -self.J_RW * self.Omega_step / self.T               # (nw, N)
         # the gyroscopic columns of a misaligned axis and of an inertia error need ω, Ω
         self._w, self._O = w, O

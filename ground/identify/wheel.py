@@ -31,6 +31,7 @@ from flightsw.kernels import kernel
 from ground.identify.engine import Term
 
 SUBSTEPS = 4
+PAD = 3                    # periods the model runs past the log's end (see WheelModelSim)
 LATTICE_SAMPLES = 8000     # the lattice scan looks at the first samples only (plenty)
 # parameter vector layout of the kernel
 P_COULOMB, P_VISCOUS, P_DEADBAND, P_DELAY, P_FILTER, P_SCALE, P_QUANT = range(7)
@@ -92,7 +93,8 @@ def _current_mode_step(om, T, tau_c, b, J, h):
 
 
 @kernel
-def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, vel_out, cur_out):
+def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, vel_out, cur_out,
+                    vel_sub, cur_sub, cur_start):
     n = t.size
     tau_c = p[0]
     b = p[1]
@@ -110,6 +112,7 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
         y = q * math.floor(y / q + 0.5)
     hprev = y
     vel_out[0] = y
+    vel_sub[0] = y
     # current at t0: the first substep's value is used (computed below and back-filled)
     for k in range(n - 1):
         h = (t[k + 1] - t[k]) / substeps
@@ -123,6 +126,8 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
             cbar = (Cb - Ca) / h
             if current_mode == 0:
                 # P velocity loop: i = J (c − ω_h) / (K_t τ_v), J Ω̇ = scale K_t i − τ_f
+                wh0 = om if q <= 0.0 else q * math.floor(om / q + 0.5)
+                cur_start[k * substeps + j] = J * (cbar - wh0) / (Kt * tau_v)
                 s = 1.0 if om > 0.0 else (-1.0 if om < 0.0 else 0.0)
                 A = sc * cbar / tau_v - tau_c * s / J
                 om_new = A / B + (om - A / B) * eB
@@ -135,6 +140,7 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                     cur = cbar + w
                 else:
                     cur = 0.0
+                cur_start[k * substeps + j] = cur
                 T = sc * Kt * cur
                 om_new = _current_mode_step(om, T, tau_c, b, J, h)
             hn = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
@@ -146,29 +152,117 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                 y = hn
             hprev = hn
             om = om_new
+            vel_sub[k * substeps + j + 1] = y
+            cur_sub[k * substeps + j] = cur
             if k == 0 and j == 0:
                 cur_out[0] = cur
         vel_out[k + 1] = y
         cur_out[k + 1] = cur
 
 
+class Readout:
+    """How the log's measured columns are taken from the model's trajectory (conventions).
+
+    ``vel_offset_s``: the speed of row k is the model's at t_k + offset (0: at the row's time;
+    one period: the row already holds the measurement taken one period later, so it reflects
+    its own row's command); ``vel_mean``: the mean over the period ending there instead of a
+    sample. ``cur_offset_s`` / ``cur_mean``: the same for the current (the current of the
+    substep ending at t_k + offset; the mean over the period ending there). All zero/False:
+    the model's samples at the rows (the project's own logs)."""
+    __slots__ = ("vel_offset_s", "vel_mean", "cur_offset_s", "cur_mean")
+
+    def __init__(self, vel_offset_s=0.0, vel_mean=False, cur_offset_s=0.0, cur_mean=False):
+        self.vel_offset_s, self.vel_mean = float(vel_offset_s), bool(vel_mean)
+        self.cur_offset_s, self.cur_mean = float(cur_offset_s), bool(cur_mean)
+
+    @property
+    def default(self) -> bool:
+        return (self.vel_offset_s == 0.0 and not self.vel_mean and self.cur_offset_s == 0.0
+                and not self.cur_mean)
+
+
+def _ext(x, tf, f, slope0=0.0, slope1=0.0):
+    """Linear interpolation of f on tf at x, extended beyond the ends with the given slopes."""
+    y = np.interp(x, tf, f)
+    lo, hi = x < tf[0], x > tf[-1]
+    if lo.any():
+        y[lo] = f[0] + (x[lo] - tf[0]) * slope0
+    if hi.any():
+        y[hi] = f[-1] + (x[hi] - tf[-1]) * slope1
+    return y
+
+
 class WheelModelSim:
     """The identification's wheel model for one wheel of a log."""
 
     def __init__(self, t_s, cmd, mode, J, Kt, tau_v, substeps=SUBSTEPS):
-        self.t = np.ascontiguousarray(t_s, dtype=float)
-        self.c = np.ascontiguousarray(cmd, dtype=float)
+        t_s = np.asarray(t_s, dtype=float)
+        cmd = np.asarray(cmd, dtype=float)
+        self.n = t_s.size
+        # the model runs PAD periods past the log's last row (its command held), so that a
+        # readout offset up to that far reads the model, not an extrapolation; the rows'
+        # outputs are the first n samples (the same as without the padding: the model is causal)
+        if t_s.size > 1:
+            T0 = float(np.median(np.diff(t_s)))
+            t_s = np.concatenate([t_s, t_s[-1] + T0 * np.arange(1, PAD + 1)])
+            cmd = np.concatenate([cmd, np.full(PAD, cmd[-1])])
+        self.t = np.ascontiguousarray(t_s)
+        self.c = np.ascontiguousarray(cmd)
         self.cc = np.empty_like(self.t)
         _cum(self.t, self.c, self.cc)
         self.mode = 1 if mode == "current" else 0
         self.J, self.Kt, self.tau_v, self.substeps = float(J), float(Kt), float(tau_v), substeps
         self.vel = np.empty_like(self.t)
         self.cur = np.empty_like(self.t)
+        n_sub = max(self.t.size - 1, 0) * substeps
+        self.vel_sub = np.empty(n_sub + 1)
+        self.cur_sub = np.empty(max(n_sub, 1))       # the current at each substep's end
+        self.cur_start = np.empty(max(n_sub, 1))     # ... and just after its start
+        # substep times, their midpoints and lengths (the trajectory the readout samples)
+        h = np.diff(self.t) / substeps
+        self.t_sub = np.concatenate([(self.t[:-1, None] + h[:, None] * np.arange(substeps)).ravel(),
+                                     self.t[-1:]]) if self.t.size > 1 else self.t.copy()
+        self.h_sub = np.repeat(h, substeps)
+        self.t_mid = self.t_sub[:-1] + 0.5 * self.h_sub
+        self.period = float(np.median(np.diff(self.t))) if self.t.size > 1 else 1.0
+        self.readout = Readout()
 
     def run(self, p, omega0):
         simulate_kernel(self.t, self.c, self.cc, p, float(omega0), self.J, self.Kt, self.tau_v,
-                        self.mode, self.substeps, self.vel, self.cur)
-        return self.vel, self.cur
+                        self.mode, self.substeps, self.vel, self.cur, self.vel_sub, self.cur_sub,
+                        self.cur_start)
+        ro = self.readout
+        if ro.default:
+            return self.vel[: self.n], self.cur[: self.n]
+        return self.read(self.vel_sub, self.cur_sub, ro, self.cur_start)
+
+    def read(self, vel_sub, cur_sub, ro, cur_start):
+        """(speed, current) at the rows from substep trajectories, by the readout ``ro``."""
+        t, tf, T = self.t[: self.n], self.t_sub, self.period
+        if ro.vel_mean:
+            cv = np.concatenate([[0.0], np.cumsum(0.5 * (vel_sub[1:] + vel_sub[:-1]) * self.h_sub)])
+            a = t + ro.vel_offset_s
+            vel = (_ext(a, tf, cv, vel_sub[0], vel_sub[-1])
+                   - _ext(a - T, tf, cv, vel_sub[0], vel_sub[-1])) / T
+        elif ro.vel_offset_s != 0.0:
+            vel = np.interp(t + ro.vel_offset_s, tf, vel_sub)
+        else:
+            vel = vel_sub[: (self.n - 1) * self.substeps + 1: self.substeps].copy()
+        # the current within a substep: linear from just after its start to its end (exact
+        # in current mode, where it is constant; in velocity mode the loop's current follows
+        # the speed, nearly linear over a substep); a sample at τ is left-continuous (at 0:
+        # the kernel's cur_out, the current just before the row's time)
+        if ro.cur_mean:
+            ci = np.concatenate([[0.0], np.cumsum(0.5 * (cur_start + cur_sub) * self.h_sub)])
+            a = t + ro.cur_offset_s
+            cur = (_ext(a, tf, ci, cur_start[0], cur_sub[-1])
+                   - _ext(a - T, tf, ci, cur_start[0], cur_sub[-1])) / T
+        else:
+            tau = t + ro.cur_offset_s
+            j = np.clip(np.searchsorted(tf, tau, side="left") - 1, 0, cur_sub.size - 1)
+            f = np.clip((tau - tf[j]) / self.h_sub[j], 0.0, 1.0)
+            cur = cur_start[j] + f * (cur_sub[j] - cur_start[j])
+        return vel, cur
 
 
 def params_from_effects(effects) -> np.ndarray:

@@ -1,0 +1,267 @@
+"""Logging conventions, fitted before any effect (DESIGN §7).
+
+A log made by another tool has its own conventions: when in a sample period a measurement is
+taken, whether a speed is a sample or a mean over the period, how a row's command relates to
+that row's measurement. They are not effects: a clean log is clean whatever its conventions.
+So they are fitted first, on the nominal model, and reported in identification.json under
+``conventions: {name: {value, evidence}}``; the model file (``conventions:``) may fix any of
+them, and then it is not fitted.
+
+Wheel level (:func:`fit_wheel`): per measured column, the read-out offset (the speed of row k
+is the model's at t_k + offset; an offset of one period is a row that holds the measurement
+taken a period later, i.e. a measurement that already reflects its own row's command) and
+sample or period mean. The search is global, over a grid of offsets (speed: −2.5 … +1.5
+periods, i.e. command shifts from −1.5 periods up to a delay of 2.5; current: relative to the
+speed, −1.5 … +1.5), for both read-out kinds, each wheel on its own. The nominal model's
+trajectory is computed twice (at the fitted initial speed and one rad/s above: the model is
+linear in it but for the friction sign), so every read-out costs an interpolation, not a
+simulation. The log's convention is the median of the wheels' (a wheel's own delay is not the
+log's), and it is taken only when it lowers the summed objective by more than
+``MARGIN`` + ln N. A speed offset outside −0.5 … +1.5 periods is not a convention (a command
+can at most apply from its own row's time, or one period earlier, or half a period later):
+such a lag is an effect (a transport delay) and is left to the selection.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ground.identify import engine
+from ground.identify.wheel import Readout
+
+MARGIN = 25.0
+VEL_GRID = np.arange(-2.5, 1.5001, 0.05)        # periods
+# periods, relative to the speed's offset; with points just after each row (a current that
+# already reflects its own row's command is the current just after the command)
+CUR_GRID = np.unique(np.round(np.concatenate([np.arange(-1.5, 1.5001, 0.05),
+                                              np.arange(-1, 2) + 0.005]), 6))
+VEL_CONVENTION_RANGE = (-0.5, 1.5)              # periods: what a convention may be
+
+
+def _objective(r):
+    n = r.size
+    return n * math.log(max(float(r @ r) / n, 1e-300))
+
+
+def _trajectories(pr, base):
+    """Substep trajectories of the nominal model at the fitted initial speed and 1 rad/s above."""
+    sim = pr.sim
+    p = pr.params([], [])
+    sim.run(p, base)
+    v0, c0, a0 = sim.vel_sub.copy(), sim.cur_sub.copy(), sim.cur_start.copy()
+    sim.run(p, base + 1.0)
+    return (v0, c0, a0), (sim.vel_sub - v0, sim.cur_sub - c0, sim.cur_start - a0)
+
+
+def _vel_objective(pr, X0, dX, ro):
+    """Speed channel's objective at readout ``ro`` (initial speed refitted linearly)."""
+    V0, _ = pr.sim.read(X0[0], X0[1], ro, X0[2])
+    S, _ = pr.sim.read(dX[0], dX[1], ro, dX[2])
+    r0 = pr.y_vel - V0
+    ss = float(S @ S)
+    a = float(S @ r0) / ss if ss > 0 else 0.0
+    return _objective(r0 - a * S), a
+
+
+def _scan_wheel(pr):
+    """Per wheel: the speed channel's objective for each (offset, period mean?), and a
+    function of the offset for the refinement."""
+    saved = pr.sim.readout
+    pr.sim.readout = Readout()
+    f0 = engine.fit(pr, [], max_iter=6)
+    X0, dX = _trajectories(pr, float(f0.base[0]))
+    pr.sim.readout = saved
+    T = pr.sim.period
+    vel_tab = {m: np.array([_vel_objective(pr, X0, dX, Readout(g * T, m))[0] for g in VEL_GRID])
+               for m in (False, True)}
+
+    def L_of(mean, g):
+        return _vel_objective(pr, X0, dX, Readout(g * T, mean))[0]
+    return {"vel": vel_tab, "n": pr.y_vel.size, "L": L_of}
+
+
+def _golden(f, a, b, iters=24):
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(c), f(d)
+    for _ in range(iters):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = f(d)
+    return 0.5 * (a + b)
+
+
+def _refine_min(grid, L, f):
+    """The minimum of f near the grid's best point (golden section over its two neighbours)."""
+    j = int(np.argmin(L))
+    a, b = float(grid[max(j - 1, 0)]), float(grid[min(j + 1, grid.size - 1)])
+    x = _golden(f, a, b)
+    return x if f(x) <= L[j] else float(grid[j])
+
+
+def fit_wheel(problems, fixed: dict | None = None) -> dict:
+    """Fit the read-out conventions of a wheel log (see the module docstring); sets each
+    problem's readout and returns ``{name: {value, evidence}}``. ``fixed``: conventions the
+    model file states (names as returned), not fitted."""
+    fixed = dict(fixed or {})
+    T = problems[0].sim.period
+    scans = [_scan_wheel(pr) for pr in problems]
+    n_tot = sum(s["n"] for s in scans)
+    pen = MARGIN + math.log(max(n_tot, 2))
+    out = {}
+
+    # speed: kind and offset
+    def vel_best(mean):
+        per = [_refine_min(VEL_GRID, s["vel"][mean], lambda g, s=s: s["L"](mean, g)) for s in scans]
+        return float(np.median(per)), per
+    L_def = sum(s["vel"][False][int(np.argmin(np.abs(VEL_GRID)))] for s in scans)
+
+    def total(mean, g):
+        return sum(s["L"](mean, g) for s in scans)
+    cand = []
+    for mean in (False, True):
+        g, per = vel_best(mean)
+        inside = VEL_CONVENTION_RANGE[0] <= g <= VEL_CONVENTION_RANGE[1]
+        cand.append((total(mean, g), mean, g, per, inside))
+    cand.sort(key=lambda c: c[0])
+    Lb, mean_v, g_v, per_v, inside = cand[0]
+    if "speed_sample" in fixed:
+        mean_v = fixed["speed_sample"] == "period_mean"
+        g_v, per_v = vel_best(mean_v)
+        inside = VEL_CONVENTION_RANGE[0] <= g_v <= VEL_CONVENTION_RANGE[1]
+        Lb = total(mean_v, g_v)
+    if "speed_alignment_periods" in fixed:
+        g_v, inside = float(fixed["speed_alignment_periods"]), True
+        Lb = total(mean_v, g_v)
+    gain_v = L_def - Lb
+    used_v = ("speed_alignment_periods" in fixed or "speed_sample" in fixed) or (
+        gain_v > pen and inside)
+    why = ""
+    if not inside and "speed_alignment_periods" not in fixed:
+        why = (f"; the best speed offset ({g_v:.3g} periods) lies outside what a logging "
+               f"convention can be ({VEL_CONVENTION_RANGE[0]} … {VEL_CONVENTION_RANGE[1]}): "
+               "a lag that long is left to the effects (a transport delay)")
+        used_v = False
+    if not used_v:
+        g_v, mean_v = 0.0, False
+    out["speed_alignment_periods"] = {
+        "value": float(g_v),
+        "evidence": {"per_wheel_best_periods": per_v, "objective_gain": float(gain_v),
+                     "fixed_by_model": "speed_alignment_periods" in fixed,
+                     "meaning": "the speed of row k is the model's at t_k + value·period (1: "
+                                "the row holds the measurement taken a period later, which "
+                                "already reflects the row's command)" + why}}
+    out["speed_sample"] = {
+        "value": "period_mean" if mean_v else "sample",
+        "evidence": {"objective_sample": float(total(False, g_v)),
+                     "objective_period_mean": float(total(True, g_v)),
+                     "fixed_by_model": "speed_sample" in fixed}}
+
+    # current: kind and offset relative to the speed, scanned at the log's speed readout
+    problems_scan = [_scan_current(pr, g_v * T, mean_v) for pr in problems]
+    Ld = sum(f(False, 0.0) for _, f in problems_scan)
+    cc = []
+    for mean in (False, True):
+        per = [_refine_min(CUR_GRID, tab[mean], lambda g, f=f: f(mean, g))
+               for tab, f in problems_scan]
+        g = float(np.median(per))
+        cc.append((sum(f(mean, g) for _, f in problems_scan), mean, g, per))
+    cc.sort(key=lambda c: c[0])
+    Lc, mean_c, g_c, per_c = cc[0]
+    if "current_sample" in fixed:
+        mean_c = fixed["current_sample"] == "period_mean"
+        Lc, _, g_c, per_c = [c for c in cc if c[1] == mean_c][0]
+    if "current_alignment_periods" in fixed:
+        g_c = float(fixed["current_alignment_periods"]) - g_v
+        Lc = sum(f(mean_c, g_c) for _, f in problems_scan)
+    gain_c = Ld - Lc
+    used_c = ("current_alignment_periods" in fixed or "current_sample" in fixed) or gain_c > pen
+    cur_abs = (g_v + g_c) if used_c else g_v
+    if not used_c:
+        mean_c = False
+    out["current_alignment_periods"] = {
+        "value": float(cur_abs),
+        "evidence": {"relative_to_speed_periods": float(cur_abs - g_v),
+                     "per_wheel_best_relative_periods": per_c, "objective_gain": float(gain_c),
+                     "fixed_by_model": "current_alignment_periods" in fixed,
+                     "meaning": "the current of row k is the model's over the substep ending at "
+                                "t_k + value·period"}}
+    out["current_sample"] = {
+        "value": "period_mean" if mean_c else "sample",
+        "evidence": {"fixed_by_model": "current_sample" in fixed}}
+    for pr in problems:
+        pr.sim.readout = Readout(g_v * T, mean_v, cur_abs * T, mean_c)
+    return out
+
+
+def _scan_current(pr, vel_off_s, vel_mean):
+    """Objective of the current channel per (offset relative to the speed, mean?), at the
+    given speed readout."""
+    saved = pr.sim.readout
+    pr.sim.readout = Readout(vel_off_s, vel_mean)
+    f0 = engine.fit(pr, [], max_iter=6)
+    X0, dX = _trajectories(pr, float(f0.base[0]))
+    T = pr.sim.period
+    ro = Readout(vel_off_s, vel_mean)
+    V0, _ = pr.sim.read(X0[0], X0[1], ro, X0[2])
+    S, _ = pr.sim.read(dX[0], dX[1], ro, dX[2])
+    r0 = pr.y_vel - V0
+    ss = float(S @ S)
+    a = float(S @ r0) / ss if ss > 0 else 0.0
+
+    def L_of(mean, g):
+        ro = Readout(vel_off_s, vel_mean, vel_off_s + g * T, mean)
+        _, C0 = pr.sim.read(X0[0], X0[1], ro, X0[2])
+        _, Sc = pr.sim.read(dX[0], dX[1], ro, dX[2])
+        return _objective(pr.y_cur - (C0 + a * Sc))
+    tab = {m: np.array([L_of(m, g) for g in CUR_GRID]) for m in (False, True)}
+    pr.sim.readout = saved
+    return tab, L_of
+
+
+def alignment_record(conv: dict, period: float) -> dict:
+    """The older ``alignment`` record (a command shift common to the log), from the speed's
+    read-out offset: a read-out offset of +x periods is a command shift of −x periods."""
+    g = conv["speed_alignment_periods"]["value"]
+    return {"shift_s": -g * period, "shift_periods": -g, "used": g != 0.0,
+            "objective_gain": conv["speed_alignment_periods"]["evidence"]["objective_gain"],
+            "meaning": "the command of row k acts from t_k + shift_s as the speed column sees it "
+                       "(0: a row's measurement reflects the previous row's command; -1 period: "
+                       "it already reflects its own row's command); see conventions"}
+
+
+def fit_spacecraft(make_problem, split, fixed: dict | None = None):
+    """Spacecraft level: is the logged wheel speed inertial (the paper's Ω) or relative to the
+    body (most simulators and tachometers: then the wheel's own equation is
+    J_s (ĝᵢᵀω̇ + Ω̇ᵢ) = uᵢ − fᵢ and the body's momentum J ω + Σ J_s ĝᵢ (ĝᵢᵀω + Ωᵢ))? Both
+    readings of the log are fitted on the nominal model (the fitting windows only); relative is
+    taken when it lowers the objective by more than ``MARGIN`` + ln N (left out, ĝᵢᵀω̇ is
+    fitted as a friction or an inertia error on clean data). ``make_problem(wheel_speed)``
+    builds the problem; returns (problem, conventions)."""
+    fixed = dict(fixed or {})
+    probs, L = {}, {}
+    kinds = [fixed["wheel_speed"]] if "wheel_speed" in fixed else ["inertial", "relative"]
+    for ws in kinds:
+        pr = make_problem(ws)
+        train, hold = split(pr.T.shape[0])
+        pr.set_train(train if hold.size else None)
+        probs[ws] = pr
+        L[ws] = engine.fit(pr, []).objective
+    if len(kinds) == 1:
+        choice, gain = kinds[0], 0.0
+    else:
+        n = probs["inertial"].b.size + probs["inertial"].bw.size
+        gain = L["inertial"] - L["relative"]
+        choice = "relative" if gain > MARGIN + math.log(n) else "inertial"
+    return probs[choice], {"wheel_speed": {
+        "value": choice,
+        "evidence": {"objective_inertial": L.get("inertial"), "objective_relative": L.get("relative"),
+                     "objective_gain_relative": float(gain), "fixed_by_model": "wheel_speed" in fixed,
+                     "meaning": "relative: the logged Ωᵢ is the wheel's speed relative to the body "
+                                "(its absolute spin is ĝᵢᵀω + Ωᵢ); inertial: Ωᵢ is the absolute spin"}}}

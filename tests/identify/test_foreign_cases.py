@@ -1,0 +1,80 @@
+"""`pytest -m foreign`: identification on the logs other tools made, judged by their README.
+
+Runs :mod:`foreign` (the scorer) on every case of ../shared/data/foreign/ (two worker
+processes) and prints the table at the end of the session. A case that is right must stay
+right; the cases still wrong are expected failures (not strict), each with the reason it was
+wrong when last measured, so the table shows the true score.
+"""
+import os
+import tempfile
+from pathlib import Path
+
+import pytest
+
+import foreign
+
+pytestmark = pytest.mark.foreign
+
+# case -> why it is still wrong (measured; see docs/guide/identification.md)
+STILL_WRONG = {
+    "w1_coulomb_w2": "Coulomb on wheel 2 not selected; speed channels of every wheel 1.5x their floor (unexplained)",
+    "w2_deadband": "deadband found, plus transport_delay and speed_filter on every wheel",
+    "w3_delay": "80 ms delay taken as speed_filter/torque_scale (the lag is outside the convention range, the selection misses it)",
+    "w4_viscous_w4": "viscous found alone; clean wheels' speed channels 1.3-1.7x floor, flagged unexplained",
+    "w5_clean": "speed channels 1.4x their floor on every wheel (flagged unexplained)",
+    "w6_scale_w1": "torque_scale found alone; clean wheels' speed channels flagged unexplained",
+    "w8_coulomb_delay": "Coulomb on wheel 3 not selected (torque_scale instead)",
+    "b1_wheel_friction": "an extra viscous_friction on wheel 4 beside its Coulomb",
+    "s1_gravity_gradient": "gravity_gradient not selected (flags position_body)",
+    "s2_constant_torque": "constant_torque fits exactly but fails the gain rule once the wheel rows are exact (relative wheel speed)",
+    "s3_clean": "noise-free log: omega_dot / omega x dJ omega left at 1e-4 of J, flagged",
+    "o1_wheel_imbalance": "rate-noise estimate 4.6e-5 rad/s (the aliased imbalance counted as noise; truth 1e-6)",
+    "o5_wheel_ood": "torque_scale offered on wheel 2 for the speed-dependent droop",
+}
+
+_ROWS: dict = {}
+
+
+def _cases():
+    d = foreign.foreign_dir()
+    return [a for a in foreign.ARCHIVES if (d / f"{a}.tar.gz").exists()]
+
+
+@pytest.fixture(scope="module")
+def scored():
+    if not _cases():
+        pytest.skip(f"no foreign archives in {foreign.foreign_dir()}")
+    with tempfile.TemporaryDirectory() as d:
+        cases = foreign.unpack(Path(d))
+        rows = foreign.score_all(cases, jobs=int(os.environ.get("RWHIL_FOREIGN_JOBS", "2")))
+    out = {r["case"]: r for r in rows}
+    _ROWS.update(out)
+    return out
+
+
+CASES = ["w1_coulomb_w2", "w2_deadband", "w3_delay", "w4_viscous_w4", "w5_clean", "w6_scale_w1",
+         "w7_filter", "w8_coulomb_delay", "b1_wheel_friction", "s1_gravity_gradient",
+         "s2_constant_torque", "s3_clean", "s4_wheel_friction", "o1_wheel_imbalance",
+         "o2_axis_misalignment", "o3_inertia_error", "o4_clean", "o5_wheel_ood"]
+
+
+def _param(c):
+    if c in STILL_WRONG:
+        return pytest.param(c, marks=pytest.mark.xfail(reason=STILL_WRONG[c], strict=False))
+    return c
+
+
+def test_every_case_is_scored(scored):
+    assert sorted(scored) == sorted(CASES)
+
+
+@pytest.mark.parametrize("case", [_param(c) for c in CASES])
+def test_case_right_by_the_readme_rules(scored, case):
+    r = scored[case]
+    assert r["ok"], f"{case}: " + "; ".join(r["reasons"])
+
+
+def foreign_table() -> str | None:
+    if not _ROWS:
+        return None
+    return foreign.table([_ROWS[c] for c in CASES if c in _ROWS])
