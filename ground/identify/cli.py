@@ -315,6 +315,9 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     dt = float(np.median(np.diff(log.t_s)))
     alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0))
     prob.theta_ref = np.array(engine.fit(prob, []).base)    # for the misalignment columns
+    below = prob.absorb_unresolved_inertia(opts.get("bic_threshold", 10.0))
+    if below is not None:
+        prob.theta_ref = np.array(engine.fit(prob, []).base)
     sel = engine.select(prob, **opts)
     if sel.final.terms:
         # the alignment again, with the chosen effects in the model (an unmodelled effect can
@@ -386,6 +389,7 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
                               "(scaled by the residual's RMS over its floor when above 1)"),
               "health_before": [float(x) for x in base_fit.base],
               "conventions": conv, "alignment": alignment,
+              "below_resolution": [below] if below is not None else [],
               "noise": {"before": prob.judge(base_fit), "after": js,
                         "measurement_sigma": {"omega_rad_s": [float(x) for x in prob._sigma_omega],
                                               "note": "white rate noise of the logged ω (Δ³ of "

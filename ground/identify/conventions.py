@@ -32,10 +32,11 @@ from ground.identify.wheel import Readout
 
 MARGIN = 25.0
 VEL_GRID = np.arange(-2.5, 1.5001, 0.05)        # periods
-# periods, relative to the speed's offset; with points just after each row (a current that
-# already reflects its own row's command is the current just after the command)
-CUR_GRID = np.unique(np.round(np.concatenate([np.arange(-1.5, 1.5001, 0.05),
-                                              np.arange(-1, 2) + 0.005]), 6))
+# periods, on the command's time axis (a lag the speed shows too is added at the scan); with
+# points just after each row (a current that already reflects its own row's command is the
+# current just after the command)
+CUR_GRID = np.unique(np.round(np.concatenate([np.arange(-2.5, 2.0001, 0.05),
+                                              np.arange(-2, 3) + 0.005]), 6))
 VEL_CONVENTION_RANGE = (-0.5, 1.5)              # periods: what a convention may be
 
 
@@ -108,7 +109,11 @@ def _refine_min(grid, L, f):
 def fit_wheel(problems, fixed: dict | None = None) -> dict:
     """Fit the read-out conventions of a wheel log (see the module docstring); sets each
     problem's readout and returns ``{name: {value, evidence}}``. ``fixed``: conventions the
-    model file states (names as returned), not fitted."""
+    model file states (names as returned), not fitted.
+
+    The log's offset of a column is the minimum of the objective summed over the wheels (each
+    wheel's n ln RSS: a wheel the nominal model fits well has a deep, sharp minimum, one with
+    a large unmodelled effect a shallow one, so the clean wheels decide)."""
     fixed = dict(fixed or {})
     T = problems[0].sim.period
     scans = [_scan_wheel(pr) for pr in problems]
@@ -116,43 +121,33 @@ def fit_wheel(problems, fixed: dict | None = None) -> dict:
     pen = MARGIN + math.log(max(n_tot, 2))
     out = {}
 
-    # speed: kind and offset
-    def vel_best(mean):
-        per = [_refine_min(VEL_GRID, s["vel"][mean], lambda g, s=s: s["L"](mean, g)) for s in scans]
-        return float(np.median(per)), per
-    L_def = sum(s["vel"][False][int(np.argmin(np.abs(VEL_GRID)))] for s in scans)
-
     def total(mean, g):
         return sum(s["L"](mean, g) for s in scans)
-    cand = []
-    for mean in (False, True):
-        g, per = vel_best(mean)
-        inside = VEL_CONVENTION_RANGE[0] <= g <= VEL_CONVENTION_RANGE[1]
-        cand.append((total(mean, g), mean, g, per, inside))
-    cand.sort(key=lambda c: c[0])
-    Lb, mean_v, g_v, per_v, inside = cand[0]
-    if "speed_sample" in fixed:
-        mean_v = fixed["speed_sample"] == "period_mean"
-        g_v, per_v = vel_best(mean_v)
-        inside = VEL_CONVENTION_RANGE[0] <= g_v <= VEL_CONVENTION_RANGE[1]
-        Lb = total(mean_v, g_v)
+
+    def best(mean):
+        curve = sum(s["vel"][mean] for s in scans)
+        g = _refine_min(VEL_GRID, curve, lambda x: total(mean, x))
+        return g, total(mean, g)
+    L_def = total(False, 0.0)
+    kinds = [fixed["speed_sample"] == "period_mean"] if "speed_sample" in fixed else [False, True]
+    cands = sorted((best(m)[1], m, best(m)[0]) for m in kinds)
+    L_seen, mean_seen, g_seen = cands[0]
     if "speed_alignment_periods" in fixed:
-        g_v, inside = float(fixed["speed_alignment_periods"]), True
-        Lb = total(mean_v, g_v)
-    gain_v = L_def - Lb
-    used_v = ("speed_alignment_periods" in fixed or "speed_sample" in fixed) or (
-        gain_v > pen and inside)
+        g_seen = float(fixed["speed_alignment_periods"])
+        L_seen = total(mean_seen, g_seen)
+    inside = VEL_CONVENTION_RANGE[0] <= g_seen <= VEL_CONVENTION_RANGE[1]
+    gain_v = L_def - L_seen
+    stated = "speed_alignment_periods" in fixed or "speed_sample" in fixed
+    used_v = stated or (gain_v > pen and inside)
+    g_v, mean_v = (g_seen, mean_seen) if used_v else (0.0, False)
     why = ""
     if not inside and "speed_alignment_periods" not in fixed:
-        why = (f"; the best speed offset ({g_v:.3g} periods) lies outside what a logging "
+        why = (f"; the speed sees the command {g_seen:.3g} periods late, outside what a logging "
                f"convention can be ({VEL_CONVENTION_RANGE[0]} … {VEL_CONVENTION_RANGE[1]}): "
                "a lag that long is left to the effects (a transport delay)")
-        used_v = False
-    if not used_v:
-        g_v, mean_v = 0.0, False
     out["speed_alignment_periods"] = {
         "value": float(g_v),
-        "evidence": {"per_wheel_best_periods": per_v, "objective_gain": float(gain_v),
+        "evidence": {"best_periods": float(g_seen), "objective_gain": float(gain_v),
                      "fixed_by_model": "speed_alignment_periods" in fixed,
                      "meaning": "the speed of row k is the model's at t_k + value·period (1: "
                                 "the row holds the measurement taken a period later, which "
@@ -163,35 +158,44 @@ def fit_wheel(problems, fixed: dict | None = None) -> dict:
                      "objective_period_mean": float(total(True, g_v)),
                      "fixed_by_model": "speed_sample" in fixed}}
 
-    # current: kind and offset relative to the speed, scanned at the log's speed readout
-    problems_scan = [_scan_current(pr, g_v * T, mean_v) for pr in problems]
-    Ld = sum(f(False, 0.0) for _, f in problems_scan)
-    cc = []
-    for mean in (False, True):
-        per = [_refine_min(CUR_GRID, tab[mean], lambda g, f=f: f(mean, g))
-               for tab, f in problems_scan]
-        g = float(np.median(per))
-        cc.append((sum(f(mean, g) for _, f in problems_scan), mean, g, per))
-    cc.sort(key=lambda c: c[0])
-    Lc, mean_c, g_c, per_c = cc[0]
-    if "current_sample" in fixed:
-        mean_c = fixed["current_sample"] == "period_mean"
-        Lc, _, g_c, per_c = [c for c in cc if c[1] == mean_c][0]
+    # the current: its own offset on the same time axis (the command's), scanned at the speed
+    # readout the log shows; where the speed's lag is left to the effects, the current's
+    # convention is its offset from that lag (the effect will move both columns)
+    cur = [_scan_current(pr, g_seen * T, mean_seen) for pr in problems]
+
+    def ctotal(mean, g):
+        return sum(f(mean, g) for _, f in cur)
+
+    def cbest(mean):
+        curve = sum(tab[mean] for tab, _ in cur)
+        g = _refine_min(CUR_GRID, curve, lambda x: ctotal(mean, x))
+        return g, ctotal(mean, g)
+    lag = 0.0 if used_v else g_seen       # what the effects will carry (if the current shares it)
+    ckinds = [fixed["current_sample"] == "period_mean"] if "current_sample" in fixed else [False, True]
+    cc = sorted((cbest(m)[1], m, cbest(m)[0]) for m in ckinds)
+    Lc, mean_c, g_c = cc[0]
+    # a lag the current shows too is a command-side one (a transport delay: both columns move);
+    # a current that sits where a convention can be while the speed lags has a speed-side lag
+    # (a filter on the speed): then the current's offset is its own
+    if VEL_CONVENTION_RANGE[0] <= g_c <= VEL_CONVENTION_RANGE[1]:
+        lag = 0.0
     if "current_alignment_periods" in fixed:
-        g_c = float(fixed["current_alignment_periods"]) - g_v
-        Lc = sum(f(mean_c, g_c) for _, f in problems_scan)
+        g_c = float(fixed["current_alignment_periods"]) + lag
+        Lc = ctotal(mean_c, g_c)
+    # the default: the current taken where the speed is (both columns at the row's time)
+    Ld = ctotal(False, g_seen)
     gain_c = Ld - Lc
     used_c = ("current_alignment_periods" in fixed or "current_sample" in fixed) or gain_c > pen
-    cur_abs = (g_v + g_c) if used_c else g_v
+    cur_abs = (g_c - lag) if used_c else g_v
     if not used_c:
         mean_c = False
     out["current_alignment_periods"] = {
         "value": float(cur_abs),
-        "evidence": {"relative_to_speed_periods": float(cur_abs - g_v),
-                     "per_wheel_best_relative_periods": per_c, "objective_gain": float(gain_c),
+        "evidence": {"best_periods": float(g_c), "objective_gain": float(gain_c),
                      "fixed_by_model": "current_alignment_periods" in fixed,
-                     "meaning": "the current of row k is the model's over the substep ending at "
-                                "t_k + value·period"}}
+                     "meaning": "the current of row k is the model's at t_k + value·period "
+                                "(left-continuous: 0 is the current just before the row's "
+                                "command, a small positive value the current just after it)"}}
     out["current_sample"] = {
         "value": "period_mean" if mean_c else "sample",
         "evidence": {"fixed_by_model": "current_sample" in fixed}}
@@ -201,27 +205,23 @@ def fit_wheel(problems, fixed: dict | None = None) -> dict:
 
 
 def _scan_current(pr, vel_off_s, vel_mean):
-    """Objective of the current channel per (offset relative to the speed, mean?), at the
-    given speed readout."""
+    """The current channel's objective per (offset in periods, period mean?) at the given speed
+    readout (the initial speed fitted on the speed), as a table over ``CUR_GRID`` and a
+    function."""
     saved = pr.sim.readout
     pr.sim.readout = Readout(vel_off_s, vel_mean)
     f0 = engine.fit(pr, [], max_iter=6)
     X0, dX = _trajectories(pr, float(f0.base[0]))
+    pr.sim.readout = saved
     T = pr.sim.period
-    ro = Readout(vel_off_s, vel_mean)
-    V0, _ = pr.sim.read(X0[0], X0[1], ro, X0[2])
-    S, _ = pr.sim.read(dX[0], dX[1], ro, dX[2])
-    r0 = pr.y_vel - V0
-    ss = float(S @ S)
-    a = float(S @ r0) / ss if ss > 0 else 0.0
+    a = _vel_objective(pr, X0, dX, Readout(vel_off_s, vel_mean))[1]
 
     def L_of(mean, g):
-        ro = Readout(vel_off_s, vel_mean, vel_off_s + g * T, mean)
+        ro = Readout(vel_off_s, vel_mean, g * T, mean)
         _, C0 = pr.sim.read(X0[0], X0[1], ro, X0[2])
         _, Sc = pr.sim.read(dX[0], dX[1], ro, dX[2])
         return _objective(pr.y_cur - (C0 + a * Sc))
     tab = {m: np.array([L_of(m, g) for g in CUR_GRID]) for m in (False, True)}
-    pr.sim.readout = saved
     return tab, L_of
 
 
@@ -241,7 +241,8 @@ def fit_spacecraft(make_problem, split, fixed: dict | None = None):
     body (most simulators and tachometers: then the wheel's own equation is
     J_s (ĝᵢᵀω̇ + Ω̇ᵢ) = uᵢ − fᵢ and the body's momentum J ω + Σ J_s ĝᵢ (ĝᵢᵀω + Ωᵢ))? Both
     readings of the log are fitted on the nominal model (the fitting windows only); relative is
-    taken when it lowers the objective by more than ``MARGIN`` + ln N (left out, ĝᵢᵀω̇ is
+    taken when it lowers the objective (with the library's spacecraft-wide terms fitted in
+    both) by more than ``MARGIN`` + ln N (left out, ĝᵢᵀω̇ is
     fitted as a friction or an inertia error on clean data). ``make_problem(wheel_speed)``
     builds the problem; returns (problem, conventions)."""
     fixed = dict(fixed or {})
@@ -252,7 +253,10 @@ def fit_spacecraft(make_problem, split, fixed: dict | None = None):
         train, hold = split(pr.T.shape[0])
         pr.set_train(train if hold.size else None)
         probs[ws] = pr
-        L[ws] = engine.fit(pr, []).objective
+        # with the library's spacecraft-wide terms fitted (friction of every wheel, a constant
+        # torque, the gravity gradient): a large unmodelled effect must not decide the reading
+        others = [t for t in pr.candidates() if t.wheel is None and t.effect != "inertia_error"]
+        L[ws] = engine.fit(pr, others).objective
     if len(kinds) == 1:
         choice, gain = kinds[0], 0.0
     else:

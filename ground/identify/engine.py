@@ -435,6 +435,10 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
             # each other (the same columns)
             if (cand.effect in groups) or (getattr(cand, "group", False) and cand.effect in singles):
                 continue
+            # a problem may rule out combinations (one model structure per wheel)
+            compatible = getattr(problem, "compatible", None)
+            if compatible is not None and not compatible(current.terms, cand):
+                continue
             s0 = _best_start(problem, current, cand)
             f = fit(problem, current.terms + [cand], current.values + [s0], current.base)
             dbic = f.bic - current.bic

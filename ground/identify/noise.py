@@ -26,6 +26,11 @@ import math
 import numpy as np
 
 MAD_TO_SIGMA = 1.4826
+BINS = 20                # white_sigma_binned: at least this many quantile bins of the signal
+BIN_ROWS = 50            # ... and one per this many rows
+# a bin's σ above this multiple of the median bin's: the noise depends on the signal (50-row
+# bins of noise that does not scatter to about 1.5 at most)
+HETERO_RATIO = 2.0
 RATIO_MAX = 1.1          # RMS within 10 % of the floor: the structured part is < 46 % of the noise
 LAGS = 20
 # 99.9 % quantiles of χ²(k), k = 19, 20
@@ -39,6 +44,45 @@ def white_sigma(r: np.ndarray) -> float:
         return float(np.std(r))
     d2 = r[2:] - 2.0 * r[1:-1] + r[:-2]
     return MAD_TO_SIGMA * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
+
+
+def white_sigma_binned(r: np.ndarray, by: np.ndarray, bins: int | None = None) -> float:
+    """RMS noise level of ``r`` when the noise depends on another signal ``by`` (a Hall speed
+    estimate is noisier near zero speed): the rows are split into ``bins`` quantile bins of
+    |by|, the robust Δ² σ is taken in each (a sparse spike, e.g. a step, does not move it), and
+    the floor is the RMS of the rows' σ (``bins``: default one per ``BIN_ROWS`` rows, at
+    least ``BINS``: the noise can change steeply with |by|). Equal to :func:`white_sigma` for noise that does not
+    depend on ``by``; for noise that does, it is the noise's RMS, which the median over all
+    rows underestimates (measured on an independent drive simulator's speeds: kurtosis 27,
+    MAD floor 0.218 rad/s where white residuals have RMS 0.318)."""
+    r = np.asarray(r, dtype=float)
+    n = r.size
+    if bins is None:
+        bins = max(BINS, n // BIN_ROWS)
+    if n < 20 * BINS:
+        return white_sigma(r)
+    return float(np.sqrt(np.mean(row_sigmas(r, by, bins) ** 2)))
+
+
+def row_sigmas(r: np.ndarray, by: np.ndarray, bins: int | None = None) -> np.ndarray:
+    """Each row's noise σ for :func:`white_sigma_binned` (the σ of its |by| bin)."""
+    r = np.asarray(r, dtype=float)
+    n = r.size
+    if bins is None:
+        bins = max(BINS, n // BIN_ROWS)
+    if n < 20 * BINS:
+        return np.full(n, white_sigma(r))
+    d2 = r[2:] - 2.0 * r[1:-1] + r[:-2]
+    key = np.abs(np.asarray(by, dtype=float))
+    order = np.argsort(key[1:-1], kind="stable")
+    sig_d2 = np.empty(d2.size)
+    for part in np.array_split(order, bins):
+        x = d2[part]
+        sig_d2[part] = MAD_TO_SIGMA * float(np.median(np.abs(x - np.median(x)))) / math.sqrt(6.0)
+    out = np.empty(n)
+    out[1:-1] = sig_d2
+    out[0], out[-1] = sig_d2[0], sig_d2[-1]
+    return out
 
 
 def white_sigma_from_samples(x: np.ndarray) -> float:
@@ -83,13 +127,18 @@ def whiteness(r: np.ndarray, differenced: bool, lags: int = LAGS) -> dict:
 
 
 def judge(name: str, r: np.ndarray, floor: float, differenced: bool,
-          extra_structure: str | None = None) -> dict:
-    """Per-channel judgement: RMS, floor, ratio, whiteness, consistent-with-noise."""
+          extra_structure: str | None = None, row_sigma: np.ndarray | None = None) -> dict:
+    """Per-channel judgement: RMS, floor, ratio, whiteness, consistent-with-noise.
+    ``row_sigma``: each row's noise σ where it varies (the whiteness test is then on the
+    standardised residual: a few noisy rows must not decide the autocorrelations)."""
     r = np.asarray(r, dtype=float)
     rms = float(np.sqrt(np.mean(r * r))) if r.size else 0.0
     floor = float(max(floor, 1e-300))
     ratio = rms / floor
-    w = whiteness(r, differenced)
+    if row_sigma is not None and r.size:
+        w = whiteness(r / np.maximum(row_sigma, 1e-300 + 1e-12 * floor), differenced)
+    else:
+        w = whiteness(r, differenced)
     consistent = ratio <= RATIO_MAX and (w["white"] or ratio <= 1.02) and extra_structure is None
     out = {"channel": name, "rms": rms, "noise_floor": floor, "rms_over_floor": ratio,
            "structured_rms": floor * math.sqrt(max(ratio * ratio - 1.0, 0.0)),

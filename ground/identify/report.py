@@ -70,6 +70,9 @@ def effect_record(step, problem) -> dict:
     else:
         params = {t.names[0]: float(v[0])}
         unc = {t.names[0]: sd[0]}
+    if getattr(t, "loop_integral", False):
+        extra["velocity_loop"] = ("integral: the drive's velocity loop holds the speed response "
+                                  "and supplies this effect's torque, which shows in the current")
     return {"name": t.effect, "wheel": t.wheel, "parameters": params, "uncertainty": unc,
             **extra,
             "evidence": {"delta_bic": float(step.delta_bic),

@@ -45,6 +45,7 @@ from __future__ import annotations
 import numpy as np
 
 from ground.identify.engine import Term
+from ground.identify.engine import fit as engine_fit
 
 MU_EARTH = 3.986004418e14
 
@@ -459,6 +460,43 @@ class SpacecraftProblem:
         X = _window_zoh(t, np.vstack([per, np.zeros((1, per.shape[1]))]), self.edges) / self.T
         return band, X
 
+    def absorb_unresolved_inertia(self, bic_threshold: float) -> dict | None:
+        """An inertia difference below the inertia candidate's resolution floor (0.5 % of the
+        largest inertia) that the data still see (a noise-free log from another simulator,
+        whose mass properties include its wheels' transverse inertia and the like) is not an
+        effect the tool can claim, nor an unknown one: it is fitted once, on the nominal model,
+        added to the model as declared (so that it does not bias θ or hide an effect), and
+        reported under ``below_resolution``. None when it is resolved (then it is a candidate
+        like any other) or not significant."""
+        cand = [t for t in self.candidates() if t.effect == "inertia_error"]
+        if not cand:
+            return None
+        # fitted together with the library's other spacecraft-wide terms (a constant torque,
+        # the gravity gradient, friction of every wheel), so that what they explain is not
+        # taken for an inertia difference; only the inertia part is kept
+        others = [t for t in self.candidates() if t.wheel is None and t.effect != "inertia_error"]
+        f0 = engine_fit(self, others)
+        f1 = engine_fit(self, others + cand)
+        v = np.asarray(f1.values[-1], float)
+        resolved = bool(np.max(np.abs(v) / cand[0].floor) >= 1.0)
+        gain = f0.objective - f1.objective
+        n = float(f0.n.sum())
+        if resolved or not gain > bic_threshold + cand[0].k * np.log(n):
+            return None
+        from ground.identify.model import EffectSpec
+        M = np.asarray(sym_from_vector(v))
+        e = EffectSpec("inertia_error", None, {"delta_J_kg_m2": M.tolist()})
+        tb, tw = self._declared_torque(e)
+        self.b, self.bw = self.b - tb, self.bw - tw
+        self.declared.append(e)
+        self._declared_keys.add(("inertia_error", None))
+        self._minfloor = None
+        return {"name": "inertia_error", "parameters": {"delta_J_kg_m2": M.tolist()},
+                "resolution_kg_m2": float(cand[0].floor[0]), "objective_gain": float(gain),
+                "note": "an inertia difference below the resolution of the inertia_error "
+                        "candidate, seen by a log with (nearly) no noise: taken into the model "
+                        "as declared, not reported as an effect"}
+
     def _declared_torque(self, e):
         A3, AW, names = self._columns(e.name, e.wheel)
         v = _effect_vector(e.name, e.parameters, self, e.wheel)
@@ -594,6 +632,10 @@ class SpacecraftProblem:
                 t.floor = np.full(t.k, 5e-3 * float(np.max(np.abs(self.J))))
             elif t.effect == "axis_misalignment":
                 t.floor = np.full(t.k, 1.7e-3)
+            elif t.effect == "gravity_gradient":
+                # the field's own scale is 1; a scale below 2 % of it is a rounding of whatever
+                # else the log holds (a noise-free log resolves any torque), not the field
+                t.floor = np.full(t.k, 0.02)
         declared = getattr(self, "_declared_keys", set())
         return [t for t in c if t.key not in declared]
 

@@ -34,8 +34,8 @@ SUBSTEPS = 4
 PAD = 3                    # periods the model runs past the log's end (see WheelModelSim)
 LATTICE_SAMPLES = 8000     # the lattice scan looks at the first samples only (plenty)
 # parameter vector layout of the kernel
-P_COULOMB, P_VISCOUS, P_DEADBAND, P_DELAY, P_FILTER, P_SCALE, P_QUANT = range(7)
-N_P = 7
+P_COULOMB, P_VISCOUS, P_DEADBAND, P_DELAY, P_FILTER, P_SCALE, P_QUANT, P_LOOP = range(8)
+N_P = 8
 P_INDEX = {
     ("coulomb_friction", "torque_Nm"): P_COULOMB,
     ("viscous_friction", "coefficient_Nm_s_per_rad"): P_VISCOUS,
@@ -45,7 +45,18 @@ P_INDEX = {
     ("torque_scale", "scale"): P_SCALE,
     ("speed_quantization", "step_rad_s"): P_QUANT,
 }
-OFF = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+OFF = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+# the effects offered under a loop with integral action too. Not torque_scale: there it only
+# scales the reported current, which a current sensor's gain error does as well
+LOOP_SENSITIVE = ("coulomb_friction", "viscous_friction")
+REVERSAL_MIN = 0.05     # share of rows of each speed sign for a Coulomb under integral action
+# P_LOOP (velocity mode, not an effect): 1 = the drive's velocity loop has integral action
+# that holds the speed response to the command at the nominal first order whatever the
+# friction and torque constant: friction and a torque scale then show in the current only,
+# i = (J (c − ω_h)/τ_v + τ_c sign(Ω) + b Ω) / (scale·K_t). 0 = the P loop above, where
+# they show as a speed offset too. A clean log cannot tell them apart (both are the
+# nominal model), so the kind is chosen with the effect that needs it (each friction and
+# scale candidate comes in both kinds) and reported as the ``velocity_loop`` convention.
 
 
 @kernel
@@ -103,6 +114,7 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
     tf = p[4]
     sc = p[5]
     q = p[6]
+    li = p[7]
     om = omega0
     y = omega0
     cur = 0.0
@@ -129,10 +141,20 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                 wh0 = om if q <= 0.0 else q * math.floor(om / q + 0.5)
                 cur_start[k * substeps + j] = J * (cbar - wh0) / (Kt * tau_v)
                 s = 1.0 if om > 0.0 else (-1.0 if om < 0.0 else 0.0)
-                A = sc * cbar / tau_v - tau_c * s / J
-                om_new = A / B + (om - A / B) * eB
-                wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
-                cur = J * (cbar - wh) / (Kt * tau_v)
+                if li > 0.0:
+                    # integral action: the nominal first-order speed response; the loop
+                    # supplies what friction takes, through the true torque constant
+                    om_new = cbar + (om - cbar) * math.exp(-h / tau_v)
+                    wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
+                    s1 = 1.0 if om_new > 0.0 else (-1.0 if om_new < 0.0 else 0.0)
+                    cur = (J * (cbar - wh) / tau_v + tau_c * s1 + b * om_new) / (sc * Kt)
+                    cur_start[k * substeps + j] = (J * (cbar - wh0) / tau_v + tau_c * s
+                                                   + b * om) / (sc * Kt)
+                else:
+                    A = sc * cbar / tau_v - tau_c * s / J
+                    om_new = A / B + (om - A / B) * eB
+                    wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
+                    cur = J * (cbar - wh) / (Kt * tau_v)
             else:
                 if cbar > w:
                     cur = cbar - w
@@ -361,6 +383,8 @@ class WheelProblem:
         for t, v in zip(terms, values):
             for name, x in zip(t.names, v):
                 p[P_INDEX[(t.effect, name)]] = x
+            if getattr(t, "loop_integral", False):
+                p[P_LOOP] = 1.0
         # the log's alignment (a signed shift of the command column against the measured
         # ones, common to the log) comes on top of any transport delay
         p[P_DELAY] += self.align_s
@@ -381,7 +405,13 @@ class WheelProblem:
                 if q > 0:
                     note = (f"reported speeds sit on a lattice of step {q:.4g} rad/s, above "
                             "the noise")
-            floor = noise.white_sigma(r)
+            # the noise may depend on the speed (a Hall estimate near zero speed): the floor is
+            # the RMS of the Δ² noise taken in bins of |Ω|
+            rs = noise.row_sigmas(r, self.y_vel[: r.size])
+            if float(np.max(rs)) > noise.HETERO_RATIO * float(np.median(rs)):
+                floor = float(np.sqrt(np.mean(rs * rs)))
+            else:           # the noise does not depend on the speed: one σ for every row
+                floor, rs = noise.white_sigma(r), None
             # a quantised speed (found or declared) carries rounding noise of variance q²/12 on
             # top of the measurement noise (issue 9, item 9); in velocity mode the drive's loop
             # sees the same rounding, so the current carries it times the loop gain
@@ -391,7 +421,10 @@ class WheelProblem:
             elif q > 0 and self.mode == "velocity":
                 kq = self.sim.J / (self.sim.Kt * self.sim.tau_v) * q
                 floor = math.sqrt(kq * kq / 12.0 + floor * floor)
-            out.append(noise.judge(ch, r, floor, differenced=False, extra_structure=note))
+            if q > 0 and rs is not None:
+                rs = np.sqrt(rs * rs + (floor * floor - float(np.mean(rs * rs))))
+            out.append(noise.judge(ch, r, floor, differenced=False, extra_structure=note,
+                                   row_sigma=rs))
         return out
 
     def _lattice(self):
@@ -473,8 +506,30 @@ class WheelProblem:
         for t in c:
             t.off = one(OFF[P_INDEX[(t.effect, t.names[0])]])
             t.floor = one(floors[t.effect]) if t.effect in floors else None
+        if self.mode == "velocity":
+            # the same friction and scale terms under a velocity loop with integral action
+            # (see P_LOOP): the selection takes the kind that fits
+            # (a Coulomb there is a constant current offset unless the wheel reverses: then it
+            # cannot be told from a current sensor's offset, and is not offered)
+            sg = np.sign(self.y_vel)
+            reverses = min(float(np.mean(sg > 0)), float(np.mean(sg < 0))) >= REVERSAL_MIN
+            for t in [t for t in c if t.effect in LOOP_SENSITIVE
+                      and (reverses or t.effect != "coulomb_friction")]:
+                ti = Term(t.effect, t.wheel, t.names, t.init, t.scale, t.lower, t.upper,
+                          t.smooth, t.regressor_name)
+                ti.off, ti.floor, ti.loop_integral = t.off, t.floor, True
+                c.append(ti)
         self._cands = [t for t in c if t.effect not in declared]
         return self._cands
+
+    def compatible(self, terms, cand) -> bool:
+        """One velocity-loop kind per wheel: a friction term under integral action does not go
+        with one under the P loop (see P_LOOP)."""
+        if cand.effect not in LOOP_SENSITIVE:
+            return True
+        kind = bool(getattr(cand, "loop_integral", False))
+        return all(bool(getattr(t, "loop_integral", False)) == kind
+                   for t in terms if t.effect in LOOP_SENSITIVE)
 
     def regressor(self, term, base, terms, values):
         """(label, x) to plot the residual against: the picture that shows why this effect."""

@@ -17,18 +17,11 @@ pytestmark = pytest.mark.foreign
 
 # case -> why it is still wrong (measured; see docs/guide/identification.md)
 STILL_WRONG = {
-    "w1_coulomb_w2": "Coulomb on wheel 2 not selected; speed channels of every wheel 1.5x their floor (unexplained)",
-    "w2_deadband": "deadband found, plus transport_delay and speed_filter on every wheel",
-    "w3_delay": "80 ms delay taken as speed_filter/torque_scale (the lag is outside the convention range, the selection misses it)",
-    "w4_viscous_w4": "viscous found alone; clean wheels' speed channels 1.3-1.7x floor, flagged unexplained",
-    "w5_clean": "speed channels 1.4x their floor on every wheel (flagged unexplained)",
-    "w6_scale_w1": "torque_scale found alone; clean wheels' speed channels flagged unexplained",
-    "w8_coulomb_delay": "Coulomb on wheel 3 not selected (torque_scale instead)",
-    "b1_wheel_friction": "an extra viscous_friction on wheel 4 beside its Coulomb",
-    "s1_gravity_gradient": "gravity_gradient not selected (flags position_body)",
-    "s2_constant_torque": "constant_torque fits exactly but fails the gain rule once the wheel rows are exact (relative wheel speed)",
-    "s3_clean": "noise-free log: omega_dot / omega x dJ omega left at 1e-4 of J, flagged",
-    "o1_wheel_imbalance": "rate-noise estimate 4.6e-5 rad/s (the aliased imbalance counted as noise; truth 1e-6)",
+    "w2_deadband": "deadband found on every wheel, with a transport_delay and a speed_filter beside it",
+    "w6_scale_w1": "torque_scale found alone; clean wheel 2's speed flagged (1.1x its floor)",
+    "w8_coulomb_delay": "delay and Coulomb on wheel 3 right, with a torque_scale 1.06 beside them",
+    "b1_wheel_friction": "an extra viscous_friction of 9e-9 N·m·s/rad on wheel 4 beside its Coulomb",
+    "o1_wheel_imbalance": "rate-noise estimate 4.6e-5 rad/s: the aliased imbalance counted as noise",
     "o5_wheel_ood": "torque_scale offered on wheel 2 for the speed-dependent droop",
 }
 

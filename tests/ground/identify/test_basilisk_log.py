@@ -1,12 +1,12 @@
 """`groundsim identify` on logs another simulator wrote: Basilisk 2.12.1 (data/README.md says
 how they were made), read in Basilisk's names and units through a column map.
 
-- Wheels far from zero speed: Basilisk's Coulomb friction (5e-4 N·m) found on every wheel within
-  0.1 %, no other effect, health within 1e-3. What is left (noise-free data: the floor is 1e-6 of
-  the signal) follows ω̇: about 1e-4 kg·m² on the diagonal, 0.02–0.03 % of J, below the inertia
-  candidate's resolution floor (0.5 % of J), and the health stays flagged unreliable. (Its
-  cause: Basilisk's wheel equation J_s(Ω̇ + ĝᵀω̇) = u_s − friction has the coupling the paper's
-  J_RW Ω̇ = −τ leaves out; the wheel rows' residual is J_s ĝᵀω̇, see the README.)
+- Wheels far from zero speed: the wheel speed is read as relative to the body (Basilisk's
+  wheel equation J_s(Ω̇ + ĝᵀω̇) = u_s − friction: a convention, fitted), Basilisk's Coulomb
+  friction (5e-4 N·m) found on every wheel within 0.1 %, no other effect, health within 1e-3.
+  What is left (noise-free data: the floor is 1e-6 of the signal) is an inertia-like residual
+  (ω̇ or ω × ΔJ ω) with coefficients far below the inertia candidate's resolution floor (0.5 %
+  of J), and the health stays flagged unreliable.
 - Wheel 3 passing through zero: Coulomb found on every wheel within 2 %, and what is left traced
   first to wheel 3 at rest or near zero speed (Basilisk's friction near zero is its own: linear
   below omegaLimitCycle), explaining most of the structured residual.
@@ -43,7 +43,11 @@ def test_basilisk_friction_far_from_zero_found_on_every_wheel(tmp_path):
         assert abs(c - COULOMB_NM) < 1e-3 * COULOMB_NM, (w, c)
     np.testing.assert_allclose(r["health"], 1.0, atol=1e-3)
     assert r["alignment"]["shift_s"] == 0.0
-    assert r["unexplained"] and r["unexplained"][0]["evidence"]["signal"] == "omega_dot"
+    # Basilisk's Omega is relative to the body: a convention, fitted (the ĝᵀω̇ coupling)
+    assert r["conventions"]["wheel_speed"]["value"] == "relative"
+    # what is left is an inertia-like residual far below the candidate's resolution
+    assert r["unexplained"] and r["unexplained"][0]["evidence"]["signal"] in (
+        "omega_dot", "omega_cross_dJ_omega")
     assert max(abs(c) for c in r["unexplained"][0]["evidence"]["coefficients"]) < 1e-3   # kg m^2
 
 
