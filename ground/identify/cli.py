@@ -48,6 +48,9 @@ HOLDOUT_FRACTION = 0.25
 # being taken for one
 ALIGN_MARGIN = 15.0
 DIAGNOSE_SAMPLES = 16000
+# a discovered effect explains its residual when the held-out error after it is within this
+# multiple of the floor
+DISCOVERED_FLOOR_MAX = 1.3
 
 
 def _split(n: int) -> int:
@@ -189,6 +192,12 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     for w in range(1, log.n_wheels + 1):
         screen = screens[w - 1]
         sel = engine.select(screen, **opts)
+        disc = _discovery_candidates(screen, sel, dt)
+        if disc:
+            # an unknown effect whose signature a term can take: offered beside the library
+            # and the selection run again (the library's terms compete with it)
+            screen._cands = list(screen.candidates()) + disc
+            sel = engine.select(screen, **opts)
         lat = screen._lattice()
         train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat)
         full = WheelProblem(log, w, cfg, list(cfg.effects), lattice=lat)
@@ -237,6 +246,25 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
             rec["explains_all"] = not ent
             if ent:
                 rec["remainder"] = "a structured residual remains on this wheel: see unexplained"
+            floors = {j_["channel"]: j_["noise_floor"] for j_ in js}
+            rec["evidence"]["held_out_after_over_floor"] = max(
+                a / floors[ch] for ch, a in zip(full.channels, rms_a))
+            if getattr(step.term, "discovered", False):
+                _describe_discovered(rec, cfg, step.term)
+                left = rec["evidence"]["held_out_after_over_floor"]
+                if left > DISCOVERED_FLOOR_MAX:
+                    # modelled in part: the entry that asked for it stays, saying what is left
+                    rec["explains_all"] = False
+                    ch_left = full.channels[int(np.argmax(
+                        np.array(rms_a) / np.array([floors[c] for c in full.channels])))]
+                    unexplained.append({
+                        "signature": rec["signature"], "wheel": w, "channel": ch_left,
+                        "rms": floors[ch_left] * math.sqrt(max(left * left - 1.0, 0.0)),
+                        "evidence": {"signal": "discovered_in_part", "modelled_as": rec["name"],
+                                     "held_out_after_over_floor": left,
+                                     "note": f"modelled as {rec['name']}, the held-out residual "
+                                             f"is still {left:.3g}× its floor "
+                                             f"(> {DISCOVERED_FLOOR_MAX}): not all of it"}})
             effects.append(rec)
             ratio = np.array(rms_a) / np.maximum(np.array(rms_b), 1e-300)
             c = int(np.argmin(ratio))
@@ -256,6 +284,55 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
               "error_after": {"overall": overall(after), "per_wheel": after},
               "stop_reason": "; ".join(stops), "candidates_last_round": tried}
     return result, plots
+
+
+def _discovery_candidates(screen, sel, dt) -> list:
+    """The discovered terms a wheel's structured residual asks for (its ``unexplained``
+    signals on the screening fit), or []."""
+    from ground.identify import diagnose
+    js = screen.judge(sel.final)
+    if all(j["consistent_with_noise"] for j in js):
+        return []
+    groups = screen.diagnostic_groups()
+    signals = {}
+    # the residual of the nominal model and of the selection's, each channel, and the speed
+    # residual's rate (a torque error shows there as itself, not integrated)
+    for f in (sel.baseline, sel.final):
+        for ch, r, j in zip(screen.channels, f.residuals, screen.judge(f)):
+            if j["consistent_with_noise"]:
+                continue
+            for e in diagnose.diagnose(ch, r, j["noise_floor"], groups, True, dt):
+                signals.setdefault(f"{ch}:{e['evidence']['signal']}", e["signature"])
+            if ch == "velocity_rad_s":
+                rate = np.concatenate([[0.0], np.diff(r) / np.diff(screen.t)])
+                sig = math.sqrt(2.0) * j["noise_floor"] / dt
+                for e in diagnose.diagnose("velocity_rate_rad_s2", rate, sig, groups, False, dt):
+                    signals.setdefault(f"velocity_rate_rad_s2:{e['evidence']['signal']}",
+                                       e["signature"])
+    return screen.discovered_candidates(signals)
+
+
+def _describe_discovered(rec, cfg, step_term) -> None:
+    """Physical parameters and units of a discovered wheel term (in place)."""
+    rec["discovered"] = True
+    p = rec["parameters"]
+    rec["signature"] = getattr(step_term, "signature", "")
+    if rec["name"] == "discovered_torque_current_speed":
+        beta = float(p["coefficient_Nm_per_A_rad_s"])
+        kt = float(cfg.torque_constant_Nm_per_A)
+        rec["form"] = "motor torque K_t·I + β·I·|Ω| = K_t·I·(1 − |Ω|/speed_rad_s)"
+        p["speed_rad_s"] = -kt / beta if beta != 0 else float("inf")
+        rec["meaning"] = ("the torque per ampere changes with speed (a back-EMF-like droop when "
+                          "speed_rad_s > 0)")
+        rec["units"] = {"coefficient_Nm_per_A_rad_s": "N·m/(A·rad/s)", "speed_rad_s": "rad/s"}
+    elif rec["name"] == "discovered_current_offset":
+        rec["form"] = "reported current = I + offset_A (the drive's torque follows I)"
+        rec["meaning"] = "a current-sensor offset"
+        rec["units"] = {"offset_A": "A"}
+    elif rec["name"] == "discovered_quadratic_drag":
+        rec["form"] = "drag torque coefficient·Ω·|Ω|"
+        rec["meaning"] = "a drag growing with the square of the speed (aerodynamic-like)"
+        rec["units"] = {"coefficient_Nm_s2_per_rad2": "N·m·s²/rad²"}
 
 
 def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
@@ -419,7 +496,9 @@ def identify(log_path, model_path, out=None, screen_samples=8000, window_s=1.0, 
     result["log"], result["model"] = str(log_path), str(model_path)
     if columns is not None:
         result["columns"] = str(columns)
-    text = dump_yaml(model_with_effects(model, result["effects"]))
+    # (a discovered term has no name in the effect table: it is reported, not written back)
+    text = dump_yaml(model_with_effects(model, [e for e in result["effects"]
+                                                if not e.get("discovered")]))
     if out is not None:
         report.write_outputs(Path(out), result, text, plots)
     return result

@@ -121,11 +121,19 @@ def fit_wheel(problems, fixed: dict | None = None) -> dict:
     pen = MARGIN + math.log(max(n_tot, 2))
     out = {}
 
-    def total(mean, g):
-        return sum(s["L"](mean, g) for s in scans)
+    # a wheel whose own best speed offset lies outside what a convention can be carries a lag
+    # of its own (a delay, a filter): it does not vote on the log's convention
+    lo, hi = VEL_CONVENTION_RANGE
+    own = [min((_refine_min(VEL_GRID, s["vel"][m], lambda x, s=s, m=m: s["L"](m, x))
+                for m in (False, True)), key=lambda g, s=s: min(s["L"](False, g), s["L"](True, g)))
+           for s in scans]
+    voters = [s for s, g in zip(scans, own) if lo <= g <= hi] or scans
+
+    def total(mean, g, among=None):
+        return sum(s["L"](mean, g) for s in (voters if among is None else among))
 
     def best(mean):
-        curve = sum(s["vel"][mean] for s in scans)
+        curve = sum(s["vel"][mean] for s in voters)
         g = _refine_min(VEL_GRID, curve, lambda x: total(mean, x))
         return g, total(mean, g)
     L_def = total(False, 0.0)
@@ -161,7 +169,10 @@ def fit_wheel(problems, fixed: dict | None = None) -> dict:
     # the current: its own offset on the same time axis (the command's), scanned at the speed
     # readout the log shows; where the speed's lag is left to the effects, the current's
     # convention is its offset from that lag (the effect will move both columns)
-    cur = [_scan_current(pr, g_seen * T, mean_seen) for pr in problems]
+    cur_all = [_scan_current(pr, g_seen * T, mean_seen) for pr in problems]
+    # (the wheels whose own speed offset is the log's: one with a lag of its own would pull
+    # the current's convention to its lag)
+    cur = [c for c, g in zip(cur_all, own) if abs(g - g_seen) <= 0.25] or cur_all
 
     def ctotal(mean, g):
         return sum(f(mean, g) for _, f in cur)
@@ -182,8 +193,8 @@ def fit_wheel(problems, fixed: dict | None = None) -> dict:
     if "current_alignment_periods" in fixed:
         g_c = float(fixed["current_alignment_periods"]) + lag
         Lc = ctotal(mean_c, g_c)
-    # the default: the current taken where the speed is (both columns at the row's time)
-    Ld = ctotal(False, g_seen)
+    # the default: the current taken where the speed is taken (both columns in the same row)
+    Ld = ctotal(False, g_v)
     gain_c = Ld - Lc
     used_c = ("current_alignment_periods" in fixed or "current_sample" in fixed) or gain_c > pen
     cur_abs = (g_c - lag) if used_c else g_v

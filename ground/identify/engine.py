@@ -404,6 +404,37 @@ def _noise_cost(problem, f: Fit) -> float:
     return float(np.sum(_weights(problem, f) * np.minimum(rss_floor, f.rss)))
 
 
+def _prune(problem, current: Fit, steps: list, bic_threshold: float, z_min: float):
+    """Backward pass: a chosen term whose value, refitted with the terms chosen after it, has
+    fallen below its resolution floor is dropped, and one that lost its significance is
+    dropped when the fit without it is not worse by more than ``bic_threshold`` (a greedy step
+    can take a term that a later, better one explains: a torque scale for a torque that
+    changes with speed)."""
+    pruned = []
+    changed = True
+    while changed and len(current.terms) > 1:
+        changed = False
+        for i, t in enumerate(current.terms):
+            v, c = current.values[i], current.cov[i]
+            off = getattr(t, "off", np.zeros(t.k))
+            floor = getattr(t, "floor", None)
+            resolved = floor is None or bool(np.max(np.abs(v - off) / floor) >= 1.0)
+            if resolved and wald_z(v - off, c) > z_min:
+                continue
+            terms = current.terms[:i] + current.terms[i + 1:]
+            vals = current.values[:i] + current.values[i + 1:]
+            f = fit(problem, terms, vals, current.base)
+            # below its resolution floor a value is not told from the discretisation of
+            # whatever made the log (the forward step would not have taken it): dropped
+            if not resolved or f.bic - current.bic < bic_threshold:
+                current = f
+                steps = [s for s in steps if s.term is not t]
+                pruned.append(t.label)
+                changed = True
+                break
+    return current, steps, pruned
+
+
 def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
            min_gain: float = 0.05, max_effects: int = 4) -> Selection:
     """Greedy forward selection (see the module docstring)."""
@@ -468,6 +499,9 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
         current = best.fit
     else:
         reason = f"stopped at max_effects={max_effects}"
+    current, steps, pruned = _prune(problem, current, steps, bic_threshold, z_min)
+    if pruned:
+        reason += "; dropped after the later terms were added: " + ", ".join(pruned)
     sel = Selection(baseline, current, steps, white0, is_white(current.residuals), reason)
     sel.last_tried = locals().get("last_tried", [])
     return sel

@@ -35,7 +35,9 @@ PAD = 3                    # periods the model runs past the log's end (see Whee
 LATTICE_SAMPLES = 8000     # the lattice scan looks at the first samples only (plenty)
 # parameter vector layout of the kernel
 P_COULOMB, P_VISCOUS, P_DEADBAND, P_DELAY, P_FILTER, P_SCALE, P_QUANT, P_LOOP = range(8)
-N_P = 8
+# discovered terms (not in the effect table: offered when a residual's signature asks for them)
+P_TORQUE_I_OMEGA, P_CURRENT_OFFSET, P_DRAG2 = range(8, 11)
+N_P = 11
 P_INDEX = {
     ("coulomb_friction", "torque_Nm"): P_COULOMB,
     ("viscous_friction", "coefficient_Nm_s_per_rad"): P_VISCOUS,
@@ -45,7 +47,12 @@ P_INDEX = {
     ("torque_scale", "scale"): P_SCALE,
     ("speed_quantization", "step_rad_s"): P_QUANT,
 }
-OFF = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+OFF = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+DISCOVERED_INDEX = {
+    ("discovered_torque_current_speed", "coefficient_Nm_per_A_rad_s"): P_TORQUE_I_OMEGA,
+    ("discovered_current_offset", "offset_A"): P_CURRENT_OFFSET,
+    ("discovered_quadratic_drag", "coefficient_Nm_s2_per_rad2"): P_DRAG2,
+}
 # the effects offered under a loop with integral action too. Not torque_scale: there it only
 # scales the reported current, which a current sensor's gain error does as well
 LOOP_SENSITIVE = ("coulomb_friction", "viscous_friction")
@@ -115,6 +122,9 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
     sc = p[5]
     q = p[6]
     li = p[7]
+    kiw = p[8]
+    ioff = p[9]
+    kd2 = p[10]
     om = omega0
     y = omega0
     cur = 0.0
@@ -139,7 +149,7 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
             if current_mode == 0:
                 # P velocity loop: i = J (c − ω_h) / (K_t τ_v), J Ω̇ = scale K_t i − τ_f
                 wh0 = om if q <= 0.0 else q * math.floor(om / q + 0.5)
-                cur_start[k * substeps + j] = J * (cbar - wh0) / (Kt * tau_v)
+                cur_start[k * substeps + j] = J * (cbar - wh0) / (Kt * tau_v) + ioff
                 s = 1.0 if om > 0.0 else (-1.0 if om < 0.0 else 0.0)
                 if li > 0.0:
                     # integral action: the nominal first-order speed response; the loop
@@ -149,9 +159,9 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                     s1 = 1.0 if om_new > 0.0 else (-1.0 if om_new < 0.0 else 0.0)
                     cur = (J * (cbar - wh) / tau_v + tau_c * s1 + b * om_new) / (sc * Kt)
                     cur_start[k * substeps + j] = (J * (cbar - wh0) / tau_v + tau_c * s
-                                                   + b * om) / (sc * Kt)
+                                                   + b * om) / (sc * Kt) + ioff
                 else:
-                    A = sc * cbar / tau_v - tau_c * s / J
+                    A = sc * cbar / tau_v - (tau_c * s + kd2 * om * abs(om)) / J
                     om_new = A / B + (om - A / B) * eB
                     wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
                     cur = J * (cbar - wh) / (Kt * tau_v)
@@ -162,8 +172,10 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                     cur = cbar + w
                 else:
                     cur = 0.0
-                cur_start[k * substeps + j] = cur
-                T = sc * Kt * cur
+                cur_start[k * substeps + j] = cur + ioff
+                # discovered torque terms: a torque ∝ I·|Ω| (a droop or rise of the torque
+                # constant with speed) and a quadratic drag, held over the substep
+                T = sc * Kt * cur + kiw * cur * abs(om) - kd2 * om * abs(om)
                 om_new = _current_mode_step(om, T, tau_c, b, J, h)
             hn = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
             if tf > 0.0:
@@ -175,11 +187,11 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
             hprev = hn
             om = om_new
             vel_sub[k * substeps + j + 1] = y
-            cur_sub[k * substeps + j] = cur
+            cur_sub[k * substeps + j] = cur + ioff
             if k == 0 and j == 0:
-                cur_out[0] = cur
+                cur_out[0] = cur + ioff
         vel_out[k + 1] = y
-        cur_out[k + 1] = cur
+        cur_out[k + 1] = cur + ioff
 
 
 class Readout:
@@ -382,7 +394,8 @@ class WheelProblem:
         p = self.p0.copy()
         for t, v in zip(terms, values):
             for name, x in zip(t.names, v):
-                p[P_INDEX[(t.effect, name)]] = x
+                p[P_INDEX.get((t.effect, name)) if (t.effect, name) in P_INDEX
+                  else DISCOVERED_INDEX[(t.effect, name)]] = x
             if getattr(t, "loop_integral", False):
                 p[P_LOOP] = 1.0
         # the log's alignment (a signed shift of the command column against the measured
@@ -521,6 +534,37 @@ class WheelProblem:
                 c.append(ti)
         self._cands = [t for t in c if t.effect not in declared]
         return self._cands
+
+    def discovered_candidates(self, signals: dict) -> list[Term]:
+        """Terms beyond the effect table, offered when this wheel's ``unexplained`` entries
+        follow their signature (DESIGN §7: an unknown effect is modelled, added and measured):
+        the current's constant → a current-sensor offset; I·|Ω| on the speed (current mode) →
+        a torque ∝ I·|Ω|; Ω·|Ω| on the speed → a quadratic drag."""
+        one = lambda x: np.array([float(x)])   # noqa: E731
+        out = []
+        if "current_A:constant" in signals:
+            out.append(Term("discovered_current_offset", self.wheel, ("offset_A",),
+                            [one(0.0)], one(1e-3), one(-10.0), one(10.0),
+                            regressor_name="command"))
+        if ({"velocity_rad_s:I_absOmega", "velocity_rate_rad_s2:I_absOmega"} & set(signals)
+                and self.mode == "current"):
+            out.append(Term("discovered_torque_current_speed", self.wheel,
+                            ("coefficient_Nm_per_A_rad_s",), [one(0.0)], one(1e-6),
+                            one(-1.0), one(1.0), regressor_name="velocity_rad_s"))
+        if {"velocity_rad_s:Omega_absOmega", "velocity_rate_rad_s2:Omega_absOmega"} & set(signals):
+            out.append(Term("discovered_quadratic_drag", self.wheel,
+                            ("coefficient_Nm_s2_per_rad2",), [one(0.0)], one(1e-9),
+                            one(-1.0), one(1.0), regressor_name="velocity_rad_s"))
+        keys = {"discovered_current_offset": ["current_A:constant"],
+                "discovered_torque_current_speed": ["velocity_rad_s:I_absOmega",
+                                                    "velocity_rate_rad_s2:I_absOmega"],
+                "discovered_quadratic_drag": ["velocity_rad_s:Omega_absOmega",
+                                              "velocity_rate_rad_s2:Omega_absOmega"]}
+        for t in out:
+            t.off, t.floor, t.discovered = one(0.0), None, True
+            # the unexplained entry's words that asked for it
+            t.signature = next(signals[k] for k in keys[t.effect] if k in signals)
+        return out
 
     def compatible(self, terms, cand) -> bool:
         """One velocity-loop kind per wheel: a friction term under integral action does not go

@@ -11,9 +11,11 @@ judged by the rules of the archives' README:
   the held-out error at least halved (errors in units of the noise floor, per wheel or over
   the body axes; halved is judged on the part above the floor, √(e² − 1));
 - an effect it has no name for (or cannot name at the log's sample rate): an ``unexplained``
-  entry with a non-empty signature, on the affected wheel where the effect is a wheel's, and no
-  vocabulary effect offered as the whole explanation; where the tool models it (a discovered
-  effect), the held-out error after within 1.3 × the floor;
+  entry with a non-empty signature, or a discovered effect, on the affected wheel where the
+  effect is a wheel's, and no vocabulary effect offered as the whole explanation; where the
+  tool models it (a discovered effect), the held-out error after within 1.3 × the floor;
+- stricter than the README: a vocabulary effect the truth does not have (an extra one, on any
+  wheel) makes the case wrong;
 - clean data, and clean wheels: no effect and no ``unexplained`` entry;
 - spacecraft level: every health within 0.05 of the truth, or flagged;
 - where the truth gives the measurement noise, the floor's noise estimate within 25 % of it.
@@ -204,6 +206,8 @@ def judge(case: Path, r: dict) -> dict:
         imb = te["name"] == "wheel_imbalance"
         hit = [u for u in unexpl if u.get("signature")
                and (imb or te["wheel"] is None or u.get("wheel") == te["wheel"])]
+        # or modelled: a discovered effect on that wheel (judged against the floor below)
+        hit += [e for e in discovered if te["wheel"] is None or e.get("wheel") == te["wheel"]]
         if not hit:
             reasons.append(f"{te['name']}" + (f"[w{te['wheel']}]" if te["wheel"] else "")
                            + " not flagged")

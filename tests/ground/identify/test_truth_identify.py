@@ -85,16 +85,20 @@ OUTSIDE_WHEEL = [
                          ids=["current_sensor_offset", "torque_ripple_2x", "bearing_drag_1.5"])
 def test_wheel_effects_outside_vocabulary(tmp_path, mode, truth, wheel, words, capsys):
     r = _wheel(tmp_path, mode, {wheel: truth})
-    ent = [e for e in r["unexplained"] if e["wheel"] == wheel]
-    assert ent, "no unexplained entry"
+    # flagged in `unexplained`, or modelled: a discovered effect on that wheel, from the entry
+    # that named it, whose held-out residual then sits within 1.3x its floor
+    disc = [e for e in r["effects"] if e.get("discovered") and e["wheel"] == wheel
+            and e["evidence"]["held_out_after_over_floor"] <= 1.3]
+    ent = [e for e in r["unexplained"] if e["wheel"] == wheel] + disc
+    assert ent, "no unexplained entry and no discovered effect"
     assert any(words in e["signature"] for e in ent), [e["signature"] for e in ent]
     assert all(e["wheel"] == wheel for e in r["unexplained"])
     # no vocabulary effect offered as the whole answer
-    assert all(not e["explains_all"] for e in r["effects"])
+    assert all(not e["explains_all"] for e in r["effects"] if not e.get("discovered"))
     with capsys.disabled():
         print(f"\n  outside {truth} wheel {wheel}: effects "
               f"{[(e['name'], e['parameters']) for e in r['effects']]}, unexplained "
-              f"{[(e['channel'], e['signature'][:40], round(e['rms'], 5)) for e in ent[:3]]}")
+              f"{[(e.get('channel', e.get('name')), e['signature'][:40], round(e.get('rms', e['evidence'].get('held_out_after_over_floor', 0.0)), 5)) for e in ent[:3]]}")
 
 
 def _sc(tmp_path, **kw):
