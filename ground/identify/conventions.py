@@ -31,11 +31,12 @@ from ground.identify import engine
 from ground.identify.wheel import Readout
 
 MARGIN = 25.0
-VEL_GRID = np.arange(-2.5, 1.5001, 0.05)        # periods
+SCAN_ROWS = 4000            # rows the scans look at (200 s at 20 Hz: the evidence is overwhelming)
+VEL_GRID = np.arange(-2.5, 1.5001, 0.1)         # periods
 # periods, on the command's time axis (a lag the speed shows too is added at the scan); with
 # points just after each row (a current that already reflects its own row's command is the
 # current just after the command)
-CUR_GRID = np.unique(np.round(np.concatenate([np.arange(-2.5, 2.0001, 0.05),
+CUR_GRID = np.unique(np.round(np.concatenate([np.arange(-2.5, 2.0001, 0.1),
                                               np.arange(-2, 3) + 0.005]), 6))
 VEL_CONVENTION_RANGE = (-0.5, 1.5)              # periods: what a convention may be
 
@@ -56,10 +57,11 @@ def _trajectories(pr, base):
 
 
 def _vel_objective(pr, X0, dX, ro):
-    """Speed channel's objective at readout ``ro`` (initial speed refitted linearly)."""
-    V0, _ = pr.sim.read(X0[0], X0[1], ro, X0[2])
-    S, _ = pr.sim.read(dX[0], dX[1], ro, dX[2])
-    r0 = pr.y_vel - V0
+    """Speed channel's objective at readout ``ro`` (initial speed refitted linearly), on the
+    first ``SCAN_ROWS`` rows."""
+    V0, _ = pr.sim.read(X0[0], X0[1], ro, X0[2], rows=SCAN_ROWS, need=(True, False))
+    S, _ = pr.sim.read(dX[0], dX[1], ro, dX[2], rows=SCAN_ROWS, need=(True, False))
+    r0 = pr.y_vel[: V0.size] - V0
     ss = float(S @ S)
     a = float(S @ r0) / ss if ss > 0 else 0.0
     return _objective(r0 - a * S), a
@@ -79,10 +81,10 @@ def _scan_wheel(pr):
 
     def L_of(mean, g):
         return _vel_objective(pr, X0, dX, Readout(g * T, mean))[0]
-    return {"vel": vel_tab, "n": pr.y_vel.size, "L": L_of}
+    return {"vel": vel_tab, "n": min(pr.y_vel.size, SCAN_ROWS), "L": L_of}
 
 
-def _golden(f, a, b, iters=24):
+def _golden(f, a, b, iters=16):
     g = (math.sqrt(5.0) - 1.0) / 2.0
     c, d = b - g * (b - a), a + g * (b - a)
     fc, fd = f(c), f(d)
@@ -229,9 +231,9 @@ def _scan_current(pr, vel_off_s, vel_mean):
 
     def L_of(mean, g):
         ro = Readout(vel_off_s, vel_mean, g * T, mean)
-        _, C0 = pr.sim.read(X0[0], X0[1], ro, X0[2])
-        _, Sc = pr.sim.read(dX[0], dX[1], ro, dX[2])
-        return _objective(pr.y_cur - (C0 + a * Sc))
+        _, C0 = pr.sim.read(X0[0], X0[1], ro, X0[2], rows=SCAN_ROWS, need=(False, True))
+        _, Sc = pr.sim.read(dX[0], dX[1], ro, dX[2], rows=SCAN_ROWS, need=(False, True))
+        return _objective(pr.y_cur[: C0.size] - (C0 + a * Sc))
     tab = {m: np.array([L_of(m, g) for g in CUR_GRID]) for m in (False, True)}
     return tab, L_of
 

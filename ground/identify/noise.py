@@ -31,6 +31,7 @@ BIN_ROWS = 50            # ... and one per this many rows
 # a bin's σ above this multiple of the median bin's: the noise depends on the signal (50-row
 # bins of noise that does not scatter to about 1.5 at most)
 HETERO_RATIO = 2.0
+BIN_CLIP = 5.0
 RATIO_MAX = 1.1          # RMS within 10 % of the floor: the structured part is < 46 % of the noise
 LAGS = 20
 # 99.9 % quantiles of χ²(k), k = 19, 20
@@ -76,9 +77,20 @@ def row_sigmas(r: np.ndarray, by: np.ndarray, bins: int | None = None) -> np.nda
     key = np.abs(np.asarray(by, dtype=float))
     order = np.argsort(key[1:-1], kind="stable")
     sig_d2 = np.empty(d2.size)
-    for part in np.array_split(order, bins):
-        x = d2[part]
-        sig_d2[part] = MAD_TO_SIGMA * float(np.median(np.abs(x - np.median(x)))) / math.sqrt(6.0)
+    # equal bins of m rows (the last takes the remainder), all at once
+    m = d2.size // bins
+    X = d2[order[: bins * m]].reshape(bins, m)
+    dev = np.abs(X - np.median(X, axis=1, keepdims=True))
+    s_mad = MAD_TO_SIGMA * np.median(dev, axis=1)
+    # the RMS of each bin's Δ² within BIN_CLIP robust σ (the noise can still vary inside a
+    # bin, which the median alone would underestimate; a sparse spike stays out)
+    keep = dev <= BIN_CLIP * s_mad[:, None]
+    cnt = keep.sum(axis=1)
+    ms = np.where(cnt > 0, (np.where(keep, dev, 0.0) ** 2).sum(axis=1) / np.maximum(cnt, 1),
+                  s_mad ** 2)
+    sig = np.sqrt(ms / 6.0)
+    sig_d2[order[: bins * m]] = np.repeat(sig, m)
+    sig_d2[order[bins * m:]] = sig[-1]
     out = np.empty(n)
     out[1:-1] = sig_d2
     out[0], out[-1] = sig_d2[0], sig_d2[-1]

@@ -270,33 +270,48 @@ class WheelModelSim:
             return self.vel[: self.n], self.cur[: self.n]
         return self.read(self.vel_sub, self.cur_sub, ro, self.cur_start)
 
-    def read(self, vel_sub, cur_sub, ro, cur_start):
-        """(speed, current) at the rows from substep trajectories, by the readout ``ro``."""
-        t, tf, T = self.t[: self.n], self.t_sub, self.period
+    def read(self, vel_sub, cur_sub, ro, cur_start, rows=None, need=(True, True)):
+        """(speed, current) at the rows from substep trajectories, by the readout ``ro``
+        (the first ``rows`` rows only, if given; a channel not in ``need`` comes back None)."""
+        t, tf, T = self.t[: self.n if rows is None else min(rows, self.n)], self.t_sub, self.period
+        h = self.h_sub
+        if rows is not None and rows < self.n:
+            # only the trajectory the first rows can read (PAD periods beyond them)
+            k = min((t.size + PAD) * self.substeps, cur_sub.size)
+            vel_sub, cur_sub, cur_start, tf, h = (vel_sub[: k + 1], cur_sub[:k], cur_start[:k],
+                                                 tf[: k + 1], h[:k])
+        vel = self._read_vel(vel_sub, ro, t, tf, T, h) if need[0] else None
+        cur = self._read_cur(cur_sub, ro, cur_start, t, tf, T, h) if need[1] else None
+        return vel, cur
+
+    def _read_vel(self, vel_sub, ro, t, tf, T, h):
         if ro.vel_mean:
-            cv = np.concatenate([[0.0], np.cumsum(0.5 * (vel_sub[1:] + vel_sub[:-1]) * self.h_sub)])
+            cv = np.concatenate([[0.0], np.cumsum(0.5 * (vel_sub[1:] + vel_sub[:-1]) * h)])
             a = t + ro.vel_offset_s
             vel = (_ext(a, tf, cv, vel_sub[0], vel_sub[-1])
                    - _ext(a - T, tf, cv, vel_sub[0], vel_sub[-1])) / T
         elif ro.vel_offset_s != 0.0:
             vel = np.interp(t + ro.vel_offset_s, tf, vel_sub)
         else:
-            vel = vel_sub[: (self.n - 1) * self.substeps + 1: self.substeps].copy()
+            vel = vel_sub[: (t.size - 1) * self.substeps + 1: self.substeps].copy()
+        return vel
+
+    def _read_cur(self, cur_sub, ro, cur_start, t, tf, T, h):
         # the current within a substep: linear from just after its start to its end (exact
         # in current mode, where it is constant; in velocity mode the loop's current follows
         # the speed, nearly linear over a substep); a sample at τ is left-continuous (at 0:
         # the kernel's cur_out, the current just before the row's time)
         if ro.cur_mean:
-            ci = np.concatenate([[0.0], np.cumsum(0.5 * (cur_start + cur_sub) * self.h_sub)])
+            ci = np.concatenate([[0.0], np.cumsum(0.5 * (cur_start + cur_sub) * h)])
             a = t + ro.cur_offset_s
             cur = (_ext(a, tf, ci, cur_start[0], cur_sub[-1])
                    - _ext(a - T, tf, ci, cur_start[0], cur_sub[-1])) / T
         else:
             tau = t + ro.cur_offset_s
             j = np.clip(np.searchsorted(tf, tau, side="left") - 1, 0, cur_sub.size - 1)
-            f = np.clip((tau - tf[j]) / self.h_sub[j], 0.0, 1.0)
+            f = np.clip((tau - tf[j]) / h[j], 0.0, 1.0)
             cur = cur_start[j] + f * (cur_sub[j] - cur_start[j])
-        return vel, cur
+        return cur
 
 
 def params_from_effects(effects) -> np.ndarray:

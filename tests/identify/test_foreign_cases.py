@@ -18,7 +18,6 @@ pytestmark = pytest.mark.foreign
 # case -> why it is still wrong (measured; see docs/guide/identification.md)
 STILL_WRONG = {
     "w2_deadband": "deadband found on every wheel, with a transport_delay and a speed_filter beside it",
-    "w6_scale_w1": "torque_scale found alone; clean wheel 2's speed flagged (1.1x its floor)",
     "w8_coulomb_delay": "delay and Coulomb on wheel 3 right, with a torque_scale 1.06 beside them",
     "b1_wheel_friction": "an extra viscous_friction of 9e-9 N·m·s/rad on wheel 4 beside its Coulomb",
     "o1_wheel_imbalance": "rate-noise estimate 4.6e-5 rad/s: the aliased imbalance counted as noise",
