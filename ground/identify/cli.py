@@ -6,9 +6,12 @@ and writes DIR/identification.json, DIR/model.yaml (the input model with the fou
 added), plots and DIR/report.md. Bad input: a message naming the file, line or key on
 stderr, exit 2, nothing written. Nothing missing: exit 0 with an empty effects list.
 
-Before the selection, the alignment of the command columns against the measured ones is fitted
-(a signed sub-period shift, one per log: logs from other tools may put in a row a measurement
-that already reflects that row's command), and reported under ``alignment``.
+Before the selection, the log's conventions are fitted (:mod:`ground.identify.conventions`:
+wheel level, when in a period each measured column is taken and whether it is a sample or a
+period mean; spacecraft level, whether the wheel speed is relative to the body; the alignment
+of the command against the body rates) and reported under ``conventions`` and ``alignment``.
+A wheel whose residual stays structured may get a *discovered* term (``"discovered": true``)
+when its ``unexplained`` signature asks for one the wheel model can take.
 
 Honest before/after: the fit and the selection use only part of the log; ``error_before`` /
 ``error_after`` are measured on the rest (``held_out`` says which part). Wheel level: the last
@@ -116,55 +119,6 @@ def _held_out_blocks(t_mid, T, hold) -> dict:
             "note": "error_before / error_after are measured on these time blocks (every fourth "
                     f"block of {HOLDOUT_BLOCK_WINDOWS} windows), which the alignment fit, the "
                     "selection and the parameter fit did not see"}
-
-
-def _fit_alignment(problems, dt, bic_threshold) -> dict:
-    """Signed sub-period shift of the command column against the measured columns, one per
-    log (DESIGN §7: logs from other tools may put in a row a measurement that already
-    reflects that row's command). Scanned on the baseline model of each wheel, refined by a
-    parabola; the log's shift is the median of the wheels' (with two wheels, the smaller in
-    magnitude: one wheel's own delay must not become the log's alignment). Kept only when
-    it lowers the summed objective by more than the BIC penalty."""
-    grid = np.linspace(-1.0, 1.0, 9) * dt
-    per_wheel, curves = [], []
-    for pr in problems:
-        Ls = []
-        for s in grid:
-            pr.align_s = float(s)
-            Ls.append(engine.fit(pr, [], max_iter=6).objective)
-        Ls = np.array(Ls)
-        j = int(np.argmin(Ls))
-
-        def L_of(s, pr=pr):
-            pr.align_s = float(s)
-            return engine.fit(pr, [], max_iter=6).objective
-        s_best = _golden(L_of, float(grid[max(j - 1, 0)]), float(grid[min(j + 1, grid.size - 1)]))
-        if L_of(s_best) > Ls[j]:
-            s_best = float(grid[j])
-        per_wheel.append(s_best)
-        curves.append(Ls)
-    if len(per_wheel) >= 3:
-        shift = float(np.median(per_wheel))
-    else:
-        shift = float(min(per_wheel, key=abs))
-    gain = 0.0
-    for pr in problems:
-        pr.align_s = 0.0
-        L0 = engine.fit(pr, [], max_iter=6).objective
-        pr.align_s = shift
-        L1 = engine.fit(pr, [], max_iter=6).objective
-        gain += L0 - L1
-    n_tot = sum(pr.t.size * 2 for pr in problems)
-    used = gain > ALIGN_MARGIN + bic_threshold + math.log(n_tot)
-    if not used:
-        shift = 0.0
-    for pr in problems:
-        pr.align_s = shift
-    return {"shift_s": shift, "shift_periods": shift / dt, "per_wheel_best_s": per_wheel,
-            "objective_gain": float(gain), "used": bool(used),
-            "meaning": "the command of row k acts from t_k + shift_s (0: a row's measurement "
-                       "reflects the previous row's command; -1 period: it already reflects "
-                       "its own row's command)"}
 
 
 def _wheel_level(model, log_path, screen_samples, opts, columns=None):
@@ -336,7 +290,8 @@ def _describe_discovered(rec, cfg, step_term) -> None:
 
 
 def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
-    """Signed sub-period shift of the u columns against ω (see :func:`_fit_alignment`)."""
+    """Signed sub-period shift of the u columns against ω, scanned over ±1 period and refined
+    (golden section); kept only when it lowers the objective by more than the margin."""
     terms = list(terms)
 
     def L_of(x):
