@@ -1,4 +1,4 @@
-"""Logging conventions, fitted before any effect (DESIGN §7).
+"""Logging conventions, fitted before any effect (docs/design.md §7).
 
 A log made by another tool has its own conventions: when in a sample period a measurement is
 taken, whether a speed is a sample or a mean over the period, how a row's command relates to

@@ -166,7 +166,7 @@ class SpacecraftProblem:
     def __init__(self, log, model, declared, window_s: float = 1.0, wheel_speed: str = "inertial"):
         self.log = log
         # the logged wheel speed: inertial (the paper's Ω) or relative to the body (tachometers,
-        # Basilisk's Omega: the wheel's absolute spin is ĝᵢᵀω + Ωᵢ, DESIGN §7); friction acts on
+        # Basilisk's Omega: the wheel's absolute spin is ĝᵢᵀω + Ωᵢ, docs/design.md §7); friction acts on
         # the relative speed, momentum and the wheel's own equation on the absolute one
         self.wheel_speed = wheel_speed
         self.J = np.array(model.inertia_kg_m2, dtype=float)

@@ -552,7 +552,7 @@ class WheelProblem:
 
     def discovered_candidates(self, signals: dict) -> list[Term]:
         """Terms beyond the effect table, offered when this wheel's ``unexplained`` entries
-        follow their signature (DESIGN §7: an unknown effect is modelled, added and measured):
+        follow their signature (docs/design.md §7: an unknown effect is modelled, added and measured):
         the current's constant → a current-sensor offset; I·|Ω| on the speed (current mode) →
         a torque ∝ I·|Ω|; Ω·|Ω| on the speed → a quadratic drag."""
         one = lambda x: np.array([float(x)])   # noqa: E731
