@@ -31,10 +31,13 @@ from flightsw.kernels import kernel
 from ground.identify.engine import Term
 
 SUBSTEPS = 4
+PAD = 3                    # periods the model runs past the log's end (see WheelModelSim)
 LATTICE_SAMPLES = 8000     # the lattice scan looks at the first samples only (plenty)
 # parameter vector layout of the kernel
-P_COULOMB, P_VISCOUS, P_DEADBAND, P_DELAY, P_FILTER, P_SCALE, P_QUANT = range(7)
-N_P = 7
+P_COULOMB, P_VISCOUS, P_DEADBAND, P_DELAY, P_FILTER, P_SCALE, P_QUANT, P_LOOP = range(8)
+# discovered terms (not in the effect table: offered when a residual's signature asks for them)
+P_TORQUE_I_OMEGA, P_CURRENT_OFFSET, P_DRAG2 = range(8, 11)
+N_P = 11
 P_INDEX = {
     ("coulomb_friction", "torque_Nm"): P_COULOMB,
     ("viscous_friction", "coefficient_Nm_s_per_rad"): P_VISCOUS,
@@ -44,7 +47,23 @@ P_INDEX = {
     ("torque_scale", "scale"): P_SCALE,
     ("speed_quantization", "step_rad_s"): P_QUANT,
 }
-OFF = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+OFF = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+DISCOVERED_INDEX = {
+    ("discovered_torque_current_speed", "coefficient_Nm_per_A_rad_s"): P_TORQUE_I_OMEGA,
+    ("discovered_current_offset", "offset_A"): P_CURRENT_OFFSET,
+    ("discovered_quadratic_drag", "coefficient_Nm_s2_per_rad2"): P_DRAG2,
+}
+# the effects offered under a loop with integral action too. Not torque_scale: there it only
+# scales the reported current, which a current sensor's gain error does as well
+LOOP_SENSITIVE = ("coulomb_friction", "viscous_friction")
+REVERSAL_MIN = 0.05     # share of rows of each speed sign for a Coulomb under integral action
+# P_LOOP (velocity mode, not an effect): 1 = the drive's velocity loop has integral action
+# that holds the speed response to the command at the nominal first order whatever the
+# friction and torque constant: friction and a torque scale then show in the current only,
+# i = (J (c − ω_h)/τ_v + τ_c sign(Ω) + b Ω) / (scale·K_t). 0 = the P loop above, where
+# they show as a speed offset too. A clean log cannot tell them apart (both are the
+# nominal model), so the kind is chosen with the effect that needs it (each friction and
+# scale candidate comes in both kinds) and reported as the ``velocity_loop`` convention.
 
 
 @kernel
@@ -92,7 +111,8 @@ def _current_mode_step(om, T, tau_c, b, J, h):
 
 
 @kernel
-def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, vel_out, cur_out):
+def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, vel_out, cur_out,
+                    vel_sub, cur_sub, cur_start):
     n = t.size
     tau_c = p[0]
     b = p[1]
@@ -101,6 +121,10 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
     tf = p[4]
     sc = p[5]
     q = p[6]
+    li = p[7]
+    kiw = p[8]
+    ioff = p[9]
+    kd2 = p[10]
     om = omega0
     y = omega0
     cur = 0.0
@@ -110,6 +134,7 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
         y = q * math.floor(y / q + 0.5)
     hprev = y
     vel_out[0] = y
+    vel_sub[0] = y
     # current at t0: the first substep's value is used (computed below and back-filled)
     for k in range(n - 1):
         h = (t[k + 1] - t[k]) / substeps
@@ -123,11 +148,23 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
             cbar = (Cb - Ca) / h
             if current_mode == 0:
                 # P velocity loop: i = J (c − ω_h) / (K_t τ_v), J Ω̇ = scale K_t i − τ_f
+                wh0 = om if q <= 0.0 else q * math.floor(om / q + 0.5)
+                cur_start[k * substeps + j] = J * (cbar - wh0) / (Kt * tau_v) + ioff
                 s = 1.0 if om > 0.0 else (-1.0 if om < 0.0 else 0.0)
-                A = sc * cbar / tau_v - tau_c * s / J
-                om_new = A / B + (om - A / B) * eB
-                wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
-                cur = J * (cbar - wh) / (Kt * tau_v)
+                if li > 0.0:
+                    # integral action: the nominal first-order speed response; the loop
+                    # supplies what friction takes, through the true torque constant
+                    om_new = cbar + (om - cbar) * math.exp(-h / tau_v)
+                    wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
+                    s1 = 1.0 if om_new > 0.0 else (-1.0 if om_new < 0.0 else 0.0)
+                    cur = (J * (cbar - wh) / tau_v + tau_c * s1 + b * om_new) / (sc * Kt)
+                    cur_start[k * substeps + j] = (J * (cbar - wh0) / tau_v + tau_c * s
+                                                   + b * om) / (sc * Kt) + ioff
+                else:
+                    A = sc * cbar / tau_v - (tau_c * s + kd2 * om * abs(om)) / J
+                    om_new = A / B + (om - A / B) * eB
+                    wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
+                    cur = J * (cbar - wh) / (Kt * tau_v)
             else:
                 if cbar > w:
                     cur = cbar - w
@@ -135,7 +172,10 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                     cur = cbar + w
                 else:
                     cur = 0.0
-                T = sc * Kt * cur
+                cur_start[k * substeps + j] = cur + ioff
+                # discovered torque terms: a torque ∝ I·|Ω| (a droop or rise of the torque
+                # constant with speed) and a quadratic drag, held over the substep
+                T = sc * Kt * cur + kiw * cur * abs(om) - kd2 * om * abs(om)
                 om_new = _current_mode_step(om, T, tau_c, b, J, h)
             hn = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
             if tf > 0.0:
@@ -146,29 +186,132 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                 y = hn
             hprev = hn
             om = om_new
+            vel_sub[k * substeps + j + 1] = y
+            cur_sub[k * substeps + j] = cur + ioff
             if k == 0 and j == 0:
-                cur_out[0] = cur
+                cur_out[0] = cur + ioff
         vel_out[k + 1] = y
-        cur_out[k + 1] = cur
+        cur_out[k + 1] = cur + ioff
+
+
+class Readout:
+    """How the log's measured columns are taken from the model's trajectory (conventions).
+
+    ``vel_offset_s``: the speed of row k is the model's at t_k + offset (0: at the row's time;
+    one period: the row already holds the measurement taken one period later, so it reflects
+    its own row's command); ``vel_mean``: the mean over the period ending there instead of a
+    sample. ``cur_offset_s`` / ``cur_mean``: the same for the current (the current of the
+    substep ending at t_k + offset; the mean over the period ending there). All zero/False:
+    the model's samples at the rows (the project's own logs)."""
+    __slots__ = ("vel_offset_s", "vel_mean", "cur_offset_s", "cur_mean")
+
+    def __init__(self, vel_offset_s=0.0, vel_mean=False, cur_offset_s=0.0, cur_mean=False):
+        self.vel_offset_s, self.vel_mean = float(vel_offset_s), bool(vel_mean)
+        self.cur_offset_s, self.cur_mean = float(cur_offset_s), bool(cur_mean)
+
+    @property
+    def default(self) -> bool:
+        return (self.vel_offset_s == 0.0 and not self.vel_mean and self.cur_offset_s == 0.0
+                and not self.cur_mean)
+
+
+def _ext(x, tf, f, slope0=0.0, slope1=0.0):
+    """Linear interpolation of f on tf at x, extended beyond the ends with the given slopes."""
+    y = np.interp(x, tf, f)
+    lo, hi = x < tf[0], x > tf[-1]
+    if lo.any():
+        y[lo] = f[0] + (x[lo] - tf[0]) * slope0
+    if hi.any():
+        y[hi] = f[-1] + (x[hi] - tf[-1]) * slope1
+    return y
 
 
 class WheelModelSim:
     """The identification's wheel model for one wheel of a log."""
 
     def __init__(self, t_s, cmd, mode, J, Kt, tau_v, substeps=SUBSTEPS):
-        self.t = np.ascontiguousarray(t_s, dtype=float)
-        self.c = np.ascontiguousarray(cmd, dtype=float)
+        t_s = np.asarray(t_s, dtype=float)
+        cmd = np.asarray(cmd, dtype=float)
+        self.n = t_s.size
+        # the model runs PAD periods past the log's last row (its command held), so that a
+        # readout offset up to that far reads the model, not an extrapolation; the rows'
+        # outputs are the first n samples (the same as without the padding: the model is causal)
+        if t_s.size > 1:
+            T0 = float(np.median(np.diff(t_s)))
+            t_s = np.concatenate([t_s, t_s[-1] + T0 * np.arange(1, PAD + 1)])
+            cmd = np.concatenate([cmd, np.full(PAD, cmd[-1])])
+        self.t = np.ascontiguousarray(t_s)
+        self.c = np.ascontiguousarray(cmd)
         self.cc = np.empty_like(self.t)
         _cum(self.t, self.c, self.cc)
         self.mode = 1 if mode == "current" else 0
         self.J, self.Kt, self.tau_v, self.substeps = float(J), float(Kt), float(tau_v), substeps
         self.vel = np.empty_like(self.t)
         self.cur = np.empty_like(self.t)
+        n_sub = max(self.t.size - 1, 0) * substeps
+        self.vel_sub = np.empty(n_sub + 1)
+        self.cur_sub = np.empty(max(n_sub, 1))       # the current at each substep's end
+        self.cur_start = np.empty(max(n_sub, 1))     # ... and just after its start
+        # substep times, their midpoints and lengths (the trajectory the readout samples)
+        h = np.diff(self.t) / substeps
+        self.t_sub = np.concatenate([(self.t[:-1, None] + h[:, None] * np.arange(substeps)).ravel(),
+                                     self.t[-1:]]) if self.t.size > 1 else self.t.copy()
+        self.h_sub = np.repeat(h, substeps)
+        self.t_mid = self.t_sub[:-1] + 0.5 * self.h_sub
+        self.period = float(np.median(np.diff(self.t))) if self.t.size > 1 else 1.0
+        self.readout = Readout()
 
     def run(self, p, omega0):
         simulate_kernel(self.t, self.c, self.cc, p, float(omega0), self.J, self.Kt, self.tau_v,
-                        self.mode, self.substeps, self.vel, self.cur)
-        return self.vel, self.cur
+                        self.mode, self.substeps, self.vel, self.cur, self.vel_sub, self.cur_sub,
+                        self.cur_start)
+        ro = self.readout
+        if ro.default:
+            return self.vel[: self.n], self.cur[: self.n]
+        return self.read(self.vel_sub, self.cur_sub, ro, self.cur_start)
+
+    def read(self, vel_sub, cur_sub, ro, cur_start, rows=None, need=(True, True)):
+        """(speed, current) at the rows from substep trajectories, by the readout ``ro``
+        (the first ``rows`` rows only, if given; a channel not in ``need`` comes back None)."""
+        t, tf, T = self.t[: self.n if rows is None else min(rows, self.n)], self.t_sub, self.period
+        h = self.h_sub
+        if rows is not None and rows < self.n:
+            # only the trajectory the first rows can read (PAD periods beyond them)
+            k = min((t.size + PAD) * self.substeps, cur_sub.size)
+            vel_sub, cur_sub, cur_start, tf, h = (vel_sub[: k + 1], cur_sub[:k], cur_start[:k],
+                                                 tf[: k + 1], h[:k])
+        vel = self._read_vel(vel_sub, ro, t, tf, T, h) if need[0] else None
+        cur = self._read_cur(cur_sub, ro, cur_start, t, tf, T, h) if need[1] else None
+        return vel, cur
+
+    def _read_vel(self, vel_sub, ro, t, tf, T, h):
+        if ro.vel_mean:
+            cv = np.concatenate([[0.0], np.cumsum(0.5 * (vel_sub[1:] + vel_sub[:-1]) * h)])
+            a = t + ro.vel_offset_s
+            vel = (_ext(a, tf, cv, vel_sub[0], vel_sub[-1])
+                   - _ext(a - T, tf, cv, vel_sub[0], vel_sub[-1])) / T
+        elif ro.vel_offset_s != 0.0:
+            vel = np.interp(t + ro.vel_offset_s, tf, vel_sub)
+        else:
+            vel = vel_sub[: (t.size - 1) * self.substeps + 1: self.substeps].copy()
+        return vel
+
+    def _read_cur(self, cur_sub, ro, cur_start, t, tf, T, h):
+        # the current within a substep: linear from just after its start to its end (exact
+        # in current mode, where it is constant; in velocity mode the loop's current follows
+        # the speed, nearly linear over a substep); a sample at τ is left-continuous (at 0:
+        # the kernel's cur_out, the current just before the row's time)
+        if ro.cur_mean:
+            ci = np.concatenate([[0.0], np.cumsum(0.5 * (cur_start + cur_sub) * h)])
+            a = t + ro.cur_offset_s
+            cur = (_ext(a, tf, ci, cur_start[0], cur_sub[-1])
+                   - _ext(a - T, tf, ci, cur_start[0], cur_sub[-1])) / T
+        else:
+            tau = t + ro.cur_offset_s
+            j = np.clip(np.searchsorted(tf, tau, side="left") - 1, 0, cur_sub.size - 1)
+            f = np.clip((tau - tf[j]) / h[j], 0.0, 1.0)
+            cur = cur_start[j] + f * (cur_sub[j] - cur_start[j])
+        return cur
 
 
 def params_from_effects(effects) -> np.ndarray:
@@ -266,7 +409,10 @@ class WheelProblem:
         p = self.p0.copy()
         for t, v in zip(terms, values):
             for name, x in zip(t.names, v):
-                p[P_INDEX[(t.effect, name)]] = x
+                p[P_INDEX.get((t.effect, name)) if (t.effect, name) in P_INDEX
+                  else DISCOVERED_INDEX[(t.effect, name)]] = x
+            if getattr(t, "loop_integral", False):
+                p[P_LOOP] = 1.0
         # the log's alignment (a signed shift of the command column against the measured
         # ones, common to the log) comes on top of any transport delay
         p[P_DELAY] += self.align_s
@@ -287,7 +433,13 @@ class WheelProblem:
                 if q > 0:
                     note = (f"reported speeds sit on a lattice of step {q:.4g} rad/s, above "
                             "the noise")
-            floor = noise.white_sigma(r)
+            # the noise may depend on the speed (a Hall estimate near zero speed): the floor is
+            # the RMS of the Δ² noise taken in bins of |Ω|
+            rs = noise.row_sigmas(r, self.y_vel[: r.size])
+            if float(np.max(rs)) > noise.HETERO_RATIO * float(np.median(rs)):
+                floor = float(np.sqrt(np.mean(rs * rs)))
+            else:           # the noise does not depend on the speed: one σ for every row
+                floor, rs = noise.white_sigma(r), None
             # a quantised speed (found or declared) carries rounding noise of variance q²/12 on
             # top of the measurement noise; in velocity mode the drive's loop
             # sees the same rounding, so the current carries it times the loop gain
@@ -297,7 +449,10 @@ class WheelProblem:
             elif q > 0 and self.mode == "velocity":
                 kq = self.sim.J / (self.sim.Kt * self.sim.tau_v) * q
                 floor = math.sqrt(kq * kq / 12.0 + floor * floor)
-            out.append(noise.judge(ch, r, floor, differenced=False, extra_structure=note))
+            if q > 0 and rs is not None:
+                rs = np.sqrt(rs * rs + (floor * floor - float(np.mean(rs * rs))))
+            out.append(noise.judge(ch, r, floor, differenced=False, extra_structure=note,
+                                   row_sigma=rs))
         return out
 
     def _lattice(self):
@@ -379,8 +534,61 @@ class WheelProblem:
         for t in c:
             t.off = one(OFF[P_INDEX[(t.effect, t.names[0])]])
             t.floor = one(floors[t.effect]) if t.effect in floors else None
+        if self.mode == "velocity":
+            # the same friction and scale terms under a velocity loop with integral action
+            # (see P_LOOP): the selection takes the kind that fits
+            # (a Coulomb there is a constant current offset unless the wheel reverses: then it
+            # cannot be told from a current sensor's offset, and is not offered)
+            sg = np.sign(self.y_vel)
+            reverses = min(float(np.mean(sg > 0)), float(np.mean(sg < 0))) >= REVERSAL_MIN
+            for t in [t for t in c if t.effect in LOOP_SENSITIVE
+                      and (reverses or t.effect != "coulomb_friction")]:
+                ti = Term(t.effect, t.wheel, t.names, t.init, t.scale, t.lower, t.upper,
+                          t.smooth, t.regressor_name)
+                ti.off, ti.floor, ti.loop_integral = t.off, t.floor, True
+                c.append(ti)
         self._cands = [t for t in c if t.effect not in declared]
         return self._cands
+
+    def discovered_candidates(self, signals: dict) -> list[Term]:
+        """Terms beyond the effect table, offered when this wheel's ``unexplained`` entries
+        follow their signature (docs/design.md §7: an unknown effect is modelled, added and measured):
+        the current's constant → a current-sensor offset; I·|Ω| on the speed (current mode) →
+        a torque ∝ I·|Ω|; Ω·|Ω| on the speed → a quadratic drag."""
+        one = lambda x: np.array([float(x)])   # noqa: E731
+        out = []
+        if "current_A:constant" in signals:
+            out.append(Term("discovered_current_offset", self.wheel, ("offset_A",),
+                            [one(0.0)], one(1e-3), one(-10.0), one(10.0),
+                            regressor_name="command"))
+        if ({"velocity_rad_s:I_absOmega", "velocity_rate_rad_s2:I_absOmega"} & set(signals)
+                and self.mode == "current"):
+            out.append(Term("discovered_torque_current_speed", self.wheel,
+                            ("coefficient_Nm_per_A_rad_s",), [one(0.0)], one(1e-6),
+                            one(-1.0), one(1.0), regressor_name="velocity_rad_s"))
+        if {"velocity_rad_s:Omega_absOmega", "velocity_rate_rad_s2:Omega_absOmega"} & set(signals):
+            out.append(Term("discovered_quadratic_drag", self.wheel,
+                            ("coefficient_Nm_s2_per_rad2",), [one(0.0)], one(1e-9),
+                            one(-1.0), one(1.0), regressor_name="velocity_rad_s"))
+        keys = {"discovered_current_offset": ["current_A:constant"],
+                "discovered_torque_current_speed": ["velocity_rad_s:I_absOmega",
+                                                    "velocity_rate_rad_s2:I_absOmega"],
+                "discovered_quadratic_drag": ["velocity_rad_s:Omega_absOmega",
+                                              "velocity_rate_rad_s2:Omega_absOmega"]}
+        for t in out:
+            t.off, t.floor, t.discovered = one(0.0), None, True
+            # the unexplained entry's words that asked for it
+            t.signature = next(signals[k] for k in keys[t.effect] if k in signals)
+        return out
+
+    def compatible(self, terms, cand) -> bool:
+        """One velocity-loop kind per wheel: a friction term under integral action does not go
+        with one under the P loop (see P_LOOP)."""
+        if cand.effect not in LOOP_SENSITIVE:
+            return True
+        kind = bool(getattr(cand, "loop_integral", False))
+        return all(bool(getattr(t, "loop_integral", False)) == kind
+                   for t in terms if t.effect in LOOP_SENSITIVE)
 
     def regressor(self, term, base, terms, values):
         """(label, x) to plot the residual against: the picture that shows why this effect."""
