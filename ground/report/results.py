@@ -241,7 +241,9 @@ def _ours_journal(e: dict | None, fmt: str) -> str:
     ours = e.get("ours")
     cell = vec(ours, fmt) if isinstance(ours, list) else num(ours, fmt)
     j = e.get("journal")
-    if j is not None:
+    if isinstance(j, list) and len(j) == 2 and not (isinstance(ours, list) and len(ours) == 2):
+        cell += f" ({num(j[0], fmt)}–{num(j[1], fmt)})"        # a range the journal gives (peaks 0.65–0.86)
+    elif j is not None:
         cell += f" ({vec(j, fmt) if isinstance(j, list) else num(j, fmt)})"
     return cell
 

@@ -32,7 +32,7 @@ def _e(ours, journal=None):
 TABLE = {
     "journal-case1": {"lambda_cross_time_s": _e(720.14, 720.0), "mean_error_degraded_pct": _e(0.2812, 1.38),
                       "mean_error_healthy_pct": _e(0.06213, 6.38), "max_torque_degraded_pct_wheel3": _e(1.5012, 6.46),
-                      "peak_error_after_switch": _e([0.781, 0.712, 0.68]), "settle_after_switch_s": _e([109.2, 106, 105]),
+                      "peak_error_after_switch": _e([0.781, 0.712, 0.68], [0.65, 0.86]), "settle_after_switch_s": _e([109.2, 106, 105]),
                       "attitude_error_final": _e(9.114e-09), "theta_hat_final": _e([1.0, 0.99995, 0.0002, 1.0])},
     "journal-case3": {"lambda_cross_time_s": _e(739.8), "mean_error_degraded_pct": _e(0.1234),
                       "mean_error_healthy_pct": _e(0.3049), "max_torque_degraded_pct_wheel2": _e(0.005),
@@ -115,7 +115,7 @@ def test_each_kind_of_json_lands_in_its_table_rounded_as_stated(tmp_path):
     assert c1["degraded error [%]"] == "0.281 (1.38)"
     assert c1["healthy error [%]"] == "0.0621 (6.38)"
     assert c1["max \\|u\\| per degraded wheel, % of non-adaptive"] == "w3: 1.5 (6.46)"
-    assert c1["error-MRP peak after each switch"] == "0.78, 0.71, 0.68"
+    assert c1["error-MRP peak after each switch"] == "0.78, 0.71, 0.68 (0.65–0.86)"     # the journal's range
     assert c1["θ̂ at the end"] == "1.000, 1.000, 0.000, 1.000"
     assert c3["degraded error [%]"] == "0.123"                      # no journal value: no brackets
     assert c3["max \\|u\\| per degraded wheel, % of non-adaptive"] == "w2: 0.005; w5: 80.9"
