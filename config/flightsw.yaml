@@ -53,10 +53,12 @@ link:                          # ground link (flightsw/link/, flightsw/tasks/lin
   poll_budget_s: 0.002         # time one poll may spend reading datagrams (a flood costs at most this per cycle)
 
 can:                           # the CAN interface, python-can names
-  interface: socketcan         # socketcan on the Jetson (can0), or a USB adapter's python-can backend
+  interface: socketcan         # socketcan on the Jetson (can0), or a USB adapter's python-can backend;
+                               # rwhil-emulated: emulated drives (the simulation side's plugin)
   channel: can0
   bitrate: 1000000             # EPOS4: 20 k ... 1 M
-  emulator: null               # null: real drives; "builtin" or an emulator truth YAML: emulated drives
+  options: {}                  # the interface's own keyword arguments (rwhil-emulated: truth: builtin
+                               # or an emulator truth YAML)
 
 wheels:                        # EPOS4 Compact 50/5 CAN + EC 60 flat, one node per wheel
   node_ids: [1, 2, 3, 4]       # CANopen node ids, in the order of controller.spin_axes

@@ -23,7 +23,8 @@ def check_config_main(argv: list[str]) -> int:
 
     Beyond the schema: an empty file and an unstated hardware choice are errors; the link's key
     file must exist, parse and be closed to group/others; ``allow_sources`` must resolve. The
-    hardware is announced (EMULATED when a virtual bus or the emulator runs). A loop CPU
+    hardware is announced (EMULATED when a virtual bus or the emulated drives run); the CAN
+    interface must be one python-can has here, and checks its own options (an emulator truth file). A loop CPU
     outside this process's allowed set (``os.sched_getaffinity``) is a warning: the service
     refuses to start with it in the same environment (a systemd unit's ``CPUAffinity=`` must
     include it).
@@ -36,9 +37,17 @@ def check_config_main(argv: list[str]) -> int:
     try:
         cfg = load_flight_config(args.file, require_hardware=True)
         _check_link(cfg, args.file)
-        if runs_wheels(cfg) and cfg.can.emulator not in (None, "builtin"):
-            from flightsw.drivers.epos4.emulator import load_truth
-            load_truth(cfg.can.emulator, cfg.wheels.node_ids)       # the truth file's own errors
+        if runs_wheels(cfg):
+            from can.interfaces import BACKENDS
+
+            from flightsw import canbus
+            if canbus.interface_class(cfg.can.interface) is None:
+                known = ", ".join(sorted(BACKENDS))
+                raise ConfigError(args.file, "can.interface",
+                                  f"python-can cannot load an interface {cfg.can.interface!r} here (not one "
+                                  f"of its own nor of an installed plugin, or its module does not import; "
+                                  f"named: {known})")
+            canbus.check_options(cfg.can, cfg.wheels.node_ids)     # e.g. an emulator truth file's errors
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

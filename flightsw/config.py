@@ -179,11 +179,15 @@ class LinkConfig:
 
 @dataclass(frozen=True)
 class CanConfig:
-    """Wheels: the CAN interface (python-can names) and the optional in-process emulator."""
-    interface: str = "virtual"
-    channel: str = "rwhil"
+    """Wheels: the CAN interface, by its python-can name (:mod:`flightsw.canbus` opens it).
+
+    ``options`` are the interface's own keyword arguments. The emulated drives are the
+    interface ``rwhil-emulated`` (a plugin of the simulation side, not of this package), with
+    ``options: {truth: builtin}`` or an emulator truth YAML."""
+    interface: str = "socketcan"
+    channel: str = "can0"
     bitrate: int = field(default=1_000_000, metadata=rng(ge=10_000, le=1_000_000))
-    emulator: Optional[str] = "builtin"   # "builtin", a path to an emulator truth YAML, or null (real drives)
+    options: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -386,28 +390,36 @@ class FlightConfig:
                 raise ValueError(f"fault_injection[{i}]: wheel {p.wheel} does not exist (1..{n})")
 
 
-HARDWARE_KEYS = ("interface", "emulator")      # can.*: what drives the wheels, stated in the file
+HARDWARE_KEYS = ("interface",)      # can.*: what drives the wheels, stated in the file
+# the interfaces whose drives are emulated (announced as such; the flight imports none of them)
+EMULATED_INTERFACES = ("rwhil-emulated",)
 
 
 def load_flight_config(path: str | Path, require_hardware: bool = False) -> FlightConfig:
     """Read and validate the service's YAML file. Raises ConfigError.
 
     An empty file is an error. ``require_hardware`` (the service and ``check-config``): when
-    the rate groups run the ``wheels`` task, ``can.interface`` and ``can.emulator`` must be
-    stated in the file (no silent default between real drives and emulated ones)."""
+    the rate groups run the ``wheels`` task, ``can.interface`` must be stated in the file (no
+    silent default between real drives and emulated ones)."""
     data = read_yaml(path)
     if data is None or data == {}:
         raise ConfigError(path, "", "empty config file (nothing to run: see config/flightsw.yaml)")
     if isinstance(data, dict) and "source" in data:
         raise ConfigError(path, "source", "reserved key")
+    can_data = data.get("can") if isinstance(data, dict) else None
+    if isinstance(can_data, dict) and "emulator" in can_data:
+        raise ConfigError(path, "can.emulator", "no such key: the emulated drives are the CAN interface "
+                          "rwhil-emulated (can.interface: rwhil-emulated, can.options.truth: builtin "
+                          "or a truth YAML); real drives need nothing more than their interface")
     cfg = build(FlightConfig, data, path)
     if require_hardware and runs_wheels(cfg):
         can = data.get("can") if isinstance(data, dict) else None
         for key in HARDWARE_KEYS:
             if not isinstance(can, dict) or key not in can:
                 raise ConfigError(path, f"can.{key}", "required (the hardware choice has no default): "
-                                  "interface socketcan/... with emulator null for real drives, or "
-                                  "interface virtual with emulator builtin or a truth YAML")
+                                  "interface socketcan/... for real drives, or interface "
+                                  "rwhil-emulated (options.truth: builtin or a truth YAML) for "
+                                  "emulated ones")
     return FlightConfig(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__}, "source": str(path)})
 
 
@@ -423,8 +435,8 @@ def emulated_hardware(cfg: FlightConfig) -> str | None:
     parts = []
     if c.interface == "virtual":
         parts.append(f"virtual CAN bus {c.channel!r}")
-    if c.emulator is not None:
-        parts.append(f"emulated drives ({c.emulator})")
+    if c.interface in EMULATED_INTERFACES:
+        parts.append(f"emulated drives ({c.options.get('truth', 'builtin')})")
     return ", ".join(parts) if parts else None
 
 

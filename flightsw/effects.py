@@ -8,7 +8,7 @@ Every layer that knows model effects takes their names, keys, units and value ki
 layer                         where the effect's math lives
 ============================  ===============================================================
 ``truth``                     ground/effects.py (the ground truth model: scenario ``truth_effects``)
-``emulator``                  flightsw/drivers/epos4/physics.py (``WheelTruth.from_effects``:
+``emulator``                  ground/drives/epos4/physics.py (``WheelTruth.from_effects``:
                               the emulated drive; the emulator truth YAML's ``effects``)
 ``controller``                flightsw/control/icl.py (``ControllerConfig.effects``: feed-forward
                               and the ICL regression)

@@ -12,8 +12,8 @@ a private set of ports filled with small plausible inputs, and stepping them a f
 - ``wheels``: the EPOS4 master as the wheel task's builder configures it
   (:func:`flightsw.tasks.wheels.driver_from_config`) on a bus object that drops what it is
   given and receives nothing (no CAN interface is opened, nothing is brought up), inside a
-  wheel task without a recorder (cyclic, publish and log-row kernels); with an in-process
-  emulator configured, its wheel physics kernel too;
+  wheel task without a recorder (cyclic, publish and log-row kernels); with an emulated bus
+  configured (``rwhil-emulated``), its drives' kernels too, through the interface;
 - ``link_in`` / ``link_out``: built by the topology too, on a flight endpoint it is given
   (``link=``): an ephemeral loopback port (not the configured one) with an all-zero key held
   in memory (no key file is read or written), whose send descriptor is -1 so that nothing can
@@ -87,25 +87,15 @@ _BUILT = ("link_in", "controller", "fault_injection", "command_conversion", "lin
 
 def _wheel_task(cfg, ports):
     """The wheel task on a bus that drops everything (its builder would open the configured bus
-    and bring the drives up); with an in-process emulator configured, its physics, readout and
-    advance kernels too."""
+    and bring the drives up); with an emulated bus configured, its drives' kernels too (the
+    interface's ``warm_kernels``, :mod:`flightsw.canbus`)."""
     from flightsw.tasks.wheels import WheelTask, driver_from_config
     w = cfg.wheels
     driver = driver_from_config(cfg, _DiscardBus(), time.monotonic)
     task = WheelTask(driver, ports.drive_cmd, ports.wheel_state, None, w.command_mode,
                      w.torque_constant_Nm_per_A, calibration=w.calibration)
-    if cfg.can.emulator is not None:
-        from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth
-        ph = WheelPhysics(WheelTruth.ec60_flat())
-        ph.set_command("velocity", 10.0)
-        ph.advance(0.01)
-        _ = (ph.speed_rad_s, ph.measured_speed_rad_s, ph.hall_speed_rad_s, ph.current_A)
-        import numpy as np
-
-        from flightsw.drivers.epos4.physics import WheelAdvance
-        from flightsw.drivers.epos4.readouts import ReadoutTable
-        ReadoutTable([ph]).read()                 # the drive's readouts
-        WheelAdvance([ph], [np.zeros(1)]).run(0.01)     # its advance with 0x6064's increments
+    from flightsw import canbus
+    canbus.warm_kernels(cfg.can)                  # an emulated bus's drives (their kernels)
     return task
 
 

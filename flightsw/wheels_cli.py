@@ -18,7 +18,7 @@ Sample k (answering SYNC k) is the state just before command k applies, so the m
 meas[k] -> model[k+1] with command k. Outputs in DIR: ``wheels_test.csv`` (time_s, per wheel
 command, measured, model), ``wheels_test.png`` (matplotlib Agg), ``wheels_test.json``
 (RMS error per wheel, in rad/s). With an emulator the run uses simulated time (as fast as
-possible); with real drives (``can.emulator: null``) it runs at wall time.
+possible); with real drives (any interface but ``rwhil-emulated``) it runs at wall time.
 """
 from __future__ import annotations
 
@@ -72,8 +72,9 @@ def can_interface_problem(interface: str, channel: str, bitrate: int) -> str | N
 def bus_description(cfg) -> str:
     """One line saying which bus a command talks to: emulated drives or the real interface."""
     c = cfg.can
-    if c.emulator is not None:
-        what = "built-in emulator" if c.emulator == "builtin" else f"emulator {c.emulator}"
+    if _emulated(c):
+        truth = c.options.get("truth", "builtin")
+        what = "built-in emulator" if truth == "builtin" else f"emulator {truth}"
         return f"bus: emulated ({what} on {c.interface} channel {c.channel!r}; no real drives)"
     return f"bus: {c.interface} channel {c.channel!r} at {c.bitrate} bit/s (real drives)"
 
@@ -83,22 +84,25 @@ def _load(path):
     return load_flight_config(path) if path else FlightConfig()
 
 
+def _emulated(c) -> bool:
+    from flightsw.config import EMULATED_INTERFACES
+    return c.interface in EMULATED_INTERFACES
+
+
 def _open(cfg, clock):
-    """(bus, emulator or None) from the config's CAN section."""
-    import can
-    from flightsw.drivers.epos4.emulator import Epos4Emulator
+    """(bus, its in-process drives or None) from the config's CAN section."""
+    import dataclasses
+
+    from flightsw import canbus
     c = cfg.can
-    kw = {"channel": c.channel if c.interface != "virtual" or c.emulator is None
-          else f"{c.channel}-{uuid.uuid4().hex[:8]}"}
-    if c.interface != "virtual":
-        kw["bitrate"] = c.bitrate
-    bus = can.Bus(interface=c.interface, **kw)
-    emu = None
-    if c.emulator is not None:
-        ebus = can.Bus(interface=c.interface, **kw)
-        ids = cfg.wheels.node_ids
-        emu = (Epos4Emulator.builtin(ebus, ids, clock) if c.emulator == "builtin"
-               else Epos4Emulator.from_file(ebus, ids, clock, c.emulator))
+    if _emulated(c):                    # a channel of its own in this process
+        c = dataclasses.replace(c, channel=f"{c.channel}-{uuid.uuid4().hex[:8]}")
+    bus = canbus.open_bus(c)
+    try:
+        emu = canbus.start_devices(bus, clock, cfg.wheels.node_ids)
+    except BaseException:
+        bus.shutdown()
+        raise
     return bus, emu
 
 
@@ -179,7 +183,7 @@ def scan_main(argv) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--timeout", type=float, default=0.5, help="boot-up wait per node, s")
     ap.add_argument("--interface", help="python-can interface, e.g. socketcan (overrides can.interface; "
-                                        "any but 'virtual' means real drives: no emulator)")
+                                        "any but rwhil-emulated means real drives)")
     ap.add_argument("--channel", help="e.g. can0 (overrides can.channel)")
     ap.add_argument("--bitrate", type=int, help="bit/s (overrides can.bitrate)")
     args = ap.parse_args(argv)
@@ -190,11 +194,9 @@ def scan_main(argv) -> int:
         import dataclasses
         over = {k: v for k, v in (("interface", args.interface), ("channel", args.channel),
                                   ("bitrate", args.bitrate)) if v}
-        if args.interface and args.interface != "virtual":
-            over["emulator"] = None
         cfg = dataclasses.replace(cfg, can=dataclasses.replace(cfg.can, **over))
     c = cfg.can
-    problem = can_interface_problem(c.interface, c.channel, c.bitrate) if c.emulator is None else None
+    problem = can_interface_problem(c.interface, c.channel, c.bitrate) if not _emulated(c) else None
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 2
@@ -246,7 +248,7 @@ def run_test(cfg, profile: str, out_dir, period_s: float = 0.01, time_constant_s
     out.mkdir(parents=True, exist_ok=True)
     w = cfg.wheels
     n = len(w.node_ids)
-    sim = cfg.can.emulator is not None
+    sim = _emulated(cfg.can)
     clock = ManualClock(0.0) if sim else WallClock()
     bus, emu = _open(cfg, clock)
     mode = "velocity" if profile == "velocity" else "torque"
@@ -303,7 +305,7 @@ def run_test(cfg, profile: str, out_dir, period_s: float = 0.01, time_constant_s
                                                 "J dOmega/dt = K_t I, J = %g kg m^2" % w.rotor_inertia_kg_m2),
                "rms_error_rad_s": [float(x) for x in rms],
                "max_abs_error_rad_s": [float(x) for x in np.nanmax(np.abs(err), axis=0)],
-               "emulator": cfg.can.emulator, "files": ["wheels_test.csv", "wheels_test.png", "wheels_test.json"]}
+               "emulator": cfg.can.options.get("truth", "builtin") if sim else None, "files": ["wheels_test.csv", "wheels_test.png", "wheels_test.json"]}
     (out / "wheels_test.json").write_text(json.dumps(summary, indent=2))
     return summary
 

@@ -68,7 +68,7 @@ def run_sil_mode(sc, args) -> dict:
     if opts.emulator not in (None, "builtin") and opts.flight is None:
         # a bad truth file (--emulator or the scenario's) is found here, before any folder,
         # key or process exists
-        from flightsw.drivers.epos4.emulator import load_truth
+        from ground.drives.epos4.emulator import load_truth
         load_truth(opts.emulator, sc.flight.wheels.node_ids)
     if opts.wheel_model and opts.wheel_feedback == "observer":
         from ground.wheel_observer import params_from_model

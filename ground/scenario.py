@@ -171,7 +171,7 @@ def build_scenario(data, file: str | Path) -> Scenario:
                             mlockall=False)
     flight = FlightConfig(scheduler=sched, telemetry=TelemetryConfig(port=0),
                           logging=LoggingConfig(dir="."), link=LinkConfig(enabled=False),
-                          can=CanConfig(emulator=None), wheels=wheels, controller=ctl,
+                          can=CanConfig(), wheels=wheels, controller=ctl,
                           fault_injection=sf.fault_injection, command=sf.command,
                           source=str(file))
     return Scenario(file=sf, satellite=sat, controller=ctl, flight=flight, source=str(file))

@@ -114,12 +114,15 @@ def flight_config(sc, work: Path, flight_port: int, ground_port: int, key_path: 
     # lockstep runs ~50-100x faster than real time while recorders flush once per wall second:
     # room for a few seconds of rows
     d["logging"].update({"dir": str(work / "logs"), "record_capacity": 16384})
-    # the emulated drives in-process: python-can's interface plugin rwhil_inproc (the virtual
-    # bus's contract without its per-receiver deepcopy; flightsw/drivers/epos4/inproc_bus.py)
-    d["can"].update({"interface": "rwhil_inproc", "channel": f"rwhil-sil-{os.getpid()}",
-                     "emulator": emulator})
+    # the emulated drives in the flight's process: the python-can interface plugin rwhil-emulated
+    # (ground/drives/epos4/emulated_bus.py; the flight names it and imports nothing of it)
+    if emulator is not None:
+        d["can"].update({"interface": "rwhil-emulated", "channel": f"rwhil-sil-{os.getpid()}",
+                         "options": {"truth": str(emulator)}})
+    else:                             # no drives: an empty in-process bus
+        d["can"].update({"interface": "rwhil_inproc", "channel": f"rwhil-sil-{os.getpid()}", "options": {}})
     if can_url is not None:           # the drives in their own process, on a bus hub (DrivesProcess)
-        d["can"].update({"interface": "remote", "channel": can_url, "emulator": None})
+        d["can"].update({"interface": "remote", "channel": can_url, "options": {}})
     return d
 
 
@@ -131,8 +134,8 @@ def wheel_period_s(sc) -> float:
 class DrivesProcess:
     """The emulated drives in a process of their own (``--emulator-process``).
 
-    Two children: the bus hub (:mod:`flightsw.drivers.epos4.bushub`, the cable: python-can-remote
-    on 127.0.0.1) and ``python -m flightsw.drivers.epos4.emulator --interface remote`` on it
+    Two children: the bus hub (:mod:`ground.drives.epos4.bushub`, the cable: python-can-remote
+    on 127.0.0.1) and ``python -m ground.drives.epos4.emulator_cli --interface remote`` on it
     (``--clock sync`` under lockstep pacing: the drives' time is the flight's SYNCs; ``wall``
     under real time). The flight service connects to the hub with ``can.interface: remote``,
     so its process holds only what the embedded computer runs. ``drives.pid`` in ``work`` names
@@ -143,7 +146,7 @@ class DrivesProcess:
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
         self._hub_err = open(work / "bushub.stderr.txt", "wb")
-        self.hub = subprocess.Popen([sys.executable, "-m", "flightsw.drivers.epos4.bushub", "--host", "127.0.0.1",
+        self.hub = subprocess.Popen([sys.executable, "-m", "ground.drives.epos4.bushub", "--host", "127.0.0.1",
                                      "--parent-pid", str(os.getpid())],
                                     stdout=subprocess.PIPE, stderr=self._hub_err, stdin=subprocess.DEVNULL, env=env)
         self.emu = None
@@ -153,7 +156,7 @@ class DrivesProcess:
                 raise SilError(f"the CAN bus hub did not start (code {self.hub.poll()}): "
                                f"{(work / 'bushub.stderr.txt').read_text(errors='replace')[-500:]}")
             self.url = line
-            cmd = [sys.executable, "-m", "flightsw.drivers.epos4.emulator", "--interface", "remote",
+            cmd = [sys.executable, "-m", "ground.drives.epos4.emulator_cli", "--interface", "remote",
                    "--channel", self.url, "--nodes", *map(str, sc.flight.wheels.node_ids),
                    "--clock", "sync" if pacing == "lockstep" else "wall",
                    "--sync-period-s", repr(wheel_period_s(sc)), "--parent-pid", str(os.getpid())]
@@ -508,7 +511,7 @@ def effectiveness_true(truth_log_path, t_cmd_s, u_cmd_Nm, max_torque_Nm: float, 
     the body over each SYNC period (the emulator's truth log) and u the saturated command in
     force during it (the control tick before the SYNC row: a command sent at t_k is applied at
     the SYNC of t_k and acts until t_k+1)."""
-    from flightsw.drivers.epos4.emulator import read_truth_log
+    from ground.drives.epos4.emulator import read_truth_log
     try:
         log = read_truth_log(truth_log_path)
     except (OSError, ValueError, IndexError):

@@ -86,7 +86,7 @@ def test_empty_file_is_an_error(tmp_path, capsys, text):
 
 @pytest.mark.parametrize("text, key", [("link:\n", "can.interface"),
                                        ("can: {channel: x}\n", "can.interface"),
-                                       ("can: {interface: virtual}\n", "can.emulator")])
+                                       ("can: {bitrate: 500000, options: {}}\n", "can.interface")])
 def test_hardware_choice_has_no_silent_default(tmp_path, capsys, text, key):
     p = tmp_path / "partial.yaml"
     p.write_text(text)
@@ -101,11 +101,47 @@ def test_hardware_choice_has_no_silent_default(tmp_path, capsys, text, key):
 def test_emulated_hardware_is_announced(tmp_path, capsys):
     p = _shipped_with_key(tmp_path)
     d = yaml.safe_load(p.read_text())
-    d["can"].update(interface="virtual", channel="cc-test", emulator="builtin")
+    d["can"].update(interface="rwhil-emulated", channel="cc-test", options={"truth": "builtin"})
     p.write_text(yaml.safe_dump(d))
     assert check_config_main([str(p)]) == 0
     out = capsys.readouterr().out
-    assert "hardware: EMULATED: virtual CAN bus 'cc-test', emulated drives (builtin)" in out
+    assert "hardware: EMULATED: emulated drives (builtin)" in out
+    d["can"].update(interface="virtual", options={})
+    p.write_text(yaml.safe_dump(d))
+    assert check_config_main([str(p)]) == 0
+    assert "hardware: EMULATED: virtual CAN bus 'cc-test'" in capsys.readouterr().out
+
+
+def test_the_emulated_drives_truth_file_is_checked_by_their_interface(tmp_path, capsys):
+    p = _shipped_with_key(tmp_path)
+    d = yaml.safe_load(p.read_text())
+    bad = tmp_path / "truth.yaml"
+    bad.write_text("dt_s: -1\n")
+    d["can"].update(interface="rwhil-emulated", channel="cc-test", options={"truth": str(bad)})
+    p.write_text(yaml.safe_dump(d))
+    assert check_config_main([str(p)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "dt_s" in err
+
+
+def test_an_interface_python_can_cannot_load_is_an_error(tmp_path, capsys):
+    p = _shipped_with_key(tmp_path)
+    d = yaml.safe_load(p.read_text())
+    d["can"].update(interface="no-such-can-interface")
+    p.write_text(yaml.safe_dump(d))
+    assert check_config_main([str(p)]) == 2
+    err = capsys.readouterr().err
+    assert "can.interface" in err and "no-such-can-interface" in err
+
+
+def test_the_old_emulator_key_names_the_interface_that_replaced_it(tmp_path, capsys):
+    p = _shipped_with_key(tmp_path)
+    d = yaml.safe_load(p.read_text())
+    d["can"].update(interface="virtual", emulator="builtin")
+    p.write_text(yaml.safe_dump(d))
+    assert check_config_main([str(p)]) == 2
+    err = capsys.readouterr().err
+    assert "can.emulator" in err and "rwhil-emulated" in err
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two allowed CPUs")

@@ -19,7 +19,7 @@ import pytest
 from flightsw.config import ControllerConfig
 from flightsw.configschema import ConfigError, build
 from flightsw.control.icl import SUPPORTED_EFFECTS, ICLParams
-from flightsw.drivers.epos4.physics import WheelTruth
+from ground.drives.epos4.physics import WheelTruth
 from flightsw.effects import EFFECTS, LAYERS, names
 from ground.effects import TruthEffectConfig, TruthEffects
 from ground.identify import effects as ident
@@ -87,7 +87,7 @@ def test_truth_names_are_the_table_s():
             build(TruthEffectConfig, {"name": name, "parameters": {}})
 
 
-# ---- emulator (flightsw/drivers/epos4/physics.py) -------------------------------------------
+# ---- emulator (ground/drives/epos4/physics.py) -------------------------------------------
 
 @pytest.mark.parametrize("name", names("emulator"))
 def test_emulator_accepts_and_implements(name):

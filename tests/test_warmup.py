@@ -45,7 +45,7 @@ def signatures():
     out = {}
     for mod in list(sys.modules.values()):
         for obj in list(getattr(mod, "__dict__", {}).values()):
-            if isinstance(obj, Dispatcher) and obj.py_func.__module__.startswith("flightsw."):
+            if isinstance(obj, Dispatcher) and obj.py_func.__module__.startswith(("flightsw.", "ground.drives.")):
                 out[f"{obj.py_func.__module__}.{obj.py_func.__qualname__}"] = {str(s) for s in obj.signatures}
     return out
 
@@ -76,7 +76,7 @@ def test_after_warm_up_the_flight_cycle_compiles_nothing():
     assert res["accepted"] >= 50                   # the cycles really ran the link-in path
     for kernel in ("flightsw.drivers.epos4.cyclic._cycle_kernel", "flightsw.link.udp._drain",
                    "flightsw.link.udp._seal_send", "flightsw.tasks.link._fill", "flightsw.tasks.link._publish",
-                   "flightsw.drivers.epos4.physics._advance_kernel"):
+                   "ground.drives.epos4.physics._advance_kernel"):
         assert kernel in res["warmed"], res["warmed"]
     assert res["new"] == {}, res["new"]
     assert res["made"] == {"can_bus": 0, "key_file": 0, "tempdir": 0}, res["made"]

@@ -12,13 +12,14 @@ def _cfg(tmp_path, effects=(), preset="ideal"):
     truth = tmp_path / f"truth-{uuid.uuid4().hex[:6]}.yaml"
     truth.write_text(yaml.safe_dump({"preset": preset, "effects": list(effects)}))
     f = tmp_path / f"flightsw-{uuid.uuid4().hex[:6]}.yaml"
-    f.write_text(yaml.safe_dump({"can": {"channel": "cli-" + uuid.uuid4().hex, "emulator": str(truth)},
+    f.write_text(yaml.safe_dump({"can": {"interface": "rwhil-emulated", "channel": "cli-" + uuid.uuid4().hex,
+                                         "options": {"truth": str(truth)}},
                                  "logging": {"dir": str(tmp_path)}}))
     return f
 
 
 def test_scan_default_finds_all_nodes(capsys):
-    assert wheels_cli.main(["scan", "--json"]) == 0
+    assert wheels_cli.main(["scan", "--json", "--interface", "rwhil-emulated"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [r["node"] for r in rows] == [1, 2, 3, 4] and all(r["answers"] for r in rows)
     assert all(r["vendor_id"] == 0xFB for r in rows)           # maxon's CiA vendor id

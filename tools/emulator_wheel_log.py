@@ -26,7 +26,7 @@ def _closed_loop_log(truth, t, wheel, mode, seed, dt_s):
     manoeuvres); velocity mode sends it, current mode closes a speed loop on the reported
     speed with the seed's deadband offset, I = sign(e) 0.3 A + k e, plus a 0.05 A dither, so
     the commands sit on both sides of the deadband while the speed stays in the flight range."""
-    from flightsw.drivers.epos4.physics import WheelPhysics
+    from ground.drives.epos4.physics import WheelPhysics
     ph = WheelPhysics(truth, dt_s=dt_s, seed=seed, initial_speed_rad_s=_reference(0.0, wheel))
     k = truth.inertia_kg_m2 / (truth.torque_constant_Nm_per_A * 0.5)       # 0.5 s speed loop
     n = t.size
@@ -49,7 +49,7 @@ def _closed_loop_log(truth, t, wheel, mode, seed, dt_s):
 
 def main(argv=None) -> int:
     from flightsw.configschema import ConfigError
-    from flightsw.drivers.epos4.emulator import load_truth
+    from ground.drives.epos4.emulator import load_truth
     ap = argparse.ArgumentParser(prog="python -m tools.emulator_wheel_log")
     ap.add_argument("--truth", required=True, help="emulator truth YAML")
     ap.add_argument("--mode", default="current", choices=["current", "velocity"])

@@ -11,7 +11,7 @@
 - ``warm-up [--config FILE]``: compiles every kernel of FILE's tasks (default: the shipped
   config/flightsw.yaml's) into ``$NUMBA_CACHE_DIR`` (the service's own warm-up,
   :func:`flightsw.warmup.warm_up`; with real drives configured, also as with
-  ``can.emulator: builtin``, so that the emulated dry run starts from the cache too) and prints :func:`flightsw.jitstats.summary`
+  ``can.interface: rwhil-emulated``, so that the emulated dry run starts from the cache too) and prints :func:`flightsw.jitstats.summary`
   as JSON. ``warm-up --expect-cached`` exits 1 when anything was compiled (the cache did not
   serve a fresh process, as the service's first start would be).
 - ``bench --config FILE [--user NAME]``: is the machine ready for the bench? The CAN interface
@@ -120,11 +120,14 @@ def warm_up(expect_cached: bool, config: str | None = None) -> int:
         return 1
     cfg = load_flight_config(config or str(Path(__file__).resolve().parents[1] / "config" / "flightsw.yaml"))
     seconds = service_warm_up(cfg)
-    if cfg.can.emulator is None:
-        # the same install also runs with emulated drives (``can.emulator: builtin``, the dry run
-        # without hardware): the cache holds their physics kernels too
+    from flightsw import canbus
+    from flightsw.config import EMULATED_INTERFACES
+    if cfg.can.interface not in EMULATED_INTERFACES and canbus.interface_class("rwhil-emulated") is not None:
+        # the same install also runs with emulated drives (``can.interface: rwhil-emulated``, the
+        # dry run without hardware): the cache holds their physics kernels too
         import dataclasses
-        seconds += service_warm_up(dataclasses.replace(cfg, can=dataclasses.replace(cfg.can, emulator="builtin")))
+        seconds += service_warm_up(dataclasses.replace(
+            cfg, can=dataclasses.replace(cfg.can, interface="rwhil-emulated", options={"truth": "builtin"})))
     s = jitstats.summary()
     s["warm_up_s"] = round(seconds, 3)
     print(json.dumps(s))
@@ -198,7 +201,8 @@ def bench(config: str, user: str | None) -> int:
         print(f"{'ok    ' if ok else 'FAILED'}  {what}: {text}")
 
     c = cfg.can
-    if c.emulator is not None:
+    from flightsw.config import EMULATED_INTERFACES
+    if c.interface in EMULATED_INTERFACES:
         report(True, "CAN", f"{bus_description(cfg)}: nothing to check")
     else:
         problem = can_interface_problem(c.interface, c.channel, c.bitrate)

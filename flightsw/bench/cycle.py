@@ -52,7 +52,8 @@ def rig_config(key_file, flight_port: int, ground_port: int, log_dir):
                       "key_file": str(key_file), "max_age_s": 60.0})
     d["telemetry"]["port"] = 0
     d["logging"].update({"dir": str(log_dir), "record_capacity": 1 << 16})
-    d["can"].update({"channel": f"rwhil-bench-{os.getpid()}", "emulator": "builtin"})
+    d["can"].update({"interface": "rwhil-emulated", "channel": f"rwhil-bench-{os.getpid()}",
+                     "options": {"truth": "builtin"}})
     return build(FlightConfig, d, "<bench cycle>")
 
 

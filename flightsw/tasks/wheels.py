@@ -1,10 +1,11 @@
 """Wheel task: owns the EPOS4 driver's cyclic path and writes the wheel log.
 
-``build(cfg, ports, ctx)`` creates the CAN bus (python-can, from ``cfg.can``), the in-process
-emulator when ``cfg.can.emulator`` is "builtin" or a truth-file path (on its own bus instance,
-registered with ``ctx.extra_tasks`` so the topology runs it at the end of this task's rate
-group, like a device answering the SYNC while the master's cycle goes on), brings
-every drive up (outside the cycle), and returns the task.
+``build(cfg, ports, ctx)`` opens the CAN bus (python-can, from ``cfg.can``: :mod:`flightsw.canbus`);
+when that bus runs its devices in this process (the emulated drives, interface
+``rwhil-emulated``), starts them on the flight's clock and registers them with
+``ctx.extra_tasks`` so the topology runs them at the end of this task's rate group, like a
+device answering the SYNC while the master's cycle goes on; brings every drive up (outside
+the cycle), and returns the task.
 
 Each step: take the command from ``ports.drive_cmd`` (velocity rad/s, current A, or torque
 N·m as ``cfg.wheels.command_mode`` says), run one driver cycle, publish
@@ -13,7 +14,7 @@ SYNC sent at the previous step, so the row written at t is the previous step's: 
 previous SYNC time, the command given to the driver with it (for a lost node the driver
 puts nothing on the bus; command conversion already holds a lost wheel's command), and the
 speed/current sampled at it (the
-convention of :func:`flightsw.drivers.epos4.physics.simulate_log`). Columns: ``time_s``, then
+convention of :func:`ground.drives.epos4.physics.simulate_log`). Columns: ``time_s``, then
 per wheel i: ``rw{i}_cmd_velocity_rad_s`` (velocity mode) or ``rw{i}_cmd_current_A``
 (current mode; in torque mode the torque / K_t), ``rw{i}_velocity_rad_s``, ``rw{i}_current_A``.
 """
@@ -136,28 +137,15 @@ def driver_from_config(cfg, bus, clock, pump=None) -> Epos4Driver:
 
 
 def build(cfg, ports, ctx):
-    import can
-
-    from flightsw.drivers.epos4.emulator import Epos4Emulator
+    from flightsw import canbus
 
     w, c = cfg.wheels, cfg.can
     clock = ctx.clock                   # a flightsw.clock clock (its kind: lockstep or not)
-    kwargs = {"channel": c.channel}
-    if c.interface != "virtual":
-        kwargs["bitrate"] = c.bitrate
-    if c.emulator not in (None, "builtin"):     # a bad truth file: ConfigError before any bus opens
-        from flightsw.drivers.epos4.emulator import load_truth
-        load_truth(c.emulator, w.node_ids)
-    bus = can.Bus(interface=c.interface, **kwargs)
+    bus = canbus.open_bus(c)
     emulator = None
-    if c.emulator is not None:
-        ebus = can.Bus(interface=c.interface, **kwargs)
-        if c.emulator == "builtin":
-            emulator = Epos4Emulator.builtin(ebus, w.node_ids, clock)
-        else:
-            emulator = Epos4Emulator.from_file(ebus, w.node_ids, clock, c.emulator)
-    driver = driver_from_config(cfg, bus, clock, pump=emulator.poll if emulator is not None else None)
     try:
+        emulator = canbus.start_devices(bus, clock, w.node_ids)   # an emulated bus's drives
+        driver = driver_from_config(cfg, bus, clock, pump=emulator.poll if emulator is not None else None)
         driver.bring_up()
     except BaseException:               # nothing registered a closer yet: close what we opened
         bus.shutdown()

@@ -314,7 +314,7 @@ def load_campaign(path: str | Path) -> Campaign:
 
 
 def _resolved_emulator(cf: CampaignFile, path: Path, data) -> dict:
-    from flightsw.drivers.epos4.emulator import EmulatorTruthConfig
+    from ground.drives.epos4.emulator import EmulatorTruthConfig
     if cf.emulator == "builtin":
         return to_dict(EmulatorTruthConfig())
     p = Path(cf.emulator)

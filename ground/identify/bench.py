@@ -1,7 +1,7 @@
 """`groundsim bench identify [--json]`: wall and CPU time of `groundsim identify` on
 
 * a 4000 s, 20 Hz, 4-wheel wheel log (velocity mode, EPOS4 emulator physics
-  ``flightsw.drivers.epos4.physics.simulate_log``, 1 ms physics, paper-like noise; Coulomb
+  ``ground.drives.epos4.physics.simulate_log``, 1 ms physics, paper-like noise; Coulomb
   friction on wheel 2 and a speed filter on wheel 3, undeclared): target ≤ 2 s;
 * a 4000 s, 10 Hz spacecraft log (the ground truth model, journal case 1 with Coulomb friction
   of 2e-4 N·m on wheel 2, 1e-6 rad/s rate noise): target ≤ 1 s.
@@ -28,7 +28,7 @@ J_RW, K_T, TAU_V = 8.1e-5, 0.0525, 0.05
 
 
 def _wheel_log(path: Path) -> None:
-    from flightsw.drivers.epos4.physics import WheelTruth, simulate_log
+    from ground.drives.epos4.physics import WheelTruth, simulate_log
     rng = np.random.default_rng(0)
     t = np.arange(0.0, 4000.0, 0.05)
     base = WheelTruth(inertia_kg_m2=J_RW, torque_constant_Nm_per_A=K_T,

@@ -24,7 +24,7 @@ def scan(tmp_path, can: dict, *extra) -> subprocess.CompletedProcess:
 def test_scan_missing_interface_exits_2_naming_it_and_the_bring_up_command(tmp_path):
     name = "rwcan" + uuid.uuid4().hex[:6]          # <= 15 characters, no such interface
     assert not Path("/sys/class/net", name).exists()
-    r = scan(tmp_path, {"interface": "socketcan", "channel": name, "emulator": None})
+    r = scan(tmp_path, {"interface": "socketcan", "channel": name})
     assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
     assert f"CAN interface {name!r} does not exist" in r.stderr
     assert f"systemctl start rwhil-can@{name}.service" in r.stderr
@@ -33,23 +33,23 @@ def test_scan_missing_interface_exits_2_naming_it_and_the_bring_up_command(tmp_p
 
 
 def test_scan_on_a_network_interface_that_is_not_can_exits_2(tmp_path):
-    r = scan(tmp_path, {"interface": "socketcan", "channel": "lo", "emulator": None})
+    r = scan(tmp_path, {"interface": "socketcan", "channel": "lo"})
     assert r.returncode == 2 and "'lo' is not a CAN interface" in r.stderr, r.stderr
 
 
 def test_scan_bring_up_command_uses_the_configured_bitrate(tmp_path):
     name = "rwcan" + uuid.uuid4().hex[:6]
-    r = scan(tmp_path, {"interface": "socketcan", "channel": name, "bitrate": 500000, "emulator": None})
+    r = scan(tmp_path, {"interface": "socketcan", "channel": name, "bitrate": 500000})
     assert r.returncode == 2 and "bitrate 500000" in r.stderr
 
 
 def test_scan_says_emulated_on_the_emulated_bus(tmp_path):
-    r = scan(tmp_path, {"interface": "virtual", "channel": "scan-" + uuid.uuid4().hex, "emulator": "builtin"})
+    r = scan(tmp_path, {"interface": "rwhil-emulated", "channel": "scan-" + uuid.uuid4().hex, "options": {"truth": "builtin"}})
     assert r.returncode == 0, r.stderr
     first = r.stdout.splitlines()[0]
     assert first.startswith("bus: emulated (built-in emulator") and "no real drives" in first
     # --json keeps stdout one JSON document; the bus line goes to stderr
-    r = scan(tmp_path, {"interface": "virtual", "channel": "scan-" + uuid.uuid4().hex, "emulator": "builtin"},
+    r = scan(tmp_path, {"interface": "rwhil-emulated", "channel": "scan-" + uuid.uuid4().hex, "options": {"truth": "builtin"}},
              "--json")
     assert r.returncode == 0 and "bus: emulated" in r.stderr
     assert [row["node"] for row in json.loads(r.stdout)] == [1, 2, 3, 4]

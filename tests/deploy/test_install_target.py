@@ -127,8 +127,8 @@ def emulated_copy(d, tmp_path) -> tuple[Path, socket.socket]:
     """A copy of the installed config with the emulated bus; loopback and free ports (shared
     machine) instead of the installed 0.0.0.0:47200 / 47201 / 47300. Returns (file, ground socket)."""
     data = yaml.safe_load((d["etc"] / "flightsw.yaml").read_text())
-    data["can"].update({"interface": "virtual", "channel": f"deploy-{os.getpid()}-{time.monotonic_ns()}",
-                        "emulator": "builtin"})
+    data["can"].update({"interface": "rwhil-emulated", "channel": f"deploy-{os.getpid()}-{time.monotonic_ns()}",
+                        "options": {"truth": "builtin"}})
     ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     ground.bind(("127.0.0.1", 0))
     data["link"].update({"bind_host": "127.0.0.1", "bind_port": 0, "ground_port": ground.getsockname()[1]})

@@ -39,7 +39,7 @@ def events(r) -> list[dict]:
 def test_missing_can_interface_is_exit_2_naming_it_and_the_bring_up_command(tmp_path):
     name = "rwcan" + uuid.uuid4().hex[:6]          # <= 15 characters, no such interface
     assert not Path("/sys/class/net", name).exists()
-    r, cfg = run(tmp_path, {"interface": "socketcan", "channel": name, "emulator": None})
+    r, cfg = run(tmp_path, {"interface": "socketcan", "channel": name})
     assert r.returncode == 2, (r.returncode, r.stderr[-3000:])
     assert "Traceback" not in r.stderr, r.stderr
     assert r.stderr.startswith(f"error: {cfg}: can: CAN interface {name!r} does not exist"), r.stderr
@@ -50,7 +50,7 @@ def test_missing_can_interface_is_exit_2_naming_it_and_the_bring_up_command(tmp_
 
 def test_drives_that_do_not_come_up_are_exit_2_naming_the_node(tmp_path):
     """A bus with nothing on it (virtual, no emulator): the first node's boot-up never comes."""
-    r, cfg = run(tmp_path, {"interface": "virtual", "channel": "rwh7-" + uuid.uuid4().hex, "emulator": None},
+    r, cfg = run(tmp_path, {"interface": "virtual", "channel": "rwh7-" + uuid.uuid4().hex},
                  bringup_timeout_s=0.3)
     assert r.returncode == 2, (r.returncode, r.stderr[-3000:])
     assert "Traceback" not in r.stderr, r.stderr

@@ -63,8 +63,8 @@ def write_flight_config(path: Path, key_file: Path, flight_port: int, ground_por
     d["link"] = lk
     d["telemetry"] = {"host": "127.0.0.1", "port": 0, "period_s": 1.0}
     d["logging"] = {"dir": str(log_dir), "level": "info", "flush_period_s": 0.5, "record_capacity": 256}
-    d["can"] = {"interface": "virtual", "channel": channel or f"rwhil-e2e-{os.getpid()}-{flight_port}",
-                "emulator": "builtin"}
+    d["can"] = {"interface": "rwhil-emulated", "channel": channel or f"rwhil-e2e-{os.getpid()}-{flight_port}",
+                "options": {"truth": "builtin"}}
     path.write_text(yaml.safe_dump(d, sort_keys=False))
     return path
 

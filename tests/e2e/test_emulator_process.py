@@ -1,8 +1,8 @@
 """The emulated drives in a process of their own (issue 14: ``groundsim run --emulator-process``).
 
 Three processes talk on loopback: the flight service (``can.interface: remote``, no emulator in
-it), the CAN bus hub (python-can-remote's server, :mod:`flightsw.drivers.epos4.bushub`) and the
-drives (``python -m flightsw.drivers.epos4.emulator --interface remote --clock sync``). The
+it), the CAN bus hub (python-can-remote's server, :mod:`ground.drives.epos4.bushub`) and the
+drives (``python -m ground.drives.epos4.emulator_cli --interface remote --clock sync``). The
 run must check what the in-process run checks:
 
 1. SIL against MIL (paper-hil shortened to 1200 s, truth estimator, as
@@ -43,7 +43,7 @@ def test_emulator_process_theta_hat_tracks_mil_and_drives_enable(tmp_path):
     assert sil.flight_exit_code == 0
     work = tmp_path / "sil" / "flight"
     cfg = yaml.safe_load((work / "flightsw.yaml").read_text())
-    assert cfg["can"]["interface"] == "remote" and cfg["can"]["emulator"] is None
+    assert cfg["can"]["interface"] == "remote" and cfg["can"]["options"] == {}
     assert cfg["can"]["channel"].startswith("ws://127.0.0.1:")
     assert "(sync clock)" in (work / "emulator.stderr.txt").read_text()
 

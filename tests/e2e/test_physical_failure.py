@@ -23,7 +23,7 @@ from tests.e2e.test_sil import ROOT, read_csv
 
 
 def test_observer_feedback_is_consistent_with_the_wheels(tmp_path):
-    from flightsw.drivers.epos4.emulator import read_truth_log
+    from ground.drives.epos4.emulator import read_truth_log
     from ground.run import main as run_main
     truth = yaml.safe_load((ROOT / "ground/scenarios/emulator/paper-hil-physical-failure.yaml").read_text())
     truth["events"] = [{"at_s": 10.0, "node_id": 3, "kind": "torque_constant_loss", "fraction": 0.5}]

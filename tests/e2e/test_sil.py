@@ -290,7 +290,7 @@ def test_flight_that_fails_to_start_is_a_sil_error_with_its_reason(tmp_path, mon
 
     def broken(*a, **kw):
         d = real(*a, **kw)
-        d["can"].update({"interface": "socketcan", "channel": name, "emulator": None})
+        d["can"].update({"interface": "socketcan", "channel": name, "options": {}})
         d["scheduler"]["warm_up"] = False
         return d
     monkeypatch.setattr(sil, "flight_config", broken)

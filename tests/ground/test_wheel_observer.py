@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth
+from ground.drives.epos4.physics import WheelPhysics, WheelTruth
 from ground.wheel_observer import ObserverParams, WheelObserver
 
 DT, AGE = 0.1, 0.05

@@ -25,7 +25,7 @@ scheduler:
     - {{name: io, divisor: 1, offset: 0, tasks: [wheels], budget_s: 0.02}}
 telemetry: {{host: 127.0.0.1, port: 0, period_s: 1.0}}
 logging: {{dir: {logs}, level: info, flush_period_s: 1.0}}
-can: {{interface: virtual, channel: idtest-{uuid.uuid4().hex}, emulator: builtin}}
+can: {{interface: rwhil-emulated, channel: idtest-{uuid.uuid4().hex}, options: {{truth: builtin}}}}
 """)
     p = subprocess.run([sys.executable, "-m", "flightsw.cli", "run", "--config", str(cfg),
                         "--duration", "3"], cwd=ROOT, capture_output=True, text=True, timeout=120)

@@ -115,7 +115,7 @@ def _track(u_of_t, inverse, deadband_A, coulomb_Nm, T=30.0, dt=0.1, omega0=100.0
     """Requested body torque u(t) -> command conversion -> the emulator's wheel physics
     (faithful EPOS4 chain, 300 mA deadband, friction): (requested, delivered) per period.
     Delivered: the wheel's mean torque on the body over the period, -J dOmega/dt, from the rotor."""
-    from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth
+    from ground.drives.epos4.physics import WheelPhysics, WheelTruth
     truth = WheelTruth.ec60_flat_faithful()
     c = CommandConverter("current", dt, truth.inertia_kg_m2, truth.torque_constant_Nm_per_A, 0.05, 366.0,
                          5.0, deadband_compensation_A=deadband_A, bias_speeds_rad_s=[omega0], n=1,

@@ -21,7 +21,7 @@ def _spin(task, emu, clk, ticks: int = 60, dt_s: float = 0.05) -> None:
 def test_build_run_and_log(tmp_path):
     import dataclasses, uuid
     cfg = FlightConfig(logging=LoggingConfig(dir=str(tmp_path)),
-                       can=CanConfig(channel="task-" + uuid.uuid4().hex))
+                       can=CanConfig(interface="rwhil-emulated", channel="task-" + uuid.uuid4().hex))
     ports = types.SimpleNamespace(drive_cmd=DriveCommandPayload(4), wheel_state=WheelStatePayload(4),
                                   system=SystemStatePayload())
     clk = ManualClock(0.0)
@@ -61,7 +61,7 @@ def test_per_node_calibration_applied_both_ways(tmp_path):
     cal = (WheelCalibrationConfig(node_id=2, speed_scale=2.0),
            WheelCalibrationConfig(node_id=3, current_offset_A=0.25))
     cfg = FlightConfig(logging=LoggingConfig(dir=str(tmp_path)),
-                       can=CanConfig(channel="cal-" + uuid.uuid4().hex),
+                       can=CanConfig(interface="rwhil-emulated", channel="cal-" + uuid.uuid4().hex),
                        wheels=WheelsConfig(calibration=cal))
     ports = types.SimpleNamespace(drive_cmd=DriveCommandPayload(4), wheel_state=WheelStatePayload(4),
                                   system=SystemStatePayload())

@@ -11,7 +11,7 @@ Segmented (CiA 301 7.2.4.3), byte 0 = command specifier:
 - download: initiate 0x21 (size indicated, u32 size) -> 0x60; segments t << 4 | n << 1 | c with
   7 - n data bytes -> replies 0x20 | t << 4.
 Block transfer (ccs 5 upload, 6 download) is not offered: a server answers 0x05040001.
-The server is :mod:`flightsw.drivers.epos4.sdo_server`; the driver uses expedited transfers
+The server is :mod:`ground.drives.epos4.sdo_server`; the driver uses expedited transfers
 and, outside the cycle, segmented uploads (``Epos4Driver.sdo_read_bytes``).
 """
 from __future__ import annotations

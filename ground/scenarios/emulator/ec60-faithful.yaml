@@ -1,6 +1,6 @@
 # Emulator truth: EC 60 flat + EPOS4 50/5 with the faithful measurement chain (issue 10).
 # Each part is an effect that can be switched off (0) here; the preset ec60_flat_faithful
-# (flightsw/drivers/epos4/physics.py, WheelTruth.ec60_flat_faithful) holds the same values.
+# (ground/drives/epos4/physics.py, WheelTruth.ec60_flat_faithful) holds the same values.
 #
 # hall_edges: speed from Hall edge timing. pole_pairs 7: EC 60 flat (maxon catalogue; DESIGN
 #   section 4 "100 W variant: 7 pole pairs"; not verifiable in this build's reference store),

@@ -22,7 +22,7 @@ from canopen.profiles.p402 import BaseNode402  # noqa: E402
 
 from flightsw.clock import ManualClock  # noqa: E402
 from flightsw.drivers.epos4.cia402 import State  # noqa: E402
-from flightsw.drivers.epos4.emulator import Epos4Emulator  # noqa: E402
+from ground.drives.epos4.emulator import Epos4Emulator  # noqa: E402
 
 NODE = 3
 U8, U16, U32, I8, I16, I32, VS = 0x05, 0x06, 0x07, 0x02, 0x03, 0x04, 0x09

@@ -23,7 +23,7 @@ import can
 from flightsw import kernels
 from flightsw.clock import ManualClock
 from flightsw.drivers.epos4.driver import Epos4Driver
-from flightsw.drivers.epos4.emulator import Epos4Emulator
+from ground.drives.epos4.emulator import Epos4Emulator
 IDS = [1, 2, 3, 4]
 ch = "nojit-" + uuid.uuid4().hex
 eb, mb, sniffer = (can.Bus(interface="rwhil_inproc", channel=ch) for _ in range(3))

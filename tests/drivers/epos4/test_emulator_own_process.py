@@ -1,10 +1,10 @@
 """The drives in a process of their own (issue 14), reached through python-can-remote's
 ``remote`` interface as the flight service reaches them (``can.interface: remote``):
 
-- ``python -m flightsw.drivers.epos4.emulator --serve 127.0.0.1:0`` (the emulator is the bus
+- ``python -m ground.drives.epos4.emulator_cli --serve 127.0.0.1:0`` (the emulator is the bus
   server too): the driver brings every node up to Operation enabled and reads back the speed
   it commanded.
-- the bus hub (``python -m flightsw.drivers.epos4.bushub``) with the emulator as a client
+- the bus hub (``python -m ground.drives.epos4.bushub``) with the emulator as a client
   (``--interface remote``, the SIL topology): killing the drives process leaves the bus up and
   the driver reports the node lost (heartbeat silent for more than 2 periods).
 """
@@ -61,7 +61,7 @@ def _stop(*procs):
 
 
 def test_emulator_serve_driver_reaches_operation_enabled():
-    p = subprocess.Popen([sys.executable, "-m", "flightsw.drivers.epos4.emulator", "--serve", "127.0.0.1:0",
+    p = subprocess.Popen([sys.executable, "-m", "ground.drives.epos4.emulator_cli", "--serve", "127.0.0.1:0",
                           "--nodes", "1", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     bus = None
     try:
@@ -77,14 +77,14 @@ def test_emulator_serve_driver_reaches_operation_enabled():
 
 
 def test_drives_process_killed_on_the_hub_nodes_lost():
-    hub = subprocess.Popen([sys.executable, "-m", "flightsw.drivers.epos4.bushub"],
+    hub = subprocess.Popen([sys.executable, "-m", "ground.drives.epos4.bushub"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     emu = None
     bus = None
     try:
         url = hub.stdout.readline().decode().strip()
         assert url.startswith("ws://127.0.0.1:"), url
-        emu = subprocess.Popen([sys.executable, "-m", "flightsw.drivers.epos4.emulator", "--interface", "remote",
+        emu = subprocess.Popen([sys.executable, "-m", "ground.drives.epos4.emulator_cli", "--interface", "remote",
                                 "--channel", url, "--nodes", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         assert _wait_for_line(emu.stderr, "emulating EPOS4")
         bus = can.Bus(interface="remote", channel=url)

@@ -12,8 +12,8 @@ from flightsw.clock import ManualClock, WallClock
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, sdo
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.driver import BringUpError, Epos4Driver
-from flightsw.drivers.epos4.emulator import Epos4Emulator
-from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth, simulate_log
+from ground.drives.epos4.emulator import Epos4Emulator
+from ground.drives.epos4.physics import WheelPhysics, WheelTruth, simulate_log
 
 IDS = [1, 2, 3, 4]
 

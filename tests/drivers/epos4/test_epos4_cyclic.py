@@ -9,7 +9,7 @@ from flightsw.bench.alloc import allocations_per_cycle
 from flightsw.clock import LockstepClock, ManualClock
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.driver import Epos4Driver
-from flightsw.drivers.epos4.emulator import Epos4Emulator
+from ground.drives.epos4.emulator import Epos4Emulator
 
 IDS = [1, 2, 3, 4]
 

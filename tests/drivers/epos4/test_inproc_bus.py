@@ -1,4 +1,4 @@
-"""rwhil_inproc (flightsw/drivers/epos4/inproc_bus.py): python-can's virtual-bus contract,
+"""rwhil_inproc (ground/drives/epos4/inproc_bus.py): python-can's virtual-bus contract,
 opened through can.Bus(interface=...) as the driver opens it (the registered plugin)."""
 from __future__ import annotations
 

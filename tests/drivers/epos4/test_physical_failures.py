@@ -14,8 +14,8 @@ import yaml
 from flightsw.clock import LockstepClock
 from flightsw.drivers.epos4.cia402 import State
 from flightsw.drivers.epos4.driver import Epos4Driver
-from flightsw.drivers.epos4.emulator import Epos4Emulator
-from flightsw.drivers.epos4.truth import read_truth_log
+from ground.drives.epos4.emulator import Epos4Emulator
+from ground.drives.epos4.truth import read_truth_log
 
 IDS = [1, 2, 3, 4]
 KT = 0.0525            # EC 60 flat nominal torque constant (N m/A)

@@ -1,4 +1,4 @@
-"""The steady SYNC pass (flightsw/drivers/epos4/steady_sync.py) against the per-node path.
+"""The steady SYNC pass (ground/drives/epos4/steady_sync.py) against the per-node path.
 
 The same traffic runs twice, with ``steady_sync`` on and off: the EPOS4 master's bring-up and
 cycles; SDO requests from another master (a read, a TxPDO's transmission type set to every
@@ -19,12 +19,12 @@ import pytest
 from flightsw.clock import ManualClock
 from flightsw.drivers.epos4 import objects as od, sdo
 from flightsw.drivers.epos4.driver import Epos4Driver
-from flightsw.drivers.epos4.emulator import Epos4Emulator
-from flightsw.drivers.epos4.physics import (S_I, S_ILIM_ACTIVE, S_OMEGA_H, S_OMEGA_R, WheelPhysics,
+from ground.drives.epos4.emulator import Epos4Emulator
+from ground.drives.epos4.physics import (S_I, S_ILIM_ACTIVE, S_OMEGA_H, S_OMEGA_R, WheelPhysics,
                                             WheelTruth)
-from flightsw.drivers.epos4.readouts import (C_KT, C_RATED, R_CURRENT, R_LIMIT, R_TORQUE, R_VEL,
+from ground.drives.epos4.readouts import (C_KT, C_RATED, R_CURRENT, R_LIMIT, R_TORQUE, R_VEL,
                                              R_VEL_AVG, ReadoutTable)
-from flightsw.drivers.epos4.truth import FaultEventConfig
+from ground.drives.epos4.truth import FaultEventConfig
 
 IDS = [1, 2, 3, 4]
 DT = 0.05

@@ -1,6 +1,6 @@
 """Wheel + drive physics of one EPOS4 + EC 60 flat reaction wheel, usable without the CAN layer.
 
-The emulator (:mod:`flightsw.drivers.epos4.emulator`) steps one :class:`WheelPhysics` per node;
+The emulator (:mod:`ground.drives.epos4.emulator`) steps one :class:`WheelPhysics` per node;
 the identification tools generate test data with :func:`simulate_log`. Both run the same numba
 kernel (:func:`_advance_kernel`), so a log simulated here is what the emulated drive reports.
 

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from flightsw.drivers.epos4.physics import (N_PARAMS, N_STATE, S_I, S_IAVG, S_ILIM_ACTIVE, S_OMEGA_H,
+from ground.drives.epos4.physics import (N_PARAMS, N_STATE, S_I, S_IAVG, S_ILIM_ACTIVE, S_OMEGA_H,
                                             S_OMEGA_R, measured_current)
 from flightsw.kernels import kernel
 from flightsw.nbptr import carray, p_f64 as _p_f64, p_i64 as _p_i64, p_u64 as _p_u64

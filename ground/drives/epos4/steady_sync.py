@@ -35,8 +35,8 @@ import can
 
 from flightsw.drivers.epos4 import cia402, nmt, objects as od
 from flightsw.drivers.epos4.cia402 import State
-from flightsw.drivers.epos4.physics import K_ANGLE_SCALE, S_CMD, S_MODE, WheelAdvance
-from flightsw.drivers.epos4.readouts import C_KT, C_RATED, N_READOUTS, ReadoutTable
+from ground.drives.epos4.physics import K_ANGLE_SCALE, S_CMD, S_MODE, WheelAdvance
+from ground.drives.epos4.readouts import C_KT, C_RATED, N_READOUTS, ReadoutTable
 
 _OE = State.OPERATION_ENABLED
 _OPERATIONAL = nmt.OPERATIONAL

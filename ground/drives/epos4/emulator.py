@@ -34,8 +34,9 @@ Fault injection: :meth:`set_silent`, :meth:`send_emcy`, :meth:`inject_fault`,
 :meth:`set_overcurrent_trip` / :meth:`trip_overcurrent`, :meth:`bus_off`.
 
 Elsewhere: the truth file and the truth log (:mod:`truth`, re-exported here), the clocks
-(:mod:`flightsw.clock`), the command line (:mod:`emulator_cli`; ``python -m`` on this module
-runs it).
+(:mod:`flightsw.clock`), the command line (``python -m ground.drives.epos4.emulator_cli``,
+which imports this module and not the other way round), the python-can interface the flight
+opens it through (:mod:`emulated_bus`).
 """
 from __future__ import annotations
 
@@ -52,13 +53,13 @@ from flightsw.clock import ManualClock, SyncClock, WallClock  # noqa: F401 (also
 from flightsw.configschema import ConfigError
 from flightsw.drivers.epos4 import cia402, emcy, nmt, objects as od, sdo
 from flightsw.drivers.epos4.cia402 import State
-from flightsw.drivers.epos4.sdo_server import SdoServer
-from flightsw.drivers.epos4.steady_sync import SteadySync
-from flightsw.drivers.epos4.physics import (K_ANGLE_SCALE, MODE_CURRENT, MODE_VELOCITY, P_QSD, WheelAdvance,
+from ground.drives.epos4.sdo_server import SdoServer
+from ground.drives.epos4.steady_sync import SteadySync
+from ground.drives.epos4.physics import (K_ANGLE_SCALE, MODE_CURRENT, MODE_VELOCITY, P_QSD, WheelAdvance,
                                             WheelPhysics, WheelTruth)
-from flightsw.drivers.epos4.readouts import (C_KT, C_RATED, R_CURRENT, R_LIMIT, R_NOT_FINITE, R_TORQUE,
+from ground.drives.epos4.readouts import (C_KT, C_RATED, R_CURRENT, R_LIMIT, R_NOT_FINITE, R_TORQUE,
                                              R_VEL, R_VEL_AVG, RPM_PER_RAD_S, ReadoutTable, raise_not_finite)
-from flightsw.drivers.epos4.truth import (EffectSpec, EmulatorTruthConfig, FaultEventConfig,  # noqa: F401
+from ground.drives.epos4.truth import (EffectSpec, EmulatorTruthConfig, FaultEventConfig,  # noqa: F401
                                           NodeTruthConfig, TruthLog, load_truth, read_truth_log,
                                           truth_from_config)
 
@@ -1070,15 +1071,3 @@ class Epos4Emulator:
 
     def state(self, node_id: int) -> State:
         return self.nodes[node_id].state
-
-
-# ---- its own process: flightsw.drivers.epos4.emulator_cli ----------------------------------
-
-def main(argv=None) -> int:
-    """``python -m flightsw.drivers.epos4.emulator``: see :func:`emulator_cli.main`."""
-    from flightsw.drivers.epos4.emulator_cli import main as cli_main
-    return cli_main(argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,11 +1,11 @@
 """A CAN bus between processes on loopback: python-can-remote's server on an in-process bus.
 
-``python -m flightsw.drivers.epos4.bushub [--host 127.0.0.1] [--port 0]`` prints
+``python -m ground.drives.epos4.bushub [--host 127.0.0.1] [--port 0]`` prints
 ``ws://HOST:PORT/`` on its first stdout line, then serves until SIGTERM / SIGINT. Every
 process that opens ``can.Bus(interface="remote", channel="ws://HOST:PORT/")`` (python-can-remote's
 interface plugin) is a node on the same bus: it receives what the others send, not its own
 frames. The hub is the cable, not a node: the flight service and the emulated drives
-(``python -m flightsw.drivers.epos4.emulator --interface remote ...``) each connect to it, so a
+(``python -m ground.drives.epos4.emulator_cli --interface remote ...``) each connect to it, so a
 killed drives process leaves the bus up and the flight's driver sees the drives fall silent,
 as with a real cable to powered-off drives.
 
@@ -27,7 +27,7 @@ import threading
 def main(argv=None) -> int:
     from can_remote.server import RemoteServer
 
-    ap = argparse.ArgumentParser(prog="python -m flightsw.drivers.epos4.bushub")
+    ap = argparse.ArgumentParser(prog="python -m ground.drives.epos4.bushub")
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--port", type=int, default=0, help="TCP port (0: a free one, printed)")
     ap.add_argument("--channel", default=f"rwhil-hub-{os.getpid()}", help="the in-process channel behind it")
@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     t = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.2}, daemon=True)
     t.start()
     if args.parent_pid is not None:
-        from flightsw.drivers.epos4.emulator_cli import _stop_with_parent
+        from ground.drives.epos4.emulator_cli import _stop_with_parent
         _stop_with_parent(args.parent_pid, stop)
     print(f"ws://{args.host}:{server.server_port}/", flush=True)
     stop.wait()

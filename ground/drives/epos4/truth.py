@@ -1,7 +1,7 @@
 """The emulator's truth: the truth-file config (what each emulated wheel really is, and the
 faults it injects by itself) and the truth log (what each wheel really did, one row per SYNC).
 
-Never given to the flight software: :mod:`flightsw.drivers.epos4.emulator` and the ground
+Never given to the flight software: :mod:`ground.drives.epos4.emulator` and the ground
 read it (``load_truth``, ``read_truth_log``).
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Literal, Optional
 import numpy as np
 
 from flightsw.configschema import ConfigError, build, read_yaml, rng
-from flightsw.drivers.epos4.physics import DeliveredRows, WheelTruth
+from ground.drives.epos4.physics import DeliveredRows, WheelTruth
 
 
 # ---- truth file --------------------------------------------------------------------------

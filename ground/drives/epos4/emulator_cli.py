@@ -1,7 +1,6 @@
-"""``python -m flightsw.drivers.epos4.emulator``: emulated EPOS4 drives in a process of their own.
+"""``python -m ground.drives.epos4.emulator_cli``: emulated EPOS4 drives in a process of their own.
 
-``flightsw.drivers.epos4.emulator`` runs :func:`main` when started with ``-m`` (and re-exports
-it); ``python -m flightsw.drivers.epos4.emulator_cli`` is the same.
+This module imports :mod:`emulator`; the emulator does not import it back.
 """
 from __future__ import annotations
 
@@ -11,7 +10,7 @@ import can
 
 from flightsw.clock import SyncClock, WallClock
 from flightsw.configschema import ConfigError
-from flightsw.drivers.epos4.emulator import Epos4Emulator
+from ground.drives.epos4.emulator import Epos4Emulator
 
 
 def _stop_with_parent(parent_pid: int, stop: threading.Event, period_s: float = 0.5) -> None:
@@ -26,20 +25,20 @@ def _stop_with_parent(parent_pid: int, stop: threading.Event, period_s: float = 
 
 
 def main(argv=None) -> int:
-    """``python -m flightsw.drivers.epos4.emulator --interface socketcan --channel vcan0``.
+    """``python -m ground.drives.epos4.emulator_cli --interface socketcan --channel vcan0``.
 
     Serves emulated EPOS4 drives on a bus shared between processes (SocketCAN/vcan, a USB
     adapter in loopback, python-can-remote's ``remote`` interface to a
-    :mod:`flightsw.drivers.epos4.bushub` on loopback: ``--interface remote --channel
+    :mod:`ground.drives.epos4.bushub` on loopback: ``--interface remote --channel
     ws://127.0.0.1:PORT/``), until SIGINT / SIGTERM; on the wall clock, or with ``--clock sync``
     on the master's SYNCs (a lockstep flight service). The flight service then runs with
-    ``can.emulator: null`` and the same interface.
+    the same interface (no ``rwhil-emulated``: the drives are not in its process).
     """
     import argparse
     import signal
     import sys
 
-    ap = argparse.ArgumentParser(prog="python -m flightsw.drivers.epos4.emulator")
+    ap = argparse.ArgumentParser(prog="python -m ground.drives.epos4.emulator_cli")
     ap.add_argument("--interface", default="socketcan", help="python-can interface (default socketcan)")
     ap.add_argument("--channel", default="vcan0")
     ap.add_argument("--bitrate", type=int, default=None)
