@@ -13,7 +13,7 @@ the EC 60 flat wheel truth, MEKF; :mod:`ground.sil`):
 - current commands: ``paper-hil`` in current mode, HIL-a, so the loop stays closed on the
   simulated wheels while the drives receive I = −u / K_t: the commands against the drive's
   ±300 mA deadband and the speed the wheels actually reached (``deadband.png``);
-- table 2 counterpart: ``flightsw-profile`` (tools/flightsw_profile.py) attached to the running
+- table 2 counterpart: ``flightsw-profile`` (flightsw/profile.py) attached to the running
   service during a real-time HIL-a run of ``--profile-seconds`` (real time, as the seed's HIL ran;
   in lockstep the service runs as fast as it can and its CPU load says nothing): controller
   execution time mean ± std and max, CPU per core, memory with the idle baseline before the
@@ -80,7 +80,7 @@ def profile_service(sc, out: Path, seconds: float, baseline_s: float = 3.0, quie
     from flightsw.netutil import free_udp_port
     port = free_udp_port()
     pj = out / "profile.json"
-    cmd = [sys.executable, "-m", "tools.flightsw_profile", "--wait-for-pid", "--baseline-seconds", str(baseline_s),
+    cmd = [sys.executable, "-m", "flightsw.profile", "--wait-for-pid", "--baseline-seconds", str(baseline_s),
            "--interval", "0.5", "--duration", str(seconds + 3600.0), "--telemetry-port", str(port),
            "--json", str(pj), "--wait-timeout", "120"]
     prof = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -26,7 +26,7 @@ from hypothesis import given, settings, strategies as st
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from flightsw.netutil import free_udp_port  # noqa: E402
-from tools.flightsw_profile import parse_main_pid, window_counter, ProfileError  # noqa: E402
+from flightsw.profile import parse_main_pid, window_counter, ProfileError  # noqa: E402
 
 FAKE_SERVICE = r'''
 import json, math, os, signal, socket, sys, time
@@ -130,7 +130,7 @@ def fakes():
 
 
 def start_profile(*args):
-    return subprocess.Popen([sys.executable, "-m", "tools.flightsw_profile", *map(str, args)],
+    return subprocess.Popen([sys.executable, "-m", "flightsw.profile", *map(str, args)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -156,7 +156,7 @@ def finish(proc, timeout=60):
 
 
 def profile(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "tools.flightsw_profile", *map(str, args)],
+    return subprocess.run([sys.executable, "-m", "flightsw.profile", *map(str, args)],
                           cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
@@ -425,7 +425,7 @@ def test_telemetry_port_in_use_is_a_clear_error(fakes):
 
 def test_unit_without_systemctl_is_a_clear_error(tmp_path):
     env = {**os.environ, "PATH": str(tmp_path)}           # an empty directory: no systemctl
-    r = subprocess.run([sys.executable, "-m", "tools.flightsw_profile", "--unit", "flightsw",
+    r = subprocess.run([sys.executable, "-m", "flightsw.profile", "--unit", "flightsw",
                         "--duration", "1", "--telemetry-port", "0"],
                        cwd=ROOT, capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 2 and "systemctl not found" in r.stderr and "--pid" in r.stderr
