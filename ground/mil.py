@@ -35,7 +35,6 @@ the period, so friction and sticking show up in it.
 from __future__ import annotations
 
 import math
-import sys
 import time
 from types import SimpleNamespace
 
@@ -53,65 +52,7 @@ from ground.timeseries import TimeSeries
 # Simulation time, advanced by the MIL loop (``now()`` is what tasks may read): the manual clock
 # (imported here, next to its users, under the name ground.sil also imports).
 from flightsw.clock import ManualClock as SimClock  # noqa: E402
-
-
-class Progress:
-    """Progress of a long run: simulated time, real-time ratio, ETA.
-
-    On a terminal (stdout is a TTY) one live line on stderr, redrawn at most ``rate_hz`` times a
-    second. Otherwise (piped to a file, a CI log) one plain line on stdout every
-    ``line_period_s`` wall seconds (default ``LINE_PERIOD_S``, which ``groundsim run
-    --progress-every S`` sets), flushed, so a redirected run shows it is alive.
-    ``enabled=False`` (``--quiet``) prints nothing; ``enabled=True`` forces the live line.
-    """
-
-    LINE_PERIOD_S = 10.0
-
-    def __init__(self, label: str, total_s: float, enabled: bool | None = None, rate_hz: float = 4.0,
-                 line_period_s: float | None = None):
-        if enabled is None:
-            self.enabled = True
-            self.live = sys.stdout.isatty()
-        else:
-            self.enabled = bool(enabled)
-            self.live = True
-        if line_period_s is None:
-            line_period_s = Progress.LINE_PERIOD_S
-        self.label = label
-        self.total = total_s
-        self.period = 1.0 / rate_hz if self.live else max(float(line_period_s), 0.0)
-        self.t0 = time.perf_counter()
-        self.next = self.t0 + (0.0 if self.live else self.period)
-        self.drawn = False
-
-    def text(self, t_s: float, wall_s: float) -> str:
-        rt = t_s / wall_s if wall_s > 0 else 0.0
-        eta = (self.total - t_s) / rt if rt > 0 else float("inf")
-        eta_s = f"{eta:.0f} s" if math.isfinite(eta) else "?"
-        return (f"{self.label}: t = {t_s:7.1f} / {self.total:.0f} s ({100 * t_s / self.total:5.1f} %), "
-                f"{rt:6.0f}x real time, ETA {eta_s}")
-
-    def update(self, t_s: float) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if now < self.next:
-            return
-        self.next = now + self.period
-        line = self.text(t_s, now - self.t0)
-        if self.live:
-            sys.stderr.write("\r" + line + " ")
-            sys.stderr.flush()
-            self.drawn = True
-        else:
-            sys.stdout.write("progress: " + line + "\n")
-            sys.stdout.flush()
-
-    def done(self) -> None:
-        if self.enabled and self.live and self.drawn:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-            self.drawn = False
+from ground.progress import Progress  # noqa: E402
 
 
 class MilResult(SimpleNamespace):

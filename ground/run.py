@@ -181,7 +181,7 @@ def main(argv: list[str]) -> int:
         if not args.progress_every >= 0:
             print(f"error: --progress-every: must be >= 0, got {args.progress_every}", file=sys.stderr)
             return 2
-        from ground.mil import Progress
+        from ground.progress import Progress
         Progress.LINE_PERIOD_S = args.progress_every
     from ground.scenario import load_scenario
     sc = load_or_report(load_scenario, args.scenario)

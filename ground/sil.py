@@ -65,9 +65,10 @@ from ground.dynamics import Propagator
 from ground.effects import TruthEffects
 from ground.guidance import Guidance
 from ground.link_client import FlightLink
-from ground.mil import Progress, SimClock, phi_of
+from ground.mil import SimClock, phi_of
 from ground.orbit import orbit_rv
 from ground.plant_step import PlantStep
+from ground.progress import Progress
 from ground.timeseries import TimeSeries
 
 WHEEL_FEEDBACK = ("commanded", "measured-speed", "measured-current", "observer")

@@ -51,13 +51,13 @@ def _spec(tmp: Path, runs: int, duration_s: float) -> Path:
 
 
 def _one(camp, engine, workers: int, tmp: Path, tag: str) -> dict:
-    from ground.campaign.engine import Progress, execute
+    from ground.campaign.engine import campaign_progress, execute
     from ground.campaign.store import RunStore
     out = Path(tempfile.mkdtemp(prefix=f"{tag}-", dir=tmp))
     store = RunStore(out)
     store.open(camp)
     t0 = time.perf_counter()
-    counts = execute(camp, store, engine, list(range(camp.file.runs)), Progress(camp.file.runs, 0, enabled=False))
+    counts = execute(camp, store, engine, list(range(camp.file.runs)), campaign_progress(camp.file.runs, 0, enabled=False))
     wall = time.perf_counter() - t0
     recs = store.records(camp.file.runs)
     store.close()

@@ -130,7 +130,7 @@ def main(argv: list[str]) -> int:
         print(f"groundsim campaign: error: {problem}", file=sys.stderr)
         return 2
 
-    from ground.campaign.engine import DaskEngine, LocalEngine, Progress, execute, jobqueue_cluster
+    from ground.campaign.engine import DaskEngine, LocalEngine, campaign_progress, execute, jobqueue_cluster
     from ground.campaign.store import RunStore
     store = RunStore(out)
     try:
@@ -153,7 +153,8 @@ def main(argv: list[str]) -> int:
         return 2
     done = store.done()
     todo = [k for k in range(camp.file.runs) if k not in done]
-    prog = Progress(camp.file.runs, camp.file.runs - len(todo), log_every_s=args.log_every, enabled=not args.quiet)
+    prog = campaign_progress(camp.file.runs, camp.file.runs - len(todo), log_every_s=args.log_every,
+                             enabled=not args.quiet)
     if not args.quiet:
         print(f"{camp.file.name}: {camp.file.runs} runs, {len(done & set(range(camp.file.runs)))} already on disk, "
               f"{len(todo)} to run ({engine.describe() if engine.name == 'local' else 'Dask'})", file=sys.stderr)
@@ -166,7 +167,7 @@ def main(argv: list[str]) -> int:
         store.close()
         return 2
     wall = time.monotonic() - t0
-    prog.finish()
+    prog.done(final_line=True, running=0)
     res = finish(out, camp, store, desc, wall, plots=not args.no_plots)
     store.close()
     n_disk = len(res["records"])

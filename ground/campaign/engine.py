@@ -26,6 +26,8 @@ import sys
 import time
 from pathlib import Path
 
+from ground.progress import Progress, eta_text
+
 MAX_POOL_BREAKS = 3
 HANDOVER_DIR = "handover"        # OUT/handover: local pool records, worker -> driver
 
@@ -34,51 +36,18 @@ class Stopped(Exception):
     """SIGTERM / SIGINT: stop submitting, drop in-flight runs, keep what is on disk."""
 
 
-class Progress:
-    """runs done / total, failures, ETA: a live line on a terminal, log lines every
-    ``log_every_s`` otherwise (and a final line either way)."""
+def campaign_progress(total: int, already: int, stream=None, log_every_s: float = 30.0, enabled: bool = True):
+    """A campaign's progress line (:class:`ground.progress.Progress`): runs done / total,
+    failures, runs in flight, ETA; a live line when ``stream`` (stderr) is a terminal, else a
+    line every ``log_every_s`` from the start, and a final line either way (``done(final_line=True)``)."""
+    stream = stream or sys.stderr
 
-    def __init__(self, total: int, already: int, stream=None, log_every_s: float = 30.0, enabled: bool = True):
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty()
-        self.total = total
-        self.already = already
-        self.done = already
-        self.failed = 0
-        self.enabled = enabled
-        self.t0 = time.monotonic()
-        self.next = 0.0
-        self.every = 0.25 if self.tty else log_every_s
-
-    def line(self, running: int) -> str:
-        new = self.done - self.already
-        el = time.monotonic() - self.t0
-        left = self.total - self.done
-        eta = f"{left * el / new:.0f} s" if new > 0 else "?"
-        return (f"campaign: {self.done}/{self.total} runs done, {self.failed} failed, {running} in flight, "
-                f"elapsed {el:.0f} s, ETA {eta}")
-
-    def update(self, running: int, force: bool = False) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if not force and now < self.next:
-            return
-        self.next = now + self.every
-        if self.tty:
-            self.stream.write("\r" + self.line(running) + "   ")
-        else:
-            self.stream.write(self.line(running) + "\n")
-        self.stream.flush()
-
-    def finish(self) -> None:
-        if not self.enabled:
-            return
-        if self.tty:
-            self.stream.write("\r" + self.line(0) + "\n")
-        else:
-            self.stream.write(self.line(0) + "\n")
-        self.stream.flush()
+    def describe(done, total, elapsed_s, eta_s, running=0, failed=0):
+        return (f"campaign: {done:.0f}/{total} runs done, {failed} failed, {running} in flight, "
+                f"elapsed {elapsed_s:.0f} s, ETA {eta_text(eta_s)}")
+    return Progress("campaign", total, enabled=enabled, line_period_s=log_every_s, describe=describe,
+                    start=already, live=stream.isatty(), live_stream=stream, line_stream=stream,
+                    line_prefix="", first_line_at_start=True)
 
 
 def _install_stop_handlers():
@@ -294,17 +263,15 @@ def execute(camp, store, engine, todo: list[int], progress: Progress, on_record=
                                    "criteria": {c.name: False for c in camp.criteria}}, "trace": None}
                 store.write(rec)
                 counts["done"] += 1
-                progress.done += 1
                 if rec["row"]["status"] != "ok":
                     counts["failed"] += 1
-                    progress.failed += 1
                 if on_record:
                     on_record(rec)
             if engine.broken():
                 if not inflight:          # every future of the broken pool has reported
                     engine.restart()
                 continue
-            progress.update(len(inflight))
+            progress.update(counts["done"], running=len(inflight), failed=counts["failed"])
     except Stopped as e:
         counts["stopped"] = str(e)
     finally:

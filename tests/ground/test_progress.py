@@ -62,3 +62,40 @@ def test_progress_lines_on_a_pipe(tmp_path):
     assert "max_torque_degraded_pct: not applicable (no non-adaptive baseline run" in out
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "MIL wall time" in summary and "| — |" not in summary
+
+
+def test_one_progress_class_serves_the_run_and_the_campaign():
+    """ground.progress.Progress is the one home: the run's line (MIL/SIL) and the campaign's
+    line are its wordings, on streams that are not terminals (plain lines, no \\r)."""
+    import io
+
+    from ground import mil, sil
+    from ground.campaign import engine
+    from ground.progress import Progress
+    assert mil.Progress is Progress and sil.Progress is Progress
+    assert not hasattr(engine, "Progress") or engine.Progress is Progress
+
+    out, err = io.StringIO(), io.StringIO()
+    p = Progress("run", 100.0, line_period_s=0.0, line_stream=out, live_stream=err)
+    assert not p.live
+    p.update(25.0)
+    p.done()
+    (line,) = out.getvalue().splitlines()
+    m = LINE.match(line)
+    assert m and m["name"] == "run" and float(m["t"]) == 25.0 and float(m["pct"]) == 25.0
+    # the ETA is what is left at the rate so far: 25 s simulated in 5 s of wall time is 5x real
+    # time, and the 75 s left take 15 s
+    m = LINE.match("progress: " + p.text(25.0, 5.0))
+    assert m and int(m["rt"]) == 5 and m["eta"] == "15 s"
+    assert err.getvalue() == ""
+
+    s = io.StringIO()
+    c = engine.campaign_progress(10, 4, stream=s, log_every_s=0.0)
+    c.update(0, running=2, failed=0)              # a resumed campaign: 4 on disk, none new yet
+    c.update(3, running=1, failed=1)
+    c.done(final_line=True, running=0)
+    lines = s.getvalue().splitlines()
+    assert [ln.split(",")[0] for ln in lines] == ["campaign: 4/10 runs done", "campaign: 7/10 runs done",
+                                                  "campaign: 7/10 runs done"]
+    assert lines[0].endswith("ETA ?") and "2 in flight" in lines[0]
+    assert "1 failed, 0 in flight" in lines[2]
