@@ -3,7 +3,7 @@
 Checked in a fresh interpreter (nothing compiled or loaded before): warm up for the bench
 cycle rig's config (link, controller, fault injection, command conversion, flight log, EPOS4
 wheels with the in-process emulator), note every numba dispatcher's signatures, then build that
-topology with its real equipment (key file, virtual CAN, emulator) and run 60 full cycles: no
+topology with its real equipment (key file, the rwhil-emulated CAN interface) and run 60 full cycles: no
 dispatcher of the flight code may have gained a signature (a new one is a compilation, or a
 cache load, inside the loop). And the warm-up itself builds no test equipment: no CAN bus
 object, no key file written, no temporary directory.

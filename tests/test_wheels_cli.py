@@ -1,4 +1,4 @@
-"""flightsw wheels scan|test against the emulator (real virtual bus, real files)."""
+"""flightsw wheels scan|test against the emulator (the rwhil-emulated interface, real files)."""
 import json
 import uuid
 

@@ -1,6 +1,6 @@
 """What the rwhil distribution installs, as setuptools reads pyproject.toml: the packages
-flightsw and ground only (no top-level ``tools``: the repository's scripts stay in the
-checkout), every package folder of theirs included, and entry points that name modules of
+flightsw, ground and rwhil (the Python API) only (no top-level ``tools``: the repository's
+scripts stay in the checkout), every package folder of theirs included, and entry points that name modules of
 those packages."""
 import importlib
 import sys
@@ -19,17 +19,18 @@ PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 
 def _installed_packages() -> set[str]:
     find = PYPROJECT["tool"]["setuptools"]["packages"]["find"]
-    return set(setuptools.find_packages(where=str(ROOT), include=find["include"],
+    (where,) = find.get("where", ["."])
+    return set(setuptools.find_packages(where=str(ROOT / where), include=find["include"],
                                         exclude=find.get("exclude", ())))
 
 
 def test_only_the_flight_and_the_ground_are_installed():
     pkgs = _installed_packages()
-    assert {p.split(".")[0] for p in pkgs} == {"flightsw", "ground"}
+    assert {p.split(".")[0] for p in pkgs} == {"flightsw", "ground", "rwhil"}
     assert "tools" not in pkgs
-    # every folder with an __init__.py under flightsw/ and ground/ is a package it installs
+    # every folder with an __init__.py under flightsw/, ground/ and rwhil/ is a package it installs
     folders = {".".join(p.parent.relative_to(ROOT).parts)
-               for top in ("flightsw", "ground") for p in (ROOT / top).rglob("__init__.py")}
+               for top in ("flightsw", "ground", "rwhil") for p in (ROOT / top).rglob("__init__.py")}
     assert folders == pkgs
     assert {"ground.drives", "ground.drives.epos4"} <= pkgs
 

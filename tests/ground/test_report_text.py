@@ -35,3 +35,27 @@ def test_no_degraded_wheel_and_no_lambda_crossing_are_stated():
     na = not_applicable(m, "mil")
     assert na["max_torque_degraded_pct"] == "no degraded wheel" == na["mean_error_degraded_pct"]
     assert "never" in na["lambda_cross_time_s"]
+
+
+def test_times_plain_and_a_reference_judged_only_where_the_run_reaches():
+    from ground.report import md_cell, plain_s, reference_verdicts
+    assert [plain_s(v) for v in (1480.0, 745.1, 0.25, 2000.0)] == ["1480 s", "745.1 s", "0.25 s", "2000 s"]
+    assert plain_s([720.0, 1440.0]) == "[720, 1440] s"
+    assert md_cell("|σ_BR| at the end") == "\\|σ_BR\\| at the end" == md_cell("\\|σ_BR\\| at the end")
+    ref = {"theta_hat_max_error_final": 0.04, "at_s": 4000}
+    (what, v), = reference_verdicts({"theta_hat_max_error_final": 0.037}, ref, 4000.0)
+    assert v == "met: 0.037 ≤ 0.04" and "by 4000 s" in what
+    (_, v), = reference_verdicts({"theta_hat_max_error_final": 0.0412}, ref, 4000.0)
+    assert v == "not met: 0.0412 > 0.04"
+    (_, v), = reference_verdicts({"theta_hat_max_error_final": 0.2}, ref, 1500.0)
+    assert v.startswith("not judged: the run ends at 1500 s, the reference is at 4000 s")
+    assert reference_verdicts({"theta_hat_max_error_final": 0.2}, {"source": "x"}, 4000.0) == []
+
+
+def test_wheel_outages_of_the_metrics_become_intervals():
+    from ground.run_events import _outages_from_metrics
+    (a,) = _outages_from_metrics({"wheel_outages": [{"wheel": 3, "start_s": 300.1, "end_s": None}]}, 1800.0)
+    assert (a.start_s, a.end_s, a.open_end, a.label) == (300.1, 1800.0, True, "wheel 3 out")
+    (b,) = _outages_from_metrics({"wheel_outages": {"2": [[300.0, 500.0]]}}, 1800.0)
+    assert (b.start_s, b.end_s, b.open_end, b.label) == (300.0, 500.0, False, "wheel 2 out")
+    assert _outages_from_metrics({}, 10.0) == [] == _outages_from_metrics({"wheel_outages": None}, 10.0)
