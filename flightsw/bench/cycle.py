@@ -61,7 +61,7 @@ def rig_config(key_file, flight_port: int, ground_port: int, log_dir, on_board: 
     d["telemetry"]["port"] = 0
     d["logging"].update({"dir": str(log_dir), "record_capacity": 1 << 16})
     d["can"].update({"interface": "rwhil-emulated", "channel": f"rwhil-bench-{os.getpid()}{channel_suffix}",
-                     "options": {"truth": "builtin"}})
+                     "options": {"truth": "builtin", "transport": "virtual"}})
     return build(FlightConfig, d, "<bench cycle>")
 
 

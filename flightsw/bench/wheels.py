@@ -1,9 +1,9 @@
 """`flightsw bench wheels --json`: one 4-node wheel cycle (4 RxPDO + SYNC out, 8 TxPDO in).
 
-Timing: the driver's ``cycle()`` against the emulated drives on their python-can interface
-``rwhil-emulated`` (an in-process bus of the simulation side); the emulator is processed
-between timed cycles (not timed). Allocations (flightsw.bench.alloc):
-- ``allocations_per_cycle``: the driver's cycle on that bus, emulator included in the
+Timing: the driver's ``cycle()`` against the emulated drives, opened through their python-can
+interface ``rwhil-emulated`` on python-can's virtual bus (``transport="virtual"``); the
+emulator is processed between timed cycles (not timed). Allocations (flightsw.bench.alloc):
+- ``allocations_per_cycle``: the driver's cycle on the virtual bus, emulator included in the
   step but its own share subtracted (measured separately on the same traffic);
 - ``allocations_per_cycle_own_code``: the driver's cycle + publish on a replay bus whose recv()
   hands out pre-built Messages and whose send() is a no-op: what OUR code allocates (0);
@@ -32,8 +32,9 @@ def _setup(channel="bench-wheels"):
     from flightsw.drivers.epos4.driver import Epos4Driver
     from flightsw.clock import ManualClock
     clk = ManualClock(0.0)
-    # the emulated drives through their python-can interface (the simulation side's plugin)
-    mb = can.Bus(interface="rwhil-emulated", channel=channel)
+    # the emulated drives through their python-can interface (the simulation side's plugin), on
+    # python-can's virtual bus: its per-receiver copy stands for a real backend's Message
+    mb = can.Bus(interface="rwhil-emulated", channel=channel, transport="virtual")
     emu = mb.start_devices(clk, IDS)
     drv = Epos4Driver(mb, IDS, clk, pump=emu.poll, directions=(1, -1, -1, 1))
     drv.bring_up()

@@ -4,7 +4,8 @@ Registered as a python-can interface plugin (pyproject.toml, ``can.interface`` e
 so the flight opens it by name, the way it opens ``socketcan``, and imports nothing of the
 emulator: ``can.interface: rwhil-emulated`` in its config, with the drives' truth as the
 interface's keyword argument ``truth`` (``can.options.truth``: ``builtin``, the EC 60 flat
-preset, or an emulator truth YAML; :mod:`truth`).
+preset, or an emulator truth YAML; :mod:`truth`) and, optionally, ``transport`` (``inproc``, the
+default: :mod:`inproc_bus`; ``virtual``: python-can's virtual bus).
 
 The bus itself is an :class:`InProcessBus` (the master's end of the channel). The drives run
 in the flight's process, on the flight's clock and nodes, so they start when the flight hands
@@ -19,23 +20,31 @@ from __future__ import annotations
 
 from typing import Optional
 
+from can.interfaces.virtual import VirtualBus
+
+from flightsw.configschema import ConfigError
 from ground.drives.epos4.inproc_bus import InProcessBus
 
 BUILTIN = "builtin"
+# the channel under the drives and the master: rwhil_inproc (the default, as the SIL runs) or
+# python-can's own virtual bus (its per-receiver deepcopy included: what the driver benchmark
+# has always measured against)
+TRANSPORTS = {"inproc": InProcessBus, "virtual": VirtualBus}
 
 
-class EmulatedBus(InProcessBus):
-    """The master's end of an in-process channel whose drives are emulated (module docstring)."""
+class _Drives:
+    """The emulated drives behind a bus of this process (mixed into the transport's class)."""
 
-    def __init__(self, channel: str = "rwhil", truth: str = BUILTIN, **kwargs):
-        super().__init__(channel=channel, **kwargs)
-        self.channel_info = f"rwhil emulated EPOS4 drives, channel {channel!r}"
-        self.truth = truth
-        self.devices: Optional[object] = None
+    truth: str
+    devices: Optional[object]
 
     @staticmethod
-    def check_options(node_ids, truth: str = BUILTIN, **_ignored) -> None:
-        """Raise ConfigError when ``truth`` is not a valid truth file for ``node_ids``."""
+    def check_options(node_ids, truth: str = BUILTIN, transport: str = "inproc", **_ignored) -> None:
+        """Raise ConfigError when ``truth`` is not a valid truth file for ``node_ids`` or
+        ``transport`` is not one of :data:`TRANSPORTS`."""
+        if transport not in TRANSPORTS:
+            raise ConfigError(None, "can.options.transport",
+                              f"must be one of {sorted(TRANSPORTS)}, got {transport!r}")
         if truth != BUILTIN:
             from ground.drives.epos4.truth import load_truth
             load_truth(truth, node_ids)
@@ -47,7 +56,7 @@ class EmulatedBus(InProcessBus):
             raise RuntimeError("the emulated drives of this bus already run")
         from ground.drives.epos4.emulator import Epos4Emulator
         self.check_options(node_ids, self.truth)
-        ebus = InProcessBus(channel=self.channel_id)
+        ebus = self._transport(channel=self.channel_id)
         try:
             if self.truth == BUILTIN:
                 self.devices = Epos4Emulator.builtin(ebus, node_ids, clock)
@@ -58,6 +67,26 @@ class EmulatedBus(InProcessBus):
             raise
         return self.devices
 
+
+class EmulatedBus(_Drives, InProcessBus):
+    """The master's end of an in-process channel whose drives are emulated (module docstring).
+    ``transport="virtual"`` gives the same on python-can's virtual bus (an instance of
+    :class:`EmulatedVirtualBus`)."""
+
+    _transport = InProcessBus
+
+    def __new__(cls, channel: str = "rwhil", truth: str = BUILTIN, transport: str = "inproc", **kwargs):
+        if cls is EmulatedBus and transport == "virtual":
+            return EmulatedVirtualBus(channel=channel, truth=truth, **kwargs)
+        return super().__new__(cls)
+
+    def __init__(self, channel: str = "rwhil", truth: str = BUILTIN, transport: str = "inproc", **kwargs):
+        if transport not in TRANSPORTS:
+            raise ValueError(f"rwhil-emulated: transport must be one of {sorted(TRANSPORTS)}, got {transport!r}")
+        super().__init__(channel=channel, **kwargs)
+        self.channel_info = f"rwhil emulated EPOS4 drives, channel {channel!r}"
+        self.truth = truth
+        self.devices = None
 
     @staticmethod
     def warm_kernels() -> None:
@@ -73,3 +102,15 @@ class EmulatedBus(InProcessBus):
         _ = (ph.speed_rad_s, ph.measured_speed_rad_s, ph.hall_speed_rad_s, ph.current_A)
         ReadoutTable([ph]).read()                       # the drive's readouts
         WheelAdvance([ph], [np.zeros(1)]).run(0.01)     # its advance with 0x6064's increments
+
+
+class EmulatedVirtualBus(_Drives, VirtualBus):
+    """:class:`EmulatedBus` on python-can's virtual bus (``transport="virtual"``)."""
+
+    _transport = VirtualBus
+
+    def __init__(self, channel: str = "rwhil", truth: str = BUILTIN, **kwargs):
+        super().__init__(channel=channel, **kwargs)
+        self.channel_id = channel
+        self.truth = truth
+        self.devices = None
