@@ -1,6 +1,6 @@
-"""An emulated bus is announced (issue 12, item 5): the service's ``started`` event and its
-sd_notify STATUS say EMULATED when the wheels run on the emulated drives (the CAN interface
-rwhil-emulated, the built-in truth)."""
+"""An emulated bus is announced: the service's ``started`` event and its sd_notify STATUS say
+EMULATED when the wheels run on the emulated drives (the CAN interface rwhil-emulated, the
+built-in truth)."""
 from __future__ import annotations
 
 from .conftest import wait_for

@@ -5,8 +5,8 @@ what the others send, not its own frames; ``recv(timeout)`` blocks up to ``timeo
 real :class:`can.BusABC` subclass the driver opens with ``can.Bus(interface="rwhil_inproc",
 channel=...)`` (registered as a python-can interface plugin in pyproject.toml). What it does
 not do is python-can's virtual bus's ``copy.deepcopy`` of every Message for every receiver
-under a ``queue.Queue`` lock: that deepcopy was ~15 % of the SIL flight process (profile in
-issue 14). Here each receiver gets a fresh Message filled through its slots (the sender may
+under a ``queue.Queue`` lock: that deepcopy was ~15 % of the SIL flight process (a py-spy
+profile of a SIL run, CHANGELOG.md). Here each receiver gets a fresh Message filled through its slots (the sender may
 reuse and mutate its own Message after ``send``, as the driver does with its RxPDOs) with the
 data as immutable ``bytes``, and the receive queue is a ``collections.deque`` (append and
 popleft are atomic in CPython); a ``threading.Event`` per bus wakes a receiver blocked in
@@ -58,7 +58,7 @@ class InProcessBus(can.BusABC):
     def send_frame(self, arbitration_id: int, data: bytes) -> None:
         """``send`` of a standard-ID data frame (not FD, no flags) given by its ID and payload:
         what each receiver gets is the Message ``send`` would make of it, without the sender's
-        own Message (the emulated drives send ~8 frames per SYNC this way; issue 14)."""
+        own Message (the emulated drives send ~8 frames per SYNC this way)."""
         if not self._open:
             raise can.CanOperationError("bus is shut down")
         data = bytes(data)
