@@ -5,8 +5,8 @@ what the others send, not its own frames; ``recv(timeout)`` blocks up to ``timeo
 real :class:`can.BusABC` subclass the driver opens with ``can.Bus(interface="rwhil_inproc",
 channel=...)`` (registered as a python-can interface plugin in pyproject.toml). What it does
 not do is python-can's virtual bus's ``copy.deepcopy`` of every Message for every receiver
-under a ``queue.Queue`` lock: that deepcopy was ~15 % of the SIL flight process (a py-spy
-profile of a SIL run, CHANGELOG.md). Here each receiver gets a fresh Message filled through its slots (the sender may
+under a ``queue.Queue`` lock: that deepcopy was ~15 % of the SIL flight process (measured in
+the SIL speed-up round, CHANGELOG.md). Here each receiver gets a fresh Message filled through its slots (the sender may
 reuse and mutate its own Message after ``send``, as the driver does with its RxPDOs) with the
 data as immutable ``bytes``, and the receive queue is a ``collections.deque`` (append and
 popleft are atomic in CPython); a ``threading.Event`` per bus wakes a receiver blocked in
