@@ -1,6 +1,7 @@
-"""The Python half of ``tools/install-target`` (run with the installed venv's interpreter).
+"""The Python half of ``tools/install-target`` (run with the installed venv's interpreter, as a
+script of the checkout: ``tools/`` is not part of the installed distribution).
 
-``python -m tools.target_check SUBCOMMAND``:
+``python tools/target_check.py SUBCOMMAND``:
 
 - ``install-config SRC DST --etc DIR --state-dir DIR [--user NAME]``: writes the shipped config to
   DST (0644) unless DST exists (a lab's edits are kept), with /etc/flightsw and
@@ -249,7 +250,7 @@ def bench(config: str, user: str | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.target_check")
+    ap = argparse.ArgumentParser(prog="python tools/target_check.py")
     sub = ap.add_subparsers(dest="cmd", required=True)
     a = sub.add_parser("install-config")
     a.add_argument("src", type=Path)
