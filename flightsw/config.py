@@ -290,7 +290,7 @@ class ControllerConfig:
     plausibility_margin: float = field(default=10.0, metadata=rng(ge=0))
     plausibility_rate_floor_rad_s: float = field(default=0.01, metadata=rng(ge=0))
     plausibility_attitude_floor_rad: float = field(default=0.05, metadata=rng(ge=0))
-    # issue 17, journal case 5 (flightsw/control/icl.py): off by default
+    # journal case 5 (flightsw/control/icl.py): off by default
     icl_forgetting_s: float = field(default=0.0, metadata=rng(ge=0))        # 0: no forgetting
     null_excitation_rad_s: float = field(default=0.0, metadata=rng(ge=0))   # 0: no null-motion excitation
     null_excitation_period_s: float = field(default=60.0, metadata=rng(gt=0))
