@@ -81,7 +81,7 @@ def run_sil_mode(sc, args) -> dict:
     if opts.emulator not in (None, "builtin") and opts.flight is None:
         # a bad truth file (--emulator or the scenario's) is found here, before any folder,
         # key or process exists
-        from flightsw.drivers.epos4.emulator import load_truth
+        from ground.drives.epos4.emulator import load_truth
         load_truth(opts.emulator, sc.flight.wheels.node_ids)
     if opts.wheel_model and opts.wheel_feedback == "observer":
         from ground.wheel_observer import params_from_model
@@ -244,7 +244,7 @@ def main(argv: list[str]) -> int:
         if not args.progress_every >= 0:
             print(f"error: --progress-every: must be >= 0, got {args.progress_every}", file=sys.stderr)
             return 2
-        from ground.mil import Progress
+        from ground.progress import Progress
         Progress.LINE_PERIOD_S = args.progress_every
     from ground.scenario import load_scenario
     sc = load_or_report(load_scenario, args.scenario)

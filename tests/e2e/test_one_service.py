@@ -63,7 +63,7 @@ def test_a_port_held_by_another_process_is_found_by_the_probe(flight_config, por
 
 def test_two_services_on_one_can_hub_the_second_exits_2_naming_the_bus(tmp_path, key_file, service, ports):
     from flightsw.netutil import free_udp_port
-    hub = subprocess.Popen([sys.executable, "-m", "flightsw.drivers.epos4.bushub", "--host", "127.0.0.1"],
+    hub = subprocess.Popen([sys.executable, "-m", "ground.drives.epos4.bushub", "--host", "127.0.0.1"],
                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
     emu = None
     try:
@@ -71,7 +71,7 @@ def test_two_services_on_one_can_hub_the_second_exits_2_naming_the_bus(tmp_path,
         assert url.startswith("ws://"), url
         emu_err = tmp_path / "emulator.stderr.txt"
         with open(emu_err, "wb") as fe:
-            emu = subprocess.Popen([sys.executable, "-m", "flightsw.drivers.epos4.emulator", "--interface", "remote",
+            emu = subprocess.Popen([sys.executable, "-m", "ground.drives.epos4.emulator_cli", "--interface", "remote",
                                     "--channel", url, "--nodes", "1", "2", "3", "4", "--clock", "wall"],
                                    cwd=REPO, stdout=subprocess.DEVNULL, stderr=fe, stdin=subprocess.DEVNULL)
         wait_for(lambda: "emulating EPOS4" in emu_err.read_text(errors="replace"), 120, what="the emulated drives")
@@ -80,7 +80,7 @@ def test_two_services_on_one_can_hub_the_second_exits_2_naming_the_bus(tmp_path,
         for p in (a, b):                     # both on the hub's bus, no in-process emulator
             import yaml
             d = yaml.safe_load(p.read_text())
-            d["can"] = {"interface": "remote", "channel": url, "emulator": None}
+            d["can"] = {"interface": "remote", "channel": url, "options": {}}
             p.write_text(yaml.safe_dump(d, sort_keys=False))
         first = service(a, tag="first")
         r = run_second(b)

@@ -201,7 +201,7 @@ def test_bus_hub_killed_clears_the_availability_mask(tmp_path):
     out = tmp_path / "hub"
     p = _start(out, "--emulator-process", duration=400.0)
     _wait_running(p, out, rows_bytes=60000)
-    hub = _child_pid(p.pid, "flightsw.drivers.epos4.bushub")
+    hub = _child_pid(p.pid, "ground.drives.epos4.bushub")
     assert (out / "flight" / "hub.pid").read_text().strip() == str(hub)
     os.kill(hub, signal.SIGKILL)
     rc, stdout, stderr = _finish(p)

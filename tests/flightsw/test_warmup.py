@@ -3,7 +3,7 @@
 Checked in a fresh interpreter (nothing compiled or loaded before): warm up for the bench
 cycle rig's config (link, controller, fault injection, command conversion, flight log, EPOS4
 wheels with the in-process emulator), note every numba dispatcher's signatures, then build that
-topology with its real equipment (key file, virtual CAN, emulator) and run 60 full cycles: no
+topology with its real equipment (key file, the rwhil-emulated CAN interface) and run 60 full cycles: no
 dispatcher of the flight code may have gained a signature (a new one is a compilation, or a
 cache load, inside the loop). And the warm-up itself builds no test equipment: no CAN bus
 object, no key file written, no temporary directory.
@@ -45,7 +45,7 @@ def signatures():
     out = {}
     for mod in list(sys.modules.values()):
         for obj in list(getattr(mod, "__dict__", {}).values()):
-            if isinstance(obj, Dispatcher) and obj.py_func.__module__.startswith("flightsw."):
+            if isinstance(obj, Dispatcher) and obj.py_func.__module__.startswith(("flightsw.", "ground.drives.")):
                 out[f"{obj.py_func.__module__}.{obj.py_func.__qualname__}"] = {str(s) for s in obj.signatures}
     return out
 
@@ -76,7 +76,7 @@ def test_after_warm_up_the_flight_cycle_compiles_nothing():
     assert res["accepted"] >= 50                   # the cycles really ran the link-in path
     for kernel in ("flightsw.drivers.epos4.cyclic._cycle_kernel", "flightsw.link.udp._drain",
                    "flightsw.link.udp._seal_send", "flightsw.tasks.link._fill", "flightsw.tasks.link._publish",
-                   "flightsw.drivers.epos4.physics._advance_kernel"):
+                   "ground.drives.epos4.physics._advance_kernel"):
         assert kernel in res["warmed"], res["warmed"]
     assert res["new"] == {}, res["new"]
     assert res["made"] == {"can_bus": 0, "key_file": 0, "tempdir": 0}, res["made"]

@@ -16,7 +16,7 @@ import pytest
 
 from flightsw.clock import ManualClock
 from flightsw.drivers.epos4.driver import Epos4Driver
-from flightsw.drivers.epos4.emulator import Epos4Emulator
+from ground.drives.epos4.emulator import Epos4Emulator
 from flightsw.modes import ModeManager
 from flightsw.ports import (CAUSE_BUS_ERROR, CAUSE_DRIVE_FAULT, CAUSE_HEARTBEAT, CAUSE_PDO_TIMEOUT,
                             DriveCommandPayload, SystemStatePayload, WheelStatePayload)
