@@ -52,8 +52,8 @@ QUICK_EXCLUDED_PATHS = (
     "tests/ground/identify/test_wheel_imbalance_identify.py",
     "tests/flightsw/test_profile.py", "tests/flightsw/test_nojit.py", "tests/flightsw/test_sdnotify.py", "tests/flightsw/test_warmup.py",
     "tests/ground/report/test_paper_report.py", "tests/ground/test_mekf.py", "tests/ground/report/test_markdown_tables.py",
-    "tests/ground/identify/test_flightsw_wheel_log.py", "tests/flightsw/drivers/epos4/test_emulator_nojit.py",
-    "tests/flightsw/drivers/epos4/test_emulator_own_process.py", "tests/ground/test_progress.py",
+    "tests/ground/identify/test_flightsw_wheel_log.py", "tests/ground/drives/epos4/test_emulator_nojit.py",
+    "tests/ground/drives/epos4/test_emulator_own_process.py", "tests/ground/test_progress.py",
     "tests/flightsw/control/test_icl_closed_loop.py", "tests/ground/test_replay.py", "tests/flightsw/test_kernels.py",
 )
 QUICK_EXCLUDED_NAMES = ("allocat", "nojit", "plain_python", "million_ticks", "imbalance", "two_undeclared")

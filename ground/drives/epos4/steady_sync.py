@@ -24,7 +24,7 @@ writes there, so an SDO read, an event TxPDO or the per-node path next SYNC sees
 per-node path would have left. The pass is rebuilt lazily: it ends (and the emulator falls back
 to the per-node path) as soon as a node leaves the steady state, its dictionary is replaced
 (reset node), or an SDO request or reset communication replaces its compiled mappings.
-``tests/flightsw/drivers/epos4/test_steady_sync.py`` runs the same traffic with and without the pass and
+``tests/ground/drives/epos4/test_steady_sync.py`` runs the same traffic with and without the pass and
 compares every frame, dictionary and physics state.
 """
 from __future__ import annotations
