@@ -37,23 +37,14 @@ from __future__ import annotations
 import math
 import sys
 import time
-from types import SimpleNamespace
 
 import numpy as np
-import structlog
 
 from flightsw import topology
 from ground import interrupt as _interrupt
-from ground.dynamics import Propagator
-from ground.effects import TruthEffects
-from ground.guidance import Guidance
-from ground.orbit import orbit_rv
-from ground.plant_step import PlantStep
+from ground.run_result import MilResult
 from ground.timeseries import TimeSeries
-
-# Simulation time, advanced by the MIL loop (``now()`` is what tasks may read): the manual clock
-# (imported here, next to its users, under the name ground.sil also imports).
-from flightsw.clock import ManualClock as SimClock  # noqa: E402
+from ground.world import ControlLawCopy, World
 
 
 class Progress:
@@ -115,22 +106,6 @@ class Progress:
             self.drawn = False
 
 
-class MilResult(SimpleNamespace):
-    """ts (TimeSeries), wall_time_s, realtime_ratio, switch_times_s, prop (final truth),
-    interrupted (the signal that stopped the run early, :mod:`ground.interrupt`; None: ran to
-    the end)."""
-
-
-def phi_of(fault_task, n: int):
-    """The truth health array of the fault-injection task, if it exposes one."""
-    for obj in (fault_task, getattr(fault_task, "law", None)):
-        for name in ("phi", "health", "phi_now"):
-            a = getattr(obj, name, None)
-            if isinstance(a, np.ndarray) and a.shape == (n,):
-                return a
-    return None
-
-
 def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | None = None,
             estimator: str = "truth", seed: int = 0) -> MilResult:
     """Run one scenario (:class:`ground.scenario.Scenario`) to its duration.
@@ -139,12 +114,10 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
     law, on the samples of the ground's sensor models (ground/flight_estimator.py, ``seed``),
     in place of the truth copy into the estimate; ``estimation_error`` of the result is its
     attitude error against the truth (deg: RMS, max, RMS in eclipse)."""
-    sat = sc.satellite
-    n = sat.n_wheels
+    n = sc.satellite.n_wheels
     cfg = sc.flight
     dt = cfg.scheduler.control_period_s
     steps = int(round(sc.file.duration_s / dt))
-    clock = SimClock()
     on_board = estimator == "flight"
     names = topology.CONTROL_LAW_TASKS
     if on_board:
@@ -153,108 +126,88 @@ def run_mil(sc, quiet: bool = False, label: str | None = None, progress: bool | 
         names = ("attitude",) + names
     elif estimator != "truth":
         raise ValueError(f"MIL estimator {estimator!r}: truth or flight")
-    topo = topology.build(cfg, clock, structlog.get_logger("groundsim.mil"), tasks=names)
-    ports = topo.ports
-    ctl_task, fi_task, cc_task = (topo.tasks[name] for name in topology.CONTROL_LAW_TASKS)
-    att_task = topo.tasks.get("attitude")
+    law = ControlLawCopy(cfg, n, tasks=names)
+    ports = law.ports
+    att_task = law.tasks.get("attitude")
     feed = SensorsForFlight(sc, seed=seed, dt_s=dt) if on_board else None
     att_err = np.full(steps + 1, np.nan) if on_board else None
-    fault_task = fi_task
-
-    prop = Propagator(sat.J(), sat.G(), sat.wheels.inertia_kg_m2, sat.initial_state(),
-                      max_step_s=sc.file.max_step_s)
-    effects = TruthEffects(sc.file.truth_effects, n)
-    effects.install(prop)
-    velocity_mode = cfg.command.mode == "velocity"
-    if velocity_mode:               # the drive's velocity loop absorbs wheel friction
-        prop.coul[:] = 0.0
-        prop.visc[:] = 0.0
-    guid = Guidance(sc.file.schedule)
-    el = sc.file.orbit.elements()
-    mean_motion = sc.file.orbit.mean_motion_rad_s
-    r_N = np.zeros(3); v_N = np.zeros(3)
+    # the drive's velocity loop absorbs wheel friction
+    world = World(sc, dt, absorb_wheel_friction=cfg.command.mode == "velocity")
+    guid, x, r_N, v_N, mean_motion = world.guid, world.x, world.r_N, world.v_N, world.mean_motion
     ts = TimeSeries(n, steps + 1)
-    plant = PlantStep(prop, sat.wheels.inertia_kg_m2, cfg.wheels.torque_constant_Nm_per_A, dt, velocity_mode)
-    u_body = plant.u_body
     phi_rec = np.ones(n)
-    phi_src = phi_of(fault_task, n)
-    est = ports.estimate; ws = ports.wheel_state; dc = ports.drive_cmd; tlm = ports.controller_tlm
+    phi_src = law.phi_src
+    est = ports.estimate; ws = ports.wheel_state; tlm = ports.controller_tlm
     tc = ports.torque_cmd; ta = ports.torque_applied
-    ws.available[:] = True
-    ws.age_s[:] = 0.0
-    est.valid = True
-    x = prop.x
     prog = Progress(label or sc.file.name, sc.file.duration_s, enabled=(False if quiet else progress))
     t0 = time.perf_counter()
-    seq = 0
     interrupted = None
     for k in range(steps + 1):
         if _interrupt.requested() is not None:      # SIGINT / SIGTERM: stop here, keep the rows so far
             interrupted = _interrupt.requested()
             break
         t = k * dt
-        clock.t_s = t
-        orbit_rv(t, el, r_N, v_N)
-        guid.update(t, r_N, v_N)
-        effects.update(prop, r_N)
-        seq += 1
+        world.step(t)
         if on_board:        # sensors -> the flight's attitude task -> ports.estimate
             feed.update(t, x, r_N)
             feed.write(ports.sensors, t, guid, r_N, v_N, mean_motion)
             att_task.step(t)
             att_err[k] = feed.attitude_error_deg(est, x)
         else:
-            # link-equivalent: truth -> ports
-            est.t_sample_s = t; est.t_publish_s = t; est.seq[0] = seq; est.mode = guid.mode
-            est.omega_BN_B[:] = x[0:3]
-            est.sigma_BN[:] = x[3:6]
-            est.sigma_RN[:] = guid.sigma_RN
-            est.omega_RN_R[:] = guid.omega_RN_R
-            est.domega_RN_R[:] = guid.domega_RN_R
-            np.multiply(r_N, 1.0 / math.sqrt(r_N[0] * r_N[0] + r_N[1] * r_N[1] + r_N[2] * r_N[2]),
-                        out=est.r_hat_N)                  # the orbit, for the gravity-gradient term
-            est.mean_motion_rad_s = mean_motion
+            _truth_into_estimate(est, k + 1, t, x, guid, r_N, mean_motion)     # link-equivalent
         ws.speed_rad_s[:] = x[6:]
         ws.t_sample_s[:] = t; ws.t_publish_s = t
-        ctl_task.step(t)
-        fi_task.step(t)
-        cc_task.step(t)
+        law.step(t)
         if phi_src is not None:
             phi_rec[:] = phi_src
         else:
             _phi_from_ratio(tc.u_Nm, ta.u_Nm, ta.enabled, phi_rec)
-        ts.record(t, float(guid.mode), x, tlm.sigma_BR, guid.sigma_RN, tc.u_Nm, u_body, tlm.theta_hat,
+        ts.record(t, float(guid.mode), x, tlm.sigma_BR, guid.sigma_RN, tc.u_Nm, world.u_body, tlm.theta_hat,
                   phi_rec, tlm.lambda_min, 1.0 if tlm.icl_active else 0.0, tlm.residual_Nm)
         if k == steps:
             break
         # wheel model -> motor torque on the body, held over the period; the truth over it
-        plant.motor_torque_from(dc)
-        plant.propagate()
+        world.plant.motor_torque_from(ports.drive_cmd)
+        world.propagate()
         if (k & 255) == 0:
             prog.update(t)
     wall = time.perf_counter() - t0
     prog.done()
-    errors = topo.ctx.close_all()
-    if errors:
-        raise RuntimeError("closing the control-law tasks: " + "; ".join(errors))
-    extra = {}
-    if on_board:
-        from ground.sil_report import _in_eclipse
-        ecl = _in_eclipse(sc, ts.col("time_s"))
-        e = {"attitude_rms_deg": float(np.sqrt(np.nanmean(att_err ** 2))),
-             "attitude_max_deg": float(np.nanmax(att_err))}
-        if ecl is not None and ecl.any():
-            e["attitude_rms_eclipse_deg"] = float(np.sqrt(np.nanmean(att_err[ecl] ** 2)))
-        at = ports.attitude_tlm
-        extra = {"estimator": "flight", "estimation_error": e,
-                 "estimator_health": {"mag_used": int(at.mag_used), "mag_rejected": int(at.mag_rejected),
-                                      "sun_used": int(at.sun_used), "sun_rejected": int(at.sun_rejected),
-                                      "starved_entries": int(at.starved_entries),
-                                      "diverged_entries": int(at.diverged_entries),
-                                      "safe_entries": int(ports.system.safe_entries)}}
+    law.close()
+    extra = _on_board_estimation(sc, ts, att_err, ports) if on_board else {}
     return MilResult(ts=ts, wall_time_s=wall, realtime_ratio=sc.file.duration_s / wall,
-                     switch_times_s=guid.switch_times_s, prop=prop, phi_exposed=phi_src is not None,
+                     switch_times_s=guid.switch_times_s, prop=world.prop, phi_exposed=phi_src is not None,
                      interrupted=interrupted, **extra)
+
+
+def _truth_into_estimate(est, seq: int, t: float, x, guid, r_N, mean_motion: float) -> None:
+    """The link-equivalent: the true state and the guidance's reference into the estimate."""
+    est.t_sample_s = t; est.t_publish_s = t; est.seq[0] = seq; est.mode = guid.mode
+    est.omega_BN_B[:] = x[0:3]
+    est.sigma_BN[:] = x[3:6]
+    est.sigma_RN[:] = guid.sigma_RN
+    est.omega_RN_R[:] = guid.omega_RN_R
+    est.domega_RN_R[:] = guid.domega_RN_R
+    np.multiply(r_N, 1.0 / math.sqrt(r_N[0] * r_N[0] + r_N[1] * r_N[1] + r_N[2] * r_N[2]),
+                out=est.r_hat_N)                  # the orbit, for the gravity-gradient term
+    est.mean_motion_rad_s = mean_motion
+
+
+def _on_board_estimation(sc, ts, att_err, ports) -> dict:
+    """The on-board estimator's attitude error against the truth (deg) and its counters."""
+    from ground.sil_report import _in_eclipse
+    ecl = _in_eclipse(sc, ts.col("time_s"))
+    e = {"attitude_rms_deg": float(np.sqrt(np.nanmean(att_err ** 2))),
+         "attitude_max_deg": float(np.nanmax(att_err))}
+    if ecl is not None and ecl.any():
+        e["attitude_rms_eclipse_deg"] = float(np.sqrt(np.nanmean(att_err[ecl] ** 2)))
+    at = ports.attitude_tlm
+    return {"estimator": "flight", "estimation_error": e,
+            "estimator_health": {"mag_used": int(at.mag_used), "mag_rejected": int(at.mag_rejected),
+                                 "sun_used": int(at.sun_used), "sun_rejected": int(at.sun_rejected),
+                                 "starved_entries": int(at.starved_entries),
+                                 "diverged_entries": int(at.diverged_entries),
+                                 "safe_entries": int(ports.system.safe_entries)}}
 
 
 def _phi_from_ratio(u_cmd, u_app, enabled, phi):

@@ -24,7 +24,7 @@ The paper's HIL steps are options of the same run:
   computed from the commands: the paper's final choice), ``measured-speed`` (measured speed,
   numerical derivative, first-order low-pass), ``measured-current`` (measured current through
   K_t). The last two show why the paper abandoned them (phase lag; the current deadband).
-  ``observer`` (issue 10): per wheel a Kalman filter (:mod:`ground.wheel_observer`, parameters
+  ``observer``: per wheel a Kalman filter (:mod:`ground.wheel_observer`, parameters
   from ``wheel_model``, the file ``groundsim identify`` writes) gives Omega and Omega_dot
   consistent with the reported speed; its measurement corrections go into the next body
   torque, so the body's momentum change sums to the wheels'. The emulator's truth log
@@ -50,29 +50,23 @@ import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
-import structlog
 import yaml
 
-from flightsw import topology
 from flightsw.configschema import to_dict
 from flightsw.control.mrp import subtract as mrp_subtract
 from flightsw.link.auth import write_key_file
 from flightsw.netutil import free_udp_port
 from ground import interrupt
-from ground.dynamics import Propagator
-from ground.effects import TruthEffects
-from ground.guidance import Guidance
 from ground.link_client import FlightLink
-from ground.mil import Progress, SimClock, phi_of
-from ground.orbit import orbit_rv
-from ground.plant_step import PlantStep
+from ground.mil import Progress
+from ground.run_result import SilResult
 from ground.timeseries import TimeSeries
+from ground.wheel_feedback import WHEEL_FEEDBACK, make_wheel_feedback
 from ground.wheel_outages import OutageTracker
+from ground.world import ControlLawCopy, World
 
-WHEEL_FEEDBACK = ("commanded", "measured-speed", "measured-current", "observer")
 HIL_STEPS = ("a", "b", "c")
 
 
@@ -425,7 +419,7 @@ class SilOptions:
     sensor_faults: tuple = ()           # --estimator flight: "gyro-outage:FROM:TO", "mag-stuck:FROM"
 
 
-def run_sil(sc, out_dir: str | Path, opts: SilOptions | None = None) -> SimpleNamespace:
+def run_sil(sc, out_dir: str | Path, opts: SilOptions | None = None) -> SilResult:
     opts = opts or SilOptions()
     if opts.hil_step not in HIL_STEPS:
         raise ValueError(f"hil_step must be one of {HIL_STEPS}")
@@ -588,40 +582,20 @@ def _last_event_s(truth_yaml) -> float | None:
 
 
 def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, ground_port):
-    """Start-up of the run (the truth, guidance, the estimator, the ground's copy of the control
-    tasks, the records), then :class:`SilLoop`: the periods, then its :meth:`SilLoop.finish`."""
-    sat = sc.satellite
-    cfg = sc.flight
-    jrw = sat.wheels.inertia_kg_m2
-    Kt = cfg.wheels.torque_constant_Nm_per_A
-    prop = Propagator(sat.J(), sat.G(), jrw, sat.initial_state(), max_step_s=sc.file.max_step_s)
-    effects = TruthEffects(sc.file.truth_effects, n)
-    effects.install(prop)
-    velocity_mode = cfg.command.mode == "velocity"
-    if velocity_mode and opts.wheel_feedback == "commanded":
-        prop.coul[:] = 0.0          # the drive's velocity loop absorbs friction (as in MIL)
-        prop.visc[:] = 0.0
-    guid = Guidance(sc.file.schedule)
+    """Start-up of the run (the world, the estimator, the ground's copy of the control law, the
+    wheel feedback, the records), then :class:`SilLoop`: the periods, then its
+    :meth:`SilLoop.finish`."""
+    # commanded speeds in velocity mode: the drive's velocity loop absorbs friction (as in MIL)
+    world = World(sc, dt, absorb_wheel_friction=(sc.flight.command.mode == "velocity"
+                                                 and opts.wheel_feedback == "commanded"))
     estimator = make_estimator(opts.estimator, sc, opts.seed, dt, opts.sensor_faults)
-
-    # the ground's copy of the flight's control tasks (HIL-a drive, HIL-c parallel check)
-    gtopo = topology.build(cfg, SimClock(), structlog.get_logger("groundsim.mil"), tasks=topology.CONTROL_LAW_TASKS)
-    gports = gtopo.ports
-    g_ctl, g_fi, g_cc = (gtopo.tasks[name] for name in topology.CONTROL_LAW_TASKS)
-    phi_src = phi_of(g_fi, n)
-    gports.wheel_state.available[:] = True
-    gports.wheel_state.age_s[:] = 0.0
-    gports.estimate.valid = True
-
+    law = ControlLawCopy(sc.flight, n)        # HIL-a: it drives; HIL-c: the parallel check
+    feedback = make_wheel_feedback(opts.wheel_feedback, sc, world.plant, dt, opts.speed_filter_s,
+                                   opts.wheel_model)
     ts = TimeSeries(n, steps + 1)
     extra_names = [f"{c}{i + 1}" for c in EXTRA_COLUMNS_PER_WHEEL for i in range(n)] + list(EXTRA_COLUMNS)
     extra = np.full((steps + 1, len(extra_names)), np.nan)
-    # the orbit kernel's first call loads it from numba's cache (~0.5 s): here, before the
-    # periods are timed, as the flight service warms its kernels before READY=1
-    orbit_rv(0.0, sc.file.orbit.elements(), np.zeros(3), np.zeros(3))
-    run = SilLoop(sc, opts, link, proc, n, dt, steps, duration,
-                  PlantStep(prop, jrw, Kt, dt, velocity_mode), effects, guid, estimator,
-                  gports, (g_ctl, g_fi, g_cc), phi_src, ts, extra)
+    run = SilLoop(sc, opts, link, proc, steps, duration, world, estimator, law, feedback, ts, extra)
     run.run()
     return run.finish(out, extra_names, host, flight_port, ground_port)
 
@@ -650,43 +624,31 @@ class SilLoop:
     the addresses.
     """
 
-    def __init__(self, sc, opts, link, proc, n, dt, steps, duration, plant, effects, guid, estimator,
-                 gports, gtasks, phi_src, ts, extra):
+    def __init__(self, sc, opts, link, proc, steps, duration, world, estimator, law, feedback, ts, extra):
         self.sc = sc
         self.opts = opts
         self.link = link
         self.proc = proc
-        self.n = n
-        self.dt = dt
+        self.n = n = world.n
+        self.dt = world.dt
         self.steps = steps
         self.duration = duration
-        self.plant = plant
-        self.prop = plant.prop
-        self.x = plant.prop.x
-        self.effects = effects
-        self.guid = guid
+        self.world = world
+        self.plant = world.plant
+        self.prop = world.prop
+        self.x = world.x
+        self.guid = world.guid
+        self.mean_motion = world.mean_motion
+        self.r_N = world.r_N; self.v_N = world.v_N
         self.estimator = estimator
-        self.gports = gports
-        self.g_ctl, self.g_fi, self.g_cc = gtasks
-        self.phi_src = phi_src
+        self.law = law
+        self.gports = law.ports
+        self.phi_src = law.phi_src
+        self.feedback = feedback
         self.ts = ts
         self.extra = extra
-        sat = sc.satellite
-        self.jrw = sat.wheels.inertia_kg_m2
-        self.Kt = sc.flight.wheels.torque_constant_Nm_per_A
-        self.max_speed = sat.wheels.max_speed_rad_s
-        self.velocity_mode = plant.velocity_mode
-        self.el = sc.file.orbit.elements()
-        self.mean_motion = sc.file.orbit.mean_motion_rad_s   # the orbit, for the controller's gravity-gradient model
-        self.r_N = np.zeros(3); self.v_N = np.zeros(3)
         self.w_hat = estimator.omega_BN_B; self.s_hat = estimator.sigma_BN
         self.phi_rec = np.ones(n)
-        # wheel feedback state: measured-speed (previous measurement, filtered derivative),
-        # observer (the filter, its prediction and correction)
-        self.meas_prev = None
-        self.dOm_filt = np.zeros(n)
-        self.observer = make_observer(opts, sc.flight, n, dt) if opts.wheel_feedback == "observer" else None
-        self.obs_corr = np.zeros(n); self.obs_pred = np.zeros(n); self.obs_started = False
         # the link's record
         self.prev_tlm = None                  # the newest telemetry older than the period (lockstep)
         self.last = None                      # the telemetry the last period used
@@ -751,7 +713,7 @@ class SilLoop:
                 break
             if not self.wheel_torque(k, t, tlm, ground_drives):
                 continue                      # (the observer's first period: already propagated)
-            self.plant.propagate()
+            self.world.propagate()
             if (k & 63) == 0:
                 self.prog.update(t)
             self.check_diverged(t)
@@ -789,9 +751,7 @@ class SilLoop:
 
     # ---- 2. the ground at t_k -----------------------------------------------------------
     def ground_step(self, t: float) -> None:
-        orbit_rv(t, self.el, self.r_N, self.v_N)
-        self.guid.update(t, self.r_N, self.v_N)
-        self.effects.update(self.prop, self.r_N)
+        self.world.step(t)
         self.estimator.update(t, self.x, self.r_N)
         self.w_hat = self.estimator.omega_BN_B; self.s_hat = self.estimator.sigma_BN
 
@@ -890,11 +850,11 @@ class SilLoop:
             gports.wheel_state.speed_rad_s[:] = h.prev_tlm.speed_rad_s[:n]
         else:
             gports.wheel_state.speed_rad_s[:] = tlm.speed_rad_s[:n]
-        self.g_ctl.step(t); self.g_fi.step(t); self.g_cc.step(t)
+        self.law.step(t)
         self.f_u = np.asarray(tlm.torque_cmd_Nm[:n]); self.f_ua = np.asarray(tlm.torque_applied_Nm[:n])
         self.f_th = np.asarray(tlm.theta_hat[:n])
         self.du = float(np.abs(gports.torque_cmd.u_Nm - self.f_u).max())
-        self.dth = float(np.abs(g_ctl_theta(gports) - self.f_th).max())
+        self.dth = float(np.abs(gports.controller_tlm.theta_hat - self.f_th).max())
 
     # ---- 5. the records -----------------------------------------------------------------
     def record(self, k: int, t: float, tlm, ground_drives: bool) -> None:
@@ -938,59 +898,22 @@ class SilLoop:
 
     # ---- 6. the wheels on the body ------------------------------------------------------
     def wheel_torque(self, k: int, t: float, tlm, ground_drives: bool) -> bool:
-        """``prop.m`` over [t, t + dt) from the wheel feedback; the wheel speeds of the truth
-        where the feedback measures them. False: the period is already propagated (the
-        observer has not heard from every wheel yet: nothing to observe)."""
-        n, dt, jrw, Kt, x, opts = self.n, self.dt, self.jrw, self.Kt, self.x, self.opts
-        prop = self.prop
+        """``prop.m`` over [t, t + dt): the ground's copy's drive command, or the wheel
+        feedback (:mod:`ground.wheel_feedback`; the wheel speeds of the truth where it
+        measures them). False: the period is already propagated (the observer has not heard
+        from every wheel yet: nothing to observe)."""
+        n, prop = self.n, self.prop
         meas = np.asarray(tlm.speed_rad_s[:n], dtype=float)
         if ground_drives:
             self.plant.motor_torque_from(self.gports.drive_cmd)
-        elif opts.wheel_feedback == "commanded":
-            if self.velocity_mode:
-                cmd = np.minimum(np.maximum(np.asarray(tlm.velocity_cmd_rad_s[:n], float), -self.max_speed),
-                                 self.max_speed)                         # (np.clip, without its wrapper)
-                prop.m[:] = -jrw * (cmd - x[6:]) / dt
-            else:
-                prop.m[:] = -Kt * np.asarray(tlm.current_cmd_A[:n], float)
-        elif opts.wheel_feedback == "measured-speed":
-            if self.meas_prev is not None:
-                raw = (meas - self.meas_prev) / dt
-                a = dt / (opts.speed_filter_s + dt)
-                self.dOm_filt += a * (raw - self.dOm_filt)
-            prop.m[:] = -jrw * self.dOm_filt
-            x[6:] = meas
-        elif opts.wheel_feedback == "observer":
-            # Omega and Omega_dot from the wheel observer (consistent with the reported speed)
-            observer = self.observer
-            cmd = tlm.velocity_cmd_rad_s[:n] if self.velocity_mode else tlm.current_cmd_A[:n]
-            if not self.obs_started and not (k > 0 and all(tlm.available[:n])):
-                prop.m[:] = 0.0               # no wheel heard from yet: nothing to observe
-                self.meas_prev = meas
-                self.plant.propagate()
-                self.plant.u_body[:] = 0.0
-                return False
-            observer.update(t, meas, np.asarray(tlm.current_A[:n], float), np.asarray(cmd, float))
-            # momentum-consistent: the correction the measurement made to the wheel speed
-            # (the observer's speed now minus its prediction one period ago) is torque the
-            # wheel delivered and the body has not felt yet; it goes into this period's body
-            # torque, so the body's momentum change sums to the wheels' (no drift from
-            # prediction errors: the sum telescopes to -J_RW (Omega_hat_end - Omega_hat_0))
-            if self.obs_started:
-                np.subtract(observer.omega_rad_s, self.obs_pred, out=self.obs_corr)
-            self.obs_started = True
-            prop.m[:] = -jrw * (observer.domega_rad_s2 + self.obs_corr / dt)
-            x[6:] = observer.omega_rad_s
-            self.obs_pred[:] = observer.omega_rad_s + dt * observer.domega_rad_s2
-        else:  # measured-current: motor torque on the wheel K_t I, its reaction on the body
-            prop.m[:] = -Kt * np.asarray(tlm.current_A[:n], float)
-            x[6:] = meas
+        elif not self.feedback.apply(k, t, tlm, meas):
+            return False
         # a wheel the flight reports unavailable (lost node, fault, disabled drive) has its
         # command zeroed by the driver: it delivers no motor torque and coasts
         for i in range(n):
             if not tlm.available[i]:
                 prop.m[i] = 0.0
-        self.meas_prev = meas
+        self.feedback.heard(meas)
         return True
 
     def check_diverged(self, t: float) -> None:
@@ -1004,7 +927,7 @@ class SilLoop:
 
     # ---- the shutdown -------------------------------------------------------------------
     def finish(self, out: Path, extra_names: list[str], host: str, flight_port: int,
-               ground_port: int) -> SimpleNamespace:
+               ground_port: int) -> SilResult:
         """After the loop: the service stopped in order (its exit code, final events), the
         emulator's truth metrics, the result. ``host``, ``flight_port``, ``ground_port`` name
         the link in the error of a run that never heard from the flight."""
@@ -1052,7 +975,7 @@ class SilLoop:
         if flight_rc is not None and interrupted is None:    # an error, not progress: said even with --quiet
             print(f"groundsim: flight service exited with code {flight_rc} at t = {ts.rows * dt - dt if ts.rows else 0.0:.1f} s "
                   f"of {duration:.0f} s; stderr: {proc.stderr_tail(4)}", file=sys.stderr, flush=True)
-        return SimpleNamespace(ts=ts, extra=self.extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
+        return SilResult(ts=ts, extra=self.extra[: ts.rows], extra_names=extra_names, wall_time_s=wall,
                                effectiveness_true=eff, effectiveness_extra=eff_extra,
                                realtime_ratio=duration / wall, switch_times_s=self.guid.switch_times_s,
                                link_counters=self.link.counters(), last_tlm=self.last, telemetry_seqs=self.seqs_rx,
@@ -1078,19 +1001,6 @@ class PeriodInputs:
         self.sigma_RN = np.zeros(3); self.omega_RN_R = np.zeros(3); self.domega_RN_R = np.zeros(3)
         self.x = np.zeros(n_state); self.u_body = np.zeros(n)
         self.prev_tlm = None
-
-
-def make_observer(opts, cfg, n: int, dt: float):
-    """The HIL-b wheel observer: parameters from ``opts.wheel_model`` (the file ``groundsim
-    identify`` writes) or the documented defaults with the flight's J_RW and K_t; the reported
-    speed is one wheel period (dt/2, the SYNC before the telemetry) old."""
-    from ground.wheel_observer import ObserverParams, WheelObserver, params_from_model
-    w = cfg.wheels
-    if opts.wheel_model:
-        params = params_from_model(opts.wheel_model, n)
-    else:
-        params = [ObserverParams(w.rotor_inertia_kg_m2, w.torque_constant_Nm_per_A)] * n
-    return WheelObserver(params, dt, dt / 2.0, cfg.command.mode, current_limit_A=w.max_current_A)
 
 
 class LiveView:
@@ -1150,7 +1060,3 @@ class LiveView:
 
     def close(self) -> None:
         self.sock.close()
-
-
-def g_ctl_theta(gports) -> np.ndarray:
-    return gports.controller_tlm.theta_hat
