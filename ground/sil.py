@@ -88,21 +88,14 @@ def flight_config(sc, work: Path, flight_port: int, ground_port: int, key_path: 
     ``lockstep`` (simulation time from the packets) or ``wall`` (real time)."""
     d = to_dict(sc.flight)
     d.pop("source", None)
-    dt = sc.file.control_period_s
+    d["scheduler"].update(flight_schedule(sc))
     d["scheduler"].update({
-        "base_period_s": dt / 2.0, "clock": "lockstep" if pacing == "lockstep" else "wall",
+        "clock": "lockstep" if pacing == "lockstep" else "wall",
         "cpu_affinity": [], "policy": "other",
         "mlockall": False, "lockstep_timeout_s": 0.5,
         # the wheel tick between two estimates runs without waiting for the next one (it needs
-        # nothing from the ground): the flight's half period overlaps the ground's integration
-        "lockstep_lead_s": dt / 2.0,
-        "rate_groups": [
-            {"name": "control", "divisor": 2, "offset": 0,
-             "tasks": ["link_in", "controller", "fault_injection", "command_conversion", "flight_log"],
-             "budget_s": dt / 4.0},
-            {"name": "wheel_io", "divisor": 1, "offset": 0, "tasks": ["wheels", "link_out"],
-             "budget_s": dt / 4.0},
-        ]})
+        # nothing from the ground): the flight's wheel ticks overlap the ground's integration
+        "lockstep_lead_s": wheel_period_s(sc)})
     d["link"].update({"enabled": True, "bind_host": "127.0.0.1", "bind_port": flight_port,
                       "ground_host": "127.0.0.1", "ground_port": ground_port,
                       "key_file": str(key_path), "max_age_s": 30.0})
@@ -118,15 +111,34 @@ def flight_config(sc, work: Path, flight_port: int, ground_port: int, key_path: 
         d["can"].update({"interface": "remote", "channel": can_url, "emulator": None})
     if estimator == "flight":         # the on-board MEKF after link_in (ground/flight_estimator.py)
         from ground.flight_estimator import attitude_config
-        ctl = d["scheduler"]["rate_groups"][0]["tasks"]
+        ctl = next(g["tasks"] for g in d["scheduler"]["rate_groups"] if "link_in" in g["tasks"])
         ctl.insert(ctl.index("link_in") + 1, "attitude")
         d["attitude"] = {**d.get("attitude", {}), **attitude_config(sc)}
     return d
 
 
+# the shipped flight config: the rate groups the flight the ground starts runs
+SHIPPED_FLIGHT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "flightsw.yaml"
+
+
+def flight_schedule(sc) -> dict:
+    """The shipped config's rate groups (:data:`SHIPPED_FLIGHT_CONFIG`: names, tasks, divisors,
+    offsets) on the scenario's control period: the base period is the control period over the
+    divisor of the group that runs the controller, the budgets scale with it."""
+    from flightsw.configschema import read_yaml
+    shipped = read_yaml(SHIPPED_FLIGHT_CONFIG)["scheduler"]
+    groups = [{**g, "tasks": list(g["tasks"])} for g in shipped["rate_groups"]]
+    control = next(g for g in groups if "controller" in g["tasks"])
+    base_s = sc.file.control_period_s / control["divisor"]
+    for g in groups:
+        g["budget_s"] = g["budget_s"] * (base_s / shipped["base_period_s"])
+    return {"base_period_s": base_s, "rate_groups": groups}
+
+
 def wheel_period_s(sc) -> float:
-    """The wheel task's period (the SYNC period) in flight_config's schedule."""
-    return sc.file.control_period_s / 2.0
+    """The wheel task's period (the SYNC period) in :func:`flight_schedule`."""
+    s = flight_schedule(sc)
+    return s["base_period_s"] * next(g["divisor"] for g in s["rate_groups"] if "wheels" in g["tasks"])
 
 
 class DrivesProcess:
@@ -590,8 +602,8 @@ def _loop(sc, opts, out, link, proc, n, dt, steps, duration, host, flight_port, 
                                                  and opts.wheel_feedback == "commanded"))
     estimator = make_estimator(opts.estimator, sc, opts.seed, dt, opts.sensor_faults)
     law = ControlLawCopy(sc.flight, n)        # HIL-a: it drives; HIL-c: the parallel check
-    feedback = make_wheel_feedback(opts.wheel_feedback, sc, world.plant, dt, opts.speed_filter_s,
-                                   opts.wheel_model)
+    feedback = make_wheel_feedback(opts.wheel_feedback, sc, world.plant, dt, wheel_period_s(sc),
+                                   opts.speed_filter_s, opts.wheel_model)
     ts = TimeSeries(n, steps + 1)
     extra_names = [f"{c}{i + 1}" for c in EXTRA_COLUMNS_PER_WHEEL for i in range(n)] + list(EXTRA_COLUMNS)
     extra = np.full((steps + 1, len(extra_names)), np.nan)

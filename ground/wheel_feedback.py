@@ -135,25 +135,26 @@ class Observer(WheelFeedback):
         return True
 
 
-def make_observer(wheel_model, cfg, n: int, dt: float):
+def make_observer(wheel_model, cfg, n: int, dt: float, speed_age_s: float):
     """The wheel observer: parameters from ``wheel_model`` (the file ``groundsim identify``
     writes) or the documented defaults with the flight's J_RW and K_t; the reported speed is
-    one wheel period (dt/2, the SYNC before the telemetry) old."""
+    ``speed_age_s`` old (one wheel period: the SYNC before the telemetry)."""
     from ground.wheel_observer import ObserverParams, WheelObserver, params_from_model
     w = cfg.wheels
     if wheel_model:
         params = params_from_model(wheel_model, n)
     else:
         params = [ObserverParams(w.rotor_inertia_kg_m2, w.torque_constant_Nm_per_A)] * n
-    return WheelObserver(params, dt, dt / 2.0, cfg.command.mode, current_limit_A=w.max_current_A)
+    return WheelObserver(params, dt, speed_age_s, cfg.command.mode, current_limit_A=w.max_current_A)
 
 
 WHEEL_FEEDBACK = ("commanded", "measured-speed", "measured-current", "observer")
 
 
-def make_wheel_feedback(method: str, sc, plant, dt: float, speed_filter_s: float = 0.3,
+def make_wheel_feedback(method: str, sc, plant, dt: float, wheel_period_s: float, speed_filter_s: float = 0.3,
                         wheel_model=None) -> WheelFeedback:
-    """The wheel feedback ``method`` (one of :data:`WHEEL_FEEDBACK`) for scenario ``sc``."""
+    """The wheel feedback ``method`` (one of :data:`WHEEL_FEEDBACK`) for scenario ``sc``;
+    ``wheel_period_s``: the flight's wheel task period (the age of a reported speed)."""
     n = sc.satellite.n_wheels
     if method == "commanded":
         return Commanded(plant, n, dt, sc.satellite.wheels.max_speed_rad_s)
@@ -162,5 +163,5 @@ def make_wheel_feedback(method: str, sc, plant, dt: float, speed_filter_s: float
     if method == "measured-current":
         return MeasuredCurrent(plant, n, dt)
     if method == "observer":
-        return Observer(plant, n, dt, make_observer(wheel_model, sc.flight, n, dt))
+        return Observer(plant, n, dt, make_observer(wheel_model, sc.flight, n, dt, wheel_period_s))
     raise ValueError(f"wheel_feedback must be one of {WHEEL_FEEDBACK}, got {method!r}")
