@@ -9,15 +9,21 @@ a private set of ports filled with small plausible inputs, and stepping them a f
 - ``controller``, ``fault_injection``, ``command_conversion``: built by
   :func:`flightsw.topology.build` (``tasks=`` the configured ones), as for the service (ICL,
   MRP, plausibility, fault and command kernels);
-- ``wheels``: the EPOS4 master as the wheel task's builder configures it
-  (:func:`flightsw.tasks.wheels.driver_from_config`) on a bus object that drops what it is
-  given and receives nothing (no CAN interface is opened, nothing is brought up), inside a
-  wheel task without a recorder (cyclic, publish and log-row kernels); with an in-process
-  emulator configured, its wheel physics kernel too;
+- ``wheels``: built by its own module for the warm-up
+  (:func:`flightsw.tasks.wheels.build_for_warm_up`: the EPOS4 master as the wheel task's
+  builder configures it, on a bus that drops what it is given and receives nothing; no CAN
+  interface is opened, nothing is brought up, no recorder): cyclic, publish and log-row
+  kernels; with an in-process emulator configured, its wheel physics kernels too;
 - ``link_in`` / ``link_out``: built by the topology too, on a flight endpoint it is given
   (``link=``): an ephemeral loopback port (not the configured one) with an all-zero key held
-  in memory (no key file is read or written), whose send descriptor is -1 so that nothing can
-  leave it (receive, publish, wait, telemetry fill, HMAC seal and send kernels).
+  in memory (no key file is read or written), whose sends are discarded
+  (``FlightEndpoint.discard_sends``) so that nothing can leave it; link_in's own
+  ``warm()`` reaches the kernels a quiet link never does (an arrived estimate or SENSORS
+  message, the lockstep wait).
+
+The contract: each task warms itself, through its builder or its module (its ``warm()``
+method, a warm-up builder on private ports); this module only fills ports, steps and closes,
+and touches no private part of another module.
 
 No CAN bus, emulator, key file, log folder or temporary directory is made; the ports are
 dropped and the endpoint closed before it returns. Tasks it does not know (``flight_log`` has
@@ -28,19 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-
-
-class _DiscardBus:
-    """What the warm-up's EPOS4 master sends into: takes every frame, never receives one."""
-
-    def send(self, msg, timeout=None) -> None:
-        return None
-
-    def recv(self, timeout=None):
-        return None
-
-    def shutdown(self) -> None:
-        return None
 
 
 def _configured_tasks(cfg) -> list[str]:
@@ -85,50 +78,12 @@ def _link_endpoint(cfg):
     from flightsw.link.udp import FlightEndpoint
     lc = dataclasses.replace(cfg.link, bind_host="127.0.0.1", bind_port=0, ground_host="127.0.0.1")
     ep = FlightEndpoint(lc, KeyRing(Key(key_id=1, secret=bytes(32)), source="<warm-up>"))
-    ep._tx_fd = -1              # every send fails (counted in the endpoint's own tx_errors)
+    ep.discard_sends()          # every send fails (counted in the endpoint's own tx_errors)
     return ep
-
-
-def _warm_link_kernels(ep, link_in) -> None:
-    """The receive-side kernels a quiet link never reaches (an estimate arrived; lockstep wait)."""
-    from flightsw.link.udp import M_MODE, _wait_readable, getf, geti
-    from flightsw.tasks.link import _I_MEAN_MOTION, _publish, _publish_sensors
-    _publish(ep.staging, *link_in._dst)
-    s = link_in.sensors
-    if s is not None:
-        _publish_sensors(ep.sensors_staging, s.gyro_rad_s, s.mag_B, s.sun_B, s.r_N_m, s.v_N_m_s,
-                         s.sigma_RN, s.omega_RN_R, s.domega_RN_R)
-    getf(ep._p_staging, _I_MEAN_MOTION)
-    geti(ep._p_meta, M_MODE)
-    _wait_readable(ep._p, 0.0)
 
 
 # built through the topology (link_in and link_out on the warm-up's endpoint)
 _BUILT = ("link_in", "attitude", "controller", "fault_injection", "command_conversion", "link_out")
-
-
-def _wheel_task(cfg, ports):
-    """The wheel task on a bus that drops everything (its builder would open the configured bus
-    and bring the drives up); with an in-process emulator configured, its physics, readout and
-    advance kernels too."""
-    from flightsw.tasks.wheels import WheelTask, driver_from_config
-    w = cfg.wheels
-    driver = driver_from_config(cfg, _DiscardBus(), time.monotonic)
-    task = WheelTask(driver, ports.drive_cmd, ports.wheel_state, None, w.command_mode,
-                     w.torque_constant_Nm_per_A, calibration=w.calibration)
-    if cfg.can.emulator is not None:
-        from flightsw.drivers.epos4.physics import WheelPhysics, WheelTruth
-        ph = WheelPhysics(WheelTruth.ec60_flat())
-        ph.set_command("velocity", 10.0)
-        ph.advance(0.01)
-        _ = (ph.speed_rad_s, ph.measured_speed_rad_s, ph.hall_speed_rad_s, ph.current_A)
-        import numpy as np
-
-        from flightsw.drivers.epos4.physics import WheelAdvance
-        from flightsw.drivers.epos4.readouts import ReadoutTable
-        ReadoutTable([ph]).read()                 # the drive's readouts
-        WheelAdvance([ph], [np.zeros(1)]).run(0.01)     # its advance with 0x6064's increments
-    return task
 
 
 def warm_up(cfg, cycles: int = 5) -> float:
@@ -149,14 +104,15 @@ def warm_up(cfg, cycles: int = 5) -> float:
         link_in = topo.tasks.get("link_in")
         steps = []
         for name in names:
-            if name == "wheels":
-                steps.append(_wheel_task(cfg, ports))
+            if name == "wheels":            # its builder would open the bus and bring the drives up
+                from flightsw.tasks.wheels import build_for_warm_up
+                steps.append(build_for_warm_up(cfg, ports))
             elif name in topo.tasks and name != "link_in":
                 steps.append(topo.tasks[name])
         period_s = cfg.scheduler.control_period_s
         if link_in is not None:
             link_in.step(0.0)               # poll a quiet socket (receive kernels)
-            _warm_link_kernels(ep, link_in)
+            link_in.warm()                  # the kernels of an arrived estimate, the lockstep wait
             _fill_inputs(ports)
         on_board = "attitude" in topo.tasks
         for k in range(1, cycles + 1):

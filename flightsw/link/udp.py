@@ -541,6 +541,18 @@ class FlightEndpoint:
     def rejected_total(self) -> int:
         return int(self.counts[1:].sum())
 
+    def discard_sends(self) -> None:
+        """From now on every send fails (counted in ``tx_errors``) and nothing leaves: the
+        warm-up's endpoint (:mod:`flightsw.warmup`)."""
+        self._tx_fd = -1
+
+    def warm(self) -> None:
+        """Compile (or load) the receive-side kernels a quiet endpoint never reaches: the
+        staging and meta reads of an arrived estimate, the lockstep wait (not blocking)."""
+        getf(self._p_staging, 0)
+        geti(self._p_meta, M_MODE)
+        _wait_readable(self._p, 0.0)
+
     def close(self) -> None:
         if getattr(self, "_closed", False):
             return

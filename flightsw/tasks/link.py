@@ -157,6 +157,19 @@ class LinkInTask:
         self._p_smeta = ep._p_smeta
         self._sens_seq_src = ep.smeta[SM_SEQ:SM_SEQ + 1]
 
+    def warm(self) -> None:
+        """Compile (or load) the kernels a quiet link never reaches (an estimate or a SENSORS
+        message arrived; the lockstep wait), writing nothing that the next estimate does not
+        overwrite: the warm-up (:mod:`flightsw.warmup`) calls it on private ports."""
+        ep = self.ep
+        _publish(ep.staging, *self._dst)
+        s = self.sensors
+        if s is not None:
+            _publish_sensors(ep.sensors_staging, s.gyro_rad_s, s.mag_B, s.sun_B, s.r_N_m, s.v_N_m_s,
+                             s.sigma_RN, s.omega_RN_R, s.domega_RN_R)
+        getf(self._p_staging, _I_MEAN_MOTION)
+        ep.warm()
+
     def _publish_sensors(self, t_s: float, got: float) -> None:
         s = self.sensors
         p = self._p_sens

@@ -237,3 +237,39 @@ def build(cfg, ports, ctx):
         if hasattr(ctx, "extra_tasks"):
             ctx.extra_tasks.append(emulator)
     return task
+
+
+class DiscardBus:
+    """A CAN bus that takes every frame and never receives one (the warm-up's)."""
+
+    def send(self, msg, timeout=None) -> None:
+        return None
+
+    def recv(self, timeout=None):
+        return None
+
+    def shutdown(self) -> None:
+        return None
+
+
+def build_for_warm_up(cfg, ports) -> WheelTask:
+    """The wheel task as :func:`build` configures it, on private ``ports`` and a
+    :class:`DiscardBus` (no CAN interface opened, nothing brought up, no recorder), for the
+    JIT warm-up (:mod:`flightsw.warmup`) to step; with an in-process emulator configured, the
+    emulator's physics, readout and advance kernels are compiled (or loaded) too."""
+    import time
+
+    w = cfg.wheels
+    driver = driver_from_config(cfg, DiscardBus(), time.monotonic)
+    task = WheelTask(driver, ports.drive_cmd, ports.wheel_state, None, w.command_mode,
+                     w.torque_constant_Nm_per_A, calibration=w.calibration)
+    if cfg.can.emulator is not None:
+        from flightsw.drivers.epos4.physics import WheelAdvance, WheelPhysics, WheelTruth
+        from flightsw.drivers.epos4.readouts import ReadoutTable
+        ph = WheelPhysics(WheelTruth.ec60_flat())
+        ph.set_command("velocity", 10.0)
+        ph.advance(0.01)
+        _ = (ph.speed_rad_s, ph.measured_speed_rad_s, ph.hall_speed_rad_s, ph.current_A)
+        ReadoutTable([ph]).read()                 # the drive's readouts
+        WheelAdvance([ph], [np.zeros(1)]).run(0.01)     # its advance with 0x6064's increments
+    return task
