@@ -2,8 +2,9 @@
 
 The SAME task code the service runs (``flightsw.tasks.controller``, ``fault_injection``,
 ``command_conversion``, built by the service's topology, ``flightsw.topology.build`` with
-``tasks=CONTROL_LAW_TASKS``) is stepped once per control period
-(``cfg.scheduler.control_period_s``), in the service's order, on the topology's ports; the link task is
+``tasks=CONTROL_LAW_TASKS``, run as the config's rate group: :class:`ground.world.ControlLawCopy`)
+is stepped once per control period (``cfg.scheduler.control_period_s``), in the service's order,
+on the topology's ports, in the world SIL uses too (:class:`ground.world.World`); the link task is
 replaced by a direct copy of the truth into the estimate and wheel-state ports (perfect
 state knowledge, no delay: "link-equivalent"). Then the truth is propagated over the period
 with the torques the wheels actually deliver.

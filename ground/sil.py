@@ -627,13 +627,13 @@ class SilLoop:
        in lockstep, 4 and 5 run on the inputs :meth:`hold` kept, after ESTIMATE(t_k+1) is
        sent (while the flight works on it), unless the copy drives the wheels (HIL-a, before
        the takeover) or t_k is the last period;
-    6. :meth:`wheel_torque`: the wheel feedback (``opts.wheel_feedback``) -> motor torque on
+    6. :meth:`wheel_torque`: the wheel feedback (:mod:`ground.wheel_feedback`) -> motor torque on
        the body over [t_k, t_k+1); then :meth:`ground.plant_step.PlantStep.propagate`;
     7. a diverged simulation is a :class:`SilError`.
 
     :meth:`finish` is the shutdown: the service stopped in order, the emulator's truth metrics,
-    the result namespace; a run that never heard from the flight is a :class:`SilError` naming
-    the addresses.
+    the result (:class:`ground.run_result.SilResult`); a run that never heard from the flight
+    is a :class:`SilError` naming the addresses.
     """
 
     def __init__(self, sc, opts, link, proc, steps, duration, world, estimator, law, feedback, ts, extra):
