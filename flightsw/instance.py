@@ -7,7 +7,8 @@ anything, ``flightsw run`` claims:
 
 - ``udp-<port>``: the link's ``bind_port`` (any address; an ephemeral port 0 is not claimed),
 - ``can-<interface>-<channel>``: the CAN bus, unless it lives inside one process
-  (python-can's ``virtual`` and the project's ``rwhil_inproc`` buses cannot be shared),
+  (python-can's ``virtual``, the project's ``rwhil_inproc`` and the emulated drives'
+  ``rwhil-emulated`` buses cannot be shared),
 
 each by an exclusive ``flock`` on a file ``rwhil-flightsw-<claim>.lock`` in the runtime
 directory (``$RUNTIME_DIRECTORY`` when systemd gives one, else the temporary directory). The
@@ -26,7 +27,7 @@ import socket
 import tempfile
 from pathlib import Path
 
-PROCESS_LOCAL_CAN = ("virtual", "rwhil_inproc")
+PROCESS_LOCAL_CAN = ("virtual", "rwhil_inproc", "rwhil-emulated")
 
 
 class InstanceBusy(Exception):

@@ -13,7 +13,8 @@ a private set of ports filled with small plausible inputs, and stepping them a f
   (:func:`flightsw.tasks.wheels.build_for_warm_up`: the EPOS4 master as the wheel task's
   builder configures it, on a bus that drops what it is given and receives nothing; no CAN
   interface is opened, nothing is brought up, no recorder): cyclic, publish and log-row
-  kernels; with an in-process emulator configured, its wheel physics kernels too;
+  kernels; with an emulated bus configured (``rwhil-emulated``), its drives' kernels too,
+  through the interface;
 - ``link_in`` / ``link_out``: built by the topology too, on a flight endpoint it is given
   (``link=``): an ephemeral loopback port (not the configured one) with an all-zero key held
   in memory (no key file is read or written), whose sends are discarded

@@ -4,7 +4,7 @@ on-board attitude determination costs the flight computer.
 1. ``flightsw bench cycle``'s rig (flightsw/bench/cycle.py): the flight chain's time per cycle
    without and with the attitude task, measured in alternating slices of one run (medians side
    by side), and the allocations per cycle of the chain with it.
-2. ``flightsw-profile`` (tools/flightsw_profile.py) against the SIL service during a real-time
+2. ``flightsw-profile`` (flightsw/profile.py) against the SIL service during a real-time
    HIL-a run of ``S`` seconds, once with ``--estimator mekf`` (the ground estimates) and once
    with ``--estimator flight`` (the service runs the attitude task), beside the seed's table 2
    (its controller node: 3.86 +- 0.20 ms on the Jetson Nano).

@@ -6,9 +6,12 @@ and writes DIR/identification.json, DIR/model.yaml (the input model with the fou
 added), plots and DIR/report.md. Bad input: a message naming the file, line or key on
 stderr, exit 2, nothing written. Nothing missing: exit 0 with an empty effects list.
 
-Before the selection, the alignment of the command columns against the measured ones is fitted
-(a signed sub-period shift, one per log: logs from other tools may put in a row a measurement
-that already reflects that row's command), and reported under ``alignment``.
+Before the selection, the log's conventions are fitted (:mod:`ground.identify.conventions`:
+wheel level, when in a period each measured column is taken and whether it is a sample or a
+period mean; spacecraft level, whether the wheel speed is relative to the body; the alignment
+of the command against the body rates) and reported under ``conventions`` and ``alignment``.
+A wheel whose residual stays structured may get a *discovered* term (``"discovered": true``)
+when its ``unexplained`` signature asks for one the wheel model can take.
 
 Honest before/after: the fit and the selection use only part of the log; ``error_before`` /
 ``error_after`` are measured on the rest (``held_out`` says which part). Wheel level: the last
@@ -37,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from flightsw.configschema import ConfigError
-from ground.identify import engine, report
+from ground.identify import conventions, engine, report
 from ground.identify.logs import LogError, read_spacecraft_log, read_wheel_log
 from ground.identify.model import check_wheel_numbers, dump_yaml, load_model, model_with_effects
 
@@ -48,6 +51,9 @@ HOLDOUT_FRACTION = 0.25
 # being taken for one
 ALIGN_MARGIN = 15.0
 DIAGNOSE_SAMPLES = 16000
+# a discovered effect explains its residual when the held-out error after it is within this
+# multiple of the floor
+DISCOVERED_FLOOR_MAX = 1.3
 
 
 def _split(n: int) -> int:
@@ -115,55 +121,6 @@ def _held_out_blocks(t_mid, T, hold) -> dict:
                     "selection and the parameter fit did not see"}
 
 
-def _fit_alignment(problems, dt, bic_threshold) -> dict:
-    """Signed sub-period shift of the command column against the measured columns, one per
-    log (DESIGN §7: logs from other tools may put in a row a measurement that already
-    reflects that row's command). Scanned on the baseline model of each wheel, refined by a
-    parabola; the log's shift is the median of the wheels' (with two wheels, the smaller in
-    magnitude: one wheel's own delay must not become the log's alignment). Kept only when
-    it lowers the summed objective by more than the BIC penalty."""
-    grid = np.linspace(-1.0, 1.0, 9) * dt
-    per_wheel, curves = [], []
-    for pr in problems:
-        Ls = []
-        for s in grid:
-            pr.align_s = float(s)
-            Ls.append(engine.fit(pr, [], max_iter=6).objective)
-        Ls = np.array(Ls)
-        j = int(np.argmin(Ls))
-
-        def L_of(s, pr=pr):
-            pr.align_s = float(s)
-            return engine.fit(pr, [], max_iter=6).objective
-        s_best = _golden(L_of, float(grid[max(j - 1, 0)]), float(grid[min(j + 1, grid.size - 1)]))
-        if L_of(s_best) > Ls[j]:
-            s_best = float(grid[j])
-        per_wheel.append(s_best)
-        curves.append(Ls)
-    if len(per_wheel) >= 3:
-        shift = float(np.median(per_wheel))
-    else:
-        shift = float(min(per_wheel, key=abs))
-    gain = 0.0
-    for pr in problems:
-        pr.align_s = 0.0
-        L0 = engine.fit(pr, [], max_iter=6).objective
-        pr.align_s = shift
-        L1 = engine.fit(pr, [], max_iter=6).objective
-        gain += L0 - L1
-    n_tot = sum(pr.t.size * 2 for pr in problems)
-    used = gain > ALIGN_MARGIN + bic_threshold + math.log(n_tot)
-    if not used:
-        shift = 0.0
-    for pr in problems:
-        pr.align_s = shift
-    return {"shift_s": shift, "shift_periods": shift / dt, "per_wheel_best_s": per_wheel,
-            "objective_gain": float(gain), "used": bool(used),
-            "meaning": "the command of row k acts from t_k + shift_s (0: a row's measurement "
-                       "reflects the previous row's command; -1 period: it already reflects "
-                       "its own row's command)"}
-
-
 def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     from ground.identify import diagnose
     from ground.identify.wheel import WheelProblem
@@ -176,7 +133,11 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     n_screen = min(screen_samples, n_fit)
     screens = [WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_screen)
                for w in range(1, log.n_wheels + 1)]
-    alignment = _fit_alignment(screens, dt, opts.get("bic_threshold", 10.0))
+    # the logging conventions first, on the nominal model (an effect a convention explains
+    # is not an effect)
+    conv = conventions.fit_wheel(screens, dict(cfg.conventions))
+    readout = screens[0].sim.readout
+    alignment = conventions.alignment_record(conv, dt)
     effects, plots, tried, unexplained, noise_out = [], [], {}, [], {}
     before = {"velocity_rad_s": [], "current_A": []}
     after = {"velocity_rad_s": [], "current_A": []}
@@ -185,10 +146,16 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     for w in range(1, log.n_wheels + 1):
         screen = screens[w - 1]
         sel = engine.select(screen, **opts)
+        disc = _discovery_candidates(screen, sel, dt)
+        if disc:
+            # an unknown effect whose signature a term can take: offered beside the library
+            # and the selection run again (the library's terms compete with it)
+            screen._cands = list(screen.candidates()) + disc
+            sel = engine.select(screen, **opts)
         lat = screen._lattice()
         train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat)
         full = WheelProblem(log, w, cfg, list(cfg.effects), lattice=lat)
-        train.align_s = full.align_s = alignment["shift_s"]
+        train.sim.readout = full.sim.readout = readout
         base_fit = engine.fit(train, [])
         final = engine.fit(train, sel.final.terms, sel.final.values, sel.final.base) \
             if sel.final.terms else base_fit
@@ -233,6 +200,25 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
             rec["explains_all"] = not ent
             if ent:
                 rec["remainder"] = "a structured residual remains on this wheel: see unexplained"
+            floors = {j_["channel"]: j_["noise_floor"] for j_ in js}
+            rec["evidence"]["held_out_after_over_floor"] = max(
+                a / floors[ch] for ch, a in zip(full.channels, rms_a))
+            if getattr(step.term, "discovered", False):
+                _describe_discovered(rec, cfg, step.term)
+                left = rec["evidence"]["held_out_after_over_floor"]
+                if left > DISCOVERED_FLOOR_MAX:
+                    # modelled in part: the entry that asked for it stays, saying what is left
+                    rec["explains_all"] = False
+                    ch_left = full.channels[int(np.argmax(
+                        np.array(rms_a) / np.array([floors[c] for c in full.channels])))]
+                    unexplained.append({
+                        "signature": rec["signature"], "wheel": w, "channel": ch_left,
+                        "rms": floors[ch_left] * math.sqrt(max(left * left - 1.0, 0.0)),
+                        "evidence": {"signal": "discovered_in_part", "modelled_as": rec["name"],
+                                     "held_out_after_over_floor": left,
+                                     "note": f"modelled as {rec['name']}, the held-out residual "
+                                             f"is still {left:.3g}× its floor "
+                                             f"(> {DISCOVERED_FLOOR_MAX}): not all of it"}})
             effects.append(rec)
             ratio = np.array(rms_a) / np.maximum(np.array(rms_b), 1e-300)
             c = int(np.argmin(ratio))
@@ -246,7 +232,7 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     def overall(d):
         return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in d.items()}
     result = {"level": "wheel", "effects": effects, "unexplained": unexplained,
-              "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
+              "conventions": conv, "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
               "noise": noise_out,
               "error_before": {"overall": overall(before), "per_wheel": before},
               "error_after": {"overall": overall(after), "per_wheel": after},
@@ -254,8 +240,58 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     return result, plots
 
 
+def _discovery_candidates(screen, sel, dt) -> list:
+    """The discovered terms a wheel's structured residual asks for (its ``unexplained``
+    signals on the screening fit), or []."""
+    from ground.identify import diagnose
+    js = screen.judge(sel.final)
+    if all(j["consistent_with_noise"] for j in js):
+        return []
+    groups = screen.diagnostic_groups()
+    signals = {}
+    # the residual of the nominal model and of the selection's, each channel, and the speed
+    # residual's rate (a torque error shows there as itself, not integrated)
+    for f in (sel.baseline, sel.final):
+        for ch, r, j in zip(screen.channels, f.residuals, screen.judge(f)):
+            if j["consistent_with_noise"]:
+                continue
+            for e in diagnose.diagnose(ch, r, j["noise_floor"], groups, True, dt):
+                signals.setdefault(f"{ch}:{e['evidence']['signal']}", e["signature"])
+            if ch == "velocity_rad_s":
+                rate = np.concatenate([[0.0], np.diff(r) / np.diff(screen.t)])
+                sig = math.sqrt(2.0) * j["noise_floor"] / dt
+                for e in diagnose.diagnose("velocity_rate_rad_s2", rate, sig, groups, False, dt):
+                    signals.setdefault(f"velocity_rate_rad_s2:{e['evidence']['signal']}",
+                                       e["signature"])
+    return screen.discovered_candidates(signals)
+
+
+def _describe_discovered(rec, cfg, step_term) -> None:
+    """Physical parameters and units of a discovered wheel term (in place)."""
+    rec["discovered"] = True
+    p = rec["parameters"]
+    rec["signature"] = getattr(step_term, "signature", "")
+    if rec["name"] == "discovered_torque_current_speed":
+        beta = float(p["coefficient_Nm_per_A_rad_s"])
+        kt = float(cfg.torque_constant_Nm_per_A)
+        rec["form"] = "motor torque K_t·I + β·I·|Ω| = K_t·I·(1 − |Ω|/speed_rad_s)"
+        p["speed_rad_s"] = -kt / beta if beta != 0 else float("inf")
+        rec["meaning"] = ("the torque per ampere changes with speed (a back-EMF-like droop when "
+                          "speed_rad_s > 0)")
+        rec["units"] = {"coefficient_Nm_per_A_rad_s": "N·m/(A·rad/s)", "speed_rad_s": "rad/s"}
+    elif rec["name"] == "discovered_current_offset":
+        rec["form"] = "reported current = I + offset_A (the drive's torque follows I)"
+        rec["meaning"] = "a current-sensor offset"
+        rec["units"] = {"offset_A": "A"}
+    elif rec["name"] == "discovered_quadratic_drag":
+        rec["form"] = "drag torque coefficient·Ω·|Ω|"
+        rec["meaning"] = "a drag growing with the square of the speed (aerodynamic-like)"
+        rec["units"] = {"coefficient_Nm_s2_per_rad2": "N·m·s²/rad²"}
+
+
 def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
-    """Signed sub-period shift of the u columns against ω (see :func:`_fit_alignment`)."""
+    """Signed sub-period shift of the u columns against ω, scanned over ±1 period and refined
+    (golden section); kept only when it lowers the objective by more than the margin."""
     terms = list(terms)
 
     def L_of(x):
@@ -303,13 +339,17 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     from ground.identify.spacecraft import SpacecraftProblem
     cfg = model.config
     log = read_spacecraft_log(log_path, cfg.n_wheels, columns)
-    prob = SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s)
+    prob, conv = conventions.fit_spacecraft(
+        lambda ws: SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s, wheel_speed=ws),
+        _interleaved_split, dict(cfg.conventions))
     nw = prob.T.shape[0]
     train, hold = _interleaved_split(nw)
-    prob.set_train(train if hold.size else None)
     dt = float(np.median(np.diff(log.t_s)))
     alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0))
     prob.theta_ref = np.array(engine.fit(prob, []).base)    # for the misalignment columns
+    below = prob.absorb_unresolved_inertia(opts.get("bic_threshold", 10.0))
+    if below is not None:
+        prob.theta_ref = np.array(engine.fit(prob, []).base)
     sel = engine.select(prob, **opts)
     if sel.final.terms:
         # the alignment again, with the chosen effects in the model (an unmodelled effect can
@@ -333,7 +373,7 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     groups = prob.diagnostic_groups(rows=train if hold.size else slice(None))
     fl = max(j["noise_floor"] for j in js)
     ent = diagnose.diagnose("torque_residual_Nm", final.residuals[0], fl, groups, structured,
-                            float(np.median(prob.T)))
+                            float(np.median(prob.T)), series=3)
     for step in sel.steps:
         j = final.terms.index(step.term)
         st = engine.Step(step.term, engine.Fit(final.terms[: j + 1], final.base,
@@ -380,7 +420,12 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
                               "residual consistent with noise; uncertainty is the 1σ of the fit "
                               "(scaled by the residual's RMS over its floor when above 1)"),
               "health_before": [float(x) for x in base_fit.base],
-              "alignment": alignment, "noise": {"before": prob.judge(base_fit), "after": js},
+              "conventions": conv, "alignment": alignment,
+              "below_resolution": [below] if below is not None else [],
+              "noise": {"before": prob.judge(base_fit), "after": js,
+                        "measurement_sigma": {"omega_rad_s": [float(x) for x in prob._sigma_omega],
+                                              "note": "white rate noise of the logged ω (Δ³ of "
+                                                      "the raw samples, robust)"}},
               "held_out": _held_out_blocks(prob.t_mid, prob.T[:, 0], hold),
               "error_before": errs(base_fit), "error_after": errs(final),
               "stop_reason": sel.stop_reason, "window_s": window_s,
@@ -406,7 +451,9 @@ def identify(log_path, model_path, out=None, screen_samples=8000, window_s=1.0, 
     result["log"], result["model"] = str(log_path), str(model_path)
     if columns is not None:
         result["columns"] = str(columns)
-    text = dump_yaml(model_with_effects(model, result["effects"]))
+    # (a discovered term has no name in the effect table: it is reported, not written back)
+    text = dump_yaml(model_with_effects(model, [e for e in result["effects"]
+                                                if not e.get("discovered")]))
     if out is not None:
         report.write_outputs(Path(out), result, text, plots)
     return result

@@ -1,7 +1,7 @@
 """The emulator's truth: the truth-file config (what each emulated wheel really is, and the
 faults it injects by itself) and the truth log (what each wheel really did, one row per SYNC).
 
-Never given to the flight software: :mod:`flightsw.drivers.epos4.emulator` and the ground
+Never given to the flight software: :mod:`ground.drives.epos4.emulator` and the ground
 read it (``load_truth``, ``read_truth_log``).
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Literal, Optional
 import numpy as np
 
 from flightsw.configschema import ConfigError, build, read_yaml, rng
-from flightsw.drivers.epos4.physics import DeliveredRows, WheelTruth
+from ground.drives.epos4.physics import DeliveredRows, WheelTruth
 
 
 # ---- truth file --------------------------------------------------------------------------
@@ -46,7 +46,7 @@ class FaultEventConfig:
     EMCY 0x2310), ``bus_off`` (for ``duration_s``), ``recover`` (silent off, persistent cause
     cleared).
 
-    Physically induced wheel failures (issue 10; they act on the wheel and drive, never on the
+    Physically induced wheel failures (they act on the wheel and drive, never on the
     command, and send no EMCY unless a real EPOS4 would):
     ``torque_constant_loss`` (winding / magnet fault: the motor makes ``fraction`` of the
     nominal torque per ampere; the drive does not know), ``current_limit`` (the output current
