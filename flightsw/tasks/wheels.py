@@ -225,3 +225,33 @@ def build(cfg, ports, ctx):
         if hasattr(ctx, "extra_tasks"):
             ctx.extra_tasks.append(emulator)
     return task
+
+
+class DiscardBus:
+    """A CAN bus that takes every frame and never receives one (the warm-up's)."""
+
+    def send(self, msg, timeout=None) -> None:
+        return None
+
+    def recv(self, timeout=None):
+        return None
+
+    def shutdown(self) -> None:
+        return None
+
+
+def build_for_warm_up(cfg, ports) -> WheelTask:
+    """The wheel task as :func:`build` configures it, on private ``ports`` and a
+    :class:`DiscardBus` (no CAN interface opened, nothing brought up, no recorder), for the
+    JIT warm-up (:mod:`flightsw.warmup`) to step; with an emulated bus configured, its drives'
+    kernels are compiled (or loaded) too, through the interface (``canbus.warm_kernels``)."""
+    import time
+
+    from flightsw import canbus
+
+    w = cfg.wheels
+    driver = driver_from_config(cfg, DiscardBus(), time.monotonic)
+    task = WheelTask(driver, ports.drive_cmd, ports.wheel_state, None, w.command_mode,
+                     w.torque_constant_Nm_per_A, calibration=w.calibration)
+    canbus.warm_kernels(cfg.can)                  # an emulated bus's drives (their kernels)
+    return task
