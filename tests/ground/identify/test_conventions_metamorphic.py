@@ -55,12 +55,11 @@ def test_same_identification_under_every_convention(tmp_path, mode, truth, want,
         _log(log, mode, truth, conv)
         r = identify(log, model)
         found[conv] = r
-        with capsys.disabled():
-            print(f"\n  {mode} {truth} speed/current {conv}: conventions "
-                  + ", ".join(f"{k}={v['value'] if isinstance(v['value'], str) else round(v['value'], 3)}"
-                              for k, v in r["conventions"].items())
-                  + f"; effects {[(e['name'], e['wheel'], e['parameters']) for e in r['effects']]}"
-                  + f"; unexplained {len(r['unexplained'])}")
+        print(f"\n  {mode} {truth} speed/current {conv}: conventions "      # shown with -s
+              + ", ".join(f"{k}={v['value'] if isinstance(v['value'], str) else round(v['value'], 3)}"
+                          for k, v in r["conventions"].items())
+              + f"; effects {[(e['name'], e['wheel'], e['parameters']) for e in r['effects']]}"
+              + f"; unexplained {len(r['unexplained'])}")
         if not want:
             assert r["effects"] == [] and r["unexplained"] == [], conv
             continue
