@@ -33,6 +33,7 @@ import numpy as np
 import pytest
 
 N = 4
+LONG_RUN_S = 4000.0           # the scenario's length: a longer --duration is cut to it
 
 
 def _start(out: Path, *extra: str, duration: float = 3000.0) -> subprocess.Popen:
@@ -99,7 +100,9 @@ def _sil_table(out: Path) -> dict:
 def test_signal_into_a_sil_run_keeps_its_results(tmp_path, sig):
     out = tmp_path / "run"
     t_start = time.monotonic()
-    p = _start(out)
+    # paced in real time, so the run is still going 10 s in on any machine (in lockstep the
+    # whole scenario, 4000 s at most, ran in 6-8 s in a fresh clone and ended before the signal)
+    p = _start(out, "--pacing", "realtime", duration=LONG_RUN_S)
     _wait_running(p, out)
     while time.monotonic() - t_start < 10.0:        # (at least 10 s into the run, as a user would)
         time.sleep(0.1)
@@ -111,7 +114,7 @@ def test_signal_into_a_sil_run_keeps_its_results(tmp_path, sig):
     assert len(lines) == 1 and f"interrupted by {signal.Signals(sig).name}" in lines[0], stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "interrupted" and m["interrupted_by"] == signal.Signals(sig).name
-    assert 0.0 < m["time_reached_s"] < m["planned_duration_s"] == 3000.0
+    assert 0.0 < m["time_reached_s"] < m["planned_duration_s"] == LONG_RUN_S
     # the time series parses and holds the periods run, up to the time reached
     ts = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1, ndmin=2)
     assert ts.shape[0] == m["periods_answered"] >= 2
@@ -166,7 +169,9 @@ def test_drives_killed_degraded_with_outages_and_flight_events(tmp_path):
 @pytest.mark.slow
 def test_drives_stopped_then_continued_outage_from_to(tmp_path):
     out = tmp_path / "stop"
-    p = _start(out, "--emulator-process", duration=600.0)
+    # 3000 s: the drives must be back before the end, however far into the run the stop falls
+    # (600 s ended with the wheels still out in a fresh clone on a quiet machine)
+    p = _start(out, "--emulator-process", duration=3000.0)
     _wait_running(p, out, rows_bytes=60000)
     pid = int((out / "flight" / "drives.pid").read_text())
     os.kill(pid, signal.SIGSTOP)
