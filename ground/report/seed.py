@@ -36,7 +36,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]      # the repository (the profiler runs from there)
 
-# The seed paper's table "Jetson Nano Performance Metrics" (AAS 25-778; /work/shared/seed): mean, max, std
+# The seed paper's table "Jetson Nano Performance Metrics" (AAS 25-778, section on the embedded computer): mean, max, std
 SEED_TABLE2 = {
     "controller_execution_time_ms": {"mean": 3.86, "max": 6.62, "std": 0.20},
     "cpu_percent": {"CPU2 (ControllerNode)": {"mean": 14.7, "max": 100.0, "std": 4.4},
