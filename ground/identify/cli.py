@@ -73,23 +73,6 @@ def _held_out(t, n_fit) -> dict:
                     "which the alignment fit, the selection and the parameter fit did not see"}
 
 
-def _golden(f, a, b, iters=14):
-    """Minimum of a unimodal f on [a, b] (golden-section search)."""
-    g = (math.sqrt(5.0) - 1.0) / 2.0
-    c, d = b - g * (b - a), a + g * (b - a)
-    fc, fd = f(c), f(d)
-    for _ in range(iters):
-        if fc < fd:
-            b, d, fd = d, c, fc
-            c = b - g * (b - a)
-            fc = f(c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + g * (b - a)
-            fd = f(d)
-    return 0.5 * (a + b)
-
-
 HOLDOUT_BLOCK_WINDOWS = 50
 
 
@@ -300,7 +283,8 @@ def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
     grid = np.linspace(-1.0, 1.0, 9) * dt
     Ls = np.array([L_of(x) for x in grid])
     j = int(np.argmin(Ls))
-    s_best = _golden(L_of, float(grid[max(j - 1, 0)]), float(grid[min(j + 1, grid.size - 1)]))
+    s_best = conventions.golden_section(L_of, float(grid[max(j - 1, 0)]), float(grid[min(j + 1, grid.size - 1)]),
+                                        iters=14)
     L_best = L_of(s_best)
     if L_best > Ls[j]:
         s_best, L_best = float(grid[j]), float(Ls[j])

@@ -84,7 +84,8 @@ def _scan_wheel(pr):
     return {"vel": vel_tab, "n": min(pr.y_vel.size, SCAN_ROWS), "L": L_of}
 
 
-def _golden(f, a, b, iters=16):
+def golden_section(f, a, b, iters=16):
+    """Minimum of a unimodal f on [a, b] (golden-section search); the one home of it in identify."""
     g = (math.sqrt(5.0) - 1.0) / 2.0
     c, d = b - g * (b - a), a + g * (b - a)
     fc, fd = f(c), f(d)
@@ -104,7 +105,7 @@ def _refine_min(grid, L, f):
     """The minimum of f near the grid's best point (golden section over its two neighbours)."""
     j = int(np.argmin(L))
     a, b = float(grid[max(j - 1, 0)]), float(grid[min(j + 1, grid.size - 1)])
-    x = _golden(f, a, b)
+    x = golden_section(f, a, b)
     return x if f(x) <= L[j] else float(grid[j])
 
 
