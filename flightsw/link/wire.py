@@ -266,23 +266,18 @@ def check_estimate_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, t
     if t_sim < 0.0 or t_sim > T_SIM_MAX_S:
         return R_OUT_OF_RANGE
     s1 = 0.0
-    s2 = 0.0
     for i in range(3):
-        if abs(f[E_OMEGA + i]) > OMEGA_MAX_RAD_S or abs(f[E_OMEGA_R + i]) > OMEGA_MAX_RAD_S:
-            return R_OUT_OF_RANGE
-        if abs(f[E_DOMEGA_R + i]) > DOMEGA_MAX_RAD_S2:
+        if abs(f[E_OMEGA + i]) > OMEGA_MAX_RAD_S:
             return R_OUT_OF_RANGE
         s1 += f[E_SIGMA + i] * f[E_SIGMA + i]
-        s2 += f[E_SIGMA_R + i] * f[E_SIGMA_R + i]
-    if s1 > SIGMA_NORM_MAX * SIGMA_NORM_MAX or s2 > SIGMA_NORM_MAX * SIGMA_NORM_MAX:
+    if s1 > SIGMA_NORM_MAX * SIGMA_NORM_MAX:
+        return R_OUT_OF_RANGE
+    if not _reference_ok(f, E_SIGMA_R, E_OMEGA_R, E_DOMEGA_R, E_MEAN_MOTION):
         return R_OUT_OF_RANGE
     r2 = 0.0
     for i in range(3):
         r2 += f[E_R_HAT + i] * f[E_R_HAT + i]
     if r2 != 0.0 and abs(r2 - 1.0) > R_HAT_NORM_TOL:
-        return R_OUT_OF_RANGE
-    mm = f[E_MEAN_MOTION]
-    if mm < 0.0 or mm > MEAN_MOTION_MAX_RAD_S:
         return R_OUT_OF_RANGE
     if _rd_u32(b, EB_MODE) > MODE_MAX:
         return R_OUT_OF_RANGE
@@ -291,6 +286,21 @@ def check_estimate_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, t
     if _rd_u64(b, 16) < 0:
         return R_OUT_OF_RANGE
     return OK
+
+
+@kernel(inline="always")
+def _reference_ok(f, o_sigma, o_omega, o_domega, o_mm):
+    """The guidance reference an uplink carries (ESTIMATE and SENSORS alike): |sigma_R| within
+    SIGMA_NORM_MAX, its rate and acceleration within their bounds, the mean motion in range."""
+    s2 = 0.0
+    for i in range(3):
+        if abs(f[o_omega + i]) > OMEGA_MAX_RAD_S or abs(f[o_domega + i]) > DOMEGA_MAX_RAD_S2:
+            return False
+        s2 += f[o_sigma + i] * f[o_sigma + i]
+    if s2 > SIGMA_NORM_MAX * SIGMA_NORM_MAX:
+        return False
+    mm = f[o_mm]
+    return 0.0 <= mm <= MEAN_MOTION_MAX_RAD_S
 
 
 @kernel
@@ -513,15 +523,7 @@ def check_sensors_body(b, f, n, keys, mid, now_s, max_age_s, st, w, blk, dig, ta
             return R_OUT_OF_RANGE
         if v2 > GPS_V_MAX_M_S * GPS_V_MAX_M_S:
             return R_OUT_OF_RANGE
-    s2 = 0.0
-    for i in range(3):
-        if abs(f[S_OMEGA_R + i]) > OMEGA_MAX_RAD_S or abs(f[S_DOMEGA_R + i]) > DOMEGA_MAX_RAD_S2:
-            return R_OUT_OF_RANGE
-        s2 += f[S_SIGMA_R + i] * f[S_SIGMA_R + i]
-    if s2 > SIGMA_NORM_MAX * SIGMA_NORM_MAX:
-        return R_OUT_OF_RANGE
-    mm = f[S_MEAN_MOTION]
-    if mm < 0.0 or mm > MEAN_MOTION_MAX_RAD_S:
+    if not _reference_ok(f, S_SIGMA_R, S_OMEGA_R, S_DOMEGA_R, S_MEAN_MOTION):
         return R_OUT_OF_RANGE
     if abs(now_s - ts) > max_age_s:
         return R_STALE
