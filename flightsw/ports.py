@@ -218,7 +218,7 @@ class AttitudeTelemetryPayload:
     allocation). ``state``: 0 waiting for its first TRIAD, 1 running, 2 starved (no gyro),
     3 diverged. ``nis_mag`` / ``nis_sun``: the last normalised innovation squared of each
     sensor (the gate compares it with ``attitude.gate_nis``)."""
-    __slots__ = ("active", "t_sample_s", "state", "sigma_BN", "omega_BN_B", "bias_rad_s",
+    __slots__ = ("active", "t_sample_s", "state", "vectors", "sigma_BN", "omega_BN_B", "bias_rad_s",
                  "att_sigma_rad", "nis_mag", "nis_sun", "mag_used", "mag_rejected", "sun_used",
                  "sun_rejected", "gyro_used", "gyro_missing_periods", "starved_entries",
                  "diverged_entries", "initialisations")
@@ -232,10 +232,12 @@ class AttitudeTelemetryPayload:
         self.active = False
         self.t_sample_s = 0.0
         self.state = 0
-        self.sigma_BN = np.zeros(3)
-        self.omega_BN_B = np.zeros(3)
-        self.bias_rad_s = np.zeros(3)
-        self.att_sigma_rad = np.zeros(3)
+        # the four vectors are rows of one block, so the attitude task fills them in one call
+        self.vectors = np.zeros((4, 3))
+        self.sigma_BN = self.vectors[0]
+        self.omega_BN_B = self.vectors[1]
+        self.bias_rad_s = self.vectors[2]
+        self.att_sigma_rad = self.vectors[3]
         self.nis_mag = 0.0
         self.nis_sun = 0.0
         self.mag_used = 0.0

@@ -66,9 +66,12 @@ def quat_to_dcm_into(q, A):
 
 
 @kernel
-def mekf_propagate(q, b, P, omega_hat, z, dt, sv2, su2, Phi, T):
+def mekf_propagate(q, b, P, omega_hat, z, dt, sv2, su2, work):
     """MEKF.propagate: omega_hat = z - b, q by the zeroth-order-hold transition, and
-    P <- Phi P Phi^T + Qd (symmetrised). Phi, T: 6x6 work arrays."""
+    P <- Phi P Phi^T + Qd (symmetrised). work: (2, 6, 6), Phi and T (nine arguments, not ten:
+    docs/hotpath.md)."""
+    Phi = work[0]
+    T = work[1]
     w0 = z[0] - b[0]
     w1 = z[1] - b[1]
     w2 = z[2] - b[2]
@@ -414,8 +417,9 @@ class MEKF:
         self._S = np.zeros((3, 3))
         self._PHt = np.zeros((6, 3))
         self._K = np.zeros((6, 3))
-        self._M = np.zeros((6, 6))                 # Phi (propagate), I - K H (update)
-        self._T = np.zeros((6, 6))
+        self._work = np.zeros((2, 6, 6))
+        self._M = self._work[0]                    # Phi (propagate), I - K H (update)
+        self._T = self._work[1]
 
     # -- properties ---------------------------------------------------------------------
     @property
@@ -441,7 +445,7 @@ class MEKF:
     # -- filter -------------------------------------------------------------------------
     def propagate(self, omega_meas_B, dt: float) -> None:
         mekf_propagate(self.q, self.b, self.P, self.omega_hat, _f64(omega_meas_B), float(dt),
-                       self.sv2, self.su2, self._M, self._T)
+                       self.sv2, self.su2, self._work)
         self.propagations += 1
 
     def update_vector(self, b_meas_B, r_N, sigma_rad: float) -> np.ndarray:

@@ -259,10 +259,11 @@ def _wait_readable(p, timeout_s):
 
 
 @kernel
-def _seal_send(fd, pbuf, n, ptype, key_id, flags, ts, pmid, pmac, pmeta):
-    """Seal the packet at pbuf (sequence from meta[M_TX_SEQ], then incremented) and send it."""
-    meta = carray(wire.p_i64(pmeta), M_SIZE)
-    wire.seal_at(pbuf, n, ptype, key_id, flags, meta[M_TX_SEQ], ts, pmid, pmac)
+def _seal_send(fd, p, pbuf, n, ptype, key_id, flags, ts):
+    """Seal the packet at pbuf (sequence from the arena p's meta[M_TX_SEQ], then incremented;
+    its midstates and MAC scratch) and send it. Eight arguments, not ten (docs/hotpath.md)."""
+    meta = carray(wire.p_i64(p + A_META), M_SIZE)
+    wire.seal_at(pbuf, n, ptype, key_id, flags, meta[M_TX_SEQ], ts, p + A_MID, p + A_MAC)
     meta[M_TX_SEQ] += 1
     r = _c_send(fd, pbuf, n, MSG_DONTWAIT)
     if r == n:
@@ -521,13 +522,13 @@ class FlightEndpoint:
 
     def send_attitude(self, flags: int = 0) -> bool:
         """Seal and send the ATTITUDE report (the telemetry's sequence counter); True if sent."""
-        return _seal_send(self._tx_fd, self._p_txa, wire.ATTITUDE_SIZE, wire.TYPE_ATTITUDE,
-                          self._key_id, flags, self._wall(), self._p_mid, self._p_mac, self._p_meta)
+        return _seal_send(self._tx_fd, self._p, self._p_txa, wire.ATTITUDE_SIZE, wire.TYPE_ATTITUDE,
+                          self._key_id, flags, self._wall())
 
     def send_telemetry(self, flags: int = 0) -> bool:
         """Seal (header, sequence, timestamp, tag) and send the telemetry buffer; True if sent."""
-        return _seal_send(self._tx_fd, self._p_tx, wire.TELEMETRY_SIZE, wire.TYPE_TELEMETRY,
-                          self._key_id, flags, self._wall(), self._p_mid, self._p_mac, self._p_meta)
+        return _seal_send(self._tx_fd, self._p, self._p_tx, wire.TELEMETRY_SIZE, wire.TYPE_TELEMETRY,
+                          self._key_id, flags, self._wall())
 
     # -- reporting (outside the cycle) ---------------------------------------------------
     def counters(self) -> dict:

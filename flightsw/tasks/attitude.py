@@ -65,19 +65,20 @@ def _position_at(r_N, v_N, dt, out):
 
 
 @kernel
-def _outputs(q, b, P, z, omega_out, sigma_out, tlm_sigma, tlm_omega, tlm_bias, tlm_att_sigma):
-    """The estimate (omega = z - b, sigma_BN) into the estimate port and the report; returns
-    the largest attitude standard deviation (rad)."""
+def _outputs(q, b, P, z, omega_out, sigma_out, tlm):
+    """The estimate (omega = z - b, sigma_BN) into the estimate port and the report (``tlm``:
+    its rows sigma_BN, omega_BN_B, bias, attitude standard deviation); returns the largest
+    attitude standard deviation (rad)."""
     quat_to_mrp_into(q, sigma_out)
     smax = 0.0
     for i in range(3):
         w = z[i] - b[i]
         omega_out[i] = w
-        tlm_omega[i] = w
-        tlm_sigma[i] = sigma_out[i]
-        tlm_bias[i] = b[i]
+        tlm[1, i] = w
+        tlm[0, i] = sigma_out[i]
+        tlm[2, i] = b[i]
         s = math.sqrt(P[i, i]) if P[i, i] > 0.0 else 0.0
-        tlm_att_sigma[i] = s
+        tlm[3, i] = s
         if s > smax:
             smax = s
     return smax
@@ -150,8 +151,9 @@ class AttitudeTask:
         self._S = np.zeros((3, 3))
         self._PHt = np.zeros((6, 3))
         self._K = np.zeros((6, 3))
-        self._M = np.zeros((6, 6))
-        self._T = np.zeros((6, 6))
+        self._work = np.zeros((2, 6, 6))          # mekf_propagate's Phi and T
+        self._M = self._work[0]
+        self._T = self._work[1]
         self._Fb = np.zeros((3, 3))
         self._q0 = np.zeros(4)
         self._res = np.zeros(3)
@@ -197,7 +199,7 @@ class AttitudeTask:
         t_now = s.t_sample_s if new else self.t_prop + self.period_s
         if self.have_z and t_now > self.t_prop:
             mekf_propagate(self.q, self.b, self.P, self.omega_hat, self.z, t_now - self.t_prop,
-                           self.sv2, self.su2, self._M, self._T)
+                           self.sv2, self.su2, self._work)
         if t_now > self.t_prop:
             self.t_prop = t_now
         if new:
@@ -209,8 +211,7 @@ class AttitudeTask:
                 self._update_sun(s)
         self._gyro(s, new)
         e = self.estimate
-        smax = _outputs(self.q, self.b, self.P, self.z, e.omega_BN_B, e.sigma_BN, at.sigma_BN,
-                        at.omega_BN_B, at.bias_rad_s, at.att_sigma_rad)
+        smax = _outputs(self.q, self.b, self.P, self.z, e.omega_BN_B, e.sigma_BN, at.vectors)
         _reference(s.sigma_RN, s.omega_RN_R, s.domega_RN_R, s.r_N_m, e.sigma_RN, e.omega_RN_R,
                    e.domega_RN_R, e.r_hat_N)
         e.mode = s.mode

@@ -382,22 +382,18 @@ class LinkOutTask:
         f = self._txaf
         s, o, b, ps = self._att_src
         _fill_attitude(self._txa, f, s, o, b, ps, at.t_sample_s, t_s, at.nis_mag, at.nis_sun,
-                       exec_last, exec_max, at.state)
-        _fill_attitude_counts(f, at.mag_used, at.mag_rejected, at.sun_used, at.sun_rejected,
-                              at.gyro_used, at.gyro_missing_periods, at.starved_entries,
+                       exec_last, exec_max, at.state, at.mag_used, at.mag_rejected, at.sun_used,
+                       at.sun_rejected)
+        _fill_attitude_counts(f, at.gyro_used, at.gyro_missing_periods, at.starved_entries,
                               at.diverged_entries, at.initialisations)
         self.ep.send_attitude(wire.FLAG_SAFE_MODE if safe else 0)
 
 
 @kernel
-def _fill_attitude_counts(f, c0, c1, c2, c3, c4, c5, c6, c7, c8):
-    """The ATTITUDE report's nine counters (mag used / rejected, sun used / rejected, gyro
-    samples used, periods without gyro, starved and diverged entries, initialisations)."""
+def _fill_attitude_counts(f, c4, c5, c6, c7, c8):
+    """The ATTITUDE report's last five counters (gyro samples used, periods without gyro,
+    starved and diverged entries, initialisations; the first four are _fill_attitude's)."""
     o = wire.A_COUNTS
-    f[o] = c0
-    f[o + 1] = c1
-    f[o + 2] = c2
-    f[o + 3] = c3
     f[o + 4] = c4
     f[o + 5] = c5
     f[o + 6] = c6
@@ -407,8 +403,15 @@ def _fill_attitude_counts(f, c0, c1, c2, c3, c4, c5, c6, c7, c8):
 
 @kernel
 def _fill_attitude(b, f, sigma, omega, bias, att_sigma, t_sim, t_flight, nis_mag, nis_sun,
-                   exec_last, exec_max, state):
-    """The ATTITUDE report's vectors, times, innovations, timing and state word."""
+                   exec_last, exec_max, state, c0, c1, c2, c3):
+    """The ATTITUDE report's vectors, times, innovations, timing, state word and its first four
+    counters (mag used / rejected, sun used / rejected). Two kernels for the report because a
+    call from Python with exactly ten arguments can allocate (docs/hotpath.md)."""
+    o = wire.A_COUNTS
+    f[o] = c0
+    f[o + 1] = c1
+    f[o + 2] = c2
+    f[o + 3] = c3
     f[wire.A_T_SIM] = t_sim
     f[wire.A_T_FLIGHT] = t_flight
     for i in range(3):

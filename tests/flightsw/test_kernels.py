@@ -2,6 +2,8 @@
 call allocates nothing) and the flat-buffer Layout (offsets, views, kernel constants)."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -109,6 +111,57 @@ def test_at_most_19_arguments_allocate_nothing_and_the_20th_costs():
     assert r19["allocations_per_cycle"] == 0, r19
     assert r20["allocations_per_cycle"] >= 1, r20
 
+
+
+def test_ten_arguments_allocate_once_tuples_are_built_from_iterators():
+    """docs/hotpath.md's second argument rule: while anything between cycles builds a tuple from
+    an iterator (``tuple(gen)``, as python-can's virtual bus does for every frame), a call with
+    exactly ten arguments allocates (CPython starts such a tuple with ten slots and shrinks it,
+    so the free list of ten-slot tuples stays empty); nine and eleven do not."""
+    from flightsw.bench.alloc import allocations_per_cycle
+    r = {n: allocations_per_cycle(f"tests.flightsw.kernel_args:factory{n}_shrinking",
+                                  n1=1000, n2=3000, warm=200)["allocations_per_cycle"]
+         for n in (9, 10, 11)}
+    assert r[9] == 0 and r[11] == 0, r
+    assert r[10] >= 1, r
+
+
+def _kernel_arity_calls_from_python():
+    """(file, line, kernel, arity) of every call from plain Python code in flightsw/ to a kernel
+    whose arity allocates (exactly 10, or 20 and more); calls inside kernels are native."""
+    import ast
+    root = Path(__file__).resolve().parents[2] / "flightsw"
+
+    def is_kernel(fn):
+        return any((isinstance(d, ast.Name) and d.id == "kernel")
+                   or (isinstance(d, ast.Call) and getattr(d.func, "id", "") == "kernel")
+                   for d in fn.decorator_list)
+    trees = {p: ast.parse(p.read_text()) for p in root.rglob("*.py")}
+    bad = {n.name: len(n.args.args) for t in trees.values() for n in ast.walk(t)
+           if isinstance(n, ast.FunctionDef) and is_kernel(n)
+           and (len(n.args.args) == 10 or len(n.args.args) >= 20)}
+    out = []
+
+    def walk(node, in_kernel, path):
+        for c in ast.iter_child_nodes(node):
+            if isinstance(c, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                walk(c, is_kernel(c), path)
+                continue
+            if isinstance(c, ast.Call) and not in_kernel:
+                f = c.func
+                name = f.id if isinstance(f, ast.Name) else getattr(f, "attr", None)
+                if name in bad:
+                    out.append((str(path.relative_to(root.parent)), c.lineno, name, bad[name]))
+            walk(c, in_kernel, path)
+    for p, t in trees.items():
+        walk(t, False, p)
+    return out
+
+
+def test_no_flight_code_calls_a_kernel_with_an_allocating_arity():
+    """The rules above, on the flight package: no Python call to a kernel of 10 or >= 20
+    parameters (the cycle bench's chain allocated 2 blocks per cycle through one such call)."""
+    assert _kernel_arity_calls_from_python() == []
 
 # ---- Layout -----------------------------------------------------------------------------------
 

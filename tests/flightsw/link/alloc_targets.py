@@ -16,7 +16,7 @@ from flightsw.nbptr import carray
 
 from flightsw.kernels import extern, kernel
 
-from flightsw.link.udp import A_KEYS, A_MID, A_REPLAY, A_RX, A_SLOTS, M_SIZE, M_TX_SEQ, FlightEndpoint, _seal_send
+from flightsw.link.udp import ARENA, A_KEYS, A_MID, A_REPLAY, A_RX, A_SLOTS, M_SIZE, M_TX_SEQ, FlightEndpoint, _seal_send
 
 
 class _Sender:
@@ -31,17 +31,17 @@ class _Sender:
         self.f[wire.E_T_SIM] = 1.0
         self.f[wire.E_OMEGA:wire.E_OMEGA + 3] = (0.001, 0.002, 0.003)
         self.f[wire.E_SIGMA:wire.E_SIGMA + 3] = (0.1, 0.2, 0.3)
-        self.mid = wire.key_midstates(secret).reshape(1, 16)
+        # the sealing kernel reads midstates, MAC scratch and sequence from an endpoint arena
+        self.arena = ARENA.allocate(W=1)
+        ARENA.view(self.arena, "mid", W=1)[0] = wire.key_midstates(secret)
         self.key_id = key_id
-        self.mac = wire.MacScratch()
-        self.meta = np.zeros(M_SIZE, np.int64)
-        self.meta[M_TX_SEQ] = 1000
-        self.pb, self.pmid, self.pmac, self.pmeta = (self.b.ctypes.data, self.mid.ctypes.data,
-                                                     self.mac.addr, self.meta.ctypes.data)
+        self.mac = wire.MacScratch(ARENA.view(self.arena, "mac", W=1))
+        ARENA.view(self.arena, "meta", W=1)[M_TX_SEQ] = 1000
+        self.p, self.pb = self.arena.ctypes.data, self.b.ctypes.data
 
     def send(self):
-        _seal_send(self.fd, self.pb, wire.ESTIMATE_SIZE, wire.TYPE_ESTIMATE, self.key_id, 0,
-                   time.time(), self.pmid, self.pmac, self.pmeta)
+        _seal_send(self.fd, self.p, self.pb, wire.ESTIMATE_SIZE, wire.TYPE_ESTIMATE, self.key_id,
+                   0, time.time())
 
 
 def _ring():
