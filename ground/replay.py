@@ -1,7 +1,8 @@
 """`groundsim replay --satellite SAT.yaml --torques IN.csv --out OUT.csv`.
 
-Open-loop propagation of recorded wheel torques through the truth dynamics
-(:mod:`ground.dynamics`, no truth effects). IN.csv has the header
+Open-loop propagation of recorded wheel torques through the world's truth dynamics
+(:func:`ground.world.truth`: :mod:`ground.dynamics`, no truth effects; no orbit, guidance or
+control period: the recorded rows are the time grid). IN.csv has the header
 ``time_s,u1_Nm,...,uN_Nm`` (the paper's u: torque of each wheel on the body, held from its
 row's time until the next row's); OUT.csv has, at each input time,
 ``time_s,wx_rad_s,wy_rad_s,wz_rad_s,mrp1,mrp2,mrp3,Omega1_rad_s,...,OmegaN_rad_s``. The
@@ -27,9 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from flightsw.configschema import ConfigError
-from ground.dynamics import propagate
 from ground.satellite import SatelliteConfig, load_satellite
 from ground.timeseries import atomic_output
+from ground.world import truth
 
 
 class InputError(ValueError):
@@ -100,20 +101,15 @@ def read_torques(path: str | Path, n_wheels: int, lines_out: list | None = None)
 
 
 def replay(sat: SatelliteConfig, t: np.ndarray, u: np.ndarray, max_step_s: float = 0.01) -> np.ndarray:
-    """States (K, 6 + N) at the input times; row 0 is the initial state."""
-    J = np.ascontiguousarray(sat.J()); Jinv = np.ascontiguousarray(np.linalg.inv(J))
-    G = sat.G(); n = G.shape[1]
-    x = sat.initial_state()
-    out = np.empty((t.shape[0], 6 + n))
-    out[0] = x
-    zeros_n = np.zeros(n); zeros3 = np.zeros(3); gg = np.zeros(4); work = np.zeros(2)
-    scr = np.zeros((6, 6 + n + 2))
-    jrw = sat.wheels.inertia_kg_m2
+    """States (K, 6 + N) at the input times; row 0 is the initial state. The world's truth
+    (:func:`ground.world.truth`, no effects) with each row's torques held over its interval."""
+    prop, _ = truth(sat, max_step_s)
+    out = np.empty((t.shape[0], 6 + prop.n))
+    out[0] = prop.x
     for k in range(1, t.shape[0]):
-        dt = t[k] - t[k - 1]
-        nsub = max(1, int(math.ceil(dt / max_step_s - 1e-9)))
-        propagate(x, u[k - 1], J, Jinv, G, jrw, zeros_n, zeros_n, zeros3, gg, dt / nsub, nsub, work, scr)
-        out[k] = x
+        prop.m[:] = u[k - 1]
+        prop.step(t[k] - t[k - 1])
+        out[k] = prop.x
     return out
 
 

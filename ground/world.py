@@ -31,6 +31,17 @@ from ground.orbit import orbit_rv
 from ground.plant_step import PlantStep
 
 
+def truth(sat, max_step_s: float, truth_effects=()) -> tuple[Propagator, TruthEffects]:
+    """The truth of satellite ``sat`` (its file's initial state, RK4 sub-steps no longer than
+    ``max_step_s``) with ``truth_effects`` installed: the world's, and ``groundsim replay``'s
+    (open loop, no effects, on the recorded time grid instead of a control period)."""
+    prop = Propagator(sat.J(), sat.G(), sat.wheels.inertia_kg_m2, sat.initial_state(),
+                      max_step_s=max_step_s)
+    effects = TruthEffects(tuple(truth_effects), sat.n_wheels)
+    effects.install(prop)
+    return prop, effects
+
+
 class World:
     """Truth, effects, orbit, guidance and plant step of scenario ``sc`` for a control period
     of ``dt_s``. ``absorb_wheel_friction``: the drives' velocity loops absorb the wheels'
@@ -45,10 +56,8 @@ class World:
         n = sat.n_wheels
         self.n = n
         self.dt = dt_s
-        self.prop = prop = Propagator(sat.J(), sat.G(), sat.wheels.inertia_kg_m2, sat.initial_state(),
-                                      max_step_s=sc.file.max_step_s)
-        self.effects = TruthEffects(sc.file.truth_effects, n)
-        self.effects.install(prop)
+        self.prop, self.effects = truth(sat, sc.file.max_step_s, sc.file.truth_effects)
+        prop = self.prop
         self.velocity_mode = sc.flight.command.mode == "velocity"
         if absorb_wheel_friction:
             prop.coul[:] = 0.0
