@@ -38,8 +38,8 @@ from pathlib import Path
 from typing import Any, Optional
 
 from flightsw.config import (CanConfig, CommandConfig, ControllerConfig, FaultProfileConfig,
-                             FlightConfig, LinkConfig, LoggingConfig, SchedulerConfig,
-                             TelemetryConfig, WheelsConfig)
+                             FlightConfig, LinkConfig, LoggingConfig, RateGroupConfig,
+                             SchedulerConfig, TelemetryConfig, WheelsConfig)
 from flightsw.configschema import ConfigError, build, read_yaml, rng
 from ground.effects import TruthEffectConfig
 from ground.guidance import ScheduleSegment
@@ -167,7 +167,7 @@ def build_scenario(data, file: str | Path) -> Scenario:
                           rotor_inertia_kg_m2=sat.wheels.inertia_kg_m2,
                           max_torque_Nm=sat.wheels.max_torque_Nm,
                           max_speed_rad_s=sat.wheels.max_speed_rad_s)
-    sched = SchedulerConfig(base_period_s=sf.control_period_s / 2, clock="lockstep", policy="other",
+    sched = SchedulerConfig(**schedule_for(sf.control_period_s), clock="lockstep", policy="other",
                             mlockall=False)
     flight = FlightConfig(scheduler=sched, telemetry=TelemetryConfig(port=0),
                           logging=LoggingConfig(dir="."), link=LinkConfig(enabled=False),
@@ -175,6 +175,38 @@ def build_scenario(data, file: str | Path) -> Scenario:
                           fault_injection=sf.fault_injection, command=sf.command,
                           source=str(file))
     return Scenario(file=sf, satellite=sat, controller=ctl, flight=flight, source=str(file))
+
+
+# the shipped flight config: the rate groups of the flight the ground starts (and of its copy)
+SHIPPED_FLIGHT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "flightsw.yaml"
+
+
+def schedule_for(control_period_s: float) -> dict:
+    """The shipped config's rate groups (:data:`SHIPPED_FLIGHT_CONFIG`: names, tasks, divisors,
+    offsets) on a control period: the base period is the control period over the divisor of
+    the group that runs the controller, the budgets scale with it. ``base_period_s`` and
+    ``rate_groups`` (:class:`flightsw.config.RateGroupConfig`)."""
+    shipped = read_yaml(SHIPPED_FLIGHT_CONFIG)["scheduler"]
+    control = next(g for g in shipped["rate_groups"] if "controller" in g["tasks"])
+    base_s = control_period_s / control["divisor"]
+    scale = base_s / shipped["base_period_s"]
+    groups = tuple(RateGroupConfig(**{**g, "tasks": tuple(g["tasks"]), "budget_s": g["budget_s"] * scale})
+                   for g in shipped["rate_groups"])
+    return {"base_period_s": base_s, "rate_groups": groups}
+
+
+def flight_schedule(sc) -> dict:
+    """:func:`schedule_for` the scenario's control period, as the flight YAML's mapping."""
+    s = schedule_for(sc.file.control_period_s)
+    return {"base_period_s": s["base_period_s"],
+            "rate_groups": [{"name": g.name, "divisor": g.divisor, "offset": g.offset,
+                             "tasks": list(g.tasks), "budget_s": g.budget_s} for g in s["rate_groups"]]}
+
+
+def wheel_period_s(sc) -> float:
+    """The wheel task's period (the SYNC period) in the scenario's flight schedule."""
+    s = schedule_for(sc.file.control_period_s)
+    return s["base_period_s"] * next(g.divisor for g in s["rate_groups"] if "wheels" in g.tasks)
 
 
 def resolve(name_or_path: str) -> Path:

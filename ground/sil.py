@@ -62,6 +62,7 @@ from ground.flight_process import FlightProcess, SilError, extended_deadline  # 
 from ground.link_client import FlightLink
 from ground.progress import Progress
 from ground.run_result import SilResult
+from ground.scenario import wheel_period_s
 from ground.timeseries import TimeSeries
 from ground.wheel_feedback import WHEEL_FEEDBACK, make_wheel_feedback
 from ground.wheel_outages import OutageTracker
@@ -83,7 +84,7 @@ def flight_config(sc, work: Path, flight_port: int, ground_port: int, key_path: 
     ``lockstep`` (simulation time from the packets) or ``wall`` (real time)."""
     d = to_dict(sc.flight)
     d.pop("source", None)
-    d["scheduler"].update(flight_schedule(sc))
+    # d["scheduler"] is the shipped config's schedule on the scenario's period (ground.scenario)
     d["scheduler"].update({
         "clock": "lockstep" if pacing == "lockstep" else "wall",
         "cpu_affinity": [], "policy": "other",
@@ -113,30 +114,6 @@ def flight_config(sc, work: Path, flight_port: int, ground_port: int, key_path: 
         ctl.insert(ctl.index("link_in") + 1, "attitude")
         d["attitude"] = {**d.get("attitude", {}), **attitude_config(sc)}
     return d
-
-
-# the shipped flight config: the rate groups the flight the ground starts runs
-SHIPPED_FLIGHT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "flightsw.yaml"
-
-
-def flight_schedule(sc) -> dict:
-    """The shipped config's rate groups (:data:`SHIPPED_FLIGHT_CONFIG`: names, tasks, divisors,
-    offsets) on the scenario's control period: the base period is the control period over the
-    divisor of the group that runs the controller, the budgets scale with it."""
-    from flightsw.configschema import read_yaml
-    shipped = read_yaml(SHIPPED_FLIGHT_CONFIG)["scheduler"]
-    groups = [{**g, "tasks": list(g["tasks"])} for g in shipped["rate_groups"]]
-    control = next(g for g in groups if "controller" in g["tasks"])
-    base_s = sc.file.control_period_s / control["divisor"]
-    for g in groups:
-        g["budget_s"] = g["budget_s"] * (base_s / shipped["base_period_s"])
-    return {"base_period_s": base_s, "rate_groups": groups}
-
-
-def wheel_period_s(sc) -> float:
-    """The wheel task's period (the SYNC period) in :func:`flight_schedule`."""
-    s = flight_schedule(sc)
-    return s["base_period_s"] * next(g["divisor"] for g in s["rate_groups"] if "wheels" in g["tasks"])
 
 
 class DrivesProcess:

@@ -11,7 +11,7 @@ import yaml
 
 from flightsw import topology
 from ground.scenario import load_scenario
-from ground.sil import flight_schedule, wheel_period_s
+from ground.scenario import flight_schedule, wheel_period_s
 from ground.wheel_feedback import WHEEL_FEEDBACK, make_wheel_feedback
 from ground.world import ControlLawCopy, World
 
@@ -135,3 +135,14 @@ def test_the_world_steps_the_orbit_and_the_guidance(sc):
     om0 = world.x[6:].copy()
     world.propagate()
     assert world.u_body == pytest.approx(-sc.satellite.wheels.inertia_kg_m2 * (world.x[6:] - om0) / 0.1)
+
+
+def test_the_scenarios_flight_config_carries_the_shipped_schedule(sc):
+    """The flight config a scenario builds (MIL's control-law copy runs it) is the shipped
+    config's schedule on the scenario's period, as the SIL flight's YAML is: one definition."""
+    shipped = yaml.safe_load(SHIPPED.read_text())["scheduler"]
+    sched = sc.flight.scheduler
+    assert [(g.name, list(g.tasks), g.divisor, g.offset) for g in sched.rate_groups] == [
+        (g["name"], g["tasks"], g["divisor"], g["offset"]) for g in shipped["rate_groups"]]
+    assert sched.control_period_s == pytest.approx(sc.file.control_period_s)
+    assert flight_schedule(sc)["base_period_s"] == sched.base_period_s
