@@ -1,8 +1,12 @@
-"""`groundsim replay --satellite SAT.yaml --torques IN.csv --out OUT.csv`.
+"""`groundsim replay --satellite SAT.yaml | --scenario NAME --torques IN.csv --out OUT.csv`.
 
-Open-loop propagation of recorded wheel torques through the world's truth dynamics
-(:func:`ground.world.truth`: :mod:`ground.dynamics`, no truth effects; no orbit, guidance or
-control period: the recorded rows are the time grid). IN.csv has the header
+Open-loop propagation of recorded wheel torques through the truth dynamics, on the recorded
+rows' time grid. ``--satellite``: the satellite alone (:func:`ground.world.truth`, no truth
+effects). ``--scenario``: the scenario's world (:class:`ground.world.World`: its satellite,
+and its truth effects along its orbit, stepped to each row's time as MIL and SIL step it each
+period; its ``max_step_s`` unless ``--max-step`` is given; its wheel friction left out: a
+recorded torque is what the wheel delivered, friction included), so the torques a MIL run
+recorded replay to its attitude. IN.csv has the header
 ``time_s,u1_Nm,...,uN_Nm`` (the paper's u: torque of each wheel on the body, held from its
 row's time until the next row's); OUT.csv has, at each input time,
 ``time_s,wx_rad_s,wy_rad_s,wz_rad_s,mrp1,mrp2,mrp3,Omega1_rad_s,...,OmegaN_rad_s``. The
@@ -100,13 +104,22 @@ def read_torques(path: str | Path, n_wheels: int, lines_out: list | None = None)
     return a[:, 0].copy(), np.ascontiguousarray(a[:, 1:])
 
 
-def replay(sat: SatelliteConfig, t: np.ndarray, u: np.ndarray, max_step_s: float = 0.01) -> np.ndarray:
-    """States (K, 6 + N) at the input times; row 0 is the initial state. The world's truth
-    (:func:`ground.world.truth`, no effects) with each row's torques held over its interval."""
-    prop, _ = truth(sat, max_step_s)
+def replay(sat: SatelliteConfig, t: np.ndarray, u: np.ndarray, max_step_s: float = 0.01,
+           world=None) -> np.ndarray:
+    """States (K, 6 + N) at the input times; row 0 is the initial state; each row's torques
+    held over its interval. Without ``world``: the truth of ``sat`` alone
+    (:func:`ground.world.truth`, no effects). With a :class:`ground.world.World`: its truth,
+    stepped to each row's time first (the orbit and the truth effects there: gravity gradient,
+    disturbance torques, friction, imbalance), as MIL and SIL step it each period."""
+    if world is None:
+        prop, _ = truth(sat, max_step_s)
+    else:
+        prop = world.prop
     out = np.empty((t.shape[0], 6 + prop.n))
     out[0] = prop.x
     for k in range(1, t.shape[0]):
+        if world is not None:
+            world.step(t[k - 1])
         prop.m[:] = u[k - 1]
         prop.step(t[k] - t[k - 1])
         out[k] = prop.x
@@ -130,17 +143,35 @@ def main(argv: list[str]) -> int:
     from flightsw.cli import HelpFormatter
     ap = argparse.ArgumentParser(prog="groundsim replay", description=__doc__.split("\n\n")[1],
                                  formatter_class=HelpFormatter)
-    ap.add_argument("--satellite", required=True, help="the satellite YAML (format: ground/satellite.py)")
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--satellite", help="the satellite YAML (format: ground/satellite.py): its truth alone")
+    src.add_argument("--scenario", help="a shipped scenario's name or a scenario YAML: its world (satellite, "
+                                        "truth effects, orbit)")
     ap.add_argument("--torques", required=True, help="recorded wheel torques, CSV (time_s, u1..uN in N·m)")
     ap.add_argument("--out", required=True, help="the propagated states, CSV")
-    ap.add_argument("--max-step", type=float, default=0.01, help="largest RK4 sub-step, s (default 0.01)")
+    ap.add_argument("--max-step", type=float, default=None,
+                    help="largest RK4 sub-step, s (default 0.01; with --scenario, its max_step_s)")
     args = ap.parse_args(argv)
-    if not args.max_step > 0:
-        print("error: --max-step must be > 0", file=sys.stderr)
+    if args.max_step is not None and not (math.isfinite(args.max_step) and args.max_step > 0):
+        print("error: --max-step must be > 0 and finite", file=sys.stderr)
         return 2
     lines: list[int] = []
+    world = None
     try:
-        sat = load_satellite(args.satellite)
+        if args.scenario is not None:
+            from dataclasses import replace
+            from ground.scenario import load_scenario
+            from ground.world import World
+            sc = load_scenario(args.scenario)
+            if args.max_step is not None:
+                sc = replace(sc, file=replace(sc.file, max_step_s=args.max_step))
+            sat = sc.satellite
+            # the recorded torque is what each wheel delivered, its friction included: the
+            # truth's wheel friction is not applied a second time
+            world = World(sc, sc.file.control_period_s, absorb_wheel_friction=True)
+        else:
+            sat = load_satellite(args.satellite)
+        max_step = args.max_step if args.max_step is not None else 0.01
         t, u = read_torques(args.torques, sat.n_wheels, lines)
     except (ConfigError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -149,7 +180,7 @@ def main(argv: list[str]) -> int:
     if not out_parent.is_dir():
         print(f"error: {args.out}: directory {out_parent} does not exist", file=sys.stderr)
         return 2
-    x = replay(sat, t, u, args.max_step)
+    x = replay(sat, t, u, max_step, world)
     bad = np.flatnonzero(~np.all(np.isfinite(x), axis=1))
     if bad.size:
         k = int(bad[0])          # the state at row k came from the torques of row k - 1

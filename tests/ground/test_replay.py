@@ -250,3 +250,34 @@ def test_console_script_exit_codes_and_summary_line(tmp_path):
     r = subprocess.run(cmd + ["--out", str(tmp_path / "out2.csv")], cwd=ROOT, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 2 and "Traceback" not in r.stderr and f"{src}:3: u2_Nm: not a number" in r.stderr
+
+
+def test_a_mil_runs_torques_replay_to_its_attitude_in_the_scenarios_world(tmp_path):
+    """``--scenario``: the torques a MIL run delivered (its u_body, row k + 1 = the period from
+    t_k) replayed in the scenario's world give back the run's attitude and wheel speeds; the
+    satellite alone (no gravity gradient) does not."""
+    import dataclasses
+    from ground.mil import run_mil
+    from ground.scenario import load_scenario
+    from ground.timeseries import columns
+    sc = load_scenario("journal-case1-gravity-gradient")
+    sc = dataclasses.replace(sc, file=dataclasses.replace(sc.file, duration_s=300.0))
+    res = run_mil(sc, quiet=True)
+    cols = columns(N)
+    d = res.ts.data[:res.ts.rows]
+    t = d[:, cols.index("time_s")]
+    u_body = d[:, [cols.index(f"u_body{i + 1}_Nm") for i in range(N)]]
+    u = np.vstack([u_body[1:], np.zeros((1, N))])      # held over [t_k, t_k+1): row k + 1's
+    torques = write_torques(tmp_path / "in.csv", t, u)
+    sigma = d[:, [cols.index(f"sigma_BN{j}") for j in (1, 2, 3)]]
+    Omega = d[:, [cols.index(f"Omega{i + 1}_rad_s") for i in range(N)]]
+    errs = {}
+    for how in (["--scenario", "journal-case1-gravity-gradient"], ["--satellite", str(SAT)]):
+        out = tmp_path / f"out{len(errs)}.csv"
+        assert rp.main([*how, "--torques", str(torques), "--out", str(out)]) == 0
+        _, x = read_out(out)
+        errs[how[0]] = (np.max(np.abs(x[:, 4:7] - sigma)), np.max(np.abs(x[:, 7:] - Omega)))
+    s_err, w_err = errs["--scenario"]
+    assert s_err < 1e-9 and w_err < 1e-6, errs
+    # the gravity-gradient torque over 300 s moves the attitude well beyond that
+    assert errs["--satellite"][0] > 1e3 * max(s_err, 1e-12), errs
