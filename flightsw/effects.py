@@ -33,6 +33,9 @@ of each such use); the layers' numerics and their own value checks are unchanged
   and ``position_m`` optional (0); identification needs the first three (``static_kg_m`` = 0:
   the body rates cannot tell a static imbalance without the wheel's lever arm) and no
   ``position_m``.
+- ``inertial_torque``: the truth and the controller only (the truth rotates it by the true
+  attitude, the controller by its estimate); identification has no such named effect and
+  finds it as a discovered term (ground/identify/discovered_spacecraft.py).
 - ``wheel`` (the wheel a per-wheel effect acts on, 1-based): the truth and the controller
   read a null wheel on a friction effect as "every wheel"; identification model files name
   the wheel of every per-wheel effect; the emulator has no ``wheel`` (its truth file sets
@@ -206,6 +209,14 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            (_p("torque_Nm", "N·m", "vec3", "torque in the body frame", default=[0.0, 0.0, 0.0],
                example=[2e-5, 0.0, 0.0]),),
            {"truth": ALL, "controller": ALL, "identify_spacecraft": ALL}, wheel="none"),
+    Effect("inertial_torque",
+           "a disturbance torque fixed in the inertial frame N (the body gets C_BN torque_N; "
+           "e.g. solar pressure over a short arc). Not an identification effect: the "
+           "identification discovers it (discovered_inertial_torque) from its residual",
+           (_p("torque_N_Nm", "N·m", "vec3", "torque in the inertial frame N",
+               default=[0.0, 0.0, 0.0], example=[3e-5, -2e-5, 1e-5]),),
+           {"truth": ALL, "controller": Use(note="rotated into the body by the controller's "
+                                                 "attitude estimate")}, wheel="none"),
     Effect("axis_misalignment",
            "the wheel's true spin axis differs from the nominal one (identification: a tilt "
            "perpendicular to the nominal axis)",

@@ -11,7 +11,9 @@ Closes the identification loop inside the system, in MIL:
    DIR/identify/ (identification.json, model.yaml, report.md, plots).
 3. *after*: add the found effects to the controller's model (``ControllerConfig.effects``:
    feed-forward plus the ICL regression; an ``axis_misalignment`` goes into the controller's
-   G (``spin_axes``), an ``inertia_error`` into its J (``inertia_kg_m2``)) and run again:
+   G (``spin_axes``), an ``inertia_error`` into its J (``inertia_kg_m2``); a discovered term
+   where the law has a place for it, ``discovered_inertial_torque`` as the controller's
+   ``inertial_torque``, :data:`ground.identify.discovered_spacecraft.CONTROLLER_PLACE`) and run again:
    DIR/after/. The updated model file is
    DIR/model.yaml (= DIR/identify/model.yaml).
 4. identify again on the after-run's log with the updated model (DIR/identify_after/): the
@@ -79,8 +81,18 @@ def _controller_model(ctl, found) -> dict:
 
 
 def _controller_effects(found: list[dict]) -> tuple[EffectConfig, ...]:
+    from ground.identify.discovered_spacecraft import controller_effect
     out = []
     for e in found:
+        if e.get("discovered"):
+            # a discovered term goes where the law has a place for it (else nowhere)
+            place = controller_effect(e)
+            if place is not None:
+                name, par = place
+                out.append(EffectConfig(name=name, wheel=None, parameters={
+                    k: (tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v))
+                    for k, v in par.items()}))
+            continue
         if e["name"] in MODEL_EFFECTS or e["name"] in NOT_CONTROLLER_EFFECTS:
             continue
         p = {k: (tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v))

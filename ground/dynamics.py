@@ -28,6 +28,9 @@ A wheel at rest whose motor torque does not exceed its Coulomb level stays stuck
 (``Omega_dot = 0``, tau = 0); a wheel whose speed crosses zero within a sub-step while
 ``|m_i| <= c_i`` is stopped at zero and sticks.
 
+Disturbance ``d``: the constant body torque ``dist[0:3]``, the gravity gradient, and
+``C(sigma) dist[3:6]`` (a torque fixed in the inertial frame; ``dist`` of 3 entries: none).
+
 Wheel imbalance (:mod:`ground.effects`): an additive body torque
 ``sum_i Omega_i^2 (cos psi_i imb_cos[:, i] + sin psi_i imb_sin[:, i])`` with the rotor angles
 ``psi`` (``psi_dot = Omega``, RK4 alongside the state, 0 at the start); an external-like torque,
@@ -94,6 +97,17 @@ def _deriv(x, nw, m, J, Jinv, G, jrw, coul, visc, dist, gg, out, psi, imb_cos, i
         pw += tau * (g0 * w0 + g1 * w1 + g2 * w2 - Om)
     # external torque: constant body torque + gravity gradient 3 mu / r^3  o x J o
     d0 = dist[0]; d1 = dist[1]; d2 = dist[2]
+    if dist.shape[0] >= 6:
+        # a torque fixed in the inertial frame, dist[3:6] = t_N: the body gets C(sigma) t_N
+        t0 = dist[3]; t1 = dist[4]; t2 = dist[5]
+        if t0 != 0.0 or t1 != 0.0 or t2 != 0.0:
+            ss = s0 * s0 + s1 * s1 + s2 * s2
+            den = (1.0 + ss) * (1.0 + ss)
+            a = 1.0 - ss
+            c0 = s1 * t2 - s2 * t1; c1 = s2 * t0 - s0 * t2; c2 = s0 * t1 - s1 * t0
+            d0 += t0 + (8.0 * (s1 * c2 - s2 * c1) - 4.0 * a * c0) / den
+            d1 += t1 + (8.0 * (s2 * c0 - s0 * c2) - 4.0 * a * c1) / den
+            d2 += t2 + (8.0 * (s0 * c1 - s1 * c0) - 4.0 * a * c2) / den
     if use_imb:
         for i in range(nw):
             Om2 = x[6 + i] * x[6 + i]
@@ -225,7 +239,8 @@ class Propagator:
     """The truth propagator of one satellite: preallocated buffers around :func:`propagate`.
 
     Per control period: set ``m`` (motor torque on the body per wheel, N·m), ``dist_Nm``
-    (constant body torque) and ``gg`` ([3 mu / r^3, r_hat_N]; gg[0] = 0 turns gravity
+    (constant body torque), ``dist_N_Nm`` (a torque fixed in the inertial frame, rotated into
+    the body at the sub-steps' attitudes) and ``gg`` ([3 mu / r^3, r_hat_N]; gg[0] = 0 turns gravity
     gradient off), then call ``step(dt_s)``.
     """
 
@@ -242,7 +257,10 @@ class Propagator:
         self.m = np.zeros(self.n)
         self.coul = np.zeros(self.n) if coulomb_Nm is None else np.array(coulomb_Nm, dtype=float)
         self.visc = np.zeros(self.n) if viscous_Nm_s_per_rad is None else np.array(viscous_Nm_s_per_rad, dtype=float)
-        self.dist_Nm = np.zeros(3)
+        # the kernel's disturbance vector: [body-fixed torque (3), inertially fixed torque (3)]
+        self.dist = np.zeros(6)
+        self.dist_Nm = self.dist[0:3]
+        self.dist_N_Nm = self.dist[3:6]
         self.gg = np.zeros(4)
         self.work = np.zeros(2)
         self.scr = np.zeros((6, 6 + self.n + 2))
@@ -276,7 +294,7 @@ class Propagator:
                 om = max(om, abs(self.x[6 + i]))
             nsub = max(nsub, int(om * dt_s / 0.2) + 1)
         propagate_imbalance(self.x, self.m, self.J, self.Jinv, self.G, self.jrw, self.coul,
-                            self.visc, self.dist_Nm, self.gg, dt_s / nsub, nsub, self.work,
+                            self.visc, self.dist, self.gg, dt_s / nsub, nsub, self.work,
                             self.scr, self.psi, self.imb_cos, self.imb_sin, self.imbalance,
                             self.pscr)
         self.t_s += dt_s

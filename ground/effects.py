@@ -6,6 +6,8 @@ layer ``truth``; the same table the identification, the emulator and the control
     - name: gravity_gradient                       # 3 mu / r^3  o x J o, o = r_hat in body
     - name: constant_torque                        # body-fixed torque
       parameters: {torque_Nm: [2.0e-5, 0, 0]}
+    - name: inertial_torque                        # fixed in the inertial frame: C_BN torque_N
+      parameters: {torque_N_Nm: [3.0e-5, -2.0e-5, 1.0e-5]}
     - name: coulomb_friction                       # per wheel (wheel: 1-based, null = all)
       wheel: 3
       parameters: {torque_Nm: 2.0e-4}
@@ -142,6 +144,7 @@ class TruthEffects:
         self.coulomb_Nm = np.zeros(n_wheels)
         self.viscous_Nm_s_per_rad = np.zeros(n_wheels)
         self.constant_Nm = np.zeros(3)
+        self.inertial_N_Nm = np.zeros(3)
         self.gravity_gradient = False
         self.spin_axes = {}                  # wheel index (0-based) -> true unit axis
         self.delta_J = np.zeros((3, 3))
@@ -157,6 +160,8 @@ class TruthEffects:
                 self.gravity_gradient = True
             elif e.name == "constant_torque":
                 self.constant_Nm += np.array(e.parameters["torque_Nm"], dtype=float)
+            elif e.name == "inertial_torque":
+                self.inertial_N_Nm += np.array(e.parameters["torque_N_Nm"], dtype=float)
             elif e.name == "coulomb_friction":
                 self.coulomb_Nm[idx] += float(e.parameters["torque_Nm"])
             elif e.name == "viscous_friction":
@@ -191,6 +196,7 @@ class TruthEffects:
         prop.coul[:] = self.coulomb_Nm
         prop.visc[:] = self.viscous_Nm_s_per_rad
         prop.dist_Nm[:] = self.constant_Nm
+        prop.dist_N_Nm[:] = self.inertial_N_Nm
         prop.gg[0] = 0.0
         # a misaligned wheel: the truth's spin axis differs from the satellite file's
         for i, a in self.spin_axes.items():
@@ -220,6 +226,8 @@ class TruthEffects:
             parts.append("gravity gradient")
         if np.any(self.constant_Nm):
             parts.append(f"constant torque {self.constant_Nm.tolist()} N·m")
+        if np.any(self.inertial_N_Nm):
+            parts.append(f"inertially fixed torque {self.inertial_N_Nm.tolist()} N·m (frame N)")
         if np.any(self.coulomb_Nm):
             parts.append(f"Coulomb friction {self.coulomb_Nm.tolist()} N·m")
         if np.any(self.viscous_Nm_s_per_rad):

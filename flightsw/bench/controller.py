@@ -33,7 +33,9 @@ def _make(n_wheels=4, full=False):
                                   "integrator": "rk2", "null_space_gain": 0.1,
                                   "icl_mode": "truncate", "reset_period_s": 50.0,
                                   "effects": (EffectConfig("coulomb_friction", None, {"torque_Nm": 2e-4}),
-                                              EffectConfig("gravity_gradient", None, {}))})
+                                              EffectConfig("gravity_gradient", None, {}),
+                                              EffectConfig("inertial_torque", None,
+                                                           {"torque_N_Nm": (3e-5, -2e-5, 1e-5)}))})
     return ICLParams.from_config(cfg)
 
 

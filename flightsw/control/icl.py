@@ -100,6 +100,8 @@ Model effects (ControllerConfig.effects; names, keys and units from flightsw/eff
 - ``gravity_gradient`` {scale (default 1)}: d = scale 3 n^2 r_hat x (J r_hat) with the inputs
   ``r_hat_B`` (unit position vector in B) and ``mean_motion`` (rad/s; 0 = off, the default).
 - ``constant_torque`` {torque_Nm: [x, y, z]}: body-fixed torque.
+- ``inertial_torque`` {torque_N_Nm: [x, y, z]}: a torque fixed in the inertial frame N, in the
+  body d = C(sigma_BN) torque_N with the controller's attitude estimate sigma_BN (the input).
 Each known effect is subtracted from u_d (feed-forward) and from the ICL regression (D_i), so
 it no longer biases theta_hat.
 """
@@ -144,6 +146,7 @@ class ICLParams:
     viscous_Nm_s_per_rad: np.ndarray = None  # (N,) known viscous friction per wheel
     gravity_gradient_scale: float = 0.0      # 0: not modelled
     constant_torque_Nm: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    inertial_torque_N_Nm: np.ndarray = field(default_factory=lambda: np.zeros(3))  # in frame N
     icl_forgetting_s: float = 0.0            # 0 = off
     null_excitation_rad_s: float = 0.0       # 0 = off
     null_excitation_period_s: float = 60.0
@@ -165,6 +168,7 @@ class ICLParams:
         visc = np.zeros(n)
         gg = 0.0
         tc = np.zeros(3)
+        tn = np.zeros(3)
         for i, e in enumerate(c.effects):
             if e.name not in SUPPORTED_EFFECTS:
                 raise ValueError(f"effects[{i}].name: the controller does not model {e.name!r} "
@@ -183,6 +187,8 @@ class ICLParams:
                 gg += float(p.get("scale", EFFECT_TABLE["gravity_gradient"].param("scale").default))
             elif e.name == "constant_torque":
                 tc += np.asarray(p["torque_Nm"], dtype=np.float64).reshape(3)
+            elif e.name == "inertial_torque":
+                tn += np.asarray(p["torque_N_Nm"], dtype=np.float64).reshape(3)
         return ICLParams(
             J_kg_m2=np.array(c.inertia_kg_m2, dtype=np.float64), G=G,
             wheel_inertia_kg_m2=float(c.wheel_inertia_kg_m2), max_torque_Nm=float(c.max_torque_Nm),
@@ -193,7 +199,7 @@ class ICLParams:
             null_space_gain=float(c.null_space_gain),
             bias_speeds_rad_s=np.array(c.bias_speeds_rad_s, dtype=np.float64),
             coulomb_Nm=coul, viscous_Nm_s_per_rad=visc, gravity_gradient_scale=gg,
-            constant_torque_Nm=tc,
+            constant_torque_Nm=tc, inertial_torque_N_Nm=tn,
             icl_forgetting_s=float(getattr(c, "icl_forgetting_s", 0.0)),
             null_excitation_rad_s=float(getattr(c, "null_excitation_rad_s", 0.0)),
             null_excitation_period_s=float(getattr(c, "null_excitation_period_s", 60.0)),
@@ -251,6 +257,7 @@ P_coul = PAR.field("coul", "n")
 P_visc = PAR.field("visc", "n")
 P_gg = PAR.field("gg")
 P_tc = PAR.field("tc", 3)
+P_tN = PAR.field("tN", 3)                       # inertially fixed torque (frame N)
 P_dt = PAR.field("dt")
 P_tforget = PAR.field("tforget")                # forgetting, null-motion excitation
 P_nexa = PAR.field("nexa")
@@ -468,8 +475,9 @@ def null_project(G, th, n, x, v, tmp):
 
 
 @kernel
-def _known_torque(par, L, n, om, Om, rhat, mean_motion, out):
-    """Body torque of the configured effects (friction reactions, gravity gradient, constant)."""
+def _known_torque(par, L, n, om, Om, sig, rhat, mean_motion, out):
+    """Body torque of the configured effects (friction reactions, gravity gradient, constant,
+    inertially fixed: C(sig) torque_N with the attitude estimate sig = sigma_BN)."""
     G = par[L[P_G]:L[P_G] + 3 * n]
     coul = par[L[P_coul]:L[P_coul] + n]
     visc = par[L[P_visc]:L[P_visc] + n]
@@ -498,6 +506,24 @@ def _known_torque(par, L, n, om, Om, rhat, mean_motion, out):
         out[0] += k * (r1 * j2 - r2 * j1)
         out[1] += k * (r2 * j0 - r0 * j2)
         out[2] += k * (r0 * j1 - r1 * j0)
+    tn = L[P_tN]
+    t0 = par[tn]
+    t1 = par[tn + 1]
+    t2 = par[tn + 2]
+    if t0 != 0.0 or t1 != 0.0 or t2 != 0.0:
+        # C(s) t = t + (8 s x (s x t) - 4 (1 - s.s) s x t) / (1 + s.s)^2
+        s0 = sig[0]
+        s1 = sig[1]
+        s2 = sig[2]
+        ss = s0 * s0 + s1 * s1 + s2 * s2
+        den = (1.0 + ss) * (1.0 + ss)
+        a = 1.0 - ss
+        c0 = s1 * t2 - s2 * t1
+        c1 = s2 * t0 - s0 * t2
+        c2 = s0 * t1 - s1 * t0
+        out[0] += t0 + (8.0 * (s1 * c2 - s2 * c1) - 4.0 * a * c0) / den
+        out[1] += t1 + (8.0 * (s2 * c0 - s0 * c2) - 4.0 * a * c1) / den
+        out[2] += t2 + (8.0 * (s0 * c1 - s1 * c0) - 4.0 * a * c2) / den
 
 
 @kernel
@@ -587,7 +613,7 @@ def icl_step_kernel(buf, par, L, W, n, t_s, mean_motion):
     f[0] = om[1] * h[2] - om[2] * h[1]
     f[1] = om[2] * h[0] - om[0] * h[2]
     f[2] = om[0] * h[1] - om[1] * h[0]
-    _known_torque(par, L, n, om, Om, rhat, mean_motion, dk)
+    _known_torque(par, L, n, om, Om, sig, rhat, mean_motion, dk)
 
     # --- reset / 2. ICL sample
     if treset > 0.0:
@@ -805,6 +831,7 @@ class ICLController:
         put("P_visc", np.zeros(n) if p.viscous_Nm_s_per_rad is None else p.viscous_Nm_s_per_rad)
         put("P_gg", p.gravity_gradient_scale)
         put("P_tc", p.constant_torque_Nm)
+        put("P_tN", p.inertial_torque_N_Nm)
         put("P_dt", dt_s)
         w_ex = 2.0 * math.pi / p.null_excitation_period_s if p.null_excitation_period_s > 0 else 0.0
         put("P_tforget", p.icl_forgetting_s)

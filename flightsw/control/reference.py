@@ -102,6 +102,9 @@ class ReferenceICLController:
         if p.gravity_gradient_scale != 0.0 and self.mean_motion != 0.0:
             r = self.r_hat_B
             d += p.gravity_gradient_scale * 3.0 * self.mean_motion ** 2 * np.cross(r, self.J @ r)
+        tN = np.asarray(p.inertial_torque_N_Nm, dtype=float)
+        if np.any(tN != 0.0):        # fixed in N: into the body by the attitude estimate
+            d += C_of(np.asarray(self.sigma_BN, dtype=float)) @ tN
         return d
 
     def step(self, t_s):

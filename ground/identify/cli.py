@@ -351,6 +351,11 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
             prob.theta_ref = np.array(final.base)
             final = engine.fit(prob, final.terms)
         sel.final = final
+    # a residual whose signature a discovered term takes (ground/identify/discovered_spacecraft.py)
+    from ground.identify import discovered_spacecraft
+    sel, fit_library, discovered = discovered_spacecraft.discover(
+        prob, sel, train if hold.size else slice(None), opts)
+    final = sel.final if discovered else final
     effects, plots = [], []
     js = prob.judge(final)
     structured = any(not j["consistent_with_noise"] for j in js)
@@ -385,6 +390,15 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
                       (f"{step.term.label}: torque residual", prob.t_mid, yb, ya, xl, x, yl)))
     if not hold.size:
         hold = slice(None)
+    for rec in effects:
+        if rec["name"] in discovered:
+            body = [j["noise_floor"] for j in js if j.get("fit_channel") == 0]
+            if not discovered_spacecraft.describe(rec, prob, fit_library, final, hold, body):
+                ent.append(discovered_spacecraft.remainder_entry(rec))
+                rec["remainder"] = "a structured residual remains: see unexplained"
+    if any(rec["name"] in discovered for rec in effects):
+        for rec in effects:
+            rec["explains_all"] = rec["explains_all"] and not ent
 
     def errs(f):
         r = prob.residual_all(f.base, f.terms, f.values)[hold]

@@ -249,6 +249,10 @@ class SpacecraftProblem:
         self._w, self._O = w, O
         self.theta_ref = np.ones(N)          # θ used in the misalignment columns (set by the caller)
         self.declared = list(declared)
+        # discovered terms (ground/identify/discovered_spacecraft.py): name -> columns of this
+        # problem, and the terms candidates() offers beside the library
+        self.discovered_columns = {}
+        self.discovered_terms = []
         self._declared_keys = {(e.name, e.wheel) for e in declared}
         self.b, self.bw = b, bw
         for e in declared:
@@ -506,6 +510,8 @@ class SpacecraftProblem:
         """(body columns (nw, 3, k), wheel-row columns (nw, N, k), parameter names)."""
         nw, N = self.T.shape[0], self.N
         zW = lambda k: np.zeros((nw, N, k))   # noqa: E731
+        if name in self.discovered_columns:
+            return self.discovered_columns[name](self)
         if name in ("coulomb_friction", "viscous_friction") and wheel is None:
             # the group hypothesis: the same kind of friction in every wheel (own values)
             parts = [self._columns(name, i + 1) for i in range(N)]
@@ -636,6 +642,7 @@ class SpacecraftProblem:
                 # the field's own scale is 1; a scale below 2 % of it is a rounding of whatever
                 # else the log holds (a noise-free log resolves any torque), not the field
                 t.floor = np.full(t.k, 0.02)
+        c += self.discovered_terms
         declared = getattr(self, "_declared_keys", set())
         return [t for t in c if t.key not in declared]
 

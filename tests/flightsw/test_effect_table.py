@@ -121,7 +121,7 @@ def _icl(effects):
 
 def _model(p):
     return np.concatenate([p.coulomb_Nm, p.viscous_Nm_s_per_rad, [p.gravity_gradient_scale],
-                           p.constant_torque_Nm])
+                           p.constant_torque_Nm, p.inertial_torque_N_Nm])
 
 
 @pytest.mark.parametrize("name", names("controller"))

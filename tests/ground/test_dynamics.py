@@ -134,3 +134,26 @@ def test_coulomb_friction_sticks_and_releases():
     p.m[:] = [3e-3, 0, 0]
     p.step(1.0)
     assert p.Omega[0] == pytest.approx(-(3e-3 - 1e-3) / 1e-4 * 1.0, rel=1e-9)
+
+
+def test_inertially_fixed_torque_grows_the_inertial_momentum_by_torque_times_time():
+    """A torque fixed in N changes H_N at exactly that rate, whatever the body does (dH_N/dt =
+    C^T (C t_N) = t_N), while the body turns through large angles (shadow switches included)."""
+    x0 = np.array([0.02, -0.015, 0.03, 0.1, -0.2, 0.3, 100.0, -100.0, -100.0, 100.0])
+    p = Propagator(J1, G4, JRW, x0, max_step_s=0.05)
+    tN = np.array([3e-5, -2e-5, 1e-5])
+    p.dist_N_Nm[:] = tN
+    H0 = p.momentum_N()
+    sig0 = p.sigma_BN.copy()
+    for k in range(3000):
+        p.m[:] = torque_profile(k, 4)
+        p.step(0.1)
+    np.testing.assert_allclose(p.momentum_N() - H0, tN * 300.0, rtol=0, atol=1e-9 * np.abs(H0).max())
+    assert np.linalg.norm(p.sigma_BN - sig0) > 0.3       # the body did turn: C varied
+    # the same torque held fixed in the body instead gives a different momentum change
+    q = Propagator(J1, G4, JRW, x0, max_step_s=0.05)
+    q.dist_Nm[:] = tN
+    for k in range(3000):
+        q.m[:] = torque_profile(k, 4)
+        q.step(0.1)
+    assert np.linalg.norm((q.momentum_N() - H0) - tN * 300.0) > 1e-4

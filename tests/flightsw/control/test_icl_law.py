@@ -24,6 +24,10 @@ CONFIGS = {
                  EffectConfig("viscous_friction", 2, {"coefficient_Nm_s_per_rad": 1e-6}),
                  EffectConfig("constant_torque", None, {"torque_Nm": (1e-5, -2e-5, 3e-5)}),
                  EffectConfig("gravity_gradient", None, {}))),
+    # a torque fixed in the inertial frame, rotated by the attitude estimate (beside a body one)
+    "4w-inertial-torque": ControllerConfig(
+        max_torque_Nm=0.5, effects=(EffectConfig("inertial_torque", None, {"torque_N_Nm": (3e-5, -2e-5, 1e-5)}),
+                                    EffectConfig("constant_torque", None, {"torque_Nm": (1e-5, 0.0, 0.0)}))),
     "4w-truncate-reset": ControllerConfig(icl_mode="truncate", reset_period_s=1.0, lambda_bar=1e-9,
                                            max_torque_Nm=1.0),
     "6w": cfg6(max_torque_Nm=1.0, lambda_bar=1e-9),
@@ -349,3 +353,27 @@ def test_excitation_gate_follows_the_low_passed_residual():
     r2 = (1.0 - dt / T) ** 599                   # 599 samples of zero residual
     assert b.excitation_gain[0] == pytest.approx(r2 / (r2 + ref ** 2), rel=1e-6)
     assert b.excitation_gain[0] < 1e-5 and np.linalg.norm(b.u_Nm) < 1e-5 * u_open    # closed
+
+
+def test_inertial_torque_feed_forward_is_the_body_image_of_torque_N():
+    """u_d with an inertial torque configured = u_d without it − C(σ̂_BN) τ_N (C typed from the
+    formula in the reference, explicit matrices), at several attitudes; zero τ_N: the same law."""
+    tN = np.array([3e-5, -2e-5, 1e-5])
+    with_t = ICLController(ICLParams.from_config(ControllerConfig(
+        max_torque_Nm=1.0, effects=(EffectConfig("inertial_torque", None, {"torque_N_Nm": tuple(tN)}),))), 0.1)
+    zero_t = ICLController(ICLParams.from_config(ControllerConfig(
+        max_torque_Nm=1.0, effects=(EffectConfig("inertial_torque", None, {"torque_N_Nm": (0.0, 0.0, 0.0)}),))), 0.1)
+    plain = ICLController(ICLParams.from_config(ControllerConfig(max_torque_Nm=1.0)), 0.1)
+    rng = np.random.default_rng(5)
+    for k in range(20):
+        sig = rng.uniform(-0.8, 0.8, 3)
+        for c in (with_t, zero_t, plain):
+            c.reset()
+            c.sigma_BN[:] = sig
+            c.omega_BN_B[:] = [1e-3, -2e-3, 5e-4]
+            c.Omega_rad_s[:] = [100.0, -50.0, 20.0, 80.0]
+            c.sigma_RN[:] = [0.1, 0.0, -0.2]
+            c.step(0.0)
+        np.testing.assert_allclose(with_t.u_d_Nm, plain.u_d_Nm - C_of(sig) @ tN, rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(zero_t.u_d_Nm, plain.u_d_Nm)
+        np.testing.assert_array_equal(zero_t.u_Nm, plain.u_Nm)
