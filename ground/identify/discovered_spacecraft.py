@@ -98,9 +98,10 @@ def discover(prob, sel, rows, opts):
     js = prob.judge(sel.final)
     if all(j["consistent_with_noise"] for j in js):
         return sel, sel.final, []
-    # the signatures of the residual the library's selection leaves, and of the nominal
-    # model's (a library term such as a constant torque can take part of an unknown effect
-    # and leave a remainder whose signature is another's)
+    # the dominant signature (the first entry) of the residual the library's selection
+    # leaves, and of the nominal model's (a library term such as a constant torque can take
+    # part of an unknown effect and leave a remainder whose signature is another's); a
+    # signature that only follows another is not offered (it is a part of that one)
     groups = prob.diagnostic_groups(rows=rows)
     ent = []
     for f in (sel.final, sel.baseline):
@@ -109,7 +110,7 @@ def discover(prob, sel, rows, opts):
             continue
         fl = max(j["noise_floor"] for j in jf)
         ent += diagnose.diagnose("torque_residual_Nm", f.residuals[0], fl, groups, True,
-                                 float(np.median(prob.T)), series=3)
+                                 float(np.median(prob.T)), series=3)[:1]
     offered = offer(prob, ent)
     if not offered:
         return sel, sel.final, []

@@ -63,3 +63,31 @@ def test_unknown_scenario_writes_nothing(tmp_path, capsys):
     assert main(["--scenario", "no-such-scenario", "--out", str(out)]) == 2
     assert not out.exists()
     assert "no such scenario" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_discovered_inertial_torque_loop_closes(tmp_path):
+    """An effect outside identification's library (a torque fixed in the inertial frame) is
+    discovered, taken into the controller's model as its inertial_torque, and the closed loop
+    comes down to the run with the truth's own model in the controller."""
+    out, r = _run(tmp_path, "journal-case1-inertial-torque")
+    truth = np.array([3.0e-5, -2.0e-5, 2.5e-5])            # the scenario file's torque_N_Nm
+    assert [(e["name"], e["wheel"], e["discovered"]) for e in r["effects"]] == \
+        [("discovered_inertial_torque", None, True)]
+    est = np.array(r["effects"][0]["parameters"]["torque_N_Nm"])
+    assert np.all(np.abs(est - truth) <= 0.25 * np.abs(truth)), est
+    assert r["controller_effects_after"] == [
+        {"name": "inertial_torque", "wheel": None, "parameters": {"torque_N_Nm": est.tolist()}}]
+    after, before = r["mean_error_healthy_pct_after"], r["mean_error_healthy_pct_before"]
+    assert abs(after - r["mean_error_healthy_pct_truth_model"]) <= 0.1
+    assert before > after
+    # what the identification measured: the held-out error without and with the term
+    ev = r["effects"][0]["evidence"]
+    assert ev["held_out_after_over_floor"] <= 1.3 < ev["held_out_before_over_floor"]
+
+
+@pytest.mark.slow
+def test_clean_case_gains_no_discovered_effect(tmp_path):
+    out, r = _run(tmp_path, "journal-case1")
+    assert r["effects"] == [] and r["controller_effects_after"] == []
+    assert r["identification_after_closing"]["effects"] == []
