@@ -241,6 +241,12 @@ def close_loop(scenario: str, out, window_s: float = 1.0, make_plots: bool = Tru
         "matters_to_theta": matters,
         "notes": [],
     }
+    disc = [e["name"] for e in ident["effects"] if e.get("discovered")]
+    if disc:
+        result["notes"].append(
+            f"discovered terms ({', '.join(disc)}) have no name in the effect table, so the "
+            "model file does not carry them: the identification after closing the loop finds "
+            "them again (the torque still acts on the body; the controller now compensates it)")
     mt = m_truth["mean_error_healthy_pct"]
     if mt is not None and mt >= 1.0:
         result["notes"].append(
