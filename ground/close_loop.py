@@ -244,9 +244,10 @@ def close_loop(scenario: str, out, window_s: float = 1.0, make_plots: bool = Tru
     disc = [e["name"] for e in ident["effects"] if e.get("discovered")]
     if disc:
         result["notes"].append(
-            f"discovered terms ({', '.join(disc)}) have no name in the effect table, so the "
-            "model file does not carry them: the identification after closing the loop finds "
-            "them again (the torque still acts on the body; the controller now compensates it)")
+            f"discovered terms ({', '.join(disc)}): the controller took "
+            f"{[e.name for e in added if e.name not in {x['name'] for x in ident['effects']}] or 'none of them'}; "
+            "the model file declares them under `discovered:` for the identification after "
+            "closing the loop")
     mt = m_truth["mean_error_healthy_pct"]
     if mt is not None and mt >= 1.0:
         result["notes"].append(

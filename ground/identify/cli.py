@@ -323,8 +323,11 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     from ground.identify.spacecraft import SpacecraftProblem
     cfg = model.config
     log = read_spacecraft_log(log_path, cfg.n_wheels, columns)
+    from ground.identify import discovered_spacecraft
     prob, conv = conventions.fit_spacecraft(
-        lambda ws: SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s, wheel_speed=ws),
+        lambda ws: discovered_spacecraft.declare(
+            SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s, wheel_speed=ws),
+            cfg.discovered),
         _interleaved_split, dict(cfg.conventions))
     nw = prob.T.shape[0]
     train, hold = _interleaved_split(nw)
@@ -352,7 +355,6 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
             final = engine.fit(prob, final.terms)
         sel.final = final
     # a residual whose signature a discovered term takes (ground/identify/discovered_spacecraft.py)
-    from ground.identify import discovered_spacecraft
     sel, fit_library, discovered = discovered_spacecraft.discover(
         prob, sel, train if hold.size else slice(None), opts)
     final = sel.final if discovered else final
@@ -449,9 +451,13 @@ def identify(log_path, model_path, out=None, screen_samples=8000, window_s=1.0, 
     result["log"], result["model"] = str(log_path), str(model_path)
     if columns is not None:
         result["columns"] = str(columns)
-    # (a discovered term has no name in the effect table: it is reported, not written back)
+    # (a discovered term has no name in the effect table: it is not written back as an effect;
+    # a spacecraft-level one goes under the model's ``discovered``)
+    from ground.identify.discovered_spacecraft import model_entries
     text = dump_yaml(model_with_effects(model, [e for e in result["effects"]
-                                                if not e.get("discovered")]))
+                                                if not e.get("discovered")],
+                                        model_entries(result["effects"])
+                                        if model.level == "spacecraft" else ()))
     if out is not None:
         report.write_outputs(Path(out), result, text, plots)
     return result

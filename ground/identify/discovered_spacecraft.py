@@ -19,6 +19,11 @@ Terms (signature key of the diagnostic group -> term):
 
 The hook: ``SpacecraftProblem`` has ``discovered_columns`` (name -> columns of the problem)
 and ``discovered_terms`` (offered by ``candidates()``); :func:`offer` fills them.
+
+A model file may declare discovered terms under ``discovered:`` (a satellite file's key, the
+same form as ``effects:``; DIR/model.yaml of `groundsim identify` carries the ones it found):
+:func:`declare` takes their torque out of the problem like a declared effect's, so the
+identification of a log made after closing the loop does not find them again.
 """
 from __future__ import annotations
 
@@ -47,6 +52,52 @@ DESCRIPTION = {
         "frame": "N (the inertial frame of the logged attitude σ_BN)",
     },
 }
+
+
+# the terms a model file may declare: name -> {parameter key: number of values}
+DECLARABLE = {INERTIAL_TORQUE: {"torque_N_Nm": 3}}
+
+
+def check(name, parameters) -> str | None:
+    """None if ``name`` with ``parameters`` is a declarable discovered term, else the problem
+    ("key: reason")."""
+    if name not in DECLARABLE:
+        return (f"name: {name!r} is not a discovered term a model can declare (known: "
+                f"{', '.join(DECLARABLE)})")
+    want = DECLARABLE[name]
+    for k in parameters:
+        if k not in want:
+            return f"parameters.{k}: unknown parameter for {name} (known: {', '.join(want)})"
+    for k, size in want.items():
+        v = parameters.get(k)
+        if v is None:
+            return f"parameters.{k}: missing required key for {name}"
+        vals = v if isinstance(v, (list, tuple)) else [v]
+        if len(vals) != size or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                        and np.isfinite(x) for x in vals):
+            return f"parameters.{k}: must be {size} finite number(s), got {v!r}"
+    return None
+
+
+def declare(prob, specs):
+    """Take the declared discovered terms' torque out of ``prob`` (body and wheel rows), as for
+    a declared library effect; they are then not offered. Returns ``prob``."""
+    for e in specs:
+        name, cols, _ = next(v for v in _BY_SIGNAL.values() if v[0] == e.name)
+        A3, AW, _ = cols(prob)
+        v = np.concatenate([np.atleast_1d(np.asarray(e.parameters[k], float))
+                            for k in DECLARABLE[name]])
+        prob.b = prob.b - np.einsum("wjk,k->wj", A3, v)
+        prob.bw = prob.bw - np.einsum("wjk,k->wj", AW, v)
+        prob._declared_keys.add((name, None))
+        prob._minfloor = None
+    return prob
+
+
+def model_entries(effects: list[dict]) -> list[dict]:
+    """The discovered records a model file can declare, in its ``discovered:`` form."""
+    return [{"name": e["name"], "parameters": dict(e["parameters"])} for e in effects
+            if e.get("discovered") and e["name"] in DECLARABLE]
 
 
 def _inertial_columns(prob):
@@ -80,7 +131,7 @@ def offer(prob, unexplained: list[dict]) -> list[str]:
         if sig not in _BY_SIGNAL or e.get("wheel") is not None:
             continue
         name, cols, make = _BY_SIGNAL[sig]
-        if name in prob.discovered_columns:
+        if name in prob.discovered_columns or (name, None) in prob._declared_keys:
             continue
         prob.discovered_columns[name] = cols
         prob.discovered_terms.append(make())
@@ -232,5 +283,6 @@ def controller_effect(rec: dict) -> tuple[str, dict] | None:
     return name, {ck: rec["parameters"][dk] for dk, ck in keymap.items()}
 
 
-__all__ = ["CONTROLLER_PLACE", "FLOOR_MAX", "INERTIAL_TORQUE", "controller_effect",
-           "describe", "discover", "offer", "remainder_entry"]
+__all__ = ["CONTROLLER_PLACE", "DECLARABLE", "FLOOR_MAX", "INERTIAL_TORQUE", "check",
+           "controller_effect", "declare", "describe", "discover", "model_entries", "offer",
+           "remainder_entry"]

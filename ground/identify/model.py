@@ -58,6 +58,8 @@ class SpacecraftModel:
     wheels: WheelArrayConfig
     initial: InitialStateConfig = InitialStateConfig()
     effects: tuple[EffectSpec, ...] = ()
+    # discovered terms the model declares (ground/identify/discovered_spacecraft.py)
+    discovered: tuple[EffectSpec, ...] = ()
     # logging conventions the model states (e.g. wheel_speed: relative | inertial)
     conventions: dict[str, Any] = field(default_factory=dict)
 
@@ -146,6 +148,14 @@ def load_model(path: str | Path, n_wheels: int | None = None) -> LoadedModel:
             key, _, reason = msg.partition(": ")
             line = _line(raw, *prefix, "effects", i, "name") if i < len(effects_raw) else None
             raise ConfigError(path, key, reason, line)
+    if level == "spacecraft":
+        from ground.identify.discovered_spacecraft import check
+        for i, e in enumerate(cfg.discovered):
+            msg = check(e.name, e.parameters)
+            if msg is not None:
+                key, _, reason = msg.partition(": ")
+                raise ConfigError(path, f"discovered[{i}].{key}", reason,
+                                  _line(raw, "discovered", i, "name"))
     return LoadedModel(level, path, cfg, raw)
 
 
@@ -168,8 +178,9 @@ def _plain(x):
     return x
 
 
-def model_with_effects(model: LoadedModel, found: list[dict]) -> dict:
-    """The input model (as a plain mapping) with the found effects appended to its effects."""
+def model_with_effects(model: LoadedModel, found: list[dict], discovered: list[dict] = ()) -> dict:
+    """The input model (as a plain mapping) with the found effects appended to its effects
+    (and, spacecraft level, the declarable discovered terms to its ``discovered``)."""
     out = _plain(copy.deepcopy(dict(model.raw)))
     new = [{"name": e["name"], "wheel": e["wheel"], "parameters": _plain(e["parameters"])}
            for e in found]
@@ -178,6 +189,9 @@ def model_with_effects(model: LoadedModel, found: list[dict]) -> dict:
         w["effects"] = list(w.get("effects") or []) + new
     else:
         out["effects"] = list(out.get("effects") or []) + new
+        if discovered:
+            out["discovered"] = list(out.get("discovered") or []) + [
+                {"name": e["name"], "parameters": _plain(e["parameters"])} for e in discovered]
     return out
 
 

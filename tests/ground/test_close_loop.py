@@ -84,6 +84,10 @@ def test_discovered_inertial_torque_loop_closes(tmp_path):
     # what the identification measured: the held-out error without and with the term
     ev = r["effects"][0]["evidence"]
     assert ev["held_out_after_over_floor"] <= 1.3 < ev["held_out_before_over_floor"]
+    # the model file declares it (under discovered:): the after-run's log leaves nothing
+    assert r["identification_after_closing"]["effects"] == []
+    ib = r["identification_error_before"]["torque_residual_Nm"]
+    assert r["identification_after_closing"]["error"]["torque_residual_Nm"] < 1e-3 * ib
 
 
 @pytest.mark.slow

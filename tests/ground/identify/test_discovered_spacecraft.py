@@ -28,8 +28,13 @@ def test_inertially_fixed_torque_is_discovered_modelled_and_measured(tmp_path, c
     assert r["unexplained"] == [] and e["explains_all"] is True
     np.testing.assert_allclose(r["health"], [1, 1, 0.5, 1], atol=0.01)
     assert r["health_reliable"] is True
-    # nothing of it is written into the model file (no name in the effect table)
-    assert "discovered" not in (tmp_path / "out" / "model.yaml").read_text()
+    # the model file declares it under `discovered:` (not as an effect: no name in the
+    # effect table), and the same log identified with that model leaves nothing
+    import yaml
+    m = yaml.safe_load((tmp_path / "out" / "model.yaml").read_text())
+    assert m["effects"] == [] and [d["name"] for d in m["discovered"]] == ["discovered_inertial_torque"]
+    again = identify(tmp_path / "sc.csv", tmp_path / "out" / "model.yaml", tmp_path / "again")
+    assert again["effects"] == [] and again["unexplained"] == []
     with capsys.disabled():
         print(f"\n  inertial torque {tN.tolist()} N·m: discovered {np.round(est, 9).tolist()}, "
               f"held-out {ev['held_out_before_over_floor']:.3g} -> "
@@ -41,3 +46,17 @@ def test_a_dipole_is_not_taken_for_an_inertial_torque(tmp_path):
     a short arc: the discovered inertial term is not offered for it."""
     r = _sc(tmp_path, dipole=[0.5, 0.2, -0.3])
     assert "discovered_inertial_torque" not in [e["name"] for e in r["effects"]]
+
+
+def test_a_model_file_names_a_bad_discovered_term(tmp_path):
+    from flightsw.configschema import ConfigError
+    from ground.identify.model import load_model
+    import pytest
+    tm.spacecraft_model(tmp_path / "m.yaml")
+    text = (tmp_path / "m.yaml").read_text()
+    for bad, key in (("{name: discovered_frobnication, parameters: {}}", "discovered[0].name"),
+                     ("{name: discovered_inertial_torque, parameters: {torque_N_Nm: [1, 2]}}",
+                      "discovered[0].parameters.torque_N_Nm")):
+        (tmp_path / "bad.yaml").write_text(text + f"\ndiscovered:\n  - {bad}\n")
+        with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")):
+            load_model(tmp_path / "bad.yaml")
