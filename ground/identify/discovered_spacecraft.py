@@ -134,7 +134,13 @@ def offer(prob, unexplained: list[dict]) -> list[str]:
         if name in prob.discovered_columns or (name, None) in prob._declared_keys:
             continue
         prob.discovered_columns[name] = cols
-        prob.discovered_terms.append(make())
+        t = make()
+        # what flagged it: the unexplained entry's signature and share of the structured part
+        t.signature = e["signature"]
+        t.flagged = {"signal": sig, "fraction_of_structured_part":
+                     (e.get("evidence") or {}).get("fraction_of_structured_part"),
+                     "rms_Nm": e.get("rms")}
+        prob.discovered_terms.append(t)
         offered.append(name)
     return offered
 
@@ -241,6 +247,9 @@ def describe(rec: dict, prob, fit_without, fit_with, hold, floors) -> bool:
     rec["discovered"] = True
     rec.update(DESCRIPTION.get(name, {}))
     j = [t.effect for t in fit_with.terms].index(name)
+    term = fit_with.terms[j]
+    rec["signature"] = getattr(term, "signature", "")
+    rec["flagged"] = getattr(term, "flagged", {})
     v, cov = np.asarray(fit_with.values[j], float), np.asarray(fit_with.cov[j], float)
     sd = [float(np.sqrt(c)) if np.isfinite(c) and c >= 0 else None for c in np.diag(cov)]
     if name == INERTIAL_TORQUE:
