@@ -51,6 +51,10 @@ HOLDOUT_FRACTION = 0.25
 # being taken for one
 ALIGN_MARGIN = 15.0
 DIAGNOSE_SAMPLES = 16000
+# the conventions are refitted with the effects found at most this many times; a read-out
+# that moved by more than this share of a period makes the selection run again
+CONVENTION_REFITS = 2
+CONVENTION_MOVED = 0.05
 # a discovered effect explains its residual when the held-out error after it is within this
 # multiple of the floor
 DISCOVERED_FLOOR_MAX = 1.3
@@ -118,7 +122,10 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
                for w in range(1, log.n_wheels + 1)]
     # the logging conventions first, on the nominal model (an effect a convention explains
     # is not an effect)
-    conv = conventions.fit_wheel(screens, dict(cfg.conventions))
+    fixed = dict(cfg.conventions)
+    conv = conventions.fit_wheel(screens, fixed)
+    sels = [_select_wheel(screen, opts, dt) for screen in screens]
+    conv = _refit_conventions(screens, sels, conv, fixed, opts, dt)
     readout = screens[0].sim.readout
     alignment = conventions.alignment_record(conv, dt)
     effects, plots, tried, unexplained, noise_out = [], [], {}, [], {}
@@ -127,14 +134,7 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     stops = []
     hold = slice(n_fit, None) if n_fit < n else slice(None)
     for w in range(1, log.n_wheels + 1):
-        screen = screens[w - 1]
-        sel = engine.select(screen, **opts)
-        disc = _discovery_candidates(screen, sel, dt)
-        if disc:
-            # an unknown effect whose signature a term can take: offered beside the library
-            # and the selection run again (the library's terms compete with it)
-            screen._cands = list(screen.candidates()) + disc
-            sel = engine.select(screen, **opts)
+        screen, sel = screens[w - 1], sels[w - 1]
         lat = screen._lattice()
         train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat)
         full = WheelProblem(log, w, cfg, list(cfg.effects), lattice=lat)
@@ -221,6 +221,65 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
               "error_after": {"overall": overall(after), "per_wheel": after},
               "stop_reason": "; ".join(stops), "candidates_last_round": tried}
     return result, plots
+
+
+def _select_wheel(screen, opts, dt):
+    """The selection on one wheel's screening problem, with the discovered terms its residual
+    asks for offered beside the library (and the selection run again: the library's terms
+    compete with them)."""
+    screen._cands = None
+    sel = engine.select(screen, **opts)
+    disc = _discovery_candidates(screen, sel, dt)
+    if disc:
+        screen._cands = list(screen.candidates()) + disc
+        sel = engine.select(screen, **opts)
+    return sel
+
+
+def _same_readout(a, b, period) -> bool:
+    tol = CONVENTION_MOVED * period
+    return (a.vel_mean == b.vel_mean and a.cur_mean == b.cur_mean
+            and abs(a.vel_offset_s - b.vel_offset_s) <= tol
+            and abs(a.cur_offset_s - b.cur_offset_s) <= tol)
+
+
+def _refit_conventions(screens, sels, conv, fixed, opts, dt):
+    """The conventions again, on the model with the effects each wheel's selection found (a
+    large effect, e.g. a deadband, misleads the scan on the nominal model, and a wrong read-out
+    is then fitted as a delay and a filter). Where the read-out moved, every wheel is selected
+    again at the new one (in place in ``sels``); at most ``CONVENTION_REFITS`` times."""
+    history = []
+    for _ in range(CONVENTION_REFITS):
+        if not any(t.effect not in pr.convention_like for pr, s in zip(screens, sels)
+                   for t in s.final.terms):
+            break
+        old = screens[0].sim.readout
+        for pr, s in zip(screens, sels):
+            # (not the effects a read-out convention can mimic: a delay, a filter; fitted at a
+            # wrong read-out they stand in for it, and would hold it there)
+            keep = [i for i, t in enumerate(s.final.terms) if t.effect not in pr.convention_like]
+            pr.convention_model = ([s.final.terms[i] for i in keep], [s.final.values[i] for i in keep])
+        try:
+            new_conv = conventions.fit_wheel(screens, fixed)
+        finally:
+            for pr in screens:
+                pr.convention_model = None
+        labels = [t.label for pr, s in zip(screens, sels) for t in s.final.terms
+                  if t.effect not in pr.convention_like]
+        history.append({"with_effects": labels,
+                        "speed_alignment_periods": new_conv["speed_alignment_periods"]["value"],
+                        "current_alignment_periods": new_conv["current_alignment_periods"]["value"],
+                        "speed_sample": new_conv["speed_sample"]["value"],
+                        "current_sample": new_conv["current_sample"]["value"]})
+        if _same_readout(old, screens[0].sim.readout, dt):
+            for pr in screens:
+                pr.sim.readout = old
+            break
+        conv = new_conv
+        sels[:] = [_select_wheel(screen, opts, dt) for screen in screens]
+    for v in conv.values():
+        v["evidence"]["refits"] = history
+    return conv
 
 
 def _discovery_candidates(screen, sel, dt) -> list:

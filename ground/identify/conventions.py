@@ -46,10 +46,36 @@ def _objective(r):
     return n * math.log(max(float(r @ r) / n, 1e-300))
 
 
+class _WithEffects:
+    """A wheel problem with effects held at given values: only the base (the initial speed) is
+    fitted (the conventions are scanned on the model as it stands)."""
+    linear = False
+    n_base = 1
+
+    def __init__(self, pr, terms, values):
+        self.pr, self.terms, self.values = pr, list(terms), list(values)
+        self.channels, self.base_init, self.base_scale = pr.channels, pr.base_init, pr.base_scale
+
+    def residuals(self, base, terms, values):
+        return self.pr.residuals(base, self.terms + list(terms), self.values + list(values))
+
+
+def _model_of(pr):
+    """(terms, values) the scans use for this problem: its ``convention_model`` if set (the
+    effects found so far), else the nominal model."""
+    return getattr(pr, "convention_model", None) or ([], [])
+
+
+def _base_fit(pr):
+    terms, values = _model_of(pr)
+    return engine.fit(_WithEffects(pr, terms, values) if terms else pr, [], max_iter=6)
+
+
 def _trajectories(pr, base):
-    """Substep trajectories of the nominal model at the fitted initial speed and 1 rad/s above."""
+    """Substep trajectories of the model (nominal, or with the effects found so far) at the
+    fitted initial speed and 1 rad/s above."""
     sim = pr.sim
-    p = pr.params([], [])
+    p = pr.params(*_model_of(pr))
     sim.run(p, base)
     v0, c0, a0 = sim.vel_sub.copy(), sim.cur_sub.copy(), sim.cur_start.copy()
     sim.run(p, base + 1.0)
@@ -72,7 +98,7 @@ def _scan_wheel(pr):
     function of the offset for the refinement."""
     saved = pr.sim.readout
     pr.sim.readout = Readout()
-    f0 = engine.fit(pr, [], max_iter=6)
+    f0 = _base_fit(pr)
     X0, dX = _trajectories(pr, float(f0.base[0]))
     pr.sim.readout = saved
     T = pr.sim.period
@@ -224,7 +250,7 @@ def _scan_current(pr, vel_off_s, vel_mean):
     function."""
     saved = pr.sim.readout
     pr.sim.readout = Readout(vel_off_s, vel_mean)
-    f0 = engine.fit(pr, [], max_iter=6)
+    f0 = _base_fit(pr)
     X0, dX = _trajectories(pr, float(f0.base[0]))
     pr.sim.readout = saved
     T = pr.sim.period

@@ -435,6 +435,64 @@ def _prune(problem, current: Fit, steps: list, bic_threshold: float, z_min: floa
     return current, steps, pruned
 
 
+class _Rows:
+    """A nonlinear problem seen on some of its rows only (the same rows of every channel)."""
+    linear = False
+
+    def __init__(self, problem, rows: slice):
+        self.p, self.rows = problem, rows
+        self.channels, self.n_base = problem.channels, problem.n_base
+        self.base_init, self.base_scale = problem.base_init, problem.base_scale
+
+    def residuals(self, base, terms, values):
+        return [r[self.rows] for r in self.p.residuals(base, terms, values)]
+
+
+def _heldout_objective(problem, fit_rows, test_rows, terms, values, base) -> float:
+    """Objective on ``test_rows`` of the model ``terms`` fitted on ``fit_rows`` (from the
+    given values: a few iterations suffice)."""
+    f = fit(_Rows(problem, fit_rows), terms, values, base, max_iter=HOLDOUT_ITER)
+    return _objective(_Rows(problem, test_rows).residuals(f.base, terms, f.values))[0]
+
+
+HOLDOUT_ITER = 8
+
+
+def _holdout_check(problem, current: Fit, steps: list):
+    """Each chosen term must improve the prediction of data its fit did not see: two folds
+    (the first and the second half of the rows), the model with and without the term fitted on
+    one and its objective taken on the other; a term whose summed held-out gain is not
+    positive is dropped (it fits something particular to the rows it saw: a drift, one
+    stretch's mismatch). Only for problems that ask for it (``problem.holdout_check``)."""
+    n = int(current.n[0])
+    if len(current.terms) == 0 or n < 200:
+        return current, steps, []
+    a, b = slice(0, n // 2), slice(n // 2, n)
+    folds = ((a, b), (b, a))
+    dropped = []
+    changed = True
+    while changed and current.terms:
+        changed = False
+        full = [_heldout_objective(problem, f, t, current.terms, current.values, current.base)
+                for f, t in folds]
+        worst, worst_gain = None, 0.0
+        for i, t in enumerate(current.terms):
+            terms = current.terms[:i] + current.terms[i + 1:]
+            vals = current.values[:i] + current.values[i + 1:]
+            gain = sum(_heldout_objective(problem, f, te, terms, vals, current.base) - L
+                       for (f, te), L in zip(folds, full))
+            if gain <= worst_gain:
+                worst, worst_gain = i, gain
+        if worst is not None:
+            t = current.terms[worst]
+            current = fit(problem, current.terms[:worst] + current.terms[worst + 1:],
+                          current.values[:worst] + current.values[worst + 1:], current.base)
+            steps = [s for s in steps if s.term is not t]
+            dropped.append(t.label)
+            changed = True
+    return current, steps, dropped
+
+
 def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
            min_gain: float = 0.05, max_effects: int = 4) -> Selection:
     """Greedy forward selection (see the module docstring)."""
@@ -502,6 +560,11 @@ def select(problem: Problem, bic_threshold: float = 10.0, z_min: float = 4.0,
     current, steps, pruned = _prune(problem, current, steps, bic_threshold, z_min)
     if pruned:
         reason += "; dropped after the later terms were added: " + ", ".join(pruned)
+    if getattr(problem, "holdout_check", False):
+        current, steps, unseen = _holdout_check(problem, current, steps)
+        if unseen:
+            reason += ("; dropped, no better on rows their fit did not see: "
+                       + ", ".join(unseen))
     sel = Selection(baseline, current, steps, white0, is_white(current.residuals), reason)
     sel.last_tried = locals().get("last_tried", [])
     return sel

@@ -56,6 +56,8 @@ DISCOVERED_INDEX = {
 # the effects offered under a loop with integral action too. Not torque_scale: there it only
 # scales the reported current, which a current sensor's gain error does as well
 LOOP_SENSITIVE = ("coulomb_friction", "viscous_friction")
+# the effects whose meaning depends on the loop kind (one kind per wheel: ``compatible``)
+LOOP_DEPENDENT = LOOP_SENSITIVE + ("torque_scale",)
 REVERSAL_MIN = 0.05     # share of rows of each speed sign for a Coulomb under integral action
 # P_LOOP (velocity mode, not an effect): 1 = the drive's velocity loop has integral action
 # that holds the speed response to the command at the nominal first order whatever the
@@ -380,6 +382,12 @@ class WheelProblem:
     channels = ("velocity_rad_s", "current_A")
     n_base = 1
     linear = False
+    # effects a read-out convention can mimic (a lag of the measured columns): the conventions
+    # are not refitted with them in the model
+    convention_like = ("transport_delay", "speed_filter")
+    # every chosen effect must also improve the prediction of rows its fit did not see
+    # (engine._holdout_check)
+    holdout_check = True
 
     def __init__(self, log, wheel: int, model, declared: list, n_max: int | None = None,
                  lattice: tuple[float, float] | None = None):
@@ -583,12 +591,15 @@ class WheelProblem:
 
     def compatible(self, terms, cand) -> bool:
         """One velocity-loop kind per wheel: a friction term under integral action does not go
-        with one under the P loop (see P_LOOP)."""
-        if cand.effect not in LOOP_SENSITIVE:
+        with one under the P loop (see P_LOOP), nor with a torque scale, which is offered
+        under the P loop only (under integral action it would scale the reported current
+        alone, as a current sensor's gain error does; its term sets no loop kind, so beside an
+        integral-action friction it would become just that)."""
+        if self.mode != "velocity" or cand.effect not in LOOP_DEPENDENT:
             return True
         kind = bool(getattr(cand, "loop_integral", False))
         return all(bool(getattr(t, "loop_integral", False)) == kind
-                   for t in terms if t.effect in LOOP_SENSITIVE)
+                   for t in terms if t.effect in LOOP_DEPENDENT)
 
     def regressor(self, term, base, terms, values):
         """(label, x) to plot the residual against: the picture that shows why this effect."""
