@@ -122,10 +122,10 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
                for w in range(1, log.n_wheels + 1)]
     # the logging conventions first, on the nominal model (an effect a convention explains
     # is not an effect)
-    fixed = dict(cfg.conventions)
-    conv = conventions.fit_wheel(screens, fixed)
+    fixed, fixed_by = _stated(model, columns, "wheel")
+    conv = conventions.fit_wheel(screens, fixed, fixed_by)
     sels = [_select_wheel(screen, opts, dt) for screen in screens]
-    conv = _refit_conventions(screens, sels, conv, fixed, opts, dt)
+    conv = _refit_conventions(screens, sels, conv, fixed, fixed_by, opts, dt)
     readout = screens[0].sim.readout
     alignment = conventions.alignment_record(conv, dt)
     effects, plots, tried, unexplained, noise_out = [], [], {}, [], {}
@@ -215,7 +215,8 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     def overall(d):
         return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in d.items()}
     result = {"level": "wheel", "effects": effects, "unexplained": unexplained,
-              "conventions": conv, "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
+              "conventions": conv, "conventions_contradicted": _contradicted(conv),
+              "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
               "noise": noise_out,
               "error_before": {"overall": overall(before), "per_wheel": before},
               "error_after": {"overall": overall(after), "per_wheel": after},
@@ -243,12 +244,33 @@ def _same_readout(a, b, period) -> bool:
             and abs(a.cur_offset_s - b.cur_offset_s) <= tol)
 
 
-def _refit_conventions(screens, sels, conv, fixed, opts, dt):
+def _contradicted(conv) -> list[str]:
+    """The stated conventions the data disagree with (their fit is worse by more than the
+    margin): reported, never silently accepted."""
+    return [k for k, v in conv.items() if v["evidence"].get("contradicted_by_data")]
+
+
+def _stated(model, columns, level):
+    """The conventions the model file and the column map state (the map's win where both
+    do): ({name: value}, {name: who stated it})."""
+    fixed = conventions.stated_conventions(dict(model.config.conventions) or None, level,
+                                           model.path, f"{'wheel.' if level == 'wheel' else ''}conventions")
+    by = {k: "the model file" for k in fixed}
+    if columns is not None and columns.conventions:
+        fixed.update(columns.conventions)
+        by.update({k: "the columns map" for k in columns.conventions})
+    return fixed, by
+
+
+def _refit_conventions(screens, sels, conv, fixed, fixed_by, opts, dt):
     """The conventions again, on the model with the effects each wheel's selection found (a
     large effect, e.g. a deadband, misleads the scan on the nominal model, and a wrong read-out
     is then fitted as a delay and a filter). Where the read-out moved, every wheel is selected
     again at the new one (in place in ``sels``); at most ``CONVENTION_REFITS`` times."""
     history = []
+    if set(conventions.STATED["wheel"]) <= set(fixed):
+        return conv                   # every convention stated: nothing to refit
+    first = conv
     for _ in range(CONVENTION_REFITS):
         if not any(t.effect not in pr.convention_like for pr, s in zip(screens, sels)
                    for t in s.final.terms):
@@ -260,7 +282,7 @@ def _refit_conventions(screens, sels, conv, fixed, opts, dt):
             keep = [i for i, t in enumerate(s.final.terms) if t.effect not in pr.convention_like]
             pr.convention_model = ([s.final.terms[i] for i in keep], [s.final.values[i] for i in keep])
         try:
-            new_conv = conventions.fit_wheel(screens, fixed)
+            new_conv = conventions.fit_wheel(screens, fixed, fixed_by)
         finally:
             for pr in screens:
                 pr.convention_model = None
@@ -277,6 +299,11 @@ def _refit_conventions(screens, sels, conv, fixed, opts, dt):
             break
         conv = new_conv
         sels[:] = [_select_wheel(screen, opts, dt) for screen in screens]
+    for name in fixed:
+        # (whether the data disagree with a stated convention is judged on the nominal model:
+        # effects fitted at a wrong read-out would stand in for it)
+        if name in conv:
+            conv[name] = first[name]
     for v in conv.values():
         v["evidence"]["refits"] = history
     return conv
@@ -331,9 +358,11 @@ def _describe_discovered(rec, cfg, step_term) -> None:
         rec["units"] = {"coefficient_Nm_s2_per_rad2": "N·m·s²/rad²"}
 
 
-def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
+def _sc_alignment(prob, dt, bic_threshold, terms=(), fixed_periods=None, fixed_by=None) -> dict:
     """Signed sub-period shift of the u columns against ω, scanned over ±1 period and refined
-    (golden section); kept only when it lowers the objective by more than the margin."""
+    (golden section); kept only when it lowers the objective by more than the margin.
+    ``fixed_periods``: the shift a model file or column map states (``alignment_periods``):
+    used as it is, the scan only saying whether the data disagree."""
     terms = list(terms)
 
     def L_of(x):
@@ -348,11 +377,21 @@ def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
     if L_best > Ls[j]:
         s_best, L_best = float(grid[j]), float(Ls[j])
     gain = L_of(0.0) - L_best
-    used = gain > ALIGN_MARGIN + bic_threshold + math.log(prob.b.size)
+    margin = ALIGN_MARGIN + bic_threshold + math.log(prob.b.size)
+    used = gain > margin
     shift = s_best if used else 0.0
+    rec = {}
+    if fixed_periods is not None:
+        shift, used = float(fixed_periods) * dt, True
+        worse = L_of(shift) - L_best
+        rec = {"fixed_by": fixed_by or "the model file", "fitted_shift_s": float(s_best),
+               "objective_gain_if_fitted": float(worse), "contradicted_by_data": bool(worse > margin),
+               "note": f"fixed by {fixed_by or 'the model file'}: not fitted"
+                       + (f"; the data disagree: fitted, the objective would be lower by {worse:.4g}"
+                          if worse > margin else "")}
     prob.set_alignment(shift)
     return {"shift_s": float(shift), "shift_periods": float(shift / dt), "best_s": float(s_best),
-            "objective_gain": float(gain), "used": bool(used),
+            "objective_gain": float(gain), "used": bool(used), **rec,
             "meaning": "the u of row k acts over [t_k + shift_s, t_{k+1} + shift_s) (0: from its "
                        "row on; -1 period: the row's state already reflects it)"}
 
@@ -382,13 +421,16 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     from ground.identify.spacecraft import SpacecraftProblem
     cfg = model.config
     log = read_spacecraft_log(log_path, cfg.n_wheels, columns)
+    fixed, fixed_by = _stated(model, columns, "spacecraft")
     prob, conv = conventions.fit_spacecraft(
         lambda ws: SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s, wheel_speed=ws),
-        _interleaved_split, dict(cfg.conventions))
+        _interleaved_split, fixed, fixed_by)
     nw = prob.T.shape[0]
     train, hold = _interleaved_split(nw)
     dt = float(np.median(np.diff(log.t_s)))
-    alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0))
+    alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0),
+                              fixed_periods=fixed.get("alignment_periods"),
+                              fixed_by=fixed_by.get("alignment_periods"))
     prob.theta_ref = np.array(engine.fit(prob, []).base)    # for the misalignment columns
     below = prob.absorb_unresolved_inertia(opts.get("bic_threshold", 10.0))
     if below is not None:
@@ -398,7 +440,9 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
         # the alignment again, with the chosen effects in the model (an unmodelled effect can
         # pull the first scan); the selection is repeated if it moved
         before_shift = alignment["shift_s"]
-        alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0), sel.final.terms)
+        alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0), sel.final.terms,
+                                  fixed_periods=fixed.get("alignment_periods"),
+                                  fixed_by=fixed_by.get("alignment_periods"))
         if abs(alignment["shift_s"] - before_shift) > 0.05 * dt:
             sel = engine.select(prob, **opts)
     base_fit, final = sel.baseline, sel.final
@@ -463,7 +507,10 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
                               "residual consistent with noise; uncertainty is the 1σ of the fit "
                               "(scaled by the residual's RMS over its floor when above 1)"),
               "health_before": [float(x) for x in base_fit.base],
-              "conventions": conv, "alignment": alignment,
+              "conventions": conv,
+              "conventions_contradicted": _contradicted(conv) + (
+                  ["alignment_periods"] if alignment.get("contradicted_by_data") else []),
+              "alignment": alignment,
               "below_resolution": [below] if below is not None else [],
               "noise": {"before": prob.judge(base_fit), "after": js,
                         "measurement_sigma": {"omega_rad_s": [float(x) for x in prob._sigma_omega],

@@ -31,6 +31,17 @@ current for current mode)::
       velocity: {unit: rpm}
       current: {unit: mA}
 
+Beside ``columns:``, a map may state the log's conventions (then they are not fitted; a stated
+one the data disagree with is reported, ``contradicted_by_data``)::
+
+    conventions:
+      alignment_periods: 1      # wheel: the row's measurements are taken a period later
+      speed: interval_mean      # wheel: sample | interval_mean
+      current: sampled          # wheel: sampled | averaged
+      wheel_speed: relative     # spacecraft: relative | inertial
+
+(the names identify reports, ``speed_alignment_periods`` … , are accepted as well).
+
 ``scale`` multiplies after the unit (e.g. −1 for a torque logged with the other sign: identify's
 ``u`` is the torque the wheel's motor puts on the body, u = −J_RW Ω̇ without friction).
 Attitude forms: ``mrp`` (3 columns), ``quaternion_scalar_first`` / ``quaternion_scalar_last``
@@ -81,6 +92,9 @@ class ColumnMap:
     quantities: dict[str, Quantity] = field(default_factory=dict)
     attitude_form: str = "mrp"
     attitude_rotation: str = "BN"
+    # logging conventions the map states (``conventions:`` beside ``columns:``), in the names
+    # identify reports (ground/identify/conventions.py): not fitted then
+    conventions: dict = field(default_factory=dict)
 
 
 def _err(file, key, reason):
@@ -122,8 +136,13 @@ def load_column_map(path) -> ColumnMap:
         raise _err(p, "", f"not a readable YAML file: {e}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("columns"), dict):
         raise _err(p, "columns", "the file must hold a mapping under 'columns:'")
+    for k in doc:
+        if k not in ("columns", "conventions"):
+            raise _err(p, k, "unknown key; known: columns, conventions")
     c = doc["columns"]
     level = "wheel" if "wheels" in c else "spacecraft"
+    from ground.identify.conventions import stated_conventions
+    stated = stated_conventions(doc.get("conventions"), level, p, "conventions")
     allowed = (_WHEEL_KEYS if level == "wheel" else _SC_KEYS) | {"delimiter", "comment"}
     for k in c:
         if k not in allowed:
@@ -135,7 +154,7 @@ def load_column_map(path) -> ColumnMap:
     comment = c.get("comment")
     if comment is not None and (not isinstance(comment, str) or not comment.strip()):
         raise _err(p, "columns.comment", "must be a non-empty string")
-    m = ColumnMap(str(p), level, DELIMITERS[delim], comment)
+    m = ColumnMap(str(p), level, DELIMITERS[delim], comment, conventions=stated)
     t = c.get("time")
     if not isinstance(t, dict) or "column" not in t:
         raise _err(p, "columns.time", "needed: {column: NAME, unit: s|ms|us|min}")

@@ -135,10 +135,114 @@ def _refine_min(grid, L, f):
     return x if f(x) <= L[j] else float(grid[j])
 
 
-def fit_wheel(problems, fixed: dict | None = None) -> dict:
+# the conventions a model file or a column map may state (``conventions:``), per level: the
+# name identify reports -> its values (None: a number of periods); and the short names
+# accepted for them (a name -> (the reported names it sets, {stated value: reported value}))
+STATED = {
+    "wheel": {"speed_alignment_periods": None, "current_alignment_periods": None,
+              "speed_sample": ("sample", "period_mean"),
+              "current_sample": ("sample", "period_mean")},
+    "spacecraft": {"wheel_speed": ("inertial", "relative"), "alignment_periods": None},
+}
+ALIASES = {
+    "wheel": {
+        "alignment_periods": (("speed_alignment_periods", "current_alignment_periods"), None),
+        "speed": (("speed_sample",), {"sample": "sample", "interval_mean": "period_mean",
+                                      "period_mean": "period_mean"}),
+        "current": (("current_sample",), {"sampled": "sample", "sample": "sample",
+                                          "averaged": "period_mean", "period_mean": "period_mean"}),
+    },
+    "spacecraft": {},
+}
+
+
+def stated_conventions(doc, level: str, file, key: str) -> dict:
+    """The conventions a file states (``conventions:`` under ``key``), checked and in the names
+    identify reports; ConfigError naming the file and key on an unknown name or value."""
+    from flightsw.configschema import ConfigError
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise ConfigError(file, key, "must be a mapping of convention names to values")
+    names, aliases = STATED[level], ALIASES[level]
+    out = {}
+    for name, value in doc.items():
+        if name in aliases:
+            targets, values = aliases[name]
+        elif name in names:
+            targets, values = (name,), None
+        else:
+            raise ConfigError(file, f"{key}.{name}", f"unknown convention for a {level} log; "
+                              "known: " + ", ".join(sorted(set(names) | set(aliases))))
+        for target in targets:
+            allowed = names[target]
+            if allowed is None:
+                if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                        or not math.isfinite(value):
+                    raise ConfigError(file, f"{key}.{name}",
+                                      f"must be a number of periods, not {value!r}")
+                out[target] = float(value)
+            else:
+                v = values.get(value) if values is not None else (value if value in allowed else None)
+                if v is None:
+                    ok = sorted(values) if values is not None else list(allowed)
+                    raise ConfigError(file, f"{key}.{name}", f"{value!r}: one of " + ", ".join(ok))
+                out[target] = v
+    return out
+
+
+def _log_objective(problems) -> float:
+    """The summed objective of every wheel's model (nominal, or with the effects found) at the
+    problems' current read-outs."""
+    return float(sum(_base_fit(pr).objective for pr in problems))
+
+
+def mark_fixed(conv: dict, fixed_by: dict, data: dict | None = None) -> None:
+    """Say, in place, which conventions were stated and by what (``fixed_by``: name -> "the
+    model file" / "the columns map"), and where the data contradict them (``data``: the
+    objective gain the fitted conventions would have over the stated ones, and their values)."""
+    for name, by in fixed_by.items():
+        if name not in conv:
+            continue
+        ev = conv[name]["evidence"]
+        ev["fixed_by"] = by
+        ev["note"] = f"fixed by {by}: not fitted"
+        if data is not None:
+            ev["fitted_value"] = data["values"].get(name)
+            ev["objective_gain_if_fitted"] = data["gain"]
+            ev["contradicted_by_data"] = bool(data["contradicted"])
+            if data["contradicted"]:
+                ev["note"] += (f"; the data disagree: fitted, the conventions would lower the "
+                               f"objective by {data['gain']:.4g} (> {data['penalty']:.4g})")
+
+
+def fit_wheel(problems, fixed: dict | None = None, fixed_by: dict | None = None) -> dict:
+    """Fit the read-out conventions of a wheel log (:func:`_fit_wheel`); with conventions
+    stated (``fixed``), they are also fitted freely, to report (``contradicted_by_data``) a
+    stated convention the data disagree with: its fit is worse by more than the margin.
+    ``fixed_by``: name -> who stated it (for the evidence)."""
+    fixed = dict(fixed or {})
+    data = None
+    if fixed:
+        free = _fit_wheel(problems, {})
+        L_free = _log_objective(problems)
+        out = _fit_wheel(problems, fixed)
+        L_fixed = _log_objective(problems)
+        n_tot = sum(min(pr.y_vel.size, SCAN_ROWS) for pr in problems)
+        pen = MARGIN + math.log(max(n_tot, 2))
+        gain = L_fixed - L_free
+        data = {"values": {k: v["value"] for k, v in free.items()}, "gain": float(gain),
+                "penalty": float(pen), "contradicted": gain > pen}
+    else:
+        out = _fit_wheel(problems, fixed)
+    mark_fixed(out, fixed_by or {k: "the model file" for k in fixed}, data)
+    return out
+
+
+def _fit_wheel(problems, fixed: dict | None = None) -> dict:
     """Fit the read-out conventions of a wheel log (see the module docstring); sets each
     problem's readout and returns ``{name: {value, evidence}}``. ``fixed``: conventions the
-    model file states (names as returned), not fitted.
+    model file or the column map states (names as returned), not fitted.
 
     The log's offset of a column is the minimum of the objective summed over the wheels (each
     wheel's n ln RSS: a wheel the nominal model fits well has a deep, sharp minimum, one with
@@ -276,7 +380,7 @@ def alignment_record(conv: dict, period: float) -> dict:
                        "it already reflects its own row's command); see conventions"}
 
 
-def fit_spacecraft(make_problem, split, fixed: dict | None = None):
+def fit_spacecraft(make_problem, split, fixed: dict | None = None, fixed_by: dict | None = None):
     """Spacecraft level: is the logged wheel speed inertial (the paper's Ω) or relative to the
     body (most simulators and tachometers: then the wheel's own equation is
     J_s (ĝᵢᵀω̇ + Ω̇ᵢ) = uᵢ − fᵢ and the body's momentum J ω + Σ J_s ĝᵢ (ĝᵢᵀω + Ωᵢ))? Both
@@ -287,7 +391,8 @@ def fit_spacecraft(make_problem, split, fixed: dict | None = None):
     builds the problem; returns (problem, conventions)."""
     fixed = dict(fixed or {})
     probs, L = {}, {}
-    kinds = [fixed["wheel_speed"]] if "wheel_speed" in fixed else ["inertial", "relative"]
+    # (both readings even when one is stated: a stated one the data disagree with is reported)
+    kinds = ["inertial", "relative"]
     for ws in kinds:
         pr = make_problem(ws)
         train, hold = split(pr.T.shape[0])
@@ -297,15 +402,20 @@ def fit_spacecraft(make_problem, split, fixed: dict | None = None):
         # torque, the gravity gradient): a large unmodelled effect must not decide the reading
         others = [t for t in pr.candidates() if t.wheel is None and t.effect != "inertia_error"]
         L[ws] = engine.fit(pr, others).objective
-    if len(kinds) == 1:
-        choice, gain = kinds[0], 0.0
-    else:
-        n = probs["inertial"].b.size + probs["inertial"].bw.size
-        gain = L["inertial"] - L["relative"]
-        choice = "relative" if gain > MARGIN + math.log(n) else "inertial"
-    return probs[choice], {"wheel_speed": {
+    n = probs["inertial"].b.size + probs["inertial"].bw.size
+    gain = L["inertial"] - L["relative"]
+    fitted = "relative" if gain > MARGIN + math.log(n) else "inertial"
+    choice = fixed.get("wheel_speed", fitted)
+    conv = {"wheel_speed": {
         "value": choice,
         "evidence": {"objective_inertial": L.get("inertial"), "objective_relative": L.get("relative"),
                      "objective_gain_relative": float(gain), "fixed_by_model": "wheel_speed" in fixed,
                      "meaning": "relative: the logged Ωᵢ is the wheel's speed relative to the body "
                                 "(its absolute spin is ĝᵢᵀω + Ωᵢ); inertial: Ωᵢ is the absolute spin"}}}
+    if "wheel_speed" in fixed:
+        worse = L[choice] - L[fitted]
+        mark_fixed(conv, {"wheel_speed": (fixed_by or {}).get("wheel_speed", "the model file")},
+                   {"values": {"wheel_speed": fitted}, "gain": float(worse),
+                    "penalty": float(MARGIN + math.log(n)),
+                    "contradicted": worse > MARGIN + math.log(n)})
+    return probs[choice], conv

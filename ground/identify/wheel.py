@@ -309,7 +309,9 @@ class WheelModelSim:
             cur = (_ext(a, tf, ci, cur_start[0], cur_sub[-1])
                    - _ext(a - T, tf, ci, cur_start[0], cur_sub[-1])) / T
         else:
-            tau = t + ro.cur_offset_s
+            # (a hair before τ: a stated whole number of periods lands on a substep's end,
+            # where t_k + offset in floating point may fall either side of it)
+            tau = t + ro.cur_offset_s - 1e-9 * T
             j = np.clip(np.searchsorted(tf, tau, side="left") - 1, 0, cur_sub.size - 1)
             f = np.clip((tau - tf[j]) / h[j], 0.0, 1.0)
             cur = cur_start[j] + f * (cur_sub[j] - cur_start[j])

@@ -18,7 +18,10 @@ judged by the rules of the archives' README:
   wheel) makes the case wrong;
 - clean data, and clean wheels: no effect and no ``unexplained`` entry;
 - spacecraft level: every health within 0.05 of the truth, or flagged;
-- where the truth gives the measurement noise, the floor's noise estimate within 25 % of it.
+- where the truth gives the measurement noise, the floor's noise estimate within 25 % of it
+  (wheel level: TRUTH.json's ``noise`` where stated, else the current channel of a
+  current-mode log, whose noise follows from the log and the truth's effects:
+  :func:`wheel_truth_noise`).
 
 The scorer reads only the identification's output and the truth; identification never sees the
 truth. ``python tests/ground/identify/foreign.py [--jobs 2] [CASE ...]`` prints the table.
@@ -163,6 +166,43 @@ def _excess(e: float) -> float:
     return math.sqrt(max(e * e - 1.0, 0.0))
 
 
+NOISE_KEYS = {"velocity_rad_s": ("velocity_noise_rad_s", "speed_noise_rad_s"),
+              "current_A": ("current_noise_A",)}
+
+
+def wheel_truth_noise(case: Path, truth: dict) -> dict:
+    """The truth's measurement noise per wheel and channel, {wheel: {channel: σ}}, where it is
+    known: stated in TRUTH.json (``noise: {velocity_noise_rad_s, current_noise_A}``, for every
+    wheel or per wheel under the wheel's number), else, in current mode, the current's: there
+    the drive's current is its command through the truth's deadband plus its current-sensor
+    offset (no other effect of TRUTH.json changes it), so the reported current minus that is
+    the noise itself (an independent computation from the log and the truth)."""
+    out: dict = {}
+    stated = truth.get("noise") or {}
+    with open(case / "LOG.csv") as f:
+        head = f.readline().strip().split(",")
+    n_w = sum(1 for h in head if h.endswith("_current_A") and not h.split("_", 1)[1].startswith("cmd"))
+    for w in range(1, n_w + 1):
+        src = stated.get(str(w), stated) if isinstance(stated, dict) else {}
+        for ch, keys in NOISE_KEYS.items():
+            for k in keys:
+                if isinstance(src.get(k), (int, float)):
+                    out.setdefault(w, {})[ch] = float(src[k])
+    if truth.get("mode") == "current":
+        d = np.genfromtxt(case / "LOG.csv", delimiter=",", names=True)
+        eff = truth.get("effects", {})
+        for w in range(1, n_w + 1):
+            if "current_A" in out.get(w, {}):
+                continue
+            e = eff.get(str(w), {}) if isinstance(eff, dict) else {}
+            width = float(e.get("current_deadband", {}).get("width_A", 0.0))
+            off = float(e.get("current_sensor_offset", {}).get("offset_A", 0.0))
+            cmd = d[f"rw{w}_cmd_current_A"]
+            i_true = np.sign(cmd) * np.maximum(np.abs(cmd) - width, 0.0) + off
+            out.setdefault(w, {})["current_A"] = float(np.std(d[f"rw{w}_current_A"] - i_true))
+    return out
+
+
 def judge(case: Path, r: dict) -> dict:
     """Verdict of one case by the README's rules: {ok, reasons, columns for the table}."""
     truth = json.loads((case / "TRUTH.json").read_text())
@@ -237,6 +277,17 @@ def judge(case: Path, r: dict) -> dict:
                 reasons.append(f"clean wheel {w} got an effect")
             if any(u.get("wheel") == w for u in unexpl):
                 reasons.append(f"clean wheel {w} got unexplained")
+    # the noise floor against the truth's noise, where it is known
+    noise_checked = []
+    if level == "wheel":
+        for w, chans in wheel_truth_noise(case, truth).items():
+            for j in r["noise"][str(w)]["after"]:
+                if j["channel"] in chans:
+                    ratio = j["noise_floor"] / chans[j["channel"]]
+                    noise_checked.append({"wheel": w, "channel": j["channel"], "ratio": ratio})
+                    if abs(ratio - 1.0) > TOL:
+                        reasons.append(f"w{w} {j['channel']} floor {j['noise_floor']:.3g} vs "
+                                       f"noise {chans[j['channel']]:.3g}")
     # error halved for named effects
     if level == "wheel":
         wheels = sorted({te["wheel"] for te in named_truth})
@@ -278,7 +329,8 @@ def judge(case: Path, r: dict) -> dict:
             "unexplained": ", ".join(sorted({(f"w{u['wheel']}:" if u.get("wheel") else "")
                                              + u["evidence"].get("signal", "?")
                                              for u in unexpl})) or "-",
-            "error_before": err_b, "error_after": err_a, "wall_s": r.get("_wall_s")}
+            "error_before": err_b, "error_after": err_a, "wall_s": r.get("_wall_s"),
+            "noise_checked": noise_checked}
 
 
 def score(case: Path) -> dict:
@@ -287,7 +339,7 @@ def score(case: Path) -> dict:
     except Exception as e:          # noqa: BLE001 - a crash is a wrong case, reported as such
         return {"case": case.name, "ok": False, "reasons": [f"crashed: {type(e).__name__}: {e}"],
                 "truth": "?", "found": "?", "unexplained": "?", "error_before": float("nan"),
-                "error_after": float("nan"), "wall_s": None}
+                "error_after": float("nan"), "wall_s": None, "noise_checked": []}
 
 
 def score_all(cases: list[Path], jobs: int = 2) -> list[dict]:

@@ -44,3 +44,76 @@ def test_model_file_fixes_a_convention(tmp_path):
     r = identify(log, model)
     c = r["conventions"]["speed_alignment_periods"]
     assert c["value"] == 1.0 and c["evidence"]["fixed_by_model"] is True
+
+
+def _wheel_map(path, n_wheels, extra=""):
+    wheels = "".join(f"    - {{command: rw{i}_cmd_velocity_rad_s, velocity: rw{i}_velocity_rad_s, "
+                     f"current: rw{i}_current_A}}\n" for i in range(1, n_wheels + 1))
+    path.write_text("columns:\n  time: {column: time_s, unit: s}\n  wheels:\n" + wheels
+                    + "  command: {unit: rad/s}\n" + extra)
+
+
+def _effects(r):
+    return {(e["name"], e["wheel"]): e["parameters"] for e in r["effects"]}
+
+
+def test_a_stated_convention_gives_the_same_effects_and_says_who_stated_it(tmp_path):
+    # a log whose rows hold the measurement a period later, with a Coulomb on wheel 2:
+    # identified with the conventions fitted, fixed by the model file (the reported names),
+    # and fixed by a column map (the short names)
+    log, model, cmap = tmp_path / "log.csv", tmp_path / "model.yaml", tmp_path / "map.yaml"
+    tm.wheel_log(log, "velocity", {2: {"coulomb": 1e-3}}, n_wheels=2, duration_s=120.0, seed=7,
+                 alignment="own_row")
+    tm.wheel_model(model, "velocity")
+    fitted = identify(log, model)
+    model.write_text(model.read_text() + "  conventions: {speed_alignment_periods: 1.0, "
+                     "current_alignment_periods: 1.0, speed_sample: sample}\n")
+    by_model = identify(log, model)
+    tm.wheel_model(model, "velocity")
+    _wheel_map(cmap, 2, "conventions: {alignment_periods: 1, speed: sample, current: sampled}\n")
+    by_map = identify(log, model, columns=cmap)
+    want = _effects(fitted)
+    assert list(want) == [("coulomb_friction", 2)]
+    assert want[("coulomb_friction", 2)]["torque_Nm"] == pytest.approx(1e-3, rel=0.05)
+    for r, who in ((by_model, "the model file"), (by_map, "the columns map")):
+        got = _effects(r)
+        assert list(got) == list(want)
+        assert got[("coulomb_friction", 2)]["torque_Nm"] == pytest.approx(
+            want[("coulomb_friction", 2)]["torque_Nm"], rel=0.05)
+        c = r["conventions"]
+        assert c["speed_alignment_periods"]["value"] == 1.0
+        assert c["current_alignment_periods"]["value"] == 1.0
+        ev = c["speed_alignment_periods"]["evidence"]
+        assert ev["fixed_by"] == who and "not fitted" in ev["note"]
+        assert ev["contradicted_by_data"] is False and r["conventions_contradicted"] == []
+
+
+def test_a_wrong_stated_convention_is_reported_not_silently_accepted(tmp_path):
+    log, model, cmap = tmp_path / "log.csv", tmp_path / "model.yaml", tmp_path / "map.yaml"
+    tm.wheel_log(log, "velocity", {}, n_wheels=2, duration_s=60.0, seed=6, alignment="own_row")
+    tm.wheel_model(model, "velocity")
+    # the rows are a period late; the map says they are not
+    _wheel_map(cmap, 2, "conventions: {alignment_periods: 0}\n")
+    r = identify(log, model, columns=cmap)
+    ev = r["conventions"]["speed_alignment_periods"]["evidence"]
+    assert r["conventions"]["speed_alignment_periods"]["value"] == 0.0     # used as stated ...
+    assert ev["contradicted_by_data"] is True                               # ... and reported
+    assert ev["fitted_value"] == pytest.approx(1.0, abs=0.02)
+    assert ev["objective_gain_if_fitted"] > 1000.0
+    assert "speed_alignment_periods" in r["conventions_contradicted"]
+    assert "the data disagree" in ev["note"]
+
+
+@pytest.mark.parametrize("text,key", [
+    ("conventions: {speed: averaged}\n", "conventions.speed"),
+    ("conventions: {alignment: 1}\n", "conventions.alignment"),
+    ("conventions: {alignment_periods: late}\n", "conventions.alignment_periods"),
+])
+def test_a_stated_convention_is_checked(tmp_path, text, key):
+    from flightsw.configschema import ConfigError
+    from ground.identify.columns import load_column_map
+    cmap = tmp_path / "map.yaml"
+    _wheel_map(cmap, 1, text)
+    with pytest.raises(ConfigError) as e:
+        load_column_map(cmap)
+    assert e.value.key == key

@@ -68,3 +68,17 @@ def foreign_table() -> str | None:
     if not _ROWS:
         return None
     return foreign.table([_ROWS[c] for c in CASES if c in _ROWS])
+
+
+WHEEL_CASES = [c for c in CASES if c[0] == "w" or c in ("b1_wheel_friction", "o5_wheel_ood")]
+
+
+def test_wheel_noise_floor_within_25_percent_of_the_truths_noise(scored):
+    """On every foreign wheel log whose truth gives the noise (TRUTH.json, or a current-mode
+    log's current: foreign.wheel_truth_noise), each wheel's floor is within 25 % of it."""
+    checked = [(c, n) for c in WHEEL_CASES for n in scored[c]["noise_checked"]]
+    # the current-mode logs (w2, w4, w6, b1, o5), four wheels each, are checked at least
+    assert len({c for c, _ in checked}) >= 5 and len(checked) >= 20
+    off = [f"{c} w{n['wheel']} {n['channel']}: floor/noise {n['ratio']:.3f}"
+           for c, n in checked if abs(n["ratio"] - 1.0) > foreign.TOL]
+    assert not off, "; ".join(off)
