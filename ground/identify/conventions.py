@@ -93,7 +93,22 @@ def _vel_objective(pr, X0, dX, ro):
     return _objective(r0 - a * S), a
 
 
+def _memo(pr, key, make):
+    """A scan of ``pr`` on the nominal model, computed once per problem (a refit of the
+    conventions with effects in some wheels' models scans the others again otherwise)."""
+    if _model_of(pr)[0]:
+        return make()
+    cache = pr.__dict__.setdefault("_convention_scans", {})
+    if key not in cache:
+        cache[key] = make()
+    return cache[key]
+
+
 def _scan_wheel(pr):
+    return _memo(pr, ("speed",), lambda: _scan_wheel_now(pr))
+
+
+def _scan_wheel_now(pr):
     """Per wheel: the speed channel's objective for each (offset, period mean?), and a
     function of the offset for the refinement."""
     saved = pr.sim.readout
@@ -271,7 +286,7 @@ def _fit_wheel(problems, fixed: dict | None = None) -> dict:
         return g, total(mean, g)
     L_def = total(False, 0.0)
     kinds = [fixed["speed_sample"] == "period_mean"] if "speed_sample" in fixed else [False, True]
-    cands = sorted((best(m)[1], m, best(m)[0]) for m in kinds)
+    cands = sorted((L, m, g) for m in kinds for g, L in [best(m)])
     L_seen, mean_seen, g_seen = cands[0]
     if "speed_alignment_periods" in fixed:
         g_seen = float(fixed["speed_alignment_periods"])
@@ -316,7 +331,7 @@ def _fit_wheel(problems, fixed: dict | None = None) -> dict:
         return g, ctotal(mean, g)
     lag = 0.0 if used_v else g_seen       # what the effects will carry (if the current shares it)
     ckinds = [fixed["current_sample"] == "period_mean"] if "current_sample" in fixed else [False, True]
-    cc = sorted((cbest(m)[1], m, cbest(m)[0]) for m in ckinds)
+    cc = sorted((L, m, g) for m in ckinds for g, L in [cbest(m)])
     Lc, mean_c, g_c = cc[0]
     # a lag the current shows too is a command-side one (a transport delay: both columns move);
     # a current that sits where a convention can be while the speed lags has a speed-side lag
@@ -349,6 +364,11 @@ def _fit_wheel(problems, fixed: dict | None = None) -> dict:
 
 
 def _scan_current(pr, vel_off_s, vel_mean):
+    return _memo(pr, ("current", float(vel_off_s), bool(vel_mean)),
+                 lambda: _scan_current_now(pr, vel_off_s, vel_mean))
+
+
+def _scan_current_now(pr, vel_off_s, vel_mean):
     """The current channel's objective per (offset in periods, period mean?) at the given speed
     readout (the initial speed fitted on the speed), as a table over ``CUR_GRID`` and a
     function."""
