@@ -61,3 +61,31 @@ def test_basilisk_wheel_through_zero_traced_to_that_wheel(tmp_path):
     assert first["evidence"]["signal"] == "low_speed3" and first["wheel"] == 3
     assert first["evidence"]["fraction_of_structured_part"] > 0.8
     assert r["health_reliable"] is False
+
+
+def _map_with(tmp_path, conventions_yaml):
+    cmap = tmp_path / "map.yaml"
+    cmap.write_text((DATA / "basilisk-map.yaml").read_text() + conventions_yaml)
+    return cmap
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stated,contradicted", [("relative", False), ("inertial", True)])
+def test_a_stated_wheel_speed_is_used_and_checked(tmp_path, stated, contradicted):
+    # Basilisk's Omega is relative to the body: stated so in the column map, the same Coulomb
+    # on every wheel and nothing contradicted; stated inertial (wrong), it is used as stated
+    # and reported as contradicted by the data
+    log = tmp_path / "far.csv"
+    with gzip.open(DATA / "basilisk-far-from-zero.csv.gz", "rb") as src, open(log, "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    cmap = _map_with(tmp_path, f"conventions:\n  wheel_speed: {stated}\n")
+    r = identify(log, DATA / "basilisk-model.yaml", None, columns=cmap)
+    c = r["conventions"]["wheel_speed"]
+    assert c["value"] == stated and c["evidence"]["fixed_by"] == "the columns map"
+    assert c["evidence"]["fitted_value"] == "relative"
+    assert c["evidence"]["contradicted_by_data"] is contradicted
+    assert ("wheel_speed" in r["conventions_contradicted"]) is contradicted
+    if not contradicted:
+        assert [e["name"] for e in r["effects"]] == ["coulomb_friction"] * 4
+        for w, cf in _coulomb(r).items():
+            assert abs(cf - COULOMB_NM) < 1e-3 * COULOMB_NM, (w, cf)
