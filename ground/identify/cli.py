@@ -51,6 +51,10 @@ HOLDOUT_FRACTION = 0.25
 # being taken for one
 ALIGN_MARGIN = 15.0
 DIAGNOSE_SAMPLES = 16000
+# the conventions are refitted with the effects found at most this many times; a read-out
+# that moved by more than this share of a period makes the selection run again
+CONVENTION_REFITS = 2
+CONVENTION_MOVED = 0.05
 # a discovered effect explains its residual when the held-out error after it is within this
 # multiple of the floor
 DISCOVERED_FLOOR_MAX = 1.3
@@ -118,7 +122,10 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
                for w in range(1, log.n_wheels + 1)]
     # the logging conventions first, on the nominal model (an effect a convention explains
     # is not an effect)
-    conv = conventions.fit_wheel(screens, dict(cfg.conventions))
+    fixed, fixed_by = _stated(model, columns, "wheel")
+    conv = conventions.fit_wheel(screens, fixed, fixed_by)
+    sels = [_select_wheel(screen, opts, dt) for screen in screens]
+    conv = _refit_conventions(screens, sels, conv, fixed, fixed_by, opts, dt)
     readout = screens[0].sim.readout
     alignment = conventions.alignment_record(conv, dt)
     effects, plots, tried, unexplained, noise_out = [], [], {}, [], {}
@@ -127,14 +134,7 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     stops = []
     hold = slice(n_fit, None) if n_fit < n else slice(None)
     for w in range(1, log.n_wheels + 1):
-        screen = screens[w - 1]
-        sel = engine.select(screen, **opts)
-        disc = _discovery_candidates(screen, sel, dt)
-        if disc:
-            # an unknown effect whose signature a term can take: offered beside the library
-            # and the selection run again (the library's terms compete with it)
-            screen._cands = list(screen.candidates()) + disc
-            sel = engine.select(screen, **opts)
+        screen, sel = screens[w - 1], sels[w - 1]
         lat = screen._lattice()
         train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat)
         full = WheelProblem(log, w, cfg, list(cfg.effects), lattice=lat)
@@ -215,12 +215,98 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     def overall(d):
         return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in d.items()}
     result = {"level": "wheel", "effects": effects, "unexplained": unexplained,
-              "conventions": conv, "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
+              "conventions": conv, "conventions_contradicted": _contradicted(conv),
+              "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
               "noise": noise_out,
               "error_before": {"overall": overall(before), "per_wheel": before},
               "error_after": {"overall": overall(after), "per_wheel": after},
               "stop_reason": "; ".join(stops), "candidates_last_round": tried}
     return result, plots
+
+
+def _select_wheel(screen, opts, dt):
+    """The selection on one wheel's screening problem, with the discovered terms its residual
+    asks for offered beside the library (and the selection run again: the library's terms
+    compete with them)."""
+    screen._cands = None
+    sel = engine.select(screen, **opts)
+    disc = _discovery_candidates(screen, sel, dt)
+    if disc:
+        screen._cands = list(screen.candidates()) + disc
+        sel = engine.select(screen, **opts)
+    return sel
+
+
+def _same_readout(a, b, period) -> bool:
+    tol = CONVENTION_MOVED * period
+    return (a.vel_mean == b.vel_mean and a.cur_mean == b.cur_mean
+            and abs(a.vel_offset_s - b.vel_offset_s) <= tol
+            and abs(a.cur_offset_s - b.cur_offset_s) <= tol)
+
+
+def _contradicted(conv) -> list[str]:
+    """The stated conventions the data disagree with (their fit is worse by more than the
+    margin): reported, never silently accepted."""
+    return [k for k, v in conv.items() if v["evidence"].get("contradicted_by_data")]
+
+
+def _stated(model, columns, level):
+    """The conventions the model file and the column map state (the map's win where both
+    do): ({name: value}, {name: who stated it})."""
+    fixed = conventions.stated_conventions(dict(model.config.conventions) or None, level,
+                                           model.path, f"{'wheel.' if level == 'wheel' else ''}conventions")
+    by = {k: "the model file" for k in fixed}
+    if columns is not None and columns.conventions:
+        fixed.update(columns.conventions)
+        by.update({k: "the columns map" for k in columns.conventions})
+    return fixed, by
+
+
+def _refit_conventions(screens, sels, conv, fixed, fixed_by, opts, dt):
+    """The conventions again, on the model with the effects each wheel's selection found (a
+    large effect, e.g. a deadband, misleads the scan on the nominal model, and a wrong read-out
+    is then fitted as a delay and a filter). Where the read-out moved, every wheel is selected
+    again at the new one (in place in ``sels``); at most ``CONVENTION_REFITS`` times."""
+    history = []
+    if set(conventions.STATED["wheel"]) <= set(fixed):
+        return conv                   # every convention stated: nothing to refit
+    first = conv
+    for _ in range(CONVENTION_REFITS):
+        if not any(t.effect not in pr.convention_like for pr, s in zip(screens, sels)
+                   for t in s.final.terms):
+            break
+        old = screens[0].sim.readout
+        for pr, s in zip(screens, sels):
+            # (not the effects a read-out convention can mimic: a delay, a filter; fitted at a
+            # wrong read-out they stand in for it, and would hold it there)
+            keep = [i for i, t in enumerate(s.final.terms) if t.effect not in pr.convention_like]
+            pr.convention_model = ([s.final.terms[i] for i in keep], [s.final.values[i] for i in keep])
+        try:
+            new_conv = conventions.fit_wheel(screens, fixed, fixed_by)
+        finally:
+            for pr in screens:
+                pr.convention_model = None
+        labels = [t.label for pr, s in zip(screens, sels) for t in s.final.terms
+                  if t.effect not in pr.convention_like]
+        history.append({"with_effects": labels,
+                        "speed_alignment_periods": new_conv["speed_alignment_periods"]["value"],
+                        "current_alignment_periods": new_conv["current_alignment_periods"]["value"],
+                        "speed_sample": new_conv["speed_sample"]["value"],
+                        "current_sample": new_conv["current_sample"]["value"]})
+        if _same_readout(old, screens[0].sim.readout, dt):
+            for pr in screens:
+                pr.sim.readout = old
+            break
+        conv = new_conv
+        sels[:] = [_select_wheel(screen, opts, dt) for screen in screens]
+    for name in fixed:
+        # (whether the data disagree with a stated convention is judged on the nominal model:
+        # effects fitted at a wrong read-out would stand in for it)
+        if name in conv:
+            conv[name] = first[name]
+    for v in conv.values():
+        v["evidence"]["refits"] = history
+    return conv
 
 
 def _discovery_candidates(screen, sel, dt) -> list:
@@ -272,9 +358,11 @@ def _describe_discovered(rec, cfg, step_term) -> None:
         rec["units"] = {"coefficient_Nm_s2_per_rad2": "N·m·s²/rad²"}
 
 
-def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
+def _sc_alignment(prob, dt, bic_threshold, terms=(), fixed_periods=None, fixed_by=None) -> dict:
     """Signed sub-period shift of the u columns against ω, scanned over ±1 period and refined
-    (golden section); kept only when it lowers the objective by more than the margin."""
+    (golden section); kept only when it lowers the objective by more than the margin.
+    ``fixed_periods``: the shift a model file or column map states (``alignment_periods``):
+    used as it is, the scan only saying whether the data disagree."""
     terms = list(terms)
 
     def L_of(x):
@@ -289,11 +377,21 @@ def _sc_alignment(prob, dt, bic_threshold, terms=()) -> dict:
     if L_best > Ls[j]:
         s_best, L_best = float(grid[j]), float(Ls[j])
     gain = L_of(0.0) - L_best
-    used = gain > ALIGN_MARGIN + bic_threshold + math.log(prob.b.size)
+    margin = ALIGN_MARGIN + bic_threshold + math.log(prob.b.size)
+    used = gain > margin
     shift = s_best if used else 0.0
+    rec = {}
+    if fixed_periods is not None:
+        shift, used = float(fixed_periods) * dt, True
+        worse = L_of(shift) - L_best
+        rec = {"fixed_by": fixed_by or "the model file", "fitted_shift_s": float(s_best),
+               "objective_gain_if_fitted": float(worse), "contradicted_by_data": bool(worse > margin),
+               "note": f"fixed by {fixed_by or 'the model file'}: not fitted"
+                       + (f"; the data disagree: fitted, the objective would be lower by {worse:.4g}"
+                          if worse > margin else "")}
     prob.set_alignment(shift)
     return {"shift_s": float(shift), "shift_periods": float(shift / dt), "best_s": float(s_best),
-            "objective_gain": float(gain), "used": bool(used),
+            "objective_gain": float(gain), "used": bool(used), **rec,
             "meaning": "the u of row k acts over [t_k + shift_s, t_{k+1} + shift_s) (0: from its "
                        "row on; -1 period: the row's state already reflects it)"}
 
@@ -324,15 +422,18 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     cfg = model.config
     log = read_spacecraft_log(log_path, cfg.n_wheels, columns)
     from ground.identify import discovered_spacecraft
+    fixed, fixed_by = _stated(model, columns, "spacecraft")
     prob, conv = conventions.fit_spacecraft(
         lambda ws: discovered_spacecraft.declare(
             SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s, wheel_speed=ws),
             cfg.discovered),
-        _interleaved_split, dict(cfg.conventions))
+        _interleaved_split, fixed, fixed_by)
     nw = prob.T.shape[0]
     train, hold = _interleaved_split(nw)
     dt = float(np.median(np.diff(log.t_s)))
-    alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0))
+    alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0),
+                              fixed_periods=fixed.get("alignment_periods"),
+                              fixed_by=fixed_by.get("alignment_periods"))
     prob.theta_ref = np.array(engine.fit(prob, []).base)    # for the misalignment columns
     below = prob.absorb_unresolved_inertia(opts.get("bic_threshold", 10.0))
     if below is not None:
@@ -342,7 +443,9 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
         # the alignment again, with the chosen effects in the model (an unmodelled effect can
         # pull the first scan); the selection is repeated if it moved
         before_shift = alignment["shift_s"]
-        alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0), sel.final.terms)
+        alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0), sel.final.terms,
+                                  fixed_periods=fixed.get("alignment_periods"),
+                                  fixed_by=fixed_by.get("alignment_periods"))
         if abs(alignment["shift_s"] - before_shift) > 0.05 * dt:
             sel = engine.select(prob, **opts)
     base_fit, final = sel.baseline, sel.final
@@ -420,7 +523,10 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
                               "residual consistent with noise; uncertainty is the 1σ of the fit "
                               "(scaled by the residual's RMS over its floor when above 1)"),
               "health_before": [float(x) for x in base_fit.base],
-              "conventions": conv, "alignment": alignment,
+              "conventions": conv,
+              "conventions_contradicted": _contradicted(conv) + (
+                  ["alignment_periods"] if alignment.get("contradicted_by_data") else []),
+              "alignment": alignment,
               "below_resolution": [below] if below is not None else [],
               "noise": {"before": prob.judge(base_fit), "after": js,
                         "measurement_sigma": {"omega_rad_s": [float(x) for x in prob._sigma_omega],
