@@ -46,6 +46,10 @@ from ground.identify.model import check_wheel_numbers, dump_yaml, load_model, mo
 
 
 HOLDOUT_FRACTION = 0.25
+# a wheel log whose fit part would be longer than this many rows (4.2 h at 20 Hz) is fitted on
+# its first LONG_LOG_FIT_ROWS rows and judged on the third as many after them: the models'
+# memory and the fits' time stay those of a log of that length (docs/guide/identification.md)
+LONG_LOG_FIT_ROWS = 300_000
 # an alignment is a convention of the whole log: its evidence is overwhelming when it is real
 # (an objective gain of 10^3..10^4 on our logs); a margin keeps an unmodelled effect from
 # being taken for one
@@ -62,15 +66,25 @@ def _split(n: int) -> int:
     return n_fit if n_fit >= 10 and n - n_fit >= 5 else n
 
 
-def _held_out(t, n_fit) -> dict:
+def _held_out(t, n_fit, n_log=None) -> dict:
+    """``t``: the times of the rows used (a long log: its first rows, see LONG_LOG_FIT_ROWS);
+    ``n_log``: the log's rows."""
     n = t.size
+    n_log = n if n_log is None else n_log
     if n_fit >= n:
         return {"from_s": None, "to_s": None, "fraction": 0.0,
                 "note": "log too short to hold a part out: errors are on the fitted data"}
-    return {"from_s": float(t[n_fit]), "to_s": float(t[-1]),
-            "fraction": float((n - n_fit) / n),
-            "note": f"error_before / error_after are measured on t >= {float(t[n_fit]):.6g} s, "
-                    "which the alignment fit, the selection and the parameter fit did not see"}
+    out = {"from_s": float(t[n_fit]), "to_s": float(t[-1]),
+           "fraction": float((n - n_fit) / n_log),
+           "note": f"error_before / error_after are measured on t >= {float(t[n_fit]):.6g} s, "
+                   "which the alignment fit, the selection and the parameter fit did not see"}
+    if n < n_log:
+        out["note"] = (f"a long log ({n_log} rows): the parameters are fitted on its first "
+                       f"{n_fit} rows and error_before / error_after measured on the "
+                       f"{n - n_fit} after them ({float(t[n_fit]):.6g} … {float(t[-1]):.6g} s), "
+                       "which the alignment fit, the selection and the parameter fit did not see; "
+                       "the later rows are read and checked, not fitted")
+    return out
 
 
 HOLDOUT_BLOCK_WINDOWS = 50
@@ -111,7 +125,12 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     log = read_wheel_log(log_path, cfg.command_mode, columns)
     check_wheel_numbers(model, log.n_wheels)
     n = log.t_s.size
-    n_fit = _split(n)
+    n_fit, n_use = _split(n), None
+    if n_fit > LONG_LOG_FIT_ROWS:
+        # a long log: the fit part is its first LONG_LOG_FIT_ROWS rows and the held-out part
+        # the third as many after them (a model of the output-error fit holds up to 29
+        # floats a row: on all of a day's log it would hold several times the log)
+        n_fit, n_use = LONG_LOG_FIT_ROWS, LONG_LOG_FIT_ROWS + LONG_LOG_FIT_ROWS // 3
     dt = float(np.median(np.diff(log.t_s)))
     n_screen = min(screen_samples, n_fit)
     screens = [WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_screen)
@@ -136,22 +155,17 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
             screen._cands = list(screen.candidates()) + disc
             sel = engine.select(screen, **opts)
         lat = screen._lattice()
-        train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat)
-        full = WheelProblem(log, w, cfg, list(cfg.effects), lattice=lat)
-        train.sim.readout = full.sim.readout = readout
+        # the rows' own samples (the default readout) need no substep trajectories: the
+        # models of the whole log keep none (5 floats a row instead of 25)
+        keep = not readout.default
+        train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat,
+                             keep_substeps=keep)
+        train.sim.readout = readout
         base_fit = engine.fit(train, [])
         final = engine.fit(train, sel.final.terms, sel.final.values, sel.final.base) \
             if sel.final.terms else base_fit
-        # held-out errors: the whole log simulated with the train-fitted parameters
-        res_b = [r[hold] for r in full.residuals(base_fit.base, [], [])]
-        res_a = [r[hold] for r in full.residuals(final.base, final.terms, final.values)]
-        rms_b = [float(np.sqrt(np.mean(r * r))) for r in res_b]
-        rms_a = [float(np.sqrt(np.mean(r * r))) for r in res_a]
         stops.append(f"wheel {w}: {sel.stop_reason}")
         tried[str(w)] = sel.last_tried
-        for ch, b, a in zip(full.channels, rms_b, rms_a):
-            before[ch].append(b)
-            after[ch].append(a)
         js = train.judge(final)
         noise_out[str(w)] = {"before": train.judge(base_fit), "after": js}
         # what the residual left on the fitted part follows
@@ -169,6 +183,19 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
         for e in ent:
             e["wheel"] = w
         unexplained += ent
+        # held-out errors: the log simulated from its start with the train-fitted parameters
+        # (the model of the fitted part goes first: a long log's two models are not held at once)
+        del train
+        full = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_use, lattice=lat,
+                            keep_substeps=keep)
+        full.sim.readout = readout
+        res_b = [r[hold] for r in full.residuals(base_fit.base, [], [])]
+        res_a = [r[hold] for r in full.residuals(final.base, final.terms, final.values)]
+        rms_b = [float(np.sqrt(np.mean(r * r))) for r in res_b]
+        rms_a = [float(np.sqrt(np.mean(r * r))) for r in res_a]
+        for ch, b, a in zip(full.channels, rms_b, rms_a):
+            before[ch].append(b)
+            after[ch].append(a)
         for step in sel.steps:
             j = final.terms.index(step.term)
             full_step = engine.Step(step.term, final, step.delta_bic, step.z, step.gain)
@@ -203,24 +230,33 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
                                              f"is still {left:.3g}× its floor "
                                              f"(> {DISCOVERED_FLOOR_MAX}): not all of it"}})
             effects.append(rec)
-            ratio = np.array(rms_a) / np.maximum(np.array(rms_b), 1e-300)
-            c = int(np.argmin(ratio))
-            xl, x = full.regressor(step.term, final.base, final.terms, final.values)
-            rb_full = full.residuals(base_fit.base, [], [])[c]
-            ra_full = full.residuals(final.base, final.terms, final.values)[c]
-            plots.append((f"residual_{step.term.effect}_wheel{w}.png",
-                          (f"{step.term.label}: {full.channels[c]} residual", full.t,
-                           rb_full, ra_full, xl, x, full.channels[c])))
+            plots.append(_wheel_plot(full, step.term, base_fit, final, rms_b, rms_a, w))
+        # this wheel's models of the whole log go before the next wheel's are built
+        del full, base_fit, final, res_b, res_a, sel
 
     def overall(d):
         return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in d.items()}
     result = {"level": "wheel", "effects": effects, "unexplained": unexplained,
-              "conventions": conv, "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
+              "conventions": conv, "alignment": alignment,
+              "held_out": _held_out(log.t_s[:n_use], n_fit, n),
               "noise": noise_out,
               "error_before": {"overall": overall(before), "per_wheel": before},
               "error_after": {"overall": overall(after), "per_wheel": after},
               "stop_reason": "; ".join(stops), "candidates_last_round": tried}
     return result, plots
+
+
+def _wheel_plot(full, term, base_fit, final, rms_b, rms_a, w):
+    """The plot job of one found effect: the residual of the channel it improved most,
+    before and after, against time and against its regressor (thinned: report.thinned)."""
+    ratio = np.array(rms_a) / np.maximum(np.array(rms_b), 1e-300)
+    c = int(np.argmin(ratio))
+    xl, x = full.regressor(term, final.base, final.terms, final.values)
+    rb_full = full.residuals(base_fit.base, [], [])[c]
+    ra_full = full.residuals(final.base, final.terms, final.values)[c]
+    return (f"residual_{term.effect}_wheel{w}.png",
+            (f"{term.label}: {full.channels[c]} residual", *report.thinned(full.t, rb_full, ra_full),
+             xl, *report.thinned(x), full.channels[c]))
 
 
 def _discovery_candidates(screen, sel, dt) -> list:

@@ -209,7 +209,8 @@ def fit(problem: Problem, terms: Sequence[Term], start: Sequence[np.ndarray] | N
     for _ in range(max_iter if nfree else 0):
         w = n / np.maximum(rss, 1e-300)
         r, J = _weighted_jacobian(problem, terms, unpack, x, res, w, sc, hi)
-        D = J * sc                          # Jacobian in scaled parameters z = x / sc
+        D = J                               # Jacobian in scaled parameters z = x / sc
+        D *= sc                             # (in place: J is not used again)
         A = _gram(D, D)
         g = _gram(D, r[:, None])[:, 0]
         improved = False

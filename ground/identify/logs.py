@@ -9,6 +9,7 @@ Other columns are ignored (the flight service's wheel log carries more). Every p
 """
 from __future__ import annotations
 
+import io
 import re
 import warnings
 from dataclasses import dataclass
@@ -54,16 +55,18 @@ class SpacecraftLog:
         return self.u_Nm.shape[1]
 
 
-MAX_LOG_BYTES = 512 * 2**20     # a log is read whole (about 3x its size in memory at the peak)
+MAX_LOG_BYTES = 512 * 2**20     # (read a chunk at a time into one float64 array: ~0.6x its size)
 MIN_ROWS = 50                   # fewer rows fit noise: every effect's parameters and a clean BIC
 MAX_ABS_VALUE = 1e15            # no wheel or spacecraft quantity in SI units comes near this
 MAX_GAP_STEPS = 1000.0          # a time step this many times the median one is a gap, not a log
+READ_CHUNK_BYTES = 1 << 22      # text parsed at a time (the reader's memory beside the data)
 
 
-def _decode_check(p: Path) -> None:
+def _decode_check(p: Path) -> int:
     """A file that is not UTF-8 (a spreadsheet's export, a binary file): name the line. Not a
     regular file (/dev/zero), or larger than MAX_LOG_BYTES: refused before it is read. Read in
-    chunks (the memory of one chunk, whatever the file's size)."""
+    chunks (the memory of one chunk, whatever the file's size). Returns the number of line
+    breaks (an upper bound of the rows, for the reader's one allocation)."""
     import codecs
     import stat
     try:
@@ -88,23 +91,84 @@ def _decode_check(p: Path) -> None:
                     break
                 offset += len(chunk)
                 lines += chunk.count(b"\n")
+        return lines - 1
     except FileNotFoundError:
         raise LogError(p, "file not found") from None
     except OSError as e:
         raise LogError(p, f"cannot read: {e.strerror}") from None
 
 
-def _read(path, columns=None) -> tuple[list[str], np.ndarray]:
+def _text_chunks(f, size):
+    """(text, number of its first line's predecessors among the data lines) of whole lines,
+    about ``size`` bytes each, from a binary file positioned after the header."""
+    rest, before = b"", 0
+    while True:
+        block = f.read(size)
+        if not block:
+            if rest:
+                yield rest, before
+            return
+        block = rest + block
+        cut = block.rfind(b"\n") + 1
+        if cut == 0:
+            rest = block
+            continue
+        rest = block[cut:]
+        yield block[:cut], before
+        before += block.count(b"\n", 0, cut)
+
+
+def _field_check(p, chunk: bytes, first_line: int, n_fields: int) -> None:
+    """Rows with the wrong number of fields, named by their own line (1-based, header = 1);
+    whitespace-only lines are not rows. Vectorised over the chunk's bytes (commas per line
+    from a running count at the line breaks)."""
+    b = np.frombuffer(chunk, dtype=np.uint8)
+    ends = np.flatnonzero(b == 10)
+    if ends.size == 0 or ends[-1] != b.size - 1:
+        ends = np.append(ends, b.size)           # the file's last line, without its line break
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    count = np.concatenate([[0], np.cumsum(b == 44, dtype=np.int32)])
+    commas = count[ends] - count[starts]
+    for k in np.flatnonzero(commas + 1 != n_fields):
+        if chunk[starts[k]: ends[k]].strip():
+            raise LogError(p, f"malformed row: {int(commas[k]) + 1} fields, the header has "
+                              f"{n_fields} (a truncated or joined row?)", first_line + int(k))
+
+
+def _parse_error(p, e: ValueError, names, line0: int) -> LogError:
+    """numpy's loadtxt message as a LogError naming the line and column; ``line0``: the
+    file line of the chunk's first line."""
+    msg = str(e)
+    # numpy names the line 1-based within the text it parsed ("... at line N") or the data
+    # row 0-based ("at row N")
+    m2 = re.search(r"line (\d+)", msg)
+    m = re.search(r"at row (\d+)", msg)
+    line = int(m2.group(1)) + line0 - 1 if m2 else (int(m.group(1)) + line0 if m else None)
+    mv = re.search(r"could not convert string '([^']*)'", msg)
+    mc = re.search(r"column (\d+)", msg)
+    col = names[int(mc.group(1)) - 1] if mc and 0 < int(mc.group(1)) <= len(names) else None
+    if mv:
+        return LogError(p, f"malformed row: {mv.group(1)!r} is not a number", line, col)
+    return LogError(p, f"malformed row: {msg.splitlines()[0]}", line)
+
+
+def _read(path, columns=None, order=None) -> tuple[list[str], np.ndarray]:
     """(column names, data) in identify's format; ``columns``: a
-    :class:`ground.identify.columns.ColumnMap` for a log in another tool's convention."""
+    :class:`ground.identify.columns.ColumnMap` for a log in another tool's convention.
+
+    The data is one float64 array of shape (rows, columns) in column-major order (each
+    column contiguous), filled a chunk of text at a time (``READ_CHUNK_BYTES``, parsed by
+    numpy's loadtxt as a whole file was before): the reader holds the array and one chunk,
+    never the text or a second copy. ``order(names)``: the file's column indices in the order
+    to store them (every column once); the names come back in that order."""
     p = Path(path)
-    _decode_check(p)
+    n_breaks = _decode_check(p)
     if columns is not None:
         from ground.identify.columns import read_mapped
         names, data, lines = read_mapped(p, columns, LogError)
         return names, _check_rows(p, names, data, lines)
-    with p.open(encoding="utf-8-sig") as f:         # (a spreadsheet's BOM)
-        header = f.readline()
+    with p.open("rb") as f:
+        header = f.readline().decode("utf-8-sig")          # (a spreadsheet's BOM)
         names = [h.strip() for h in header.strip().split(",")]
         if not header.strip() or not names or names[0] != "time_s":
             raise LogError(p, "the first line must be a CSV header starting with time_s (a log in "
@@ -112,53 +176,78 @@ def _read(path, columns=None) -> tuple[list[str], np.ndarray]:
         if len(set(names)) != len(names):
             dup = next(n for n in names if names.count(n) > 1)
             raise LogError(p, f"duplicate column {dup!r} in the header", 1)
-        # rows with the wrong number of fields, named by their own line (1-based, header = 1),
-        # one line at a time (the file is not held as text)
-        any_row = False
-        for k, row in enumerate(f):
-            if row.strip():
-                any_row = True
-                if row.count(",") + 1 != len(names):
-                    raise LogError(p, f"malformed row: {row.count(',') + 1} fields, the header has "
-                                      f"{len(names)} (a truncated or joined row?)", k + 2)
-    if not any_row:
+        perm = list(order(names)) if order is not None else list(range(len(names)))
+        k = len(names)
+        # rows the array can take: a line per line break after the header's, and one more
+        # if the last line has none
+        pos = f.tell()
+        f.seek(-1, 2)
+        cap = max(n_breaks - 1 + (f.read(1) != b"\n"), 1)
+        f.seek(pos)
+        X = np.empty((k, cap))                    # column-major storage: X[j] is column perm[j]
+        rows = 0
+        for text, before in _text_chunks(f, READ_CHUNK_BYTES):
+            line0 = before + 2                    # the chunk's first line in the file
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")          # (a chunk of blank lines)
+                    a = np.loadtxt(io.StringIO(text.decode("utf-8")), delimiter=",", ndmin=2,
+                                   dtype=float)
+            except ValueError as e:
+                # a row with the wrong number of fields is named as such, by its own line
+                # (numpy would name the row where the count changed), else numpy's reason
+                _field_check(p, text, line0, k)
+                raise _parse_error(p, e, names, line0) from None
+            if a.size == 0:
+                continue
+            if a.shape[1] != k:
+                _field_check(p, text, line0, k)
+                raise LogError(p, f"rows have {a.shape[1]} fields, the header {k}", line0)
+            if rows + a.shape[0] > X.shape[1]:          # (lines the count did not see: a lone CR)
+                X = np.concatenate([X[:, :rows], np.empty((k, rows + 2 * a.shape[0]))], axis=1)
+            X[:, rows: rows + a.shape[0]] = a[:, perm].T
+            rows += a.shape[0]
+    if rows == 0:
         raise LogError(p, "no data rows (the file has only a header)", 2)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            data = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2, dtype=float,
-                              encoding="utf-8-sig")
-    except ValueError as e:
-        msg = str(e)
-        # numpy names the line 1-based counting the header ("... at line N") or the data row
-        # 0-based ("at row N")
-        m2 = re.search(r"line (\d+)", msg)
-        m = re.search(r"at row (\d+)", msg)
-        line = int(m2.group(1)) if m2 else (int(m.group(1)) + 2 if m else None)
-        mv = re.search(r"could not convert string '([^']*)'", msg)
-        mc = re.search(r"column (\d+)", msg)
-        col = names[int(mc.group(1)) - 1] if mc and 0 < int(mc.group(1)) <= len(names) else None
-        if mv:
-            raise LogError(p, f"malformed row: {mv.group(1)!r} is not a number", line, col) from None
-        raise LogError(p, f"malformed row: {msg.splitlines()[0]}", line) from None
-    if data.size == 0:
-        raise LogError(p, "no data rows (the file has only a header)", 2)
-    if data.shape[1] != len(names):
-        raise LogError(p, f"rows have {data.shape[1]} fields, the header {len(names)}", 2)
-    return names, _check_rows(p, names, data, np.arange(data.shape[0]) + 2)
+    if rows < X.shape[1]:
+        # fewer rows than line breaks (blank lines, no header newline): the columns moved
+        # down to be contiguous again, in place (each column's new place starts at or
+        # before its old one)
+        flat = X.reshape(-1)
+        for j in range(1, k):
+            flat[j * rows: (j + 1) * rows] = X[j, :rows]
+        X = flat[: k * rows].reshape(k, rows)
+    names = [names[i] for i in perm]
+    data = X.T
+    return names, _check_rows(p, names, data, None)
+
+
+def _first_bad(data, test):
+    """(row, column) of the first cell (row-major order) where ``test(column)`` is true, or
+    None: a column at a time (no temporary of the data's size)."""
+    hit = None
+    for c in range(data.shape[1]):
+        m = test(data[:, c])
+        if m.any():
+            r = int(np.argmax(m))
+            if hit is None or r < hit[0]:
+                hit = (r, c)
+    return hit
 
 
 def _check_rows(p, names, data, lines) -> np.ndarray:
     """Finite, plausible numbers, time increasing without gaps, enough rows; ``lines``: each
-    row's line in the file (1-based)."""
-    bad = ~np.isfinite(data)
-    if bad.any():
-        r, c = np.argwhere(bad)[0]
-        raise LogError(p, f"value is {data[r, c]} (not a finite number)", int(lines[r]), names[c])
-    big = np.abs(data) > MAX_ABS_VALUE
-    if big.any():
-        r, c = np.argwhere(big)[0]
-        raise LogError(p, f"value {data[r, c]:g} is beyond {MAX_ABS_VALUE:g} (a corrupt cell?)", int(lines[r]), names[c])
+    row's line in the file (1-based), None: row k on line k + 2 (a header, no blank lines)."""
+    def line(r):
+        return int(lines[r]) if lines is not None else r + 2
+    bad = _first_bad(data, lambda x: ~np.isfinite(x))
+    if bad is not None:
+        r, c = bad
+        raise LogError(p, f"value is {data[r, c]} (not a finite number)", line(r), names[c])
+    big = _first_bad(data, lambda x: np.abs(x) > MAX_ABS_VALUE)
+    if big is not None:
+        r, c = big
+        raise LogError(p, f"value {data[r, c]:g} is beyond {MAX_ABS_VALUE:g} (a corrupt cell?)", line(r), names[c])
     if data.shape[1] > 1 and bool(np.all(np.ptp(data[:, 1:], axis=0) == 0)):
         raise LogError(p, "every signal column is constant (all "
                           f"{data[0, 1]:g}): nothing to identify from")
@@ -168,12 +257,12 @@ def _check_rows(p, names, data, lines) -> np.ndarray:
     dt = np.diff(t)
     if (dt <= 0).any():
         r = int(np.argmax(dt <= 0))
-        raise LogError(p, f"time_s is not increasing ({t[r + 1]!r} after {t[r]!r})", int(lines[r + 1]), "time_s")
+        raise LogError(p, f"time_s is not increasing ({t[r + 1]!r} after {t[r]!r})", line(r + 1), "time_s")
     step = float(np.median(dt))
     if (dt > MAX_GAP_STEPS * step).any():
         r = int(np.argmax(dt > MAX_GAP_STEPS * step))
         raise LogError(p, f"a gap of {dt[r]:g} s in time_s after {t[r]!r} (the median step is {step:g} s): "
-                          "identify each part on its own", int(lines[r + 1]), "time_s")
+                          "identify each part on its own", line(r + 1), "time_s")
     return data
 
 
@@ -200,12 +289,20 @@ def read_wheel_log(path, mode: str, columns=None) -> WheelLog:
             raise LogError(path, f"the column map {columns.source} gives the command in a unit of "
                                  f"{'angular rate (velocity mode)' if dim == 'rate' else 'current (current mode)'}, "
                                  f"the model's command_mode is {mode!r}")
-    names, data = _read(path, columns)
+    want = "cmd_velocity_rad_s" if mode == "velocity" else "cmd_current_A"
+    other = "cmd_current_A" if mode == "velocity" else "cmd_velocity_rad_s"
+
+    def wheel_order(names):
+        # time, every wheel's command, speed, current (each kind in wheel order), the rest:
+        # then each kind is one contiguous block of the column-major data (no copy)
+        m = _count_wheels(names, r"rw(\d+)_velocity_rad_s")
+        first = [0] + [names.index(c) for q in (want, "velocity_rad_s", "current_A")
+                       for c in (f"rw{i}_{q}" for i in range(1, m + 1)) if c in names]
+        return first + [j for j in range(len(names)) if j not in set(first)]
+    names, data = _read(path, columns, order=wheel_order if columns is None else None)
     n = _count_wheels(names, r"rw(\d+)_velocity_rad_s")
     if n == 0:
         raise LogError(path, "missing column 'rw1_velocity_rad_s' (no wheel columns found)", 1)
-    want = "cmd_velocity_rad_s" if mode == "velocity" else "cmd_current_A"
-    other = "cmd_current_A" if mode == "velocity" else "cmd_velocity_rad_s"
     cmd, vel, cur = [], [], []
     for i in range(1, n + 1):
         if f"rw{i}_{want}" not in names and f"rw{i}_{other}" in names:
@@ -220,8 +317,18 @@ def read_wheel_log(path, mode: str, columns=None) -> WheelLog:
                                  f"({vel[-1][0]:g}, {cur[-1][0]:g}) in every row: nothing to identify "
                                  "(a wheel that was off: leave its columns out)", None, f"rw{i}_velocity_rad_s")
     return WheelLog(str(path), mode, np.ascontiguousarray(data[:, 0]),
-                    np.ascontiguousarray(np.array(cmd)), np.ascontiguousarray(np.array(vel)),
-                    np.ascontiguousarray(np.array(cur)))
+                    _rows_of(data, names, [f"rw{i}_{want}" for i in range(1, n + 1)]),
+                    _rows_of(data, names, [f"rw{i}_velocity_rad_s" for i in range(1, n + 1)]),
+                    _rows_of(data, names, [f"rw{i}_current_A" for i in range(1, n + 1)]))
+
+
+def _rows_of(data, names, cols) -> np.ndarray:
+    """The columns ``cols`` of ``data`` as a C-contiguous (len(cols), rows) array: a view when
+    they are adjacent in column-major data (what the wheel reader stores), else a copy."""
+    j = [names.index(c) for c in cols]
+    if data.flags.f_contiguous and j == list(range(j[0], j[0] + len(j))):
+        return data.T[j[0]: j[0] + len(j)]
+    return np.ascontiguousarray(np.array([data[:, i] for i in j]))
 
 
 # a `groundsim run` time series (ground/timeseries.py) read as a spacecraft log

@@ -82,6 +82,16 @@ def effect_record(step, problem) -> dict:
                          if not t.smooth else ""}}
 
 
+PLOT_POINTS = 50_000      # points of a residual plot (a pixel scatter): a longer series is thinned
+
+
+def thinned(*series):
+    """Every k-th row of each series, k the smallest that leaves at most PLOT_POINTS (a pixel
+    scatter of a day's log looks the same; drawing and holding 1.7e6 points did not)."""
+    k = max(1, -(-len(series[0]) // PLOT_POINTS))
+    return tuple(np.ascontiguousarray(np.asarray(s)[::k]) for s in series)   # (a copy when k > 1)
+
+
 def plot_effect(path: Path, title: str, t, before, after, xlabel, x, ylabel) -> None:
     from ground.report import plotting as gp
     plt = gp.pyplot()

@@ -114,6 +114,9 @@ def _current_mode_step(om, T, tau_c, b, J, h):
 def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, vel_out, cur_out,
                     vel_sub, cur_sub, cur_start):
     n = t.size
+    # the substep trajectories are written only when the caller keeps them (a readout that
+    # is not the rows' own samples reads them; size-1 arrays: not kept, see WheelModelSim)
+    keep = vel_sub.size > 1
     tau_c = p[0]
     b = p[1]
     w = p[2]
@@ -149,7 +152,8 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
             if current_mode == 0:
                 # P velocity loop: i = J (c − ω_h) / (K_t τ_v), J Ω̇ = scale K_t i − τ_f
                 wh0 = om if q <= 0.0 else q * math.floor(om / q + 0.5)
-                cur_start[k * substeps + j] = J * (cbar - wh0) / (Kt * tau_v) + ioff
+                if keep:
+                    cur_start[k * substeps + j] = J * (cbar - wh0) / (Kt * tau_v) + ioff
                 s = 1.0 if om > 0.0 else (-1.0 if om < 0.0 else 0.0)
                 if li > 0.0:
                     # integral action: the nominal first-order speed response; the loop
@@ -158,8 +162,9 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                     wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
                     s1 = 1.0 if om_new > 0.0 else (-1.0 if om_new < 0.0 else 0.0)
                     cur = (J * (cbar - wh) / tau_v + tau_c * s1 + b * om_new) / (sc * Kt)
-                    cur_start[k * substeps + j] = (J * (cbar - wh0) / tau_v + tau_c * s
-                                                   + b * om) / (sc * Kt) + ioff
+                    if keep:
+                        cur_start[k * substeps + j] = (J * (cbar - wh0) / tau_v + tau_c * s
+                                                       + b * om) / (sc * Kt) + ioff
                 else:
                     A = sc * cbar / tau_v - (tau_c * s + kd2 * om * abs(om)) / J
                     om_new = A / B + (om - A / B) * eB
@@ -172,7 +177,8 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                     cur = cbar + w
                 else:
                     cur = 0.0
-                cur_start[k * substeps + j] = cur + ioff
+                if keep:
+                    cur_start[k * substeps + j] = cur + ioff
                 # discovered torque terms: a torque ∝ I·|Ω| (a droop or rise of the torque
                 # constant with speed) and a quadratic drag, held over the substep
                 T = sc * Kt * cur + kiw * cur * abs(om) - kd2 * om * abs(om)
@@ -186,8 +192,9 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                 y = hn
             hprev = hn
             om = om_new
-            vel_sub[k * substeps + j + 1] = y
-            cur_sub[k * substeps + j] = cur + ioff
+            if keep:
+                vel_sub[k * substeps + j + 1] = y
+                cur_sub[k * substeps + j] = cur + ioff
             if k == 0 and j == 0:
                 cur_out[0] = cur + ioff
         vel_out[k + 1] = y
@@ -229,7 +236,9 @@ def _ext(x, tf, f, slope0=0.0, slope1=0.0):
 class WheelModelSim:
     """The identification's wheel model for one wheel of a log."""
 
-    def __init__(self, t_s, cmd, mode, J, Kt, tau_v, substeps=SUBSTEPS):
+    def __init__(self, t_s, cmd, mode, J, Kt, tau_v, substeps=SUBSTEPS, keep_substeps=True):
+        # keep_substeps=False: the substep trajectories (and their times) are not kept, 25 → 5
+        # floats a row; only the default readout (the rows' own samples) can then be read
         t_s = np.asarray(t_s, dtype=float)
         cmd = np.asarray(cmd, dtype=float)
         self.n = t_s.size
@@ -248,16 +257,17 @@ class WheelModelSim:
         self.J, self.Kt, self.tau_v, self.substeps = float(J), float(Kt), float(tau_v), substeps
         self.vel = np.empty_like(self.t)
         self.cur = np.empty_like(self.t)
-        n_sub = max(self.t.size - 1, 0) * substeps
+        self.keep_substeps = bool(keep_substeps)
+        n_sub = max(self.t.size - 1, 0) * substeps if keep_substeps else 0
         self.vel_sub = np.empty(n_sub + 1)
         self.cur_sub = np.empty(max(n_sub, 1))       # the current at each substep's end
         self.cur_start = np.empty(max(n_sub, 1))     # ... and just after its start
         # substep times, their midpoints and lengths (the trajectory the readout samples)
-        h = np.diff(self.t) / substeps
-        self.t_sub = np.concatenate([(self.t[:-1, None] + h[:, None] * np.arange(substeps)).ravel(),
-                                     self.t[-1:]]) if self.t.size > 1 else self.t.copy()
-        self.h_sub = np.repeat(h, substeps)
-        self.t_mid = self.t_sub[:-1] + 0.5 * self.h_sub
+        if keep_substeps:
+            h = np.diff(self.t) / substeps
+            self.t_sub = np.concatenate([(self.t[:-1, None] + h[:, None] * np.arange(substeps)).ravel(),
+                                         self.t[-1:]]) if self.t.size > 1 else self.t.copy()
+            self.h_sub = np.repeat(h, substeps)
         self.period = float(np.median(np.diff(self.t))) if self.t.size > 1 else 1.0
         self.readout = Readout()
 
@@ -268,6 +278,9 @@ class WheelModelSim:
         ro = self.readout
         if ro.default:
             return self.vel[: self.n], self.cur[: self.n]
+        if not self.keep_substeps:
+            raise RuntimeError("this model keeps no substep trajectories: only the default "
+                               "readout can be read")
         return self.read(self.vel_sub, self.cur_sub, ro, self.cur_start)
 
     def read(self, vel_sub, cur_sub, ro, cur_start, rows=None, need=(True, True)):
@@ -382,7 +395,7 @@ class WheelProblem:
     linear = False
 
     def __init__(self, log, wheel: int, model, declared: list, n_max: int | None = None,
-                 lattice: tuple[float, float] | None = None):
+                 lattice: tuple[float, float] | None = None, keep_substeps: bool = True):
         i = wheel - 1
         sl = slice(0, n_max)
         self.wheel = wheel
@@ -393,7 +406,8 @@ class WheelProblem:
         self.y_cur = np.ascontiguousarray(log.current_A[i, sl])
         self.sim = WheelModelSim(self.t, self.cmd, log.mode, model.inertia_kg_m2,
                                  model.torque_constant_Nm_per_A,
-                                 model.velocity_loop_time_constant_s)
+                                 model.velocity_loop_time_constant_s,
+                                 keep_substeps=keep_substeps)
         self.declared = [e for e in declared if e.wheel in (None, wheel)]
         self.p0 = params_from_effects(self.declared)
         self.base_init = np.array([float(self.y_vel[:3].mean())])
