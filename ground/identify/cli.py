@@ -18,7 +18,9 @@ Honest before/after: the fit and the selection use only part of the log; ``error
 quarter of the log is held out (the model is simulated from the start through it); the
 selection runs on the first ``--screen-samples`` samples of each wheel (default 8000, 400 s at
 20 Hz: plenty for the BIC decisions and far cheaper, since every candidate is a full
-output-error simulation) and the chosen effects are refitted on the first three quarters.
+output-error simulation) and the chosen effects are refitted on the first three quarters. A
+log whose first three quarters exceed ``LONG_LOG_FIT_ROWS`` rows is refitted on its first
+``LONG_LOG_FIT_ROWS`` rows and judged on the third as many after them (``held_out`` says so).
 Spacecraft level: every fourth block of 50 windows is held out.
 
 Also in identification.json: ``noise`` (per channel: RMS, noise floor, RMS over floor,
@@ -128,7 +130,7 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     n_fit, n_use = _split(n), None
     if n_fit > LONG_LOG_FIT_ROWS:
         # a long log: the fit part is its first LONG_LOG_FIT_ROWS rows and the held-out part
-        # the third as many after them (a model of the output-error fit holds up to 29
+        # the third as many after them (a model of the output-error fit holds up to 25
         # floats a row: on all of a day's log it would hold several times the log)
         n_fit, n_use = LONG_LOG_FIT_ROWS, LONG_LOG_FIT_ROWS + LONG_LOG_FIT_ROWS // 3
     dt = float(np.median(np.diff(log.t_s)))

@@ -55,7 +55,7 @@ class SpacecraftLog:
         return self.u_Nm.shape[1]
 
 
-MAX_LOG_BYTES = 512 * 2**20     # (read a chunk at a time into one float64 array: ~0.6x its size)
+MAX_LOG_BYTES = 512 * 2**20     # (read a chunk at a time into one float64 array, ~0.6x the file)
 MIN_ROWS = 50                   # fewer rows fit noise: every effect's parameters and a clean BIC
 MAX_ABS_VALUE = 1e15            # no wheel or spacecraft quantity in SI units comes near this
 MAX_GAP_STEPS = 1000.0          # a time step this many times the median one is a gap, not a log
@@ -219,32 +219,34 @@ def _read(path, columns=None, order=None) -> tuple[list[str], np.ndarray]:
         X = flat[: k * rows].reshape(k, rows)
     names = [names[i] for i in perm]
     data = X.T
-    return names, _check_rows(p, names, data, None)
+    return names, _check_rows(p, names, data, None, perm)
 
 
-def _first_bad(data, test):
-    """(row, column) of the first cell (row-major order) where ``test(column)`` is true, or
-    None: a column at a time (no temporary of the data's size)."""
-    hit = None
+def _first_bad(data, test, file_column=None):
+    """(row, column) of the first cell in the file (row-major order) where ``test(column)``
+    is true, or None: a column at a time (no temporary of the data's size).
+    ``file_column[c]``: the file's index of stored column c (the reader may arrange them)."""
+    hit, rank = None, None
     for c in range(data.shape[1]):
         m = test(data[:, c])
         if m.any():
-            r = int(np.argmax(m))
-            if hit is None or r < hit[0]:
-                hit = (r, c)
+            key = (int(np.argmax(m)), c if file_column is None else file_column[c])
+            if hit is None or key < rank:
+                hit, rank = (key[0], c), key
     return hit
 
 
-def _check_rows(p, names, data, lines) -> np.ndarray:
+def _check_rows(p, names, data, lines, file_column=None) -> np.ndarray:
     """Finite, plausible numbers, time increasing without gaps, enough rows; ``lines``: each
-    row's line in the file (1-based), None: row k on line k + 2 (a header, no blank lines)."""
+    row's line in the file (1-based), None: row k on line k + 2 (a header, no blank lines);
+    ``file_column``: each stored column's index in the file."""
     def line(r):
         return int(lines[r]) if lines is not None else r + 2
-    bad = _first_bad(data, lambda x: ~np.isfinite(x))
+    bad = _first_bad(data, lambda x: ~np.isfinite(x), file_column)
     if bad is not None:
         r, c = bad
         raise LogError(p, f"value is {data[r, c]} (not a finite number)", line(r), names[c])
-    big = _first_bad(data, lambda x: np.abs(x) > MAX_ABS_VALUE)
+    big = _first_bad(data, lambda x: np.abs(x) > MAX_ABS_VALUE, file_column)
     if big is not None:
         r, c = big
         raise LogError(p, f"value {data[r, c]:g} is beyond {MAX_ABS_VALUE:g} (a corrupt cell?)", line(r), names[c])

@@ -262,7 +262,7 @@ class WheelModelSim:
         self.vel_sub = np.empty(n_sub + 1)
         self.cur_sub = np.empty(max(n_sub, 1))       # the current at each substep's end
         self.cur_start = np.empty(max(n_sub, 1))     # ... and just after its start
-        # substep times, their midpoints and lengths (the trajectory the readout samples)
+        # substep times and lengths (the trajectory the readout samples)
         if keep_substeps:
             h = np.diff(self.t) / substeps
             self.t_sub = np.concatenate([(self.t[:-1, None] + h[:, None] * np.arange(substeps)).ravel(),
