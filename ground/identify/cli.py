@@ -48,10 +48,10 @@ from ground.identify.model import check_wheel_numbers, dump_yaml, load_model, mo
 
 
 HOLDOUT_FRACTION = 0.25
-# a wheel log whose fit part would be longer than this many rows (4.2 h at 20 Hz) is fitted on
+# a wheel log whose fit part would be longer than this many rows (2.8 h at 20 Hz) is fitted on
 # its first LONG_LOG_FIT_ROWS rows and judged on the third as many after them: the models'
 # memory and the fits' time stay those of a log of that length (docs/guide/identification.md)
-LONG_LOG_FIT_ROWS = 300_000
+LONG_LOG_FIT_ROWS = 200_000
 # an alignment is a convention of the whole log: its evidence is overwhelming when it is real
 # (an objective gain of 10^3..10^4 on our logs); a margin keeps an unmodelled effect from
 # being taken for one
