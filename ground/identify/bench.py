@@ -45,21 +45,29 @@ import yaml
 J_RW, K_T, TAU_V = 8.1e-5, 0.0525, 0.05
 
 
+# the bench's wheel logs: undeclared effects per wheel
+WHEEL_EFFECTS = {2: [{"name": "coulomb_friction", "parameters": {"torque_Nm": 1e-3}}],
+                 3: [{"name": "speed_filter", "parameters": {"time_constant_s": 0.03}}]}
+
+
+def _command(t: np.ndarray, i: int) -> np.ndarray:
+    """Wheel i's velocity command (rad/s) at the times t: a bias and slow manoeuvres."""
+    ph = 0.7 * i
+    bias = 100.0 if i in (1, 4) else -100.0
+    return (bias + 60 * np.sin(2 * np.pi * t / 150 + ph) + 15 * np.sin(2 * np.pi * t / 17 + ph)
+            + 4 * np.sign(np.sin(2 * np.pi * t / 6.1 + ph)))
+
+
 def _wheel_log(path: Path) -> None:
     from ground.drives.epos4.physics import WheelTruth, simulate_log
     rng = np.random.default_rng(0)
     t = np.arange(0.0, 4000.0, 0.05)
     base = WheelTruth(inertia_kg_m2=J_RW, torque_constant_Nm_per_A=K_T,
                       velocity_loop_time_constant_s=TAU_V)
-    effects = {2: [{"name": "coulomb_friction", "parameters": {"torque_Nm": 1e-3}}],
-               3: [{"name": "speed_filter", "parameters": {"time_constant_s": 0.03}}]}
     cols = {"time_s": t}
     for i in range(1, 5):
-        ph = 0.7 * i
-        bias = 100.0 if i in (1, 4) else -100.0
-        c = (bias + 60 * np.sin(2 * np.pi * t / 150 + ph) + 15 * np.sin(2 * np.pi * t / 17 + ph)
-             + 4 * np.sign(np.sin(2 * np.pi * t / 6.1 + ph)))
-        truth = WheelTruth.from_effects(base, effects.get(i, []))
+        c = _command(t, i)
+        truth = WheelTruth.from_effects(base, WHEEL_EFFECTS.get(i, []))
         v, cur = simulate_log(truth, "velocity", t, c, dt_s=1e-3, seed=i, initial_speed_rad_s=c[0])
         cols[f"rw{i}_cmd_velocity_rad_s"] = c
         cols[f"rw{i}_velocity_rad_s"] = v + rng.normal(0, 0.01, t.size)
@@ -81,9 +89,7 @@ def _long_wheel_log(path: Path, duration_s: float, seed: int = 0) -> None:
     from ground.drives.epos4.physics import WheelTruth, simulate_log
     base = WheelTruth(inertia_kg_m2=J_RW, torque_constant_Nm_per_A=K_T,
                       velocity_loop_time_constant_s=TAU_V)
-    effects = {2: [{"name": "coulomb_friction", "parameters": {"torque_Nm": 1e-3}}],
-               3: [{"name": "speed_filter", "parameters": {"time_constant_s": 0.03}}]}
-    truths = {i: WheelTruth.from_effects(base, effects.get(i, [])) for i in range(1, 5)}
+    truths = {i: WheelTruth.from_effects(base, WHEEL_EFFECTS.get(i, [])) for i in range(1, 5)}
     n_rows = int(round(duration_s * LONG_RATE_HZ))
     n_block, n_warm = int(round(LONG_BLOCK_S * LONG_RATE_HZ)), int(round(LONG_WARMUP_S * LONG_RATE_HZ))
     names = ["time_s"] + [f"rw{i}_{q}" for i in range(1, 5)
@@ -99,10 +105,7 @@ def _long_wheel_log(path: Path, duration_s: float, seed: int = 0) -> None:
             out = np.empty((k1 - k0, len(names)))
             out[:, 0] = t[n_warm:]
             for i in range(1, 5):
-                ph = 0.7 * i
-                bias = 100.0 if i in (1, 4) else -100.0
-                c = (bias + 60 * np.sin(2 * np.pi * t / 150 + ph) + 15 * np.sin(2 * np.pi * t / 17 + ph)
-                     + 4 * np.sign(np.sin(2 * np.pi * t / 6.1 + ph)))
+                c = _command(t, i)
                 v, cur = simulate_log(truths[i], "velocity", t_block, c, dt_s=1e-3,
                                       seed=int(rng.integers(2**31)), initial_speed_rad_s=c[0])
                 out[:, 3 * i - 2] = c[n_warm:]
