@@ -191,7 +191,8 @@ def _time(log, model, repeats):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="groundsim bench identify", description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print only the JSON object")
-    ap.add_argument("--repeats", type=int, default=3, help="runs per figure (the median is reported)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="runs per figure, the median reported (default: %(default)s)")
     a = ap.parse_args(argv)
     if a.repeats < 1:
         ap.error("--repeats: at least 1")
