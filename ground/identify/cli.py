@@ -318,6 +318,28 @@ def _group_records(step, prob, z_min) -> list[dict]:
     return out
 
 
+def _rotor_line_entries(prob) -> list[dict]:
+    """`unexplained` entries for the wheels whose spin line stands out in the logged rates."""
+    out = []
+    for ln in prob.aliased_rotor_lines():
+        k = ln["wheel"]
+        ratio = max(x for x in ln["line_power_over_floor"] if x is not None)
+        out.append({"signature": f"a torque turning with wheel {k}'s rotor: its spin line "
+                                 f"(|Ω_{k}|/2π, folded into the log's band) stands "
+                                 f"{ratio:.3g}× above the rate noise (an imbalance or another "
+                                 "rotor-synchronous torque"
+                                 + (")" if ln["coherent"] else
+                                    ", faster than the log follows: its phase is not resolved)"),
+                    "wheel": k, "channel": "omega_rad_s",
+                    "rms": None,
+                    "evidence": {"signal": f"rotor_line{k}",
+                                 "line_power_over_floor": ln["line_power_over_floor"],
+                                 "meaning": "mean periodogram power of Δ³ω in the bins of this "
+                                            "wheel's spin line (and no other's), over the white "
+                                            "floor of the other bins (1 for noise)"}})
+    return out
+
+
 def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     from ground.identify import diagnose
     from ground.identify.spacecraft import SpacecraftProblem
@@ -358,6 +380,10 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     fl = max(j["noise_floor"] for j in js)
     ent = diagnose.diagnose("torque_residual_Nm", final.residuals[0], fl, groups, structured,
                             float(np.median(prob.T)), series=3)
+    if structured:
+        # a wheel whose aliased spin line stands out in the rates: what the residual follows,
+        # said first (the window-level groups then fit parts of an aliased torque)
+        ent = _rotor_line_entries(prob) + ent
     for step in sel.steps:
         j = final.terms.index(step.term)
         st = engine.Step(step.term, engine.Fit(final.terms[: j + 1], final.base,
@@ -408,8 +434,11 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
               "below_resolution": [below] if below is not None else [],
               "noise": {"before": prob.judge(base_fit), "after": js,
                         "measurement_sigma": {"omega_rad_s": [float(x) for x in prob._sigma_omega],
-                                              "note": "white rate noise of the logged ω (Δ³ of "
-                                                      "the raw samples, robust)"}},
+                                              "method": prob._sigma_method,
+                                              "note": "white rate noise of the logged ω, from "
+                                                      "what no model of the log predicts: the "
+                                                      "high band of the raw samples' spectrum "
+                                                      "with every rotor's line left out"}},
               "held_out": _held_out_blocks(prob.t_mid, prob.T[:, 0], hold),
               "error_before": errs(base_fit), "error_after": errs(final),
               "stop_reason": sel.stop_reason, "window_s": window_s,

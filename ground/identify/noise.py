@@ -158,3 +158,117 @@ def judge(name: str, r: np.ndarray, floor: float, differenced: bool,
     if extra_structure:
         out["structure_note"] = extra_structure
     return out
+
+
+# white_sigma_without_lines: segments of the raw samples (Hann window), the high band of the
+# spectrum of Δ³x (f ≥ fs/6: the motion a model predicts lies far below), and the bins within
+# LINE_MARGIN_BINS of a known periodic source's line (and harmonics) left out
+LINE_SEGMENT = 256
+LINE_BAND_LOW = 1.0 / 6.0            # cycles per sample
+LINE_MARGIN_BINS = 6
+LINE_HARMONICS = 2
+LINE_MIN_BINS = 400                  # fewer bins left: the time-domain Δ³ estimate instead
+
+
+def folded_line_mask(f_lo: np.ndarray, f_hi: np.ndarray, seg: int,
+                     margin_bins: int = LINE_MARGIN_BINS) -> np.ndarray:
+    """(nseg, seg//2 + 1) mask of the rfft bins a source covers when its frequency (in
+    cycles per sample) runs over [f_lo, f_hi] in a segment (f_lo, f_hi: (nseg, m) for m sources),
+    folded into [0, ½] (a line above the Nyquist frequency shows at its alias), widened by
+    ``margin_bins`` on each side. A source that sweeps a whole cycle per sample covers every bin."""
+    g = np.arange(seg // 2 + 1) / seg                          # bin centres, cycles/sample
+    w = margin_bins / seg
+    a = (f_lo - w)[:, :, None]
+    b = (f_hi + w)[:, :, None]
+    # g is covered when m ± g falls inside [a, b] for some integer m
+    hit = (np.ceil(a - g) <= np.floor(b - g)) | (np.ceil(a + g) <= np.floor(b + g))
+    return hit.any(axis=1)
+
+
+def _delta3_periodogram(x: np.ndarray, seg: int, p: int):
+    """(periodogram of Δ³x per segment divided by the response |2 sin πf|^(2(3+p)) of Δ³ to
+    the p-th difference of white noise (nseg, seg//2+1), bin frequencies in cycles/sample), or
+    None when the log has fewer than two segments."""
+    x = np.asarray(x, dtype=float)
+    y = x[3:] - 3.0 * x[2:-1] + 3.0 * x[1:-2] - x[:-3]
+    nseg = y.size // seg
+    if nseg < 2:
+        return None
+    Y = y[: nseg * seg].reshape(nseg, seg)
+    win = 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(seg) / seg)
+    P = np.abs(np.fft.rfft((Y - Y.mean(axis=1, keepdims=True)) * win, axis=1)) ** 2 / float(win @ win)
+    f = np.arange(seg // 2 + 1) / seg
+    H = np.ones_like(f)
+    H[1:] = (2.0 * np.sin(np.pi * f[1:])) ** (2 * (3 + p))
+    return P / H, f
+
+
+def _source_masks(source_hz, dt, nseg, seg, harmonics):
+    """Per source (m), the (nseg, nbins) mask of the bins its lines (harmonics 1..h) cover."""
+    S = np.abs(np.asarray(source_hz, float))[3: 3 + nseg * seg]
+    S = S.reshape(nseg, seg, -1) * dt                        # cycles per sample
+    lo, hi = S.min(axis=1), S.max(axis=1)
+    out = []
+    for i in range(S.shape[2]):
+        m = np.zeros((nseg, seg // 2 + 1), dtype=bool)
+        for h in range(1, harmonics + 1):
+            m |= folded_line_mask(h * lo[:, i:i + 1], h * hi[:, i:i + 1], seg)
+        out.append(m)
+    return out
+
+
+def white_sigma_without_lines(x: np.ndarray, dt: float, source_hz: np.ndarray | None = None,
+                              seg: int = LINE_SEGMENT, harmonics: int = LINE_HARMONICS,
+                              noise_differenced: int = 0, min_bins: int = LINE_MIN_BINS) -> dict:
+    """σ of white noise on raw samples that also carry periodic signals at known frequencies.
+
+    A periodic torque above the log's Nyquist frequency (a rotor turning several radians per
+    sample) is not noise: it aliases into lines at frequencies the log itself tells (each
+    source's |Ω|/2π folded into [0, fs/2]), which a time-domain scale (Δ³, MAD) counts as
+    noise. Here the samples are cut into segments of ``seg``, Δ³ taken (it removes what is
+    smooth at the sample rate), each segment's periodogram (Hann window) divided by the
+    response of Δ³ to white noise, |2 sin πf|⁶, and the bins of the high band (f ≥ fs/6) that
+    no source's line (harmonics 1..``harmonics``) comes near are kept. Their median over all
+    segments is σ²·ln 2 for white noise (each bin is σ² times an exponential variable), and a
+    line no source explains moves a median little. ``source_hz``: (n, m) instantaneous
+    frequencies of the known sources (None: none). ``noise_differenced``: x carries the
+    p-th difference of white noise, whose RMS is returned (√2 σ for p = 1). Returns
+    {sigma, bins, fraction_kept, method, line_power_over_floor}: the last, per source, the
+    mean of its own bins (those no other source covers) over σ² (1 for white noise; an
+    aliased rotor torque puts it far above), None where it has none; with fewer than
+    ``min_bins`` bins left (a short log, or sources sweeping the whole band) sigma is None
+    (the caller keeps its time-domain estimate)."""
+    p = int(noise_differenced)
+    out = {"sigma": None, "bins": 0, "fraction_kept": 0.0,
+           "method": "too few spectral bins free of known lines", "line_power_over_floor": []}
+    spec = _delta3_periodogram(x, seg, p)
+    if spec is None:
+        return out
+    R, f = spec
+    nseg = R.shape[0]
+    band = np.broadcast_to((f >= LINE_BAND_LOW) & (f < 0.5), R.shape)
+    keep = band.copy()
+    masks = []
+    if source_hz is not None and np.size(source_hz):
+        masks = _source_masks(source_hz, dt, nseg, seg, harmonics)
+        for m in masks:
+            keep &= ~m
+    if int(keep.sum()) < min_bins:
+        return out
+    s2 = float(np.median(R[keep]) / math.log(2.0))
+    excess = []
+    for i, m in enumerate(masks):
+        own = m & band
+        for j, m2 in enumerate(masks):
+            if j != i:
+                own = own & ~m2
+        excess.append({"ratio": float(np.mean(R[own]) / s2) if own.any() and s2 > 0 else None,
+                       "bins": int(own.sum())})
+    # Var Δᵖn = C(2p, p) σ²
+    gain = math.sqrt(math.comb(2 * p, p))
+    out.update({"sigma": gain * math.sqrt(s2), "bins": int(keep.sum()),
+                "fraction_kept": float(keep.sum() / band.sum()),
+                "method": "spectral: median of the high band of Δ³'s periodogram, the bins near "
+                          "each rotor's spin line (folded into the log's band) left out",
+                "line_power_over_floor": excess})
+    return out

@@ -116,6 +116,11 @@ def _rotor_integrals(t, O):
 
 
 IMBALANCE_COHERENT_MIN = 0.95     # share of intervals with |Ω|·dt < π a wheel's imbalance needs
+# a wheel's spin line in the logged rates (its own spectral bins, folded into the log's band)
+# counts as a periodic torque the log does not follow when its mean power is this multiple of
+# the white floor, over at least LINE_MIN_OWN_BINS bins (white noise: 1 ± 1/√bins)
+LINE_POWER_MIN = 3.0
+LINE_MIN_OWN_BINS = 50
 
 
 _SYM_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz")
@@ -307,11 +312,53 @@ class SpacecraftProblem:
                     y = y - (Kk / sc) @ c
                 sig[j] = noise.MAD_TO_SIGMA * float(np.median(np.abs(y - np.median(y)))) / np.sqrt(20.0) \
                     if y.size >= 10 else noise.white_sigma_from_samples(w[:, j])
+            # a torque turning with a rotor the log does not follow (several radians per
+            # sample) aliases into lines at the rotor's spin frequency folded into the log's
+            # band: structure, not noise. Where the log is long enough, σ comes from the
+            # spectrum's high band with every rotor's line left out (noise.white_sigma_without_lines)
+            dt = float(np.median(np.diff(self._t)))
+            rotor_hz = np.abs(self.log.Omega_rad_s) / (2.0 * np.pi)
+            self._sigma_method = []
+            lines = np.full((3, self.N), np.nan)
+            for j in range(3):
+                est = noise.white_sigma_without_lines(w[:, j], dt, rotor_hz)
+                if est["sigma"] is not None:
+                    sig[j] = est["sigma"]
+                    for i, e in enumerate(est["line_power_over_floor"]):
+                        if e["ratio"] is not None and e["bins"] >= LINE_MIN_OWN_BINS:
+                            lines[j, i] = e["ratio"]
+                self._sigma_method.append(est["method"] if est["sigma"] is not None else
+                                          "time-domain: robust scale (MAD) of Δ³ω, the "
+                                          "rotor-angle columns of the wheels the log follows "
+                                          "taken out")
+            self.rotor_line_power = lines
             T = float(np.median(self.T))
             self._floor_raw = np.sqrt((self.J ** 2) @ (2.0 * sig ** 2)) / T
             self._sigma_omega = sig
             self._floor = self._floor_raw
         return self._floor
+
+    def aliased_rotor_lines(self) -> list[dict]:
+        """The wheels whose spin line stands out in the logged rates (folded into the log's
+        band: the rotor turns faster than the log's Nyquist frequency), as a torque turning
+        with the rotor puts it; one record per wheel: {wheel, line_power_over_floor (per body
+        axis), ...}. A line counts when its mean power, over the rate noise credited to the
+        body rows (the white floor, or the smallest noise credited to a noise-free log), is at
+        least ``LINE_POWER_MIN``."""
+        self.noise_floor()
+        J = float(np.sqrt(np.mean(np.diag(self.J) ** 2)))
+        sig_min = self.channel_min_floors()[0] * float(np.median(self.T)) / (np.sqrt(2.0) * J)
+        sig = self._sigma_omega
+        cred = np.maximum(sig, sig_min)
+        out = []
+        for i in range(self.N):
+            ratio = self.rotor_line_power[:, i] * (sig / cred) ** 2
+            if np.all(np.isnan(ratio)) or not np.nanmax(ratio) >= LINE_POWER_MIN:
+                continue
+            out.append({"wheel": i + 1,
+                        "line_power_over_floor": [None if np.isnan(x) else float(x) for x in ratio],
+                        "coherent": bool(self._imb_ok[i])})
+        return out
 
     def judge(self, f) -> list[dict]:
         """Body axes (x, y, z) and wheel rows (one per wheel): differenced channels."""
@@ -329,6 +376,9 @@ class SpacecraftProblem:
         # (the rotor columns) is taken out of them first, as in noise_floor
         nt = getattr(self, "n_train", None)
         rows = slice(None) if nt is None else nt
+        # where the rates carry a rotor's aliased line, the residual's differences are that
+        # torque (it turns by unrelated angles from window to window): not credited as noise
+        aliased = bool(self.aliased_rotor_lines())
         X = np.hstack([self.imb_c[rows][:, self._imb_ok], self.imb_s[rows][:, self._imb_ok]])
         X = X[:, np.abs(X).max(axis=0) > 0] if X.size else X
         for a, ax in enumerate("xyz"):
@@ -337,8 +387,8 @@ class SpacecraftProblem:
             if X.shape[1] and X.shape[0] == ra.size and ra.size > 10 * X.shape[1]:
                 sc = np.sqrt(np.einsum("ij,ij->j", X, X))
                 rh = ra - (X / sc) @ np.linalg.lstsq(X / sc, ra, rcond=None)[0]
-            j = noise.judge(f"torque_residual_{ax}_Nm", ra, max(fl[a], hp(rh), mins[0]),
-                            differenced=True)
+            j = noise.judge(f"torque_residual_{ax}_Nm", ra,
+                            max(fl[a], 0.0 if aliased else hp(rh), mins[0]), differenced=True)
             j["fit_channel"] = 0
             out.append(j)
         if len(f.residuals) > 1:

@@ -20,7 +20,6 @@ STILL_WRONG = {
     "w2_deadband": "deadband found on every wheel, with a transport_delay and a speed_filter beside it",
     "w8_coulomb_delay": "delay and Coulomb on wheel 3 right, with a torque_scale 1.06 beside them",
     "b1_wheel_friction": "an extra viscous_friction of 9e-9 N·m·s/rad on wheel 4 beside its Coulomb",
-    "o1_wheel_imbalance": "rate-noise estimate 4.6e-5 rad/s: the aliased imbalance counted as noise",
     "o5_wheel_ood": "droop modelled on wheel 2 (500 rad/s) and the offset on wheel 4 (0.030 A), "
                     "but wheel 2 keeps a Coulomb beside it and 1.5x its floor",
 }

@@ -66,3 +66,42 @@ def test_clean_noise_gives_no_entries_over_many_trials():
     for _ in range(40):
         r = rng.normal(0, 1.0, n)
         assert diagnose.diagnose("x", r, 1.0, groups, False, 0.05) == []
+
+
+def _rates_with_an_aliased_rotor(seed, amp, sigma=1e-6, n=20000, dt=0.1):
+    """Body rates (one axis) at 10 Hz: a slow manoeuvre, white noise, and the response to a
+    torque turning with a rotor at 150..260 rad/s (24..41 Hz, far above the log's Nyquist
+    frequency): its samples alias into a line whose frequency follows the logged speed."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * dt
+    om = 200.0 + 60.0 * np.sin(2 * np.pi * t / 900.0)
+    psi = np.cumsum(om) * dt
+    x = 1e-3 * np.sin(2 * np.pi * t / 300.0) + amp * np.cos(psi + 0.4) + rng.normal(0, sigma, n)
+    return x, om
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_floor_leaves_out_an_aliased_rotor_line(seed):
+    """A rotor torque the log samples below its frequency is structure, not noise: the
+    time-domain Δ³ scale counts it (tens of times the noise), the spectral floor with the
+    rotor's folded line left out gives the noise, and says the line stands out."""
+    sigma = 1e-6
+    x, om = _rates_with_an_aliased_rotor(seed, amp=3e-5, sigma=sigma)
+    assert noise.white_sigma_from_samples(x) > 10 * sigma         # the old floor
+    est = noise.white_sigma_without_lines(x, 0.1, (om / (2 * np.pi))[:, None])
+    assert abs(est["sigma"] / sigma - 1) < 0.05
+    assert est["line_power_over_floor"][0]["ratio"] > 100
+    # no line: the same floor, and the rotor's bins at the noise level
+    x0, _ = _rates_with_an_aliased_rotor(seed, amp=0.0, sigma=sigma)
+    est0 = noise.white_sigma_without_lines(x0, 0.1, (om / (2 * np.pi))[:, None])
+    assert abs(est0["sigma"] / sigma - 1) < 0.05
+    assert abs(est0["line_power_over_floor"][0]["ratio"] - 1) < 0.2
+    assert abs(est0["sigma"] / noise.white_sigma_from_samples(x0) - 1) < 0.05
+
+
+def test_folded_line_mask_covers_the_alias():
+    # 0.3 cycles/sample shows at 0.3, 1.2 at 0.2, 0.8 at 0.2 (seg 100: bins 30, 20)
+    m = noise.folded_line_mask(np.array([[0.3, 1.2]]), np.array([[0.3, 1.2]]), 100, margin_bins=0)
+    assert set(np.flatnonzero(m[0])) == {20, 30}
+    # a source sweeping a whole cycle per sample covers the band
+    assert noise.folded_line_mask(np.array([[0.1]]), np.array([[1.2]]), 100, 0)[0].all()
