@@ -318,6 +318,106 @@ def _group_records(step, prob, z_min) -> list[dict]:
     return out
 
 
+def _held_out_over_floor(prob, f, hold, js, wheels=()) -> tuple[float, dict]:
+    """Held-out error of fit f in units of the floor: the RMS over the body axes of
+    (RMS / floor), and for each of ``wheels`` its own rows' RMS / floor; the largest."""
+    rb = prob.residual_all(f.base, f.terms, f.values)[hold]
+    fb = [j["noise_floor"] for j in js if j["channel"].startswith("torque_residual_")]
+    body = float(np.sqrt(np.mean([(float(np.sqrt(np.mean(rb[:, a] ** 2))) / fb[a]) ** 2
+                                  for a in range(3)])))
+    out = {"body": body}
+    if wheels:
+        rw = prob.wheel_residual_all(f.base, f.terms, f.values)[hold]
+        for w in wheels:
+            fw = next(j["noise_floor"] for j in js if j["channel"] == f"wheel{w}_torque_residual_Nm")
+            out[f"wheel{w}"] = float(np.sqrt(np.mean(rw[:, w - 1] ** 2))) / fw
+    return max(out.values()), out
+
+
+def _sc_discovery(prob, sel, opts, hold) -> dict | None:
+    """The generic library (:mod:`ground.identify.discovery`) offered beside the vocabulary and
+    the selection run again; None when it takes no discovered term. ``adopted``: the held-out
+    error after is within ``discovery.FLOOR_MAX`` of the floor (else the terms are not added
+    and the unexplained entries say what they left)."""
+    from ground.identify import discovery
+    prob.extra_terms = discovery.candidates(prob)
+    try:
+        sel_d = engine.select(prob, **opts)
+    finally:
+        prob.extra_terms = []
+    chosen = [t for t in sel_d.final.terms if getattr(t, "discovered", False)]
+    if not chosen:
+        return None
+    if any(t.effect == "axis_misalignment" for t in sel_d.final.terms):
+        f = sel_d.final
+        for _ in range(3):
+            prob.theta_ref = np.array(f.base)
+            f = engine.fit(prob, f.terms)
+        sel_d.final = f
+    wheels = sorted({t.wheel for t in chosen if t.wheel is not None})
+    js_d = prob.judge(sel_d.final)
+    after, after_parts = _held_out_over_floor(prob, sel_d.final, hold, js_d, wheels)
+    before, before_parts = _held_out_over_floor(prob, sel.final, hold, js_d, wheels)
+    # added when it brings the held-out residual down, to within the line
+    adopted = after <= discovery.FLOOR_MAX and after < before
+    if not adopted:
+        # not added: the vocabulary's fit stands (θ_ref of its misalignment columns too)
+        if any(t.effect == "axis_misalignment" for t in sel.final.terms):
+            prob.theta_ref = np.array(sel.final.base)
+    recs = []
+    for t in chosen:
+        j = sel_d.final.terms.index(t)
+        recs.append(discovery.record({}, t, sel_d.final.values[j], sel_d.final.cov[j],
+                                     sel_d.final.base))
+    return {"selection": sel_d, "chosen": chosen, "adopted": adopted, "records": recs,
+            "before_over_floor": before, "after_over_floor": after,
+            "before": before_parts, "after": after_parts}
+
+
+def _discovered_in_part_entry(found) -> dict:
+    names = ", ".join(r["name"] + (f"[wheel {r['wheel']}]" if r["wheel"] else "")
+                      for r in found["records"])
+    w = {r["wheel"] for r in found["records"]}
+    return {"signature": f"modelled in part as {names}: the held-out residual would still be "
+                         f"{found['after_over_floor']:.3g}× its floor (from "
+                         f"{found['before_over_floor']:.3g}×), so not added",
+            "wheel": w.pop() if len(w) == 1 else None, "channel": "torque_residual_Nm",
+            "rms": None,
+            "evidence": {"signal": "discovered_in_part", "modelled_as": found["records"],
+                         "held_out_before_over_floor": found["before_over_floor"],
+                         "held_out_after_over_floor": found["after_over_floor"],
+                         "note": f"a discovered term is added when the held-out residual after "
+                                 f"it is within {DISCOVERED_FLOOR_MAX}× its floor"}}
+
+
+def _wheel_row_entries(prob, final, js, rows) -> list[dict]:
+    """The diagnostic library on each wheel's own rows whose residual is structured; every
+    entry carries that wheel (a wheel-local effect is put on its wheel)."""
+    from ground.identify import diagnose
+    if len(final.residuals) < 2:
+        return []
+    from ground.identify import noise
+    rw = final.residuals[1].reshape(-1, prob.N)
+    T = float(np.median(prob.T))
+    out = []
+    for i in range(prob.N):
+        ch = f"wheel{i + 1}_torque_residual_Nm"
+        j = next((x for x in js if x["channel"] == ch), None)
+        if j is None or j["consistent_with_noise"]:
+            continue
+        # the wheel's own equation alone: its health refitted on its own rows (a structured
+        # body residual pulls the jointly fitted θ_i, which a clean wheel's rows then show)
+        x = prob.Uw[rows, i]
+        r = rw[:, i] - x * (float(x @ rw[:, i]) / max(float(x @ x), 1e-300))
+        if noise.judge(ch, r, j["noise_floor"], differenced=True)["consistent_with_noise"]:
+            continue
+        groups = prob.wheel_diagnostic_groups(i, rows)
+        for e in diagnose.diagnose(ch, r, j["noise_floor"], groups, True, T):
+            e["wheel"] = i + 1
+            out.append(e)
+    return out
+
+
 def _rotor_line_entries(prob) -> list[dict]:
     """`unexplained` entries for the wheels whose spin line stands out in the logged rates."""
     out = []
@@ -376,6 +476,14 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     effects, plots = [], []
     js = prob.judge(final)
     structured = any(not j["consistent_with_noise"] for j in js)
+    found = None
+    if structured:
+        # discovery: the generic library offered beside the vocabulary, the selection run again
+        found = _sc_discovery(prob, sel, opts, hold if hold.size else slice(None))
+        if found is not None and found["adopted"]:
+            sel, final = found["selection"], found["selection"].final
+            js = prob.judge(final)
+            structured = any(not j["consistent_with_noise"] for j in js)
     groups = prob.diagnostic_groups(rows=train if hold.size else slice(None))
     fl = max(j["noise_floor"] for j in js)
     ent = diagnose.diagnose("torque_residual_Nm", final.residuals[0], fl, groups, structured,
@@ -384,6 +492,9 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
         # a wheel whose aliased spin line stands out in the rates: what the residual follows,
         # said first (the window-level groups then fit parts of an aliased torque)
         ent = _rotor_line_entries(prob) + ent
+    ent += _wheel_row_entries(prob, final, js, train if hold.size else slice(None))
+    if found is not None and not found["adopted"] and ent:
+        ent.append(_discovered_in_part_entry(found))
     for step in sel.steps:
         j = final.terms.index(step.term)
         st = engine.Step(step.term, engine.Fit(final.terms[: j + 1], final.base,
@@ -393,6 +504,16 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
                          step.delta_bic, step.z, step.gain)
         recs = _group_records(st, prob, opts.get("z_min", 4.0)) \
             if getattr(step.term, "group", False) else [report.effect_record(st, prob)]
+        if getattr(step.term, "discovered", False):
+            from ground.identify import discovery
+            discovery.record(recs[0], step.term, final.values[j], final.cov[j], final.base)
+            recs[0]["evidence"].update({
+                "held_out_before_over_floor": found["before_over_floor"],
+                "held_out_after_over_floor": found["after_over_floor"],
+                "held_out_before": found["before"], "held_out_after": found["after"],
+                "note": "held-out error of the model without the discovered terms (the "
+                        "vocabulary's best) and with them, in units of the noise floor (RMS "
+                        "over the body axes, and the wheel's own rows for a wheel's term)"})
         for rec in recs:
             rec["explains_all"] = not ent
             if ent:

@@ -107,6 +107,20 @@ def white_sigma_from_samples(x: np.ndarray) -> float:
     return MAD_TO_SIGMA * float(np.median(np.abs(d3 - np.median(d3)))) / math.sqrt(20.0)
 
 
+def credited_floor(white: float, residual_hp: float, minimum: float) -> float:
+    """The floor a differenced channel is judged against. ``white``: the measurement noise
+    from the raw samples (what no model predicts); ``residual_hp``: the scale of the
+    residual's own differences; ``minimum``: the smallest noise credited to the channel.
+    Where the log carries measurable noise (white > minimum), the residual's differences may
+    refine the floor only within the judgement's own tolerance (RATIO_MAX): beyond it they
+    carry what the model misses (a wheel-local torque changing from window to window, an
+    aliased rotor torque), which a floor must not swallow. On a noise-free log (white at or
+    below the minimum) they are the discretisation of the log, credited in full."""
+    if white > minimum:
+        return max(white, min(residual_hp, RATIO_MAX * white))
+    return max(residual_hp, minimum)
+
+
 def autocorr(r: np.ndarray, lags: int = LAGS) -> np.ndarray:
     x = np.asarray(r, dtype=float) - float(np.mean(r))
     n = x.size

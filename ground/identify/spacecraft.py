@@ -248,6 +248,7 @@ class SpacecraftProblem:
         # wheel rows: J_RW Ω̇_i = −(φ_i u_i + f_i(Ω_i)), window means: the wheel speeds carry
         # the health and the friction directly (also what the body cannot see: friction torques
         # that cancel through G's null space, the scale of J against θ)
+        self._O_abs = O_abs
         self.Omega_step = O_abs[edges[1:]] - O_abs[edges[:-1]]
         bw = -self.J_RW * self.Omega_step / self.T               # (nw, N)
         # the gyroscopic columns of a misaligned axis and of an inertia error need ω, Ω
@@ -266,8 +267,15 @@ class SpacecraftProblem:
         reflects it). Window means of the shifted zero-order hold, from its exact integral."""
         t, u, edges = self._t, self._u, self.edges
         self.align_s = float(shift_s)
+        Uw = self._u_integral(t[edges[:-1]] - shift_s, t[edges[1:]] - shift_s) / self.T
+        self.Uw = Uw
+        self.Y = np.einsum("ji,wi->wji", self.G, Uw)      # (nw, 3, N)
+
+    def _u_integral(self, ta, tb):
+        """∫ u dτ over each [ta, tb] of the zero-order hold of u (exact; extended with the
+        first/last value outside the log)."""
+        t, u = self._t, self._u
         cu = np.vstack([np.zeros((1, u.shape[1])), np.cumsum(u[:-1] * np.diff(t)[:, None], axis=0)])
-        ta, tb = t[edges[:-1]] - shift_s, t[edges[1:]] - shift_s
 
         def C(x):
             # cumulative ZOH integral at x (extended with the first/last value outside the log)
@@ -278,9 +286,7 @@ class SpacecraftProblem:
             out[lo] = (x[lo] - t[0])[:, None] * u[0]
             out[hi] = cu[-1] + (x[hi] - t[-1])[:, None] * u[-1]
             return out
-        Uw = (C(tb) - C(ta)) / self.T
-        self.Uw = Uw
-        self.Y = np.einsum("ji,wi->wji", self.G, Uw)      # (nw, 3, N)
+        return C(tb) - C(ta)
 
     def set_train(self, train_rows) -> None:
         """Fit and select on these windows only (an index array; None: all)."""
@@ -371,9 +377,9 @@ class SpacecraftProblem:
         fl = self.noise_floor()
         mins = self.channel_min_floors()
         out = []
-        # the residual's own differences bound the floor from below, but a turning torque's
-        # window means look white (the rotor turns by unrelated angles per window): its part
-        # (the rotor columns) is taken out of them first, as in noise_floor
+        # the residual's own differences (noise.credited_floor): a turning torque's window
+        # means look white (the rotor turns by unrelated angles per window): its part (the
+        # rotor columns) is taken out of them first, as in noise_floor
         nt = getattr(self, "n_train", None)
         rows = slice(None) if nt is None else nt
         # where the rates carry a rotor's aliased line, the residual's differences are that
@@ -388,7 +394,8 @@ class SpacecraftProblem:
                 sc = np.sqrt(np.einsum("ij,ij->j", X, X))
                 rh = ra - (X / sc) @ np.linalg.lstsq(X / sc, ra, rcond=None)[0]
             j = noise.judge(f"torque_residual_{ax}_Nm", ra,
-                            max(fl[a], 0.0 if aliased else hp(rh), mins[0]), differenced=True)
+                            noise.credited_floor(fl[a], 0.0 if aliased else hp(rh), mins[0]),
+                            differenced=True)
             j["fit_channel"] = 0
             out.append(j)
         if len(f.residuals) > 1:
@@ -396,7 +403,8 @@ class SpacecraftProblem:
             fw = self.wheel_noise_floor()
             for i in range(self.N):
                 j = noise.judge(f"wheel{i + 1}_torque_residual_Nm", rw[:, i],
-                                max(fw[i], hp(rw[:, i]), mins[1]), differenced=True)
+                                noise.credited_floor(fw[i], hp(rw[:, i]), mins[1]),
+                                differenced=True)
                 j["fit_channel"] = 1
                 out.append(j)
         return out
@@ -475,6 +483,51 @@ class SpacecraftProblem:
                                f"low_speed{k}"))
         return g
 
+    def wheel_diagnostic_groups(self, i, rows=slice(None)):
+        """The diagnostic library on wheel i's own rows (−J_RW ΔΩ_i/T against θ_i u_i and the
+        friction in the model): what a wheel-local residual follows (every entry carries the
+        wheel). Window means of generic signals of that wheel: a constant, a drift, Ω, sign Ω,
+        products of its channels (u|Ω|, Ω|Ω|, u|u|), its command steps, the body's
+        acceleration along its axis, its rotor-angle harmonic, its low-speed intervals."""
+        from ground.identify.diagnose import Group
+        k = i + 1
+        nw = self.T.shape[0]
+        tm = self.t_mid
+        tt = (tm - tm.mean()) / max(np.ptp(tm), 1e-9)
+        O, u = self.log.Omega_rad_s[:, i:i + 1], self._u[:, i:i + 1]
+        du = (self._u[self.edges[1:], i] - self._u[self.edges[:-1], i]) / self.T[:, 0]
+        g = [Group(f"a constant torque on wheel {k} (a bias of its drive or bearing)", k,
+                   np.ones((nw, 1)), f"wheel{k}_constant"),
+             Group(f"a slow drift in time of wheel {k}'s torque", k, np.column_stack([tt, tt ** 2]),
+                   f"wheel{k}_drift"),
+             Group(f"Ω_{k} (a torque on wheel {k} linear in its speed)", k, self.Om[:, i:i + 1],
+                   f"wheel{k}_Omega"),
+             Group(f"sign(Ω_{k}) (a friction-like torque on wheel {k})", k, self.sgn[:, i:i + 1],
+                   f"wheel{k}_sign_Omega"),
+             Group(f"u_{k}·|Ω_{k}| (wheel {k}'s torque per command changing with speed: a "
+                   "back-EMF-like droop)", k, self.window_mean(u * np.abs(O)),
+                   f"wheel{k}_u_absOmega"),
+             Group(f"Ω_{k}·|Ω_{k}| (a drag on wheel {k} growing with the square of its speed)", k,
+                   self.window_mean(O * np.abs(O)), f"wheel{k}_Omega_absOmega"),
+             Group(f"u_{k}·|u_{k}| (wheel {k}'s torque not proportional to its command)", k,
+                   self.window_mean(u * np.abs(u)), f"wheel{k}_u_absu"),
+             Group(f"wheel {k}'s command steps (a sample-alignment or delay difference)", k,
+                   du[:, None], f"wheel{k}_command_steps"),
+             Group(f"the body's acceleration along ŝ_{k} (a wheel speed logged relative to the "
+                   "body, or a wheel inertia error)", k,
+                   (self.omega_step @ self.G[:, i] / self.T[:, 0])[:, None], f"wheel{k}_gdot_omega")]
+        if self._imb_ok[i]:
+            g.append(Group(f"rotor-angle harmonic 1 × Ω_{k}² of wheel {k} (a torque ripple with "
+                           "the rotor angle)", k,
+                           np.column_stack([self.imb_c[:, i], self.imb_s[:, i]]),
+                           f"wheel{k}_rotor_harmonic_1"))
+        low = self.low_speed_signals(i)
+        if low is not None:
+            band, X = low
+            g.append(Group(f"wheel {k} at rest or near zero speed (|Ω_{k}| ≤ {band:.3g} rad/s): "
+                           "stick-slip", k, X, f"wheel{k}_low_speed"))
+        return [Group(x.signature, x.wheel, x.X[rows], x.key) for x in g]
+
     def low_speed_signals(self, i):
         """(band, window means while wheel i is near zero speed) for wheel i, or None.
 
@@ -552,8 +605,18 @@ class SpacecraftProblem:
         v = _effect_vector(e.name, e.parameters, self, e.wheel)
         return np.einsum("wjk,k->wj", A3, v), np.einsum("wjk,k->wj", AW, v)
 
+    def register_columns(self, name, wheel, A3, AW, names) -> None:
+        """Columns of a term outside the vocabulary (a discovered candidate,
+        :mod:`ground.identify.discovery`), looked up by :meth:`_columns`."""
+        if getattr(self, "_extra_columns", None) is None:
+            self._extra_columns = {}
+        self._extra_columns[(name, wheel)] = (A3, AW, tuple(names))
+
     def _columns(self, name, wheel):
         """(body columns (nw, 3, k), wheel-row columns (nw, N, k), parameter names)."""
+        extra = getattr(self, "_extra_columns", None)
+        if extra and (name, wheel) in extra:
+            return extra[(name, wheel)]
         nw, N = self.T.shape[0], self.N
         zW = lambda k: np.zeros((nw, N, k))   # noqa: E731
         if name in ("coulomb_friction", "viscous_friction") and wheel is None:
@@ -582,10 +645,15 @@ class SpacecraftProblem:
             E = _perp_basis(self.G[:, i])
             th = self.theta_ref[i]
             cols = []
-            for e in E:
+            AW = zW(2)
+            for k, e in enumerate(E):
                 gy = self.window_mean(np.cross(self._w, self.J_RW * self._O[:, i:i + 1] * e[None, :]))
                 cols.append(th * self.Uw[:, i:i + 1] * e[None, :] - gy)
-            return np.stack(cols, axis=2), zW(2), ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]")
+                if self.wheel_speed == "relative":
+                    # the wheel's absolute speed is Ω_i + ŝ_iᵀω with the true axis: its row
+                    # −J_RW ΔΩ_abs/T, built with the nominal axis, is off by J_RW Δŝᵀ Δω/T
+                    AW[:, i, k] = self.J_RW * (self.omega_step @ e) / self.T[:, 0]
+            return np.stack(cols, axis=2), AW, ("spin_axis_B_perp[0]", "spin_axis_B_perp[1]")
         if name == "wheel_imbalance":
             # U_d e(ψ + φ) Ω² = p_a Ω² (cos ψ â + sin ψ b̂) + p_b Ω² (cos ψ b̂ − sin ψ â)
             i = wheel - 1
@@ -686,6 +754,8 @@ class SpacecraftProblem:
                 # the field's own scale is 1; a scale below 2 % of it is a rounding of whatever
                 # else the log holds (a noise-free log resolves any torque), not the field
                 t.floor = np.full(t.k, 0.02)
+        # terms outside the vocabulary offered beside it (discovery), when any
+        c += list(getattr(self, "extra_terms", []) or [])
         declared = getattr(self, "_declared_keys", set())
         return [t for t in c if t.key not in declared]
 
@@ -722,15 +792,36 @@ class SpacecraftProblem:
     def channel_floors(self) -> np.ndarray:
         """Starting weights of the two row groups: their noise floors (N·m)."""
         fb = float(np.sqrt(np.mean(self.noise_floor() ** 2)))
-        return np.maximum(np.array([fb, float(np.sqrt(np.mean(self.wheel_noise_floor() ** 2)))]),
+        # (starting weights only: the floor of the last alignment serves while an alignment
+        # is scanned; judge takes the one of the current alignment)
+        fw = self._wfloor if getattr(self, "_wfloor", None) is not None else self.wheel_noise_floor()
+        return np.maximum(np.array([fb, float(np.sqrt(np.mean(fw ** 2)))]),
                           self.channel_min_floors())
 
     def wheel_noise_floor(self) -> np.ndarray:
-        """Per-wheel floor of the wheel rows: J_RW √2 σ_Ω / T (Δ³ of the raw speeds)."""
-        if getattr(self, "_wfloor", None) is None:
+        """Per-wheel floor of the wheel rows: J_RW √2 σ_Ω / T, σ_Ω the white noise of the
+        logged speed. What the model cannot predict in principle: per sample interval, the
+        wheel's own equation J_RW ΔΩ_k = −θ ∫u dτ + (friction, smooth or stepping where the
+        speed reverses) leaves J_RW Δn; θ and a constant are fitted per wheel by least squares
+        (the commands change every sample: Δ³ of the raw speeds counts their changes as noise,
+        10³ times the noise of a noise-free log), and σ_Ω = MAD(Δe)/(√6 J_RW) of what is left
+        (its first difference removes what is smooth, the median ignores the steps)."""
+        if getattr(self, "_wfloor", None) is None or self._wfloor_shift != self.align_s:
             from ground.identify import noise
-            sig = np.array([noise.white_sigma_from_samples(self._O[:, i]) for i in range(self.N)])
+            t = self._t
+            U = self._u_integral(t[:-1] - self.align_s, t[1:] - self.align_s)
+            d = self.J_RW * np.diff(self._O_abs, axis=0)
+            sig = np.empty(self.N)
+            for i in range(self.N):
+                X = np.column_stack([U[:, i], np.ones(U.shape[0])])
+                e = d[:, i] - X @ np.linalg.lstsq(X, d[:, i], rcond=None)[0]
+                de = np.diff(e)
+                sig[i] = (noise.MAD_TO_SIGMA * float(np.median(np.abs(de - np.median(de))))
+                          / (np.sqrt(6.0) * self.J_RW)) if de.size >= 10 else \
+                    noise.white_sigma_from_samples(self._O[:, i])
+            self._sigma_Omega = sig
             self._wfloor = self.J_RW * np.sqrt(2.0) * sig / float(np.median(self.T))
+            self._wfloor_shift = self.align_s
         return self._wfloor
 
     def _all(self, terms):

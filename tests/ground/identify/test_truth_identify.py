@@ -131,13 +131,13 @@ def test_spacecraft_viscous_friction_found(tmp_path, capsys):
     assert a <= 0.5 * b
 
 
+# (a residual magnetic dipole is now modelled: test_sc_discovery.py)
 OUTSIDE_SC = [
-    ({"dipole": [0.5, 0.2, -0.3]}, "orbit position"),
     ({"inertial": [2e-5, -1e-5, 1e-5]}, "fixed in the inertial frame"),
 ]
 
 
-@pytest.mark.parametrize("kw,words", OUTSIDE_SC, ids=["magnetic_dipole", "inertial_fixed_torque"])
+@pytest.mark.parametrize("kw,words", OUTSIDE_SC, ids=["inertial_fixed_torque"])
 def test_spacecraft_effects_outside_vocabulary(tmp_path, kw, words, capsys):
     r = _sc(tmp_path, **kw)
     assert r["unexplained"], "no unexplained entry"

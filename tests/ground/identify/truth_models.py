@@ -13,7 +13,8 @@ wheel_log(): a drive with its wheel, run at a 1 kHz control tick (the drive's ow
 spacecraft_log(): a rigid body with N reaction wheels, RK4 at 0.05 s, commands held per 0.1 s
   log period: Ḣ = −ω × H + τ_ext, H = J ω + J_RW G Ω, J_RW Ω̇_i = −φ_i u_i − f_i(Ω_i), so the body
   receives G Φ u + Σ f_i ŝ_i; τ_ext from the chosen effects (constant, inertial-fixed (solar
-  pressure over a short arc), a residual magnetic dipole m × B in a tilted-dipole field).
+  pressure over a short arc), a residual magnetic dipole m × B in the Earth's tilted-dipole
+  field (IGRF-13 degree 1, turning with the Earth).
   Misalignment: the true spin axes differ from the nominal G; inertia error: the true J
   differs from the nominal. The log carries ω (+ white noise), the MRP, Ω (+ noise), the
   commanded u (before φ) and the ECI position.
@@ -158,12 +159,25 @@ def _position(t):
                                math.sin(N_ORBIT * t) * math.sin(INC)])
 
 
-def _b_field(r):
-    """Tilted-dipole field (T) in ECI: B = B0 R³/|r|³ (3 (m̂·r̂) r̂ − m̂)."""
-    m = np.array([math.sin(0.17), 0.0, -math.cos(0.17)])
+# the Earth's dipole: the degree-1 Gauss coefficients of IGRF-13 (2020), nT, reference
+# radius 6371.2 km; the Earth-fixed frame turns about z at the sidereal rate (Greenwich at
+# x when t = 0)
+_IGRF_G10, _IGRF_G11, _IGRF_H11 = -29404.8, -1450.9, 4652.5
+_IGRF_A = 6371.2e3
+_EARTH_RATE = 7.2921159e-5
+
+
+def _b_field(r, t=0.0):
+    """Tilted-dipole field (T) in ECI at time t: the potential a (a/r)² (g10 cos θ + (g11 cos φ
+    + h11 sin φ) sin θ) is a³ (m·r)/r³ with m = (g11, h11, g10) Earth-fixed, so
+    B = −∇V = (a/|r|)³ (3 (m·r̂) r̂ − m), m turned into ECI by the Earth's rotation angle."""
+    th = _EARTH_RATE * t
+    mE = np.array([_IGRF_G11, _IGRF_H11, _IGRF_G10])
+    m = np.array([math.cos(th) * mE[0] - math.sin(th) * mE[1],
+                  math.sin(th) * mE[0] + math.cos(th) * mE[1], mE[2]])
     rn = np.linalg.norm(r)
     rh = r / rn
-    return 3.12e-5 * (6.371e6 / rn) ** 3 * (3 * (m @ rh) * rh - m)
+    return 1e-9 * (_IGRF_A / rn) ** 3 * (3 * (m @ rh) * rh - m)
 
 
 def sc_commands(t, bias=(40.0, -40.0, -40.0, 40.0)):
@@ -180,10 +194,13 @@ def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), co
                    viscous=None, constant=None, inertial=None, dipole=None, spin_axes=None,
                    J_true=None, alignment="previous_row", omega_noise=OMEGA_NOISE_RAD_S,
                    bias=(40.0, -40.0, -40.0, 40.0), u_scale=1.0, hold_null_space=False,
-                   speed_noise=SPEED_NOISE_RAD_S) -> None:
+                   speed_noise=SPEED_NOISE_RAD_S, torque_droop=None, torque_deadband=None) -> None:
     """Write a spacecraft log. coulomb/viscous: per-wheel arrays; constant: body torque;
     inertial: a torque fixed in ECI; dipole: residual dipole (A m²) in body; spin_axes: true
-    3×N G; J_true: true inertia."""
+    3×N G; J_true: true inertia; torque_droop: per-wheel speed scale s_i (rad/s, None or inf:
+    none) of a back-EMF-like droop, the wheel delivering φ_i u_i (1 − |Ω_i|/s_i) (outside
+    the spacecraft vocabulary); torque_deadband: per-wheel width w (N·m) of a command
+    deadband, the wheel delivering φ_i (u_i − w sign u_i) beyond it and nothing within."""
     rng = np.random.default_rng(seed)
     dt, sub = 0.1, 2
     h = dt / sub
@@ -197,11 +214,14 @@ def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), co
     phi = np.asarray(phi, float)
     tc = np.zeros(4) if coulomb is None else np.asarray(coulomb, float)
     bv = np.zeros(4) if viscous is None else np.asarray(viscous, float)
+    droop = np.zeros(4) if torque_droop is None else 1.0 / np.asarray(torque_droop, float)
+    dz = np.zeros(4) if torque_deadband is None else np.asarray(torque_deadband, float)
 
     def deriv(tt, x, uk):
         w, s, O = x[:3], x[3:6], x[6:]
         fr = tc * np.sign(O) + bv * O               # friction torque on each wheel (opposing)
-        wheel_acc = (-phi * uk - fr) / J_RW_SC
+        ud = np.sign(uk) * np.maximum(np.abs(uk) - dz, 0.0)
+        wheel_acc = (-phi * ud * (1.0 - np.abs(O) * droop) - fr) / J_RW_SC
         tau = np.zeros(3)
         C = _dcm(s)
         if constant is not None:
@@ -209,7 +229,7 @@ def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), co
         if inertial is not None:
             tau += C @ np.asarray(inertial, float)
         if dipole is not None:
-            tau += _cross(np.asarray(dipole, float), C @ _b_field(_position(tt)))
+            tau += _cross(np.asarray(dipole, float), C @ _b_field(_position(tt), tt))
         H = J @ w + J_RW_SC * G @ O
         wdot = Ji @ (-_cross(w, H) - J_RW_SC * G @ wheel_acc + tau)
         ss = float(s @ s)
