@@ -334,20 +334,24 @@ def _held_out_over_floor(prob, f, hold, js, wheels=()) -> tuple[float, dict]:
     return max(out.values()), out
 
 
-def _sc_discovery(prob, sel, opts, hold) -> dict | None:
-    """The generic library (:mod:`ground.identify.discovery`) offered beside the vocabulary and
-    the selection run again; None when it takes no discovered term. ``adopted``: the held-out
+def _sc_discovery(prob, sel, opts, hold, train) -> dict | None:
+    """The generic library (:mod:`ground.identify.discovery`) screened on the vocabulary's
+    residual and added to its model; None when no discovered term qualifies. ``adopted``: the held-out
     error after is within ``discovery.FLOOR_MAX`` of the floor (else the terms are not added
     and the unexplained entries say what they left)."""
     from ground.identify import discovery
-    prob.extra_terms = discovery.candidates(prob)
-    try:
-        sel_d = engine.select(prob, **opts)
-    finally:
-        prob.extra_terms = []
-    chosen = [t for t in sel_d.final.terms if getattr(t, "discovered", False)]
-    if not chosen:
+    # screened on the vocabulary's residual, then added to its model one by one (the
+    # engine's rules) and the vocabulary's terms they make redundant dropped
+    extras = discovery.screen(prob, discovery.candidates(prob), sel.final, prob.judge(sel.final),
+                              train, opts.get("bic_threshold", 10.0))
+    if not extras:
         return None
+    sel_d = discovery.extend(prob, sel, extras, opts.get("bic_threshold", 10.0),
+                             opts.get("z_min", 4.0), opts.get("min_gain", 0.05))
+    if sel_d is None:
+        return None
+    sel_d.last_tried = sel.last_tried
+    chosen = [t for t in sel_d.final.terms if getattr(t, "discovered", False)]
     if any(t.effect == "axis_misalignment" for t in sel_d.final.terms):
         f = sel_d.final
         for _ in range(3):
@@ -479,7 +483,8 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     found = None
     if structured:
         # discovery: the generic library offered beside the vocabulary, the selection run again
-        found = _sc_discovery(prob, sel, opts, hold if hold.size else slice(None))
+        found = _sc_discovery(prob, sel, opts, hold if hold.size else slice(None),
+                              train if hold.size else slice(None))
         if found is not None and found["adopted"]:
             sel, final = found["selection"], found["selection"].final
             js = prob.judge(final)

@@ -1,11 +1,13 @@
 """Discovery at the spacecraft level: an effect no list names, modelled, added and measured.
 
 When the residual left by the vocabulary (:mod:`ground.identify.spacecraft`) is still
-structured, a library of *generic* candidate terms is offered to the same selection engine
-(:func:`ground.identify.engine.select`: a forward search over groups of columns by BIC, each
-term a group fitted together with the health θ and the terms already chosen — a group-sparse
-regression in which the physical terms stay whole), beside the vocabulary, so that both
-compete. Each candidate is linear in its parameters, built from what the log holds:
+structured, a library of *generic* candidate terms is searched by a group-sparse regression in
+which each physical term stays whole (a group of columns): every group is screened by the drop
+it buys in the residual (in floor units, less k·ln n: :func:`screen`), and the best few are
+added to the vocabulary's model by the selection engine's rules (forward, each fitted with the
+health θ and the terms already chosen; ΔBIC, Wald z, share of the structured part, resolution:
+:func:`extend`), after which the engine's backward pass drops a vocabulary term a discovered
+one made redundant. Each candidate is linear in its parameters, built from what the log holds:
 
 * fields and frames along the logged orbit: a residual **magnetic dipole** m (A·m², body
   frame) in the tilted-dipole field of :mod:`ground.environment` (IGRF-13 n = 1, turning with
@@ -301,6 +303,86 @@ def candidates(prob, builders=None) -> list[Term]:
             t.candidate = c
             terms.append(t)
     return terms
+
+
+SCREEN_KEEP = 6
+
+
+def screen(prob, terms, fit, js, rows, bic_threshold: float) -> list[Term]:
+    """The candidates worth a full fit: each group's drop in the residual of ``fit`` (rows in
+    units of their floors, body axes and wheel rows), least squares on its own columns, less
+    k·ln n; those above ``bic_threshold``, the best ``SCREEN_KEEP``. (The residual is already
+    orthogonal to θ's columns and the chosen terms': the full fit decides.)"""
+    from ground.identify.diagnose import _lstsq_drop
+    fb = np.array([j["noise_floor"] for j in js if j["channel"].startswith("torque_residual_")])
+    fw = np.array([j["noise_floor"] for j in js if j["channel"].startswith("wheel")])
+    r = np.concatenate([(fit.residuals[0].reshape(-1, 3) / fb).ravel(),
+                        (fit.residuals[1].reshape(-1, prob.N) / fw).ravel()])
+    n = r.size
+    scored = []
+    for t in terms:
+        A3, AW, _ = prob._columns(t.effect, t.wheel)
+        X = np.vstack([(A3[rows] / fb[None, :, None]).reshape(-1, t.k),
+                       (AW[rows] / fw[None, :, None]).reshape(-1, t.k)])
+        drop = _lstsq_drop(r, X)[0]
+        score = drop - t.k * math.log(n)
+        if score > bic_threshold:
+            scored.append((score, t))
+    scored.sort(key=lambda x: -x[0])
+    return [t for _, t in scored[:SCREEN_KEEP]]
+
+
+MAX_NEW = 3
+
+
+def extend(prob, sel, extras, bic_threshold: float = 10.0, z_min: float = 4.0,
+           min_gain: float = 0.05):
+    """Forward selection of discovered terms onto the vocabulary's model ``sel.final`` (the
+    engine's rules: ΔBIC < −bic_threshold, Wald z > z_min, at least ``min_gain`` of the
+    structured part, resolved), then the engine's backward pass (a vocabulary term that a
+    discovered one makes redundant is dropped). Returns a new engine.Selection, or None when
+    no discovered term qualifies."""
+    from ground.identify import engine
+    current, steps = sel.final, list(sel.steps)
+    added = 0
+    while added < MAX_NEW:
+        ok_noise, _ = engine.consistent_with_noise(prob, current)
+        if ok_noise:
+            break
+        w = engine._weights(prob, current)
+        cost = float(w @ current.rss)
+        excess = max(cost - engine._noise_cost(prob, current), 1e-12 * cost)
+        best = None
+        taken = {t.key for t in current.terms}
+        for t in extras:
+            if t.key in taken:
+                continue
+            f = engine.fit(prob, current.terms + [t], current.values + [t.init[0]], current.base)
+            v, c = f.values[-1], f.cov[-1]
+            dbic = f.bic - current.bic
+            z = engine.wald_z(v, c)
+            gain = (cost - float(w @ f.rss)) / excess
+            resolved = bool(np.max(np.abs(v) / t.floor) >= 1.0)
+            if dbic < -bic_threshold and z > z_min and gain > min_gain and resolved and \
+                    (best is None or dbic < best.delta_bic):
+                best = engine.Step(t, f, dbic, z, gain)
+        if best is None:
+            break
+        steps.append(best)
+        current = best.fit
+        added += 1
+    if not added:
+        return None
+    current, steps, pruned = engine._prune(prob, current, steps, bic_threshold, z_min)
+    if not any(getattr(t, "discovered", False) for t in current.terms):
+        return None
+    ok_noise, js = engine.consistent_with_noise(prob, current)
+    reason = ("residual consistent with noise on every channel" if ok_noise else
+              "discovered terms added; a structured residual remains: see unexplained")
+    if pruned:
+        reason += "; dropped after the discovered terms were added: " + ", ".join(pruned)
+    return engine.Selection(sel.baseline, current, steps, sel.white_before,
+                            engine.is_white(current.residuals), reason)
 
 
 def record(rec: dict, term, fit_values, fit_cov, theta) -> dict:

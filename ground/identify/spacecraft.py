@@ -754,8 +754,6 @@ class SpacecraftProblem:
                 # the field's own scale is 1; a scale below 2 % of it is a rounding of whatever
                 # else the log holds (a noise-free log resolves any torque), not the field
                 t.floor = np.full(t.k, 0.02)
-        # terms outside the vocabulary offered beside it (discovery), when any
-        c += list(getattr(self, "extra_terms", []) or [])
         declared = getattr(self, "_declared_keys", set())
         return [t for t in c if t.key not in declared]
 
