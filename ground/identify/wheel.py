@@ -56,6 +56,8 @@ DISCOVERED_INDEX = {
 # the effects offered under a loop with integral action too. Not torque_scale: there it only
 # scales the reported current, which a current sensor's gain error does as well
 LOOP_SENSITIVE = ("coulomb_friction", "viscous_friction")
+# the effects whose meaning depends on the loop kind (one kind per wheel: ``compatible``)
+LOOP_DEPENDENT = LOOP_SENSITIVE + ("torque_scale",)
 REVERSAL_MIN = 0.05     # share of rows of each speed sign for a Coulomb under integral action
 # P_LOOP (velocity mode, not an effect): 1 = the drive's velocity loop has integral action
 # that holds the speed response to the command at the nominal first order whatever the
@@ -307,7 +309,9 @@ class WheelModelSim:
             cur = (_ext(a, tf, ci, cur_start[0], cur_sub[-1])
                    - _ext(a - T, tf, ci, cur_start[0], cur_sub[-1])) / T
         else:
-            tau = t + ro.cur_offset_s
+            # (a hair before τ: a stated whole number of periods lands on a substep's end,
+            # where t_k + offset in floating point may fall either side of it)
+            tau = t + ro.cur_offset_s - 1e-9 * T
             j = np.clip(np.searchsorted(tf, tau, side="left") - 1, 0, cur_sub.size - 1)
             f = np.clip((tau - tf[j]) / h[j], 0.0, 1.0)
             cur = cur_start[j] + f * (cur_sub[j] - cur_start[j])
@@ -380,6 +384,12 @@ class WheelProblem:
     channels = ("velocity_rad_s", "current_A")
     n_base = 1
     linear = False
+    # effects a read-out convention can mimic (a lag of the measured columns): the conventions
+    # are not refitted with them in the model
+    convention_like = ("transport_delay", "speed_filter")
+    # every chosen effect must also improve the prediction of rows its fit did not see
+    # (engine._holdout_check)
+    holdout_check = True
 
     def __init__(self, log, wheel: int, model, declared: list, n_max: int | None = None,
                  lattice: tuple[float, float] | None = None):
@@ -583,12 +593,15 @@ class WheelProblem:
 
     def compatible(self, terms, cand) -> bool:
         """One velocity-loop kind per wheel: a friction term under integral action does not go
-        with one under the P loop (see P_LOOP)."""
-        if cand.effect not in LOOP_SENSITIVE:
+        with one under the P loop (see P_LOOP), nor with a torque scale, which is offered
+        under the P loop only (under integral action it would scale the reported current
+        alone, as a current sensor's gain error does; its term sets no loop kind, so beside an
+        integral-action friction it would become just that)."""
+        if self.mode != "velocity" or cand.effect not in LOOP_DEPENDENT:
             return True
         kind = bool(getattr(cand, "loop_integral", False))
         return all(bool(getattr(t, "loop_integral", False)) == kind
-                   for t in terms if t.effect in LOOP_SENSITIVE)
+                   for t in terms if t.effect in LOOP_DEPENDENT)
 
     def regressor(self, term, base, terms, values):
         """(label, x) to plot the residual against: the picture that shows why this effect."""

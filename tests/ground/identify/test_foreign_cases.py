@@ -17,11 +17,10 @@ pytestmark = pytest.mark.foreign
 
 # case -> why it is still wrong (measured; see docs/guide/identification.md)
 STILL_WRONG = {
-    "w2_deadband": "deadband found on every wheel, with a transport_delay and a speed_filter beside it",
-    "w8_coulomb_delay": "delay and Coulomb on wheel 3 right, with a torque_scale 1.06 beside them",
-    "b1_wheel_friction": "an extra viscous_friction of 9e-9 N·m·s/rad on wheel 4 beside its Coulomb",
     "o5_wheel_ood": "droop modelled on wheel 2 (500 rad/s) and the offset on wheel 4 (0.030 A), "
-                    "but wheel 2 keeps a Coulomb beside it and 1.5x its floor",
+                    "but wheel 2 keeps a Coulomb 4e-5 and a drag beside it and 1.5x its floor: "
+                    "the truth's 1 ms Euler steps vs the model's 12.5 ms, amplified over the "
+                    "open-loop simulation while the droop brakes (1 ms steps: 0.99x, no Coulomb)",
 }
 
 _ROWS: dict = {}
@@ -70,3 +69,17 @@ def foreign_table() -> str | None:
     if not _ROWS:
         return None
     return foreign.table([_ROWS[c] for c in CASES if c in _ROWS])
+
+
+WHEEL_CASES = [c for c in CASES if c[0] == "w" or c in ("b1_wheel_friction", "o5_wheel_ood")]
+
+
+def test_wheel_noise_floor_within_25_percent_of_the_truths_noise(scored):
+    """On every foreign wheel log whose truth gives the noise (TRUTH.json, or a current-mode
+    log's current: foreign.wheel_truth_noise), each wheel's floor is within 25 % of it."""
+    checked = [(c, n) for c in WHEEL_CASES for n in scored[c]["noise_checked"]]
+    # the current-mode logs (w2, w4, w6, b1, o5), four wheels each, are checked at least
+    assert len({c for c, _ in checked}) >= 5 and len(checked) >= 20
+    off = [f"{c} w{n['wheel']} {n['channel']}: floor/noise {n['ratio']:.3f}"
+           for c, n in checked if abs(n["ratio"] - 1.0) > foreign.TOL]
+    assert not off, "; ".join(off)
