@@ -453,6 +453,132 @@ def _group_records(step, prob, z_min) -> list[dict]:
     return out
 
 
+def _held_out_over_floor(prob, f, hold, js, wheels=()) -> tuple[float, dict]:
+    """Held-out error of fit f in units of the floor: the RMS over the body axes of
+    (RMS / floor), and for each of ``wheels`` its own rows' RMS / floor; the largest."""
+    rb = prob.residual_all(f.base, f.terms, f.values)[hold]
+    fb = [j["noise_floor"] for j in js if j["channel"].startswith("torque_residual_")]
+    body = float(np.sqrt(np.mean([(float(np.sqrt(np.mean(rb[:, a] ** 2))) / fb[a]) ** 2
+                                  for a in range(3)])))
+    out = {"body": body}
+    if wheels:
+        rw = prob.wheel_residual_all(f.base, f.terms, f.values)[hold]
+        for w in wheels:
+            fw = next(j["noise_floor"] for j in js if j["channel"] == f"wheel{w}_torque_residual_Nm")
+            out[f"wheel{w}"] = float(np.sqrt(np.mean(rw[:, w - 1] ** 2))) / fw
+    return max(out.values()), out
+
+
+def _sc_discovery(prob, sel, opts, hold, train) -> dict | None:
+    """The generic library (:mod:`ground.identify.discovery`) screened on the vocabulary's
+    residual and added to its model; None when no discovered term qualifies. ``adopted``: the held-out
+    error after is within ``discovery.FLOOR_MAX`` of the floor (else the terms are not added
+    and the unexplained entries say what they left)."""
+    from ground.identify import discovery
+    # screened on the vocabulary's residual, then added to its model one by one (the
+    # engine's rules) and the vocabulary's terms they make redundant dropped
+    extras = discovery.screen(prob, discovery.candidates(prob), sel.final, prob.judge(sel.final),
+                              train, opts.get("bic_threshold", 10.0))
+    if not extras:
+        return None
+    sel_d = discovery.extend(prob, sel, extras, opts.get("bic_threshold", 10.0),
+                             opts.get("z_min", 4.0), opts.get("min_gain", 0.05))
+    if sel_d is None:
+        return None
+    sel_d.last_tried = sel.last_tried
+    chosen = [t for t in sel_d.final.terms if getattr(t, "discovered", False)]
+    if any(t.effect == "axis_misalignment" for t in sel_d.final.terms):
+        f = sel_d.final
+        for _ in range(3):
+            prob.theta_ref = np.array(f.base)
+            f = engine.fit(prob, f.terms)
+        sel_d.final = f
+    wheels = sorted({t.wheel for t in chosen if t.wheel is not None})
+    js_d = prob.judge(sel_d.final)
+    after, after_parts = _held_out_over_floor(prob, sel_d.final, hold, js_d, wheels)
+    before, before_parts = _held_out_over_floor(prob, sel.final, hold, js_d, wheels)
+    # added when it brings the held-out residual down, to within the line
+    adopted = after <= discovery.FLOOR_MAX and after < before
+    if not adopted:
+        # not added: the vocabulary's fit stands (θ_ref of its misalignment columns too)
+        if any(t.effect == "axis_misalignment" for t in sel.final.terms):
+            prob.theta_ref = np.array(sel.final.base)
+    recs = []
+    for t in chosen:
+        j = sel_d.final.terms.index(t)
+        recs.append(discovery.record({}, t, sel_d.final.values[j], sel_d.final.cov[j],
+                                     sel_d.final.base))
+    return {"selection": sel_d, "chosen": chosen, "adopted": adopted, "records": recs,
+            "before_over_floor": before, "after_over_floor": after,
+            "before": before_parts, "after": after_parts}
+
+
+def _discovered_in_part_entry(found) -> dict:
+    names = ", ".join(r["name"] + (f"[wheel {r['wheel']}]" if r["wheel"] else "")
+                      for r in found["records"])
+    w = {r["wheel"] for r in found["records"]}
+    return {"signature": f"modelled in part as {names}: the held-out residual would still be "
+                         f"{found['after_over_floor']:.3g}× its floor (from "
+                         f"{found['before_over_floor']:.3g}×), so not added",
+            "wheel": w.pop() if len(w) == 1 else None, "channel": "torque_residual_Nm",
+            "rms": None,
+            "evidence": {"signal": "discovered_in_part", "modelled_as": found["records"],
+                         "held_out_before_over_floor": found["before_over_floor"],
+                         "held_out_after_over_floor": found["after_over_floor"],
+                         "note": f"a discovered term is added when the held-out residual after "
+                                 f"it is within {DISCOVERED_FLOOR_MAX}× its floor"}}
+
+
+def _wheel_row_entries(prob, final, js, rows) -> list[dict]:
+    """The diagnostic library on each wheel's own rows whose residual is structured; every
+    entry carries that wheel (a wheel-local effect is put on its wheel)."""
+    from ground.identify import diagnose
+    if len(final.residuals) < 2:
+        return []
+    from ground.identify import noise
+    rw = final.residuals[1].reshape(-1, prob.N)
+    T = float(np.median(prob.T))
+    out = []
+    for i in range(prob.N):
+        ch = f"wheel{i + 1}_torque_residual_Nm"
+        j = next((x for x in js if x["channel"] == ch), None)
+        if j is None or j["consistent_with_noise"]:
+            continue
+        # the wheel's own equation alone: its health refitted on its own rows (a structured
+        # body residual pulls the jointly fitted θ_i, which a clean wheel's rows then show)
+        x = prob.Uw[rows, i]
+        r = rw[:, i] - x * (float(x @ rw[:, i]) / max(float(x @ x), 1e-300))
+        if noise.judge(ch, r, j["noise_floor"], differenced=True)["consistent_with_noise"]:
+            continue
+        groups = prob.wheel_diagnostic_groups(i, rows)
+        for e in diagnose.diagnose(ch, r, j["noise_floor"], groups, True, T):
+            e["wheel"] = i + 1
+            out.append(e)
+    return out
+
+
+def _rotor_line_entries(prob) -> list[dict]:
+    """`unexplained` entries for the wheels whose spin line stands out in the logged rates."""
+    out = []
+    for ln in prob.aliased_rotor_lines():
+        k = ln["wheel"]
+        ratio = max(x for x in ln["line_power_over_floor"] if x is not None)
+        out.append({"signature": f"a torque turning with wheel {k}'s rotor: its spin line "
+                                 f"(|Ω_{k}|/2π, folded into the log's band) stands "
+                                 f"{ratio:.3g}× above the rate noise (an imbalance or another "
+                                 "rotor-synchronous torque"
+                                 + (")" if ln["coherent"] else
+                                    ", faster than the log follows: its phase is not resolved)"),
+                    "wheel": k, "channel": "omega_rad_s",
+                    "rms": None,
+                    "evidence": {"signal": f"rotor_line{k}",
+                                 "line_power_over_floor": ln["line_power_over_floor"],
+                                 "meaning": "mean periodogram power of Δ³ω in the bins of this "
+                                            "wheel's spin line (and no other's), over the white "
+                                            "floor of the other bins (1 for noise)"}})
+    return out
+
+
 def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     from ground.identify import diagnose
     from ground.identify.spacecraft import SpacecraftProblem
@@ -501,10 +627,26 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     effects, plots = [], []
     js = prob.judge(final)
     structured = any(not j["consistent_with_noise"] for j in js)
+    found = None
+    if structured:
+        # the generic library (ground/identify/discovery.py): screened on what is left, added
+        found = _sc_discovery(prob, sel, opts, hold if hold.size else slice(None),
+                              train if hold.size else slice(None))
+        if found is not None and found["adopted"]:
+            sel, final = found["selection"], found["selection"].final
+            js = prob.judge(final)
+            structured = any(not j["consistent_with_noise"] for j in js)
     groups = prob.diagnostic_groups(rows=train if hold.size else slice(None))
     fl = max(j["noise_floor"] for j in js)
     ent = diagnose.diagnose("torque_residual_Nm", final.residuals[0], fl, groups, structured,
                             float(np.median(prob.T)), series=3)
+    if structured:
+        # a wheel whose aliased spin line stands out in the rates: what the residual follows,
+        # said first (the window-level groups then fit parts of an aliased torque)
+        ent = _rotor_line_entries(prob) + ent
+    ent += _wheel_row_entries(prob, final, js, train if hold.size else slice(None))
+    if found is not None and not found["adopted"] and ent:
+        ent.append(_discovered_in_part_entry(found))
     for step in sel.steps:
         j = final.terms.index(step.term)
         st = engine.Step(step.term, engine.Fit(final.terms[: j + 1], final.base,
@@ -514,6 +656,17 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
                          step.delta_bic, step.z, step.gain)
         recs = _group_records(st, prob, opts.get("z_min", 4.0)) \
             if getattr(step.term, "group", False) else [report.effect_record(st, prob)]
+        if getattr(step.term, "candidate", None) is not None:
+            # a term of the generic library (ground/identify/discovery.py)
+            from ground.identify import discovery
+            discovery.record(recs[0], step.term, final.values[j], final.cov[j], final.base)
+            recs[0]["evidence"].update({
+                "held_out_before_over_floor": found["before_over_floor"],
+                "held_out_after_over_floor": found["after_over_floor"],
+                "held_out_before": found["before"], "held_out_after": found["after"],
+                "note": "held-out error of the model without the discovered terms (the "
+                        "vocabulary's best) and with them, in units of the noise floor (RMS "
+                        "over the body axes, and the wheel's own rows for a wheel's term)"})
         for rec in recs:
             rec["explains_all"] = not ent
             if ent:
@@ -567,8 +720,11 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
               "below_resolution": [below] if below is not None else [],
               "noise": {"before": prob.judge(base_fit), "after": js,
                         "measurement_sigma": {"omega_rad_s": [float(x) for x in prob._sigma_omega],
-                                              "note": "white rate noise of the logged ω (Δ³ of "
-                                                      "the raw samples, robust)"}},
+                                              "method": prob._sigma_method,
+                                              "note": "white rate noise of the logged ω, from "
+                                                      "what no model of the log predicts: the "
+                                                      "high band of the raw samples' spectrum "
+                                                      "with every rotor's line left out"}},
               "held_out": _held_out_blocks(prob.t_mid, prob.T[:, 0], hold),
               "error_before": errs(base_fit), "error_after": errs(final),
               "stop_reason": sel.stop_reason, "window_s": window_s,

@@ -131,21 +131,9 @@ def test_spacecraft_viscous_friction_found(tmp_path, capsys):
     assert a <= 0.5 * b
 
 
-# (a torque fixed in the inertial frame is discovered and modelled: test_discovered_spacecraft.py)
-OUTSIDE_SC = [
-    ({"dipole": [0.5, 0.2, -0.3]}, "orbit position"),
-]
-
-
-@pytest.mark.parametrize("kw,words", OUTSIDE_SC, ids=["magnetic_dipole"])
-def test_spacecraft_effects_outside_vocabulary(tmp_path, kw, words, capsys):
-    r = _sc(tmp_path, **kw)
-    assert r["unexplained"], "no unexplained entry"
-    assert words in r["unexplained"][0]["signature"], [e["signature"] for e in r["unexplained"]]
-    assert all(not e["explains_all"] for e in r["effects"])
-    assert r["health_reliable"] is False
-    print(f"\n  outside spacecraft {kw}: effects {[e['name'] for e in r['effects']]}, "
-          f"unexplained {[e['signature'][:45] for e in r['unexplained']]}")
+# (the spacecraft effects outside the vocabulary are now modelled, not only flagged: a
+# residual magnetic dipole in test_sc_discovery.py, a torque fixed in the inertial frame in
+# test_discovered_spacecraft.py)
 
 
 def _tilted_axes(wheel: int, deg: float):
