@@ -586,17 +586,28 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     log = read_spacecraft_log(log_path, cfg.n_wheels, columns)
     from ground.identify import discovered_spacecraft
     fixed, fixed_by = _stated(model, columns, "spacecraft")
-    prob, conv = conventions.fit_spacecraft(
-        lambda ws: discovered_spacecraft.declare(
+    def make_problem(ws):
+        return discovered_spacecraft.declare(
             SpacecraftProblem(log, cfg, list(cfg.effects), window_s=window_s, wheel_speed=ws),
-            cfg.discovered),
-        _interleaved_split, fixed, fixed_by)
+            cfg.discovered)
+    prob, conv = conventions.fit_spacecraft(make_problem, _interleaved_split, fixed, fixed_by)
     nw = prob.T.shape[0]
     train, hold = _interleaved_split(nw)
     dt = float(np.median(np.diff(log.t_s)))
     alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0),
                               fixed_periods=fixed.get("alignment_periods"),
                               fixed_by=fixed_by.get("alignment_periods"))
+    if alignment["shift_s"] != 0.0:
+        # the wheel-speed reading decided again at the log's alignment (at 0, a log whose rows
+        # reflect their own command is misaligned by far more than the reading changes), and
+        # the alignment again if the reading changed
+        prob2, conv = conventions.fit_spacecraft(make_problem, _interleaved_split, fixed,
+                                                 fixed_by, shift_s=alignment["shift_s"])
+        if prob2.wheel_speed != prob.wheel_speed:
+            prob = prob2
+            alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0),
+                                      fixed_periods=fixed.get("alignment_periods"),
+                                      fixed_by=fixed_by.get("alignment_periods"))
     prob.theta_ref = np.array(engine.fit(prob, []).base)    # for the misalignment columns
     below = prob.absorb_unresolved_inertia(opts.get("bic_threshold", 10.0))
     if below is not None:
@@ -610,6 +621,19 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
                                   fixed_periods=fixed.get("alignment_periods"),
                                   fixed_by=fixed_by.get("alignment_periods"))
         if abs(alignment["shift_s"] - before_shift) > 0.05 * dt:
+            sel = engine.select(prob, **opts)
+    if sel.final.terms and "wheel_speed" not in fixed:
+        # the wheel-speed reading again with the chosen effects in the model; where it changes,
+        # the alignment and the selection again on the other reading
+        prob, conv, changed = conventions.wheel_speed_with_effects(
+            make_problem, _interleaved_split, prob, conv, sel.final.terms, alignment["shift_s"],
+            opts.get("bic_threshold", 10.0))
+        if changed:
+            below = prob.below_resolution
+            alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0), sel.final.terms,
+                                      fixed_periods=fixed.get("alignment_periods"),
+                                      fixed_by=fixed_by.get("alignment_periods"))
+            prob.theta_ref = np.array(engine.fit(prob, []).base)
             sel = engine.select(prob, **opts)
     base_fit, final = sel.baseline, sel.final
     if alignment["used"]:

@@ -400,7 +400,8 @@ def alignment_record(conv: dict, period: float) -> dict:
                        "it already reflects its own row's command); see conventions"}
 
 
-def fit_spacecraft(make_problem, split, fixed: dict | None = None, fixed_by: dict | None = None):
+def fit_spacecraft(make_problem, split, fixed: dict | None = None, fixed_by: dict | None = None,
+                   shift_s: float = 0.0):
     """Spacecraft level: is the logged wheel speed inertial (the paper's Ω) or relative to the
     body (most simulators and tachometers: then the wheel's own equation is
     J_s (ĝᵢᵀω̇ + Ω̇ᵢ) = uᵢ − fᵢ and the body's momentum J ω + Σ J_s ĝᵢ (ĝᵢᵀω + Ωᵢ))? Both
@@ -408,7 +409,9 @@ def fit_spacecraft(make_problem, split, fixed: dict | None = None, fixed_by: dic
     taken when it lowers the objective (with the library's spacecraft-wide terms fitted in
     both) by more than ``MARGIN`` + ln N (left out, ĝᵢᵀω̇ is
     fitted as a friction or an inertia error on clean data). ``make_problem(wheel_speed)``
-    builds the problem; returns (problem, conventions)."""
+    builds the problem; returns (problem, conventions). ``shift_s``: the u columns' alignment
+    both readings are fitted at (a log whose rows already reflect their own command is
+    misaligned at 0 by far more than ĝᵢᵀω̇: the reading is decided again at its alignment)."""
     fixed = dict(fixed or {})
     probs, L = {}, {}
     # (both readings even when one is stated: a stated one the data disagree with is reported)
@@ -417,6 +420,8 @@ def fit_spacecraft(make_problem, split, fixed: dict | None = None, fixed_by: dic
         pr = make_problem(ws)
         train, hold = split(pr.T.shape[0])
         pr.set_train(train if hold.size else None)
+        if shift_s:
+            pr.set_alignment(shift_s)
         probs[ws] = pr
         # with the library's spacecraft-wide terms fitted (friction of every wheel, a constant
         # torque, the gravity gradient): a large unmodelled effect must not decide the reading
@@ -430,6 +435,7 @@ def fit_spacecraft(make_problem, split, fixed: dict | None = None, fixed_by: dic
         "value": choice,
         "evidence": {"objective_inertial": L.get("inertial"), "objective_relative": L.get("relative"),
                      "objective_gain_relative": float(gain), "fixed_by_model": "wheel_speed" in fixed,
+                     "at_alignment_s": float(shift_s),
                      "meaning": "relative: the logged Ωᵢ is the wheel's speed relative to the body "
                                 "(its absolute spin is ĝᵢᵀω + Ωᵢ); inertial: Ωᵢ is the absolute spin"}}}
     if "wheel_speed" in fixed:
@@ -439,3 +445,36 @@ def fit_spacecraft(make_problem, split, fixed: dict | None = None, fixed_by: dic
                     "penalty": float(MARGIN + math.log(n)),
                     "contradicted": worse > MARGIN + math.log(n)})
     return probs[choice], conv
+
+
+def wheel_speed_with_effects(make_problem, split, prob, conv: dict, terms, shift_s: float,
+                             bic_threshold: float):
+    """The wheel-speed reading decided again with the effects the selection chose in the model
+    (an unmodelled effect one wheel carries, a viscous friction on wheel 4 of 1e-6 N·m·s/rad,
+    fills the residual of both readings and hides the ĝᵢᵀω̇ term: gain 0.7 where it is 220
+    with the effect in). Returns (problem, conventions, changed); the other reading's problem
+    is returned when it is better by more than ``MARGIN`` + ln N with the same terms, prepared
+    as the first was (alignment, a below-resolution inertia absorbed: its record is
+    ``problem.below_resolution``, θ_ref the first's)."""
+    other = "inertial" if prob.wheel_speed == "relative" else "relative"
+    pr = make_problem(other)
+    train, hold = split(pr.T.shape[0])
+    pr.set_train(train if hold.size else None)
+    pr.set_alignment(shift_s)
+    pr.below_resolution = pr.absorb_unresolved_inertia(bic_threshold)
+    pr.theta_ref = np.array(prob.theta_ref, dtype=float)
+    keys = {t.key for t in terms}
+    mine = [t for t in pr.candidates() if t.key in keys]
+    if len(mine) != len(keys):
+        return prob, conv, False        # a term the other reading does not offer: keep it
+    L_here = engine.fit(prob, list(terms)).objective
+    L_other = engine.fit(pr, mine).objective
+    n = prob.b.size + prob.bw.size
+    gain = L_here - L_other
+    ev = conv["wheel_speed"]["evidence"]
+    ev["with_effects"] = {"terms": sorted(t.label for t in terms), "objective_gain_" + other: float(gain)}
+    if gain <= MARGIN + math.log(n):
+        return prob, conv, False
+    conv["wheel_speed"]["value"] = other
+    ev["with_effects"]["changed_from"] = prob.wheel_speed
+    return pr, conv, True

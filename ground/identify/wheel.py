@@ -203,6 +203,54 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
         cur_out[k + 1] = cur + ioff
 
 
+def substep_integrals(y, h, substeps):
+    """∫ of the substep trajectory ``y`` (nodes; ``h`` the substep lengths) over each substep.
+    Each substep is integrated by the parabola through it and a neighbour of the same period
+    (forward, or backward for a period's last substep), never across a row's time, where the
+    command steps and the speed has a kink. The trapezoid rule, exact only where the speed is
+    linear, is 0.5 % off on a velocity loop's exponential at 4 substeps per period (τ_v = one
+    period): 0.04 rad/s on a period mean after a 10 rad/s step, four times a 0.01 rad/s noise."""
+    y = np.asarray(y, dtype=float)
+    m = y.size - 1
+    if m < 2 or substeps < 2:
+        return 0.5 * (y[1:] + y[:-1]) * h
+    j = np.arange(m)
+    fwd = (j % substeps < substeps - 1) & (j + 2 <= m)
+    jf = np.minimum(j + 2, m)
+    jb = np.maximum(j - 1, 0)
+    return np.where(fwd, 5.0 * y[j] + 8.0 * y[j + 1] - y[jf],
+                    -y[jb] + 8.0 * y[j] + 5.0 * y[j + 1]) * h / 12.0
+
+
+def window_mean(x_end, T, tf, q, first, last, ramp0=0.0):
+    """Mean over [x − T, x] (each x in ``x_end``) of a trajectory on the nodes ``tf`` whose
+    substep integrals are ``q``: the whole substeps inside summed directly, the two partial
+    ones by their share (linear in the integral, as np.interp of it). Not the difference of a
+    cumulative sum from the log's start: that carries the start-to-here integral's rounding
+    (1e-16 of 2.6e4 rad over 150 s: 5e-11 rad/s a row), which the fit then reads as the initial
+    speed's sensitivity on rows it cannot reach, and a fit on the log's second half sends the
+    initial speed to 1e5 rad/s. Beyond the nodes: ``first`` / ``last`` held, plus before the
+    first node a ramp of slope ``ramp0``."""
+    m = q.size
+
+    def locate(x):
+        j = np.clip(np.searchsorted(tf, x, side="right") - 1, 0, m - 1)
+        part = np.clip((x - tf[j]) / (tf[j + 1] - tf[j]), 0.0, 1.0) * q[j]
+        d0 = np.minimum(x - tf[0], 0.0)
+        d1 = np.maximum(x - tf[-1], 0.0)
+        # (below the first node: the integral from it, negative; above the last: from it)
+        part = np.where(d0 < 0.0, first * d0 + 0.5 * ramp0 * d0 * d0, part)
+        part = np.where(d1 > 0.0, q[j] + last * d1, part)
+        return j, part
+    j1, p1 = locate(x_end - T)
+    j2, p2 = locate(x_end)
+    span = j2 - j1
+    total = p2 - p1
+    for k in range(int(span.max()) if span.size else 0):
+        total = total + np.where(k < span, q[np.minimum(j1 + k, m - 1)], 0.0)
+    return total / T
+
+
 class Readout:
     """How the log's measured columns are taken from the model's trajectory (conventions).
 
@@ -222,17 +270,6 @@ class Readout:
     def default(self) -> bool:
         return (self.vel_offset_s == 0.0 and not self.vel_mean and self.cur_offset_s == 0.0
                 and not self.cur_mean)
-
-
-def _ext(x, tf, f, slope0=0.0, slope1=0.0):
-    """Linear interpolation of f on tf at x, extended beyond the ends with the given slopes."""
-    y = np.interp(x, tf, f)
-    lo, hi = x < tf[0], x > tf[-1]
-    if lo.any():
-        y[lo] = f[0] + (x[lo] - tf[0]) * slope0
-    if hi.any():
-        y[hi] = f[-1] + (x[hi] - tf[-1]) * slope1
-    return y
 
 
 class WheelModelSim:
@@ -301,10 +338,14 @@ class WheelModelSim:
 
     def _read_vel(self, vel_sub, ro, t, tf, T, h):
         if ro.vel_mean:
-            cv = np.concatenate([[0.0], np.cumsum(0.5 * (vel_sub[1:] + vel_sub[:-1]) * h)])
-            a = t + ro.vel_offset_s
-            vel = (_ext(a, tf, cv, vel_sub[0], vel_sub[-1])
-                   - _ext(a - T, tf, cv, vel_sub[0], vel_sub[-1])) / T
+            # before the log's first row the first row's command is taken as held (as it is
+            # after the last): a velocity loop then sits at its speed, a current-mode wheel
+            # ramps along its first substep's slope (20 rad/s in a period), so a row whose
+            # period reaches before the log (the first row of an interval-mean log) is the
+            # mean of that ramp, not of a constant speed
+            s0 = (vel_sub[1] - vel_sub[0]) / h[0] if self.mode == 1 and h.size else 0.0
+            vel = window_mean(t + ro.vel_offset_s, T, tf, substep_integrals(vel_sub, h, self.substeps),
+                              vel_sub[0], vel_sub[-1], s0)
         elif ro.vel_offset_s != 0.0:
             vel = np.interp(t + ro.vel_offset_s, tf, vel_sub)
         else:
@@ -317,10 +358,8 @@ class WheelModelSim:
         # the speed, nearly linear over a substep); a sample at τ is left-continuous (at 0:
         # the kernel's cur_out, the current just before the row's time)
         if ro.cur_mean:
-            ci = np.concatenate([[0.0], np.cumsum(0.5 * (cur_start + cur_sub) * h)])
-            a = t + ro.cur_offset_s
-            cur = (_ext(a, tf, ci, cur_start[0], cur_sub[-1])
-                   - _ext(a - T, tf, ci, cur_start[0], cur_sub[-1])) / T
+            cur = window_mean(t + ro.cur_offset_s, T, tf, 0.5 * (cur_start + cur_sub) * h,
+                              cur_start[0], cur_sub[-1])
         else:
             # (a hair before τ: a stated whole number of periods lands on a substep's end,
             # where t_k + offset in floating point may fall either side of it)

@@ -52,8 +52,12 @@ def wheel_command(mode: str, t: np.ndarray, wheel: int) -> np.ndarray:
             + 0.1 * np.sin(2 * np.pi * t / 2.9 + ph))
 
 
-def _one_wheel(mode, t_log, cmd, e, rng, tick=TICK_S):
-    """Simulate one wheel; returns (velocity, current) at t_log and at t_log + dt (own_row)."""
+def _one_wheel(mode, t_log, cmd, e, rng, tick=TICK_S, means=False):
+    """Simulate one wheel; returns (velocity, current) at t_log and at t_log + dt (own_row).
+    means=True: also the interval means (velocity_mean, current_mean), entry j the mean over
+    the period ending at sample j (the speed by the trapezoid rule over the ticks, the current
+    held per tick; entry 0, which has no period before it, is sample 0), with the same noise
+    draw as the samples."""
     dt = t_log[1] - t_log[0]
     n = t_log.size
     sub = int(round(dt / tick))
@@ -80,17 +84,25 @@ def _one_wheel(mode, t_log, cmd, e, rng, tick=TICK_S):
     total = (n + 1) * sub
     c_tick = np.repeat(np.append(cmd, cmd[-1]), sub)
     c_tick = np.concatenate([np.full(kd, c_tick[0]), c_tick])[:total]
+    vel_mean = np.empty(n + 1)
+    cur_mean = np.empty(n + 1)
+    acc_v = acc_c = 0.0
     for k in range(total):
         if k % sub == 0:
             j = k // sub
             vel[j] = y
             cur[j] = i_now + i_off
+            # the period that ends here: acc_v holds y_start/2 + y_1 + ... + y_end
+            vel_mean[j] = (acc_v - 0.5 * y) / sub if j else y
+            cur_mean[j] = acc_c / sub + i_off if j else cur[j]
+            acc_v, acc_c = 0.5 * y, 0.0
         c = c_tick[k]
         hall = om if q <= 0 else q * math.floor(om / q + 0.5)
         if mode == "velocity":
             i_now = kp * (c - hall)
         else:
             i_now = c - w_db if c > w_db else (c + w_db if c < -w_db else 0.0)
+        acc_c += i_now
         T = scale * K_T * i_now + (rip_a * math.sin(rip_k * th) if rip_a else 0.0)
         s = 1.0 if om > 0 else (-1.0 if om < 0 else 0.0)
         if s == 0.0 and abs(T) <= tc:
@@ -106,8 +118,13 @@ def _one_wheel(mode, t_log, cmd, e, rng, tick=TICK_S):
         om = om_new
         hall_new = om if q <= 0 else q * math.floor(om / q + 0.5)
         y = hall_new if tf <= 0 else y + (hall_new - y) * (1.0 - math.exp(-h / tf))
-    vel += rng.normal(0.0, SPEED_NOISE_RAD_S, n + 1)
-    cur += rng.normal(0.0, CURRENT_NOISE_A, n + 1)
+        acc_v += y
+    noise_v = rng.normal(0.0, SPEED_NOISE_RAD_S, n + 1)
+    noise_c = rng.normal(0.0, CURRENT_NOISE_A, n + 1)
+    vel += noise_v
+    cur += noise_c
+    if means:
+        return vel, cur, vel_mean + noise_v, cur_mean + noise_c
     return vel, cur
 
 
@@ -194,13 +211,18 @@ def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), co
                    viscous=None, constant=None, inertial=None, dipole=None, spin_axes=None,
                    J_true=None, alignment="previous_row", omega_noise=OMEGA_NOISE_RAD_S,
                    bias=(40.0, -40.0, -40.0, 40.0), u_scale=1.0, hold_null_space=False,
-                   speed_noise=SPEED_NOISE_RAD_S, torque_droop=None, torque_deadband=None) -> None:
+                   speed_noise=SPEED_NOISE_RAD_S, torque_droop=None, torque_deadband=None,
+                   wheel_speed="inertial", conventions=None) -> None:
     """Write a spacecraft log. coulomb/viscous: per-wheel arrays; constant: body torque;
     inertial: a torque fixed in ECI; dipole: residual dipole (A m²) in body; spin_axes: true
     3×N G; J_true: true inertia; torque_droop: per-wheel speed scale s_i (rad/s, None or inf:
     none) of a back-EMF-like droop, the wheel delivering φ_i u_i (1 − |Ω_i|/s_i) (outside
     the spacecraft vocabulary); torque_deadband: per-wheel width w (N·m) of a command
-    deadband, the wheel delivering φ_i (u_i − w sign u_i) beyond it and nothing within."""
+    deadband, the wheel delivering φ_i (u_i − w sign u_i) beyond it and nothing within.
+    wheel_speed: the logged Ω is the wheel's absolute spin ("inertial") or its speed relative
+    to the body ("relative", Ω − ĝᵢᵀω, as tachometers and most simulators log it).
+    conventions: {path: (alignment, wheel_speed)} writes the one run under each of them
+    (``path``, ``alignment`` and ``wheel_speed`` are then not used)."""
     rng = np.random.default_rng(seed)
     dt, sub = 0.1, 2
     h = dt / sub
@@ -260,25 +282,31 @@ def spacecraft_log(path, duration_s=1000.0, seed=0, phi=(1.0, 1.0, 0.5, 1.0), co
             if ssq > 1:
                 x[3:6] = -x[3:6] / ssq
         X[k + 1] = x
-    # previous_row: row k has the state at t_k and the command applied from t_k on;
-    # own_row: row k has the state at t_{k+1}, which already reflects row k's command
-    S = X[1:] if alignment == "own_row" else X[:-1]
-    cols = {"time_s": t}
-    w = S[:, :3] + rng.normal(0, omega_noise, (n, 3))
-    for a, name in enumerate("xyz"):
-        cols[f"w{name}_rad_s"] = w[:, a]
-    for a in range(3):
-        cols[f"mrp{a + 1}"] = S[:, 3 + a]
-    O = S[:, 6:] + rng.normal(0, speed_noise, (n, 4))
-    for i in range(4):
-        cols[f"Omega{i + 1}_rad_s"] = O[:, i]
-    for i in range(4):
-        cols[f"u{i + 1}_Nm"] = u[:, i]
-    tr = t + dt if alignment == "own_row" else t
-    r = np.array([_position(tt) for tt in tr])
-    for a, name in enumerate("xyz"):
-        cols[f"r_{name}_m"] = r[:, a]
-    _write(path, cols)
+    noise_w = rng.normal(0, omega_noise, (n, 3))
+    noise_O = rng.normal(0, speed_noise, (n, 4))
+    # one run, written under each convention asked for (the same trajectory, the same noise)
+    for out, (align, speed) in (conventions or {path: (alignment, wheel_speed)}).items():
+        # previous_row: row k has the state at t_k and the command applied from t_k on;
+        # own_row: row k has the state at t_{k+1}, which already reflects row k's command
+        S = X[1:] if align == "own_row" else X[:-1]
+        cols = {"time_s": t}
+        w = S[:, :3] + noise_w
+        for a, name in enumerate("xyz"):
+            cols[f"w{name}_rad_s"] = w[:, a]
+        for a in range(3):
+            cols[f"mrp{a + 1}"] = S[:, 3 + a]
+        # the state's Ω is the wheel's absolute spin; relative to the body it is Ω − ĝᵢᵀω
+        # (the true spin axes)
+        O = (S[:, 6:] - S[:, :3] @ G if speed == "relative" else S[:, 6:]) + noise_O
+        for i in range(4):
+            cols[f"Omega{i + 1}_rad_s"] = O[:, i]
+        for i in range(4):
+            cols[f"u{i + 1}_Nm"] = u[:, i]
+        tr = t + dt if align == "own_row" else t
+        r = np.array([_position(tt) for tt in tr])
+        for a, name in enumerate("xyz"):
+            cols[f"r_{name}_m"] = r[:, a]
+        _write(out, cols)
 
 
 def spacecraft_model(path, effects_yaml: str = "[]") -> None:
