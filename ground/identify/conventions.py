@@ -472,7 +472,8 @@ def wheel_speed_with_effects(make_problem, split, prob, conv: dict, terms, shift
     n = prob.b.size + prob.bw.size
     gain = L_here - L_other
     ev = conv["wheel_speed"]["evidence"]
-    ev["with_effects"] = {"terms": sorted(t.label for t in terms), "objective_gain_" + other: float(gain)}
+    ev["with_effects"] = {"terms": sorted(t.label for t in terms),
+                          "objective_gain_" + other: float(gain)}
     if gain <= MARGIN + math.log(n):
         return prob, conv, False
     conv["wheel_speed"]["value"] = other

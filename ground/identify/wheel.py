@@ -214,40 +214,61 @@ def substep_integrals(y, h, substeps):
     m = y.size - 1
     if m < 2 or substeps < 2:
         return 0.5 * (y[1:] + y[:-1]) * h
-    j = np.arange(m)
-    fwd = (j % substeps < substeps - 1) & (j + 2 <= m)
-    jf = np.minimum(j + 2, m)
-    jb = np.maximum(j - 1, 0)
-    return np.where(fwd, 5.0 * y[j] + 8.0 * y[j + 1] - y[jf],
-                    -y[jb] + 8.0 * y[j] + 5.0 * y[j + 1]) * h / 12.0
+    a, b, c = y[:-2], y[1:-1], y[2:]
+    q = np.empty(m)
+    q[:-1] = 5.0 * a + 8.0 * b - c               # forward, substep j = 0 … m−2
+    back = -a + 8.0 * b + 5.0 * c                # backward, substep j = 1 … m−1 (index j−1)
+    q[substeps - 1::substeps] = back[substeps - 2::substeps]    # a period's last substep
+    q[-1] = back[-1]                             # (and the log's last: no node beyond it)
+    return q * h / 12.0
 
 
-def window_mean(x_end, T, tf, q, first, last, ramp0=0.0):
-    """Mean over [x − T, x] (each x in ``x_end``) of a trajectory on the nodes ``tf`` whose
-    substep integrals are ``q``: the whole substeps inside summed directly, the two partial
-    ones by their share (linear in the integral, as np.interp of it). Not the difference of a
-    cumulative sum from the log's start: that carries the start-to-here integral's rounding
-    (1e-16 of 2.6e4 rad over 150 s: 5e-11 rad/s a row), which the fit then reads as the initial
-    speed's sensitivity on rows it cannot reach, and a fit on the log's second half sends the
-    initial speed to 1e5 rad/s. Beyond the nodes: ``first`` / ``last`` held, plus before the
-    first node a ramp of slope ``ramp0``."""
-    m = q.size
-
+def window_geometry(x_end, T, tf, m):
+    """Where the windows [x − T, x] of ``window_mean`` fall on the nodes ``tf`` (``m``
+    substeps): computed once per read-out (the rows and the grid do not change between runs)."""
     def locate(x):
         j = np.clip(np.searchsorted(tf, x, side="right") - 1, 0, m - 1)
-        part = np.clip((x - tf[j]) / (tf[j + 1] - tf[j]), 0.0, 1.0) * q[j]
-        d0 = np.minimum(x - tf[0], 0.0)
-        d1 = np.maximum(x - tf[-1], 0.0)
-        # (below the first node: the integral from it, negative; above the last: from it)
-        part = np.where(d0 < 0.0, first * d0 + 0.5 * ramp0 * d0 * d0, part)
-        part = np.where(d1 > 0.0, q[j] + last * d1, part)
-        return j, part
-    j1, p1 = locate(x_end - T)
-    j2, p2 = locate(x_end)
-    span = j2 - j1
-    total = p2 - p1
-    for k in range(int(span.max()) if span.size else 0):
-        total = total + np.where(k < span, q[np.minimum(j1 + k, m - 1)], 0.0)
+        frac = np.clip((x - tf[j]) / (tf[j + 1] - tf[j]), 0.0, 1.0)
+        lo = np.flatnonzero(x < tf[0])
+        hi = np.flatnonzero(x > tf[-1])
+        return j, frac, lo, x[lo] - tf[0], hi, x[hi] - tf[-1]
+    e1, e2 = locate(x_end - T), locate(x_end)
+    span = e2[0] - e1[0]
+    S = int(np.bincount(np.maximum(span, 0)).argmax()) if span.size else 0
+    if 0 < S <= m:
+        usual, rest = np.flatnonzero(span == S), np.flatnonzero(span != S)
+    else:
+        usual, rest = np.zeros(0, dtype=int), np.arange(span.size)
+    return e1, e2, S, usual, rest
+
+
+def window_mean(x_end, T, tf, q, first, last, ramp0=0.0, geometry=None):
+    """Mean over [x − T, x] (each x in ``x_end``) of a trajectory on the nodes ``tf`` whose
+    substep integrals are ``q``: the whole substeps inside summed directly (a sliding sum of
+    the usual number of them), the two partial ones by their share (linear in the integral,
+    as np.interp of it). Not the difference of a cumulative sum from the log's start: that
+    carries the start-to-here integral's rounding (3.6e-11 rad/s per rad/s of initial speed
+    on the second half of a 150 s log), which a fit on that half reads as the initial speed's
+    sensitivity on rows it cannot reach (it sent it to −2.8e5 rad/s). Beyond the nodes:
+    ``first`` / ``last`` held, plus before the first node a ramp of slope ``ramp0``.
+    ``geometry``: ``window_geometry`` of these windows, if kept."""
+    m = q.size
+    e1, e2, S, usual, rest = geometry or window_geometry(x_end, T, tf, m)
+
+    def part(e):
+        j, frac, lo, d0, hi, d1 = e
+        p = frac * q[j]
+        if lo.size:          # below the first node: the integral from it (negative)
+            p[lo] = first * d0 + 0.5 * ramp0 * d0 * d0
+        if hi.size:          # above the last: from node m − 1
+            p[hi] = q[j[hi]] + last * d1
+        return p
+    total = part(e2) - part(e1)
+    if usual.size:
+        slide = np.convolve(q, np.ones(S), mode="valid")       # slide[i] = q[i] + … + q[i+S−1]
+        total[usual] += slide[np.minimum(e1[0][usual], slide.size - 1)]
+    for i in rest:
+        total[i] += q[e1[0][i]:e2[0][i]].sum()
     return total / T
 
 
@@ -336,6 +357,18 @@ class WheelModelSim:
         cur = self._read_cur(cur_sub, ro, cur_start, t, tf, T, h) if need[1] else None
         return vel, cur
 
+    def _geometry(self, key, x, T, tf, m):
+        """``window_geometry`` kept per read-out (the last 8: the conventions' scans read many
+        read-outs once each)."""
+        cache = self.__dict__.setdefault("_windows", {})
+        k = key + (x.size, tf.size, m)
+        g = cache.get(k)
+        if g is None:
+            if len(cache) >= 8:
+                del cache[next(iter(cache))]
+            g = cache[k] = window_geometry(x, T, tf, m)
+        return g
+
     def _read_vel(self, vel_sub, ro, t, tf, T, h):
         if ro.vel_mean:
             # before the log's first row the first row's command is taken as held (as it is
@@ -344,8 +377,10 @@ class WheelModelSim:
             # period reaches before the log (the first row of an interval-mean log) is the
             # mean of that ramp, not of a constant speed
             s0 = (vel_sub[1] - vel_sub[0]) / h[0] if self.mode == 1 and h.size else 0.0
-            vel = window_mean(t + ro.vel_offset_s, T, tf, substep_integrals(vel_sub, h, self.substeps),
-                              vel_sub[0], vel_sub[-1], s0)
+            q = substep_integrals(vel_sub, h, self.substeps)
+            x = t + ro.vel_offset_s
+            vel = window_mean(x, T, tf, q, vel_sub[0], vel_sub[-1], s0,
+                              self._geometry(("vel", ro.vel_offset_s), x, T, tf, q.size))
         elif ro.vel_offset_s != 0.0:
             vel = np.interp(t + ro.vel_offset_s, tf, vel_sub)
         else:
@@ -358,8 +393,10 @@ class WheelModelSim:
         # the speed, nearly linear over a substep); a sample at τ is left-continuous (at 0:
         # the kernel's cur_out, the current just before the row's time)
         if ro.cur_mean:
-            cur = window_mean(t + ro.cur_offset_s, T, tf, 0.5 * (cur_start + cur_sub) * h,
-                              cur_start[0], cur_sub[-1])
+            x = t + ro.cur_offset_s
+            cur = window_mean(x, T, tf, 0.5 * (cur_start + cur_sub) * h, cur_start[0],
+                              cur_sub[-1], 0.0,
+                              self._geometry(("cur", ro.cur_offset_s), x, T, tf, cur_sub.size))
         else:
             # (a hair before τ: a stated whole number of periods lands on a substep's end,
             # where t_k + offset in floating point may fall either side of it)

@@ -175,9 +175,10 @@ SC_TRUTHS = [
      [("constant_torque", None, "torque_Nm", [2e-5, -1.5e-5, 1e-5])]),
     ({"viscous": [0.0, 0.0, 0.0, 1e-6]}, [("viscous_friction", 4, "coefficient_Nm_s_per_rad", 1e-6)]),
 ]
-# a 1 mrad/s tachometer: the term a relative speed adds to a wheel's rows, J_s ĝᵢᵀω̇ (~6e-8 N·m
-# here), is then above their floor (J_s √2 σ / 1 s = 8e-8 N·m); at 0.01 rad/s both readings fit
-# these logs alike and the test could not tell whether the reading was found
+# a 1 mrad/s tachometer: the term a relative speed adds to a wheel's rows, J_s ĝᵢᵀω̇ (RMS 5.1e-8
+# N·m over a 1 s window here), is then 0.6× their floor (J_s √2 σ / 1 s = 8.1e-8 N·m), decisive
+# over 1000 windows × 4 wheels (objective gain ~220); at 0.01 rad/s it is 0.06× and both
+# readings fit these logs alike, so the test could not tell whether the reading was found
 SC_SPEED_NOISE_RAD_S = 1e-3
 
 
