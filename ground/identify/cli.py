@@ -123,7 +123,7 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     # the logging conventions first, on the nominal model (an effect a convention explains
     # is not an effect)
     fixed, fixed_by = _stated(model, columns, "wheel")
-    conv = conventions.fit_wheel(screens, fixed, fixed_by)
+    conv = _fit_conventions(screens, fixed, fixed_by)
     sels = [_select_wheel(screen, opts, dt) for screen in screens]
     conv = _refit_conventions(screens, sels, conv, fixed, fixed_by, opts, dt)
     readout = screens[0].sim.readout
@@ -282,7 +282,7 @@ def _refit_conventions(screens, sels, conv, fixed, fixed_by, opts, dt):
             keep = [i for i, t in enumerate(s.final.terms) if t.effect not in pr.convention_like]
             pr.convention_model = ([s.final.terms[i] for i in keep], [s.final.values[i] for i in keep])
         try:
-            new_conv = conventions.fit_wheel(screens, fixed, fixed_by)
+            new_conv = _fit_conventions(screens, fixed, fixed_by)
         finally:
             for pr in screens:
                 pr.convention_model = None
@@ -307,6 +307,17 @@ def _refit_conventions(screens, sels, conv, fixed, fixed_by, opts, dt):
     for v in conv.values():
         v["evidence"]["refits"] = history
     return conv
+
+
+def _fit_conventions(screens, fixed, fixed_by):
+    """The wheel conventions, scanned on the open-loop model (the selection's fits shoot)."""
+    for pr in screens:
+        pr.set_shooting(False)
+    try:
+        return conventions.fit_wheel(screens, fixed, fixed_by)
+    finally:
+        for pr in screens:
+            pr.set_shooting(True)
 
 
 def _discovery_candidates(screen, sel, dt) -> list:

@@ -31,6 +31,8 @@ from flightsw.kernels import kernel
 from ground.identify.engine import Term
 
 SUBSTEPS = 4
+# multiple shooting: the speed is re-started every restart_rows(N) rows (see WheelModelSim.shoot)
+RESTART_MIN_ROWS = 50
 PAD = 3                    # periods the model runs past the log's end (see WheelModelSim)
 LATTICE_SAMPLES = 8000     # the lattice scan looks at the first samples only (plenty)
 # parameter vector layout of the kernel
@@ -89,10 +91,11 @@ def _C(tau, t, c, cc, k):
 
 
 @kernel
-def _current_mode_step(om, T, tau_c, b, J, h):
-    """One substep of J·Ω̇ = T − τ_c·sign(Ω) − b·Ω with T held: exact for the Coulomb part
-    (the zero crossing is located and the friction sign switched there; a wheel whose
-    torque cannot overcome τ_c sticks), forward Euler for the (small) viscous part."""
+def _current_mode_step(om, T, k_abs, tau_c, b, J, h):
+    """One substep of J·Ω̇ = T + k_abs·|Ω| − τ_c·sign(Ω) − b·Ω with T and k_abs held: exact
+    (within a sign of Ω the equation is affine in Ω: Ω̇ = a·Ω + g); the zero crossing is
+    located and the friction sign switched there; a wheel whose torque cannot overcome τ_c
+    sticks."""
     rem = h
     for _ in range(3):
         if om == 0.0:
@@ -101,20 +104,31 @@ def _current_mode_step(om, T, tau_c, b, J, h):
             s = 1.0 if T > 0.0 else -1.0
         else:
             s = 1.0 if om > 0.0 else -1.0
-        acc = (T - tau_c * s - b * om) / J
-        om_new = om + rem * acc
-        if om != 0.0 and om_new * om < 0.0:
-            # crosses zero at t* = -om / acc; continue from rest with the remaining time
-            rem += om / acc
+        a = (k_abs * s - b) / J
+        g = (T - tau_c * s) / J
+        if abs(a * rem) < 1e-9:
+            om_new = om + rem * (a * om + g)
+            t_zero = -om / (a * om + g) if (a * om + g) != 0.0 else -1.0
+        else:
+            e = math.exp(a * rem)
+            om_new = om * e + g * (e - 1.0) / a
+            ratio = (g / a) / (om + g / a) if (om + g / a) != 0.0 else -1.0
+            t_zero = math.log(ratio) / a if ratio > 0.0 else -1.0
+        if om != 0.0 and om_new * om < 0.0 and t_zero > 0.0:
+            # crosses zero at t_zero; continue from rest with the remaining time
+            rem -= t_zero
             om = 0.0
             continue
+        if om != 0.0 and om_new * om < 0.0:
+            return 0.0
         return om_new
     return om
 
 
 @kernel
 def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, vel_out, cur_out,
-                    vel_sub, cur_sub, cur_start):
+                    vel_sub, cur_sub, cur_start, y_meas, restart_rows, window_rows, read_s,
+                    phi_sub):
     n = t.size
     tau_c = p[0]
     b = p[1]
@@ -137,8 +151,50 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
     hprev = y
     vel_out[0] = y
     vel_sub[0] = y
+    # the sensitivity of the state (φ: speed, φ_h: Hall speed, φ_y: reported speed) to a
+    # change of the speed at the last re-start, linearised along the trajectory
+    phi = 1.0
+    phi_h = 1.0
+    phi_y = 1.0
+    phi_sub[0] = 1.0
     # current at t0: the first substep's value is used (computed below and back-filled)
     for k in range(n - 1):
+        if restart_rows > 0 and 0 < k < y_meas.size and k % restart_rows == 0:
+            # re-start: the state moved by the mean speed residual of the last rows read
+            # out by now (the model's speed read at t_j + read_s, interpolated on the
+            # substeps; at t_k itself the state)
+            acc_r = 0.0
+            cnt = 0
+            i = k
+            j = k
+            while j >= 0 and cnt < window_rows:
+                tau = t[j] + read_s
+                if t[0] <= tau <= t[k]:
+                    while i > 0 and t[i] > tau:
+                        i -= 1
+                    if i >= k:
+                        v = y
+                    else:
+                        hh = (t[i + 1] - t[i]) / substeps
+                        u = (tau - t[i]) / hh
+                        js = min(int(u), substeps - 1)
+                        f = u - js
+                        v = (vel_sub[i * substeps + js] * (1.0 - f)
+                             + vel_sub[i * substeps + js + 1] * f)
+                    acc_r += y_meas[j] - v
+                    cnt += 1
+                j -= 1
+            if cnt > 0:
+                dlt = acc_r / cnt
+                om += dlt
+                y += dlt
+                hprev += dlt
+                vel_sub[k * substeps] = y
+                vel_out[k] = y
+            phi = 1.0
+            phi_h = 1.0
+            phi_y = 1.0
+            phi_sub[k * substeps] = 1.0
         h = (t[k + 1] - t[k]) / substeps
         B = sc / tau_v + b / J
         eB = math.exp(-B * h)
@@ -156,7 +212,9 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                 if li > 0.0:
                     # integral action: the nominal first-order speed response; the loop
                     # supplies what friction takes, through the true torque constant
-                    om_new = cbar + (om - cbar) * math.exp(-h / tau_v)
+                    ev = math.exp(-h / tau_v)
+                    om_new = cbar + (om - cbar) * ev
+                    phi *= ev
                     wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
                     s1 = 1.0 if om_new > 0.0 else (-1.0 if om_new < 0.0 else 0.0)
                     cur = (J * (cbar - wh) / tau_v + tau_c * s1 + b * om_new) / (sc * Kt)
@@ -165,6 +223,7 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                 else:
                     A = sc * cbar / tau_v - (tau_c * s + kd2 * om * abs(om)) / J
                     om_new = A / B + (om - A / B) * eB
+                    phi *= eB - (1.0 - eB) / B * 2.0 * kd2 * abs(om) / J
                     wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
                     cur = J * (cbar - wh) / (Kt * tau_v)
             else:
@@ -177,16 +236,27 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                 cur_start[k * substeps + j] = cur + ioff
                 # discovered torque terms: a torque ∝ I·|Ω| (a droop or rise of the torque
                 # constant with speed) and a quadratic drag, held over the substep
-                T = sc * Kt * cur + kiw * cur * abs(om) - kd2 * om * abs(om)
-                om_new = _current_mode_step(om, T, tau_c, b, J, h)
+                T = sc * Kt * cur - kd2 * om * abs(om)
+                om_new = _current_mode_step(om, T, kiw * cur, tau_c, b, J, h)
+                if om_new == 0.0:
+                    phi = 0.0
+                else:
+                    a_lin = (kiw * cur * (1.0 if om_new > 0.0 else -1.0) - b
+                             - 2.0 * kd2 * abs(om)) / J
+                    phi *= math.exp(a_lin * h)
             hn = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
             if tf > 0.0:
                 # exact for a (Hall) speed linear over the substep
                 g = (hn - hprev) / h
                 y = hn - g * tf + (y - hprev + g * tf) * ef
+                gp = (phi - phi_h) / h
+                phi_y = phi - gp * tf + (phi_y - phi_h + gp * tf) * ef
             else:
                 y = hn
+                phi_y = phi
             hprev = hn
+            phi_h = phi
+            phi_sub[k * substeps + j + 1] = phi_y
             om = om_new
             vel_sub[k * substeps + j + 1] = y
             cur_sub[k * substeps + j] = cur + ioff
@@ -215,6 +285,16 @@ class Readout:
     def default(self) -> bool:
         return (self.vel_offset_s == 0.0 and not self.vel_mean and self.cur_offset_s == 0.0
                 and not self.cur_mean)
+
+
+def restart_rows(n: int) -> int:
+    """Rows per shooting segment of an N-row fit: √N (at least ``RESTART_MIN_ROWS``; a log
+    shorter than two segments is simulated open loop). Each segment's initial speed is a
+    fitted state: √N of them, a share 1/√N of the data, and the −1/K autocorrelation they
+    leave in a white residual adds about LAGS·N/K² = LAGS to a Ljung–Box statistic at most
+    (measured: a quarter of that)."""
+    k = max(RESTART_MIN_ROWS, int(round(math.sqrt(max(n, 1)))))
+    return k if n >= 2 * k else 0
 
 
 def _ext(x, tf, f, slope0=0.0, slope1=0.0):
@@ -262,15 +342,49 @@ class WheelModelSim:
         self.t_mid = self.t_sub[:-1] + 0.5 * self.h_sub
         self.period = float(np.median(np.diff(self.t))) if self.t.size > 1 else 1.0
         self.readout = Readout()
+        # re-starts (multiple shooting): every ``restart_rows`` rows the state is moved by the
+        # mean speed residual of the last ``window_rows`` rows against ``y_meas``; 0: open loop
+        self.y_meas = np.zeros(0)
+        self.restart_rows, self.window_rows = 0, 0
+        self.phi_sub = np.empty(n_sub + 1)
 
-    def run(self, p, omega0):
+    def run(self, p, omega0, restart=True):
+        ro = self.readout
+        read_s = ro.vel_offset_s - (0.5 * self.period if ro.vel_mean else 0.0)
         simulate_kernel(self.t, self.c, self.cc, p, float(omega0), self.J, self.Kt, self.tau_v,
                         self.mode, self.substeps, self.vel, self.cur, self.vel_sub, self.cur_sub,
-                        self.cur_start)
-        ro = self.readout
+                        self.cur_start, self.y_meas, self.restart_rows if restart else 0,
+                        self.window_rows, read_s, self.phi_sub)
         if ro.default:
             return self.vel[: self.n], self.cur[: self.n]
         return self.read(self.vel_sub, self.cur_sub, ro, self.cur_start)
+
+    def shoot(self, vel, y):
+        """The speed ``vel`` of the last run with each re-started segment's initial speed
+        fitted to the measured ``y`` (linearised: the segment's read-out sensitivity times the
+        least-squares shift; the first segment's is the base parameter)."""
+        K = self.restart_rows
+        if K <= 0 or vel.size <= K:
+            return vel
+        ro = self.readout
+        if ro.default:
+            S = self.phi_sub[: (vel.size - 1) * self.substeps + 1: self.substeps]
+        else:
+            S = self._read_vel(self.phi_sub, ro, self.t[: vel.size], self.t_sub, self.period,
+                               self.h_sub)
+        read_s = ro.vel_offset_s - (0.5 * self.period if ro.vel_mean else 0.0)
+        key = (read_s, vel.size, K)
+        if getattr(self, "_seg_key", None) != key:
+            i = np.clip(np.searchsorted(self.t, self.t[: vel.size] + read_s + 1e-9 * self.period,
+                                        side="right") - 1, 0, None)
+            self._seg, self._seg_key = i // K, key
+        seg = self._seg
+        r = y - vel
+        num = np.bincount(seg, S * r)
+        den = np.bincount(seg, S * S)
+        d = np.where(den > 1e-9, num / np.maximum(den, 1e-300), 0.0)
+        d[0] = 0.0
+        return vel + d[seg] * S
 
     def read(self, vel_sub, cur_sub, ro, cur_start, rows=None, need=(True, True)):
         """(speed, current) at the rows from substep trajectories, by the readout ``ro``
@@ -414,6 +528,14 @@ class WheelProblem:
         self._cands = None
         self._lat = lattice           # (step, coherence) of the reported speeds, if known
         self.align_s = 0.0
+        self.sim.y_meas = self.y_vel
+        self.set_shooting(True)
+
+    def set_shooting(self, on: bool) -> None:
+        """Multiple shooting on (the fit and the selection) or off (open loop: the scans of
+        the conventions, which read the nominal trajectory at many read-outs)."""
+        k = restart_rows(self.t.size) if on else 0
+        self.sim.restart_rows, self.sim.window_rows = k, max(k // 2, 1)
 
     def params(self, terms, values) -> np.ndarray:
         p = self.p0.copy()
@@ -505,13 +627,14 @@ class WheelProblem:
 
     def residuals(self, base, terms, values):
         vel, cur = self.sim.run(self.params(terms, values), base[0])
+        vel = self.sim.shoot(vel, self.y_vel)
         np.subtract(self.y_vel, vel, out=self._r_vel)
         np.subtract(self.y_cur, cur, out=self._r_cur)
         return [self._r_vel.copy(), self._r_cur.copy()]
 
     def predict(self, terms, values, base):
         vel, cur = self.sim.run(self.params(terms, values), base[0])
-        return vel.copy(), cur.copy()
+        return self.sim.shoot(vel, self.y_vel).copy(), cur.copy()
 
     def candidates(self) -> list[Term]:
         if self._cands is not None:
