@@ -18,10 +18,6 @@ pytestmark = pytest.mark.foreign
 # case -> why it is still wrong (measured; see docs/guide/identification.md)
 STILL_WRONG = {
     "o1_wheel_imbalance": "rate-noise estimate 4.6e-5 rad/s: the aliased imbalance counted as noise",
-    "o5_wheel_ood": "droop modelled on wheel 2 (500 rad/s) and the offset on wheel 4 (0.030 A), "
-                    "but wheel 2 keeps a Coulomb 4e-5 and a drag beside it and 1.5x its floor: "
-                    "the truth's 1 ms Euler steps vs the model's 12.5 ms, amplified over the "
-                    "open-loop simulation while the droop brakes (1 ms steps: 0.99x, no Coulomb)",
 }
 
 _ROWS: dict = {}

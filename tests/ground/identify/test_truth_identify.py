@@ -232,3 +232,19 @@ def test_inertia_scale_not_separable_says_so(tmp_path, capsys):
     print(f"\n  inertia error, noisy wheel speeds: {sc['note']}; ΔJ_xx reported {dJ[0, 0]:.4g}")
     assert sc["separable"] is False and "cannot separate" in sc["note"]
     assert abs(along) < 1e-9
+
+
+def test_torque_droop_alone_on_an_open_integrator(tmp_path):
+    """A current-mode wheel is an open integrator, and one whose torque droops with speed is
+    unstable while it brakes: fitted open loop over the whole log, the model's own integrator
+    differs from the truth's (0.25 ms Euler) by enough to be taken for friction beside the
+    droop. With the fit re-started along the log the droop is found alone, at its value."""
+    r = _wheel(tmp_path, "current", {2: {"droop_speed": 3000.0}})
+    effects = {(e["name"], e["wheel"]): e for e in r["effects"]}
+    assert list(effects) == [("discovered_torque_current_speed", 2)], list(effects)
+    e = effects[("discovered_torque_current_speed", 2)]
+    assert abs(e["parameters"]["speed_rad_s"] / 3000.0 - 1.0) < 0.05
+    # β = −K_t / Ω₀, independently of the tool's parametrisation
+    assert abs(e["parameters"]["coefficient_Nm_per_A_rad_s"] / (-tm.K_T / 3000.0) - 1.0) < 0.05
+    assert e["evidence"]["held_out_after_over_floor"] < 1.3
+    assert not [u for u in r["unexplained"] if u["wheel"] in (1, 3)]

@@ -4,8 +4,8 @@ the physics, importing nothing from ground/ or flightsw/ (so a shared mistake ca
 wheel_log(): a drive with its wheel, run at a 1 kHz control tick (the drive's own loop):
   velocity mode: i = kp (c − ω_hall), kp = J / (K_t τ_v)          (P loop on the Hall speed)
   current mode:  i = dz(c) (current deadband)
-  J Ω̇ = scale K_t i + ripple(θ) − τ_c sign(Ω) − b Ω − c_b |Ω|^1.5 sign(Ω)   (torque held per tick)
-  θ̇ = Ω; reported speed: the Hall speed (rounded to a step q) through a first-order filter τ_f,
+  J Ω̇ = scale K_t(Ω) i + ripple(θ) − τ_c sign(Ω) − b Ω − c_b |Ω|^1.5 sign(Ω)   (torque held per tick)
+  (K_t(Ω) = K_t (1 − |Ω|/Ω₀) with a droop, else K_t); θ̇ = Ω; reported speed: the Hall speed (rounded to a step q) through a first-order filter τ_f,
   sampled at the log times; reported current: i (+ a sensor offset) + noise. The command is
   applied ``delay_s`` late. ``alignment="own_row"`` writes in row k the measurement taken one
   period later, i.e. already reflecting row k's command (the other logging convention).
@@ -68,6 +68,7 @@ def _one_wheel(mode, t_log, cmd, e, rng, tick=TICK_S):
     q = e.get("quant", 0.0)
     rip_a, rip_k = e.get("ripple", (0.0, 0))
     i_off = e.get("current_offset", 0.0)
+    droop = e.get("droop_speed", 0.0)         # K_t (1 − |Ω|/Ω₀): a back-EMF-like droop
     om = float(cmd[0]) if mode == "velocity" else (50.0 if cmd[0] >= 0 else -50.0)
     th = 0.0
     y = om
@@ -90,7 +91,8 @@ def _one_wheel(mode, t_log, cmd, e, rng, tick=TICK_S):
             i_now = kp * (c - hall)
         else:
             i_now = c - w_db if c > w_db else (c + w_db if c < -w_db else 0.0)
-        T = scale * K_T * i_now + (rip_a * math.sin(rip_k * th) if rip_a else 0.0)
+        kt = K_T * (1.0 - abs(om) / droop) if droop > 0 else K_T
+        T = scale * kt * i_now + (rip_a * math.sin(rip_k * th) if rip_a else 0.0)
         s = 1.0 if om > 0 else (-1.0 if om < 0 else 0.0)
         if s == 0.0 and abs(T) <= tc:
             om_new = 0.0
@@ -114,7 +116,8 @@ def wheel_log(path, mode: str, effects: dict[int, dict], n_wheels: int = 3,
               duration_s: float = 200.0, dt_s: float = 0.05, seed: int = 0,
               alignment: str = "previous_row") -> None:
     """Write a wheel log (the identify format). effects: wheel -> {coulomb, viscous, drag15,
-    scale, deadband, delay, filter, quant, ripple: (amplitude_Nm, harmonic), current_offset}."""
+    scale, deadband, delay, filter, quant, ripple: (amplitude_Nm, harmonic), current_offset,
+    droop_speed: Ω₀ of a torque constant K_t (1 − |Ω|/Ω₀)}."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration_s, dt_s)
     cols = {"time_s": t}
