@@ -297,15 +297,14 @@ def restart_rows(n: int) -> int:
     return k if n >= 2 * k else 0
 
 
-def _ext(x, tf, f, slope0=0.0, slope1=0.0):
-    """Linear interpolation of f on tf at x, extended beyond the ends with the given slopes."""
-    y = np.interp(x, tf, f)
-    lo, hi = x < tf[0], x > tf[-1]
-    if lo.any():
-        y[lo] = f[0] + (x[lo] - tf[0]) * slope0
-    if hi.any():
-        y[hi] = f[-1] + (x[hi] - tf[-1]) * slope1
-    return y
+PLANS_KEPT = 8      # read-out plans kept per model (the conventions' scans read many once)
+
+
+def _remember(cache: dict, key, plan) -> None:
+    """Keep ``plan`` under ``key``, forgetting the oldest beyond ``PLANS_KEPT``."""
+    if len(cache) >= PLANS_KEPT:
+        del cache[next(iter(cache))]
+    cache[key] = plan
 
 
 class WheelModelSim:
@@ -400,14 +399,43 @@ class WheelModelSim:
         cur = self._read_cur(cur_sub, ro, cur_start, t, tf, T, h) if need[1] else None
         return vel, cur
 
+    def _plan(self, key, x, tf):
+        """Linear interpolation on ``tf`` at ``x``, planned once per read-out (the grid and the
+        read-out times do not change between runs): (index, weight, below, above)."""
+        cache = self.__dict__.setdefault("_plans", {})
+        k = key + (x.size, tf.size)
+        plan = cache.get(k)
+        if plan is None:
+            j = np.clip(np.searchsorted(tf, x, side="right") - 1, 0, tf.size - 2)
+            f = np.clip((x - tf[j]) / (tf[j + 1] - tf[j]), 0.0, 1.0)
+            lo, hi = x < tf[0], x > tf[-1]
+            plan = (j, f, (lo, x[lo] - tf[0]) if lo.any() else None,
+                    (hi, x[hi] - tf[-1]) if hi.any() else None)
+            _remember(cache, k, plan)
+        return plan
+
+    @staticmethod
+    def _at(plan, f, slope0=None, slope1=None):
+        """``f`` interpolated by ``plan``; beyond the grid's ends extended with the slopes
+        (None: held at the end value, as np.interp does)."""
+        j, w, lo, hi = plan
+        y = f[j] + w * (f[j + 1] - f[j])
+        if lo is not None and slope0 is not None:
+            y[lo[0]] = f[0] + lo[1] * slope0
+        if hi is not None and slope1 is not None:
+            y[hi[0]] = f[-1] + hi[1] * slope1
+        return y
+
     def _read_vel(self, vel_sub, ro, t, tf, T, h):
         if ro.vel_mean:
             cv = np.concatenate([[0.0], np.cumsum(0.5 * (vel_sub[1:] + vel_sub[:-1]) * h)])
-            a = t + ro.vel_offset_s
-            vel = (_ext(a, tf, cv, vel_sub[0], vel_sub[-1])
-                   - _ext(a - T, tf, cv, vel_sub[0], vel_sub[-1])) / T
+            a = ("vel_mean", ro.vel_offset_s)
+            pa = self._plan(a + ("end",), t + ro.vel_offset_s, tf)
+            pb = self._plan(a + ("start",), t + ro.vel_offset_s - T, tf)
+            vel = (self._at(pa, cv, vel_sub[0], vel_sub[-1])
+                   - self._at(pb, cv, vel_sub[0], vel_sub[-1])) / T
         elif ro.vel_offset_s != 0.0:
-            vel = np.interp(t + ro.vel_offset_s, tf, vel_sub)
+            vel = self._at(self._plan(("vel", ro.vel_offset_s), t + ro.vel_offset_s, tf), vel_sub)
         else:
             vel = vel_sub[: (t.size - 1) * self.substeps + 1: self.substeps].copy()
         return vel
@@ -419,15 +447,23 @@ class WheelModelSim:
         # the kernel's cur_out, the current just before the row's time)
         if ro.cur_mean:
             ci = np.concatenate([[0.0], np.cumsum(0.5 * (cur_start + cur_sub) * h)])
-            a = t + ro.cur_offset_s
-            cur = (_ext(a, tf, ci, cur_start[0], cur_sub[-1])
-                   - _ext(a - T, tf, ci, cur_start[0], cur_sub[-1])) / T
+            a = ("cur_mean", ro.cur_offset_s)
+            pa = self._plan(a + ("end",), t + ro.cur_offset_s, tf)
+            pb = self._plan(a + ("start",), t + ro.cur_offset_s - T, tf)
+            cur = (self._at(pa, ci, cur_start[0], cur_sub[-1])
+                   - self._at(pb, ci, cur_start[0], cur_sub[-1])) / T
         else:
-            # (a hair before τ: a stated whole number of periods lands on a substep's end,
-            # where t_k + offset in floating point may fall either side of it)
-            tau = t + ro.cur_offset_s - 1e-9 * T
-            j = np.clip(np.searchsorted(tf, tau, side="left") - 1, 0, cur_sub.size - 1)
-            f = np.clip((tau - tf[j]) / h[j], 0.0, 1.0)
+            cache = self.__dict__.setdefault("_plans", {})
+            key = ("cur", ro.cur_offset_s, t.size, tf.size, cur_sub.size)
+            plan = cache.get(key)
+            if plan is None:
+                # (a hair before τ: a stated whole number of periods lands on a substep's end,
+                # where t_k + offset in floating point may fall either side of it)
+                tau = t + ro.cur_offset_s - 1e-9 * T
+                j = np.clip(np.searchsorted(tf, tau, side="left") - 1, 0, cur_sub.size - 1)
+                plan = (j, np.clip((tau - tf[j]) / h[j], 0.0, 1.0))
+                _remember(cache, key, plan)
+            j, f = plan
             cur = cur_start[j] + f * (cur_sub[j] - cur_start[j])
         return cur
 
