@@ -223,7 +223,10 @@ def simulate_kernel(t, c, cc, p, omega0, J, Kt, tau_v, current_mode, substeps, v
                 else:
                     A = sc * cbar / tau_v - (tau_c * s + kd2 * om * abs(om)) / J
                     om_new = A / B + (om - A / B) * eB
-                    phi *= eB - (1.0 - eB) / B * 2.0 * kd2 * abs(om) / J
+                    if kd2 != 0.0:
+                        phi *= eB - (1.0 - eB) / B * 2.0 * kd2 * abs(om) / J
+                    else:
+                        phi *= eB
                     wh = om_new if q <= 0.0 else q * math.floor(om_new / q + 0.5)
                     cur = J * (cbar - wh) / (Kt * tau_v)
             else:
