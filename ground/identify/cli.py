@@ -18,7 +18,9 @@ Honest before/after: the fit and the selection use only part of the log; ``error
 quarter of the log is held out (the model is simulated from the start through it); the
 selection runs on the first ``--screen-samples`` samples of each wheel (default 8000, 400 s at
 20 Hz: plenty for the BIC decisions and far cheaper, since every candidate is a full
-output-error simulation) and the chosen effects are refitted on the first three quarters.
+output-error simulation) and the chosen effects are refitted on the first three quarters. A
+log whose first three quarters exceed ``LONG_LOG_FIT_ROWS`` rows is refitted on its first
+``LONG_LOG_FIT_ROWS`` rows and judged on the third as many after them (``held_out`` says so).
 Spacecraft level: every fourth block of 50 windows is held out.
 
 Also in identification.json: ``noise`` (per channel: RMS, noise floor, RMS over floor,
@@ -46,6 +48,10 @@ from ground.identify.model import check_wheel_numbers, dump_yaml, load_model, mo
 
 
 HOLDOUT_FRACTION = 0.25
+# a wheel log whose fit part would be longer than this many rows (2.8 h at 20 Hz) is fitted on
+# its first LONG_LOG_FIT_ROWS rows and judged on the third as many after them: the models'
+# memory and the fits' time stay those of a log of that length (docs/guide/identification.md)
+LONG_LOG_FIT_ROWS = 200_000
 # an alignment is a convention of the whole log: its evidence is overwhelming when it is real
 # (an objective gain of 10^3..10^4 on our logs); a margin keeps an unmodelled effect from
 # being taken for one
@@ -66,15 +72,25 @@ def _split(n: int) -> int:
     return n_fit if n_fit >= 10 and n - n_fit >= 5 else n
 
 
-def _held_out(t, n_fit) -> dict:
+def _held_out(t, n_fit, n_log=None) -> dict:
+    """``t``: the times of the rows used (a long log: its first rows, see LONG_LOG_FIT_ROWS);
+    ``n_log``: the log's rows."""
     n = t.size
+    n_log = n if n_log is None else n_log
     if n_fit >= n:
         return {"from_s": None, "to_s": None, "fraction": 0.0,
                 "note": "log too short to hold a part out: errors are on the fitted data"}
-    return {"from_s": float(t[n_fit]), "to_s": float(t[-1]),
-            "fraction": float((n - n_fit) / n),
-            "note": f"error_before / error_after are measured on t >= {float(t[n_fit]):.6g} s, "
-                    "which the alignment fit, the selection and the parameter fit did not see"}
+    out = {"from_s": float(t[n_fit]), "to_s": float(t[-1]),
+           "fraction": float((n - n_fit) / n_log),
+           "note": f"error_before / error_after are measured on t >= {float(t[n_fit]):.6g} s, "
+                   "which the alignment fit, the selection and the parameter fit did not see"}
+    if n < n_log:
+        out["note"] = (f"a long log ({n_log} rows): the parameters are fitted on its first "
+                       f"{n_fit} rows and error_before / error_after measured on the "
+                       f"{n - n_fit} after them ({float(t[n_fit]):.6g} … {float(t[-1]):.6g} s), "
+                       "which the alignment fit, the selection and the parameter fit did not see; "
+                       "the later rows are read and checked, not fitted")
+    return out
 
 
 HOLDOUT_BLOCK_WINDOWS = 50
@@ -115,7 +131,12 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     log = read_wheel_log(log_path, cfg.command_mode, columns)
     check_wheel_numbers(model, log.n_wheels)
     n = log.t_s.size
-    n_fit = _split(n)
+    n_fit, n_use = _split(n), None
+    if n_fit > LONG_LOG_FIT_ROWS:
+        # a long log: the fit part is its first LONG_LOG_FIT_ROWS rows and the held-out part
+        # the third as many after them (a model of the output-error fit holds up to 25
+        # floats a row: on all of a day's log it would hold several times the log)
+        n_fit, n_use = LONG_LOG_FIT_ROWS, LONG_LOG_FIT_ROWS + LONG_LOG_FIT_ROWS // 3
     dt = float(np.median(np.diff(log.t_s)))
     n_screen = min(screen_samples, n_fit)
     screens = [WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_screen)
@@ -136,22 +157,17 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
     for w in range(1, log.n_wheels + 1):
         screen, sel = screens[w - 1], sels[w - 1]
         lat = screen._lattice()
-        train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat)
-        full = WheelProblem(log, w, cfg, list(cfg.effects), lattice=lat)
-        train.sim.readout = full.sim.readout = readout
+        # the rows' own samples (the default readout) need no substep trajectories: the
+        # models of the whole log keep none (5 floats a row instead of 25)
+        keep = not readout.default
+        train = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_fit, lattice=lat,
+                             keep_substeps=keep)
+        train.sim.readout = readout
         base_fit = engine.fit(train, [])
         final = engine.fit(train, sel.final.terms, sel.final.values, sel.final.base) \
             if sel.final.terms else base_fit
-        # held-out errors: the whole log simulated with the train-fitted parameters
-        res_b = [r[hold] for r in full.residuals(base_fit.base, [], [])]
-        res_a = [r[hold] for r in full.residuals(final.base, final.terms, final.values)]
-        rms_b = [float(np.sqrt(np.mean(r * r))) for r in res_b]
-        rms_a = [float(np.sqrt(np.mean(r * r))) for r in res_a]
         stops.append(f"wheel {w}: {sel.stop_reason}")
         tried[str(w)] = sel.last_tried
-        for ch, b, a in zip(full.channels, rms_b, rms_a):
-            before[ch].append(b)
-            after[ch].append(a)
         js = train.judge(final)
         noise_out[str(w)] = {"before": train.judge(base_fit), "after": js}
         # what the residual left on the fitted part follows
@@ -169,6 +185,19 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
         for e in ent:
             e["wheel"] = w
         unexplained += ent
+        # held-out errors: the log simulated from its start with the train-fitted parameters
+        # (the model of the fitted part goes first: a long log's two models are not held at once)
+        del train
+        full = WheelProblem(log, w, cfg, list(cfg.effects), n_max=n_use, lattice=lat,
+                            keep_substeps=keep)
+        full.sim.readout = readout
+        res_b = [r[hold] for r in full.residuals(base_fit.base, [], [])]
+        res_a = [r[hold] for r in full.residuals(final.base, final.terms, final.values)]
+        rms_b = [float(np.sqrt(np.mean(r * r))) for r in res_b]
+        rms_a = [float(np.sqrt(np.mean(r * r))) for r in res_a]
+        for ch, b, a in zip(full.channels, rms_b, rms_a):
+            before[ch].append(b)
+            after[ch].append(a)
         for step in sel.steps:
             j = final.terms.index(step.term)
             full_step = engine.Step(step.term, final, step.delta_bic, step.z, step.gain)
@@ -203,20 +232,15 @@ def _wheel_level(model, log_path, screen_samples, opts, columns=None):
                                              f"is still {left:.3g}× its floor "
                                              f"(> {DISCOVERED_FLOOR_MAX}): not all of it"}})
             effects.append(rec)
-            ratio = np.array(rms_a) / np.maximum(np.array(rms_b), 1e-300)
-            c = int(np.argmin(ratio))
-            xl, x = full.regressor(step.term, final.base, final.terms, final.values)
-            rb_full = full.residuals(base_fit.base, [], [])[c]
-            ra_full = full.residuals(final.base, final.terms, final.values)[c]
-            plots.append((f"residual_{step.term.effect}_wheel{w}.png",
-                          (f"{step.term.label}: {full.channels[c]} residual", full.t,
-                           rb_full, ra_full, xl, x, full.channels[c])))
+            plots.append(_wheel_plot(full, step.term, base_fit, final, rms_b, rms_a, w))
+        # this wheel's models of the whole log go before the next wheel's are built
+        del full, base_fit, final, res_b, res_a, sel
 
     def overall(d):
         return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in d.items()}
     result = {"level": "wheel", "effects": effects, "unexplained": unexplained,
               "conventions": conv, "conventions_contradicted": _contradicted(conv),
-              "alignment": alignment, "held_out": _held_out(log.t_s, n_fit),
+              "alignment": alignment, "held_out": _held_out(log.t_s[:n_use], n_fit, n),
               "noise": noise_out,
               "error_before": {"overall": overall(before), "per_wheel": before},
               "error_after": {"overall": overall(after), "per_wheel": after},
@@ -318,6 +342,19 @@ def _fit_conventions(screens, fixed, fixed_by):
     finally:
         for pr in screens:
             pr.set_shooting(True)
+
+
+def _wheel_plot(full, term, base_fit, final, rms_b, rms_a, w):
+    """The plot job of one found effect: the residual of the channel it improved most,
+    before and after, against time and against its regressor (thinned: report.thinned)."""
+    ratio = np.array(rms_a) / np.maximum(np.array(rms_b), 1e-300)
+    c = int(np.argmin(ratio))
+    xl, x = full.regressor(term, final.base, final.terms, final.values)
+    rb_full = full.residuals(base_fit.base, [], [])[c]
+    ra_full = full.residuals(final.base, final.terms, final.values)[c]
+    return (f"residual_{term.effect}_wheel{w}.png",
+            (f"{term.label}: {full.channels[c]} residual", *report.thinned(full.t, rb_full, ra_full),
+             xl, *report.thinned(x), full.channels[c]))
 
 
 def _discovery_candidates(screen, sel, dt) -> list:
@@ -427,6 +464,132 @@ def _group_records(step, prob, z_min) -> list[dict]:
     return out
 
 
+def _held_out_over_floor(prob, f, hold, js, wheels=()) -> tuple[float, dict]:
+    """Held-out error of fit f in units of the floor: the RMS over the body axes of
+    (RMS / floor), and for each of ``wheels`` its own rows' RMS / floor; the largest."""
+    rb = prob.residual_all(f.base, f.terms, f.values)[hold]
+    fb = [j["noise_floor"] for j in js if j["channel"].startswith("torque_residual_")]
+    body = float(np.sqrt(np.mean([(float(np.sqrt(np.mean(rb[:, a] ** 2))) / fb[a]) ** 2
+                                  for a in range(3)])))
+    out = {"body": body}
+    if wheels:
+        rw = prob.wheel_residual_all(f.base, f.terms, f.values)[hold]
+        for w in wheels:
+            fw = next(j["noise_floor"] for j in js if j["channel"] == f"wheel{w}_torque_residual_Nm")
+            out[f"wheel{w}"] = float(np.sqrt(np.mean(rw[:, w - 1] ** 2))) / fw
+    return max(out.values()), out
+
+
+def _sc_discovery(prob, sel, opts, hold, train) -> dict | None:
+    """The generic library (:mod:`ground.identify.discovery`) screened on the vocabulary's
+    residual and added to its model; None when no discovered term qualifies. ``adopted``: the held-out
+    error after is within ``discovery.FLOOR_MAX`` of the floor (else the terms are not added
+    and the unexplained entries say what they left)."""
+    from ground.identify import discovery
+    # screened on the vocabulary's residual, then added to its model one by one (the
+    # engine's rules) and the vocabulary's terms they make redundant dropped
+    extras = discovery.screen(prob, discovery.candidates(prob), sel.final, prob.judge(sel.final),
+                              train, opts.get("bic_threshold", 10.0))
+    if not extras:
+        return None
+    sel_d = discovery.extend(prob, sel, extras, opts.get("bic_threshold", 10.0),
+                             opts.get("z_min", 4.0), opts.get("min_gain", 0.05))
+    if sel_d is None:
+        return None
+    sel_d.last_tried = sel.last_tried
+    chosen = [t for t in sel_d.final.terms if getattr(t, "discovered", False)]
+    if any(t.effect == "axis_misalignment" for t in sel_d.final.terms):
+        f = sel_d.final
+        for _ in range(3):
+            prob.theta_ref = np.array(f.base)
+            f = engine.fit(prob, f.terms)
+        sel_d.final = f
+    wheels = sorted({t.wheel for t in chosen if t.wheel is not None})
+    js_d = prob.judge(sel_d.final)
+    after, after_parts = _held_out_over_floor(prob, sel_d.final, hold, js_d, wheels)
+    before, before_parts = _held_out_over_floor(prob, sel.final, hold, js_d, wheels)
+    # added when it brings the held-out residual down, to within the line
+    adopted = after <= discovery.FLOOR_MAX and after < before
+    if not adopted:
+        # not added: the vocabulary's fit stands (θ_ref of its misalignment columns too)
+        if any(t.effect == "axis_misalignment" for t in sel.final.terms):
+            prob.theta_ref = np.array(sel.final.base)
+    recs = []
+    for t in chosen:
+        j = sel_d.final.terms.index(t)
+        recs.append(discovery.record({}, t, sel_d.final.values[j], sel_d.final.cov[j],
+                                     sel_d.final.base))
+    return {"selection": sel_d, "chosen": chosen, "adopted": adopted, "records": recs,
+            "before_over_floor": before, "after_over_floor": after,
+            "before": before_parts, "after": after_parts}
+
+
+def _discovered_in_part_entry(found) -> dict:
+    names = ", ".join(r["name"] + (f"[wheel {r['wheel']}]" if r["wheel"] else "")
+                      for r in found["records"])
+    w = {r["wheel"] for r in found["records"]}
+    return {"signature": f"modelled in part as {names}: the held-out residual would still be "
+                         f"{found['after_over_floor']:.3g}× its floor (from "
+                         f"{found['before_over_floor']:.3g}×), so not added",
+            "wheel": w.pop() if len(w) == 1 else None, "channel": "torque_residual_Nm",
+            "rms": None,
+            "evidence": {"signal": "discovered_in_part", "modelled_as": found["records"],
+                         "held_out_before_over_floor": found["before_over_floor"],
+                         "held_out_after_over_floor": found["after_over_floor"],
+                         "note": f"a discovered term is added when the held-out residual after "
+                                 f"it is within {DISCOVERED_FLOOR_MAX}× its floor"}}
+
+
+def _wheel_row_entries(prob, final, js, rows) -> list[dict]:
+    """The diagnostic library on each wheel's own rows whose residual is structured; every
+    entry carries that wheel (a wheel-local effect is put on its wheel)."""
+    from ground.identify import diagnose
+    if len(final.residuals) < 2:
+        return []
+    from ground.identify import noise
+    rw = final.residuals[1].reshape(-1, prob.N)
+    T = float(np.median(prob.T))
+    out = []
+    for i in range(prob.N):
+        ch = f"wheel{i + 1}_torque_residual_Nm"
+        j = next((x for x in js if x["channel"] == ch), None)
+        if j is None or j["consistent_with_noise"]:
+            continue
+        # the wheel's own equation alone: its health refitted on its own rows (a structured
+        # body residual pulls the jointly fitted θ_i, which a clean wheel's rows then show)
+        x = prob.Uw[rows, i]
+        r = rw[:, i] - x * (float(x @ rw[:, i]) / max(float(x @ x), 1e-300))
+        if noise.judge(ch, r, j["noise_floor"], differenced=True)["consistent_with_noise"]:
+            continue
+        groups = prob.wheel_diagnostic_groups(i, rows)
+        for e in diagnose.diagnose(ch, r, j["noise_floor"], groups, True, T):
+            e["wheel"] = i + 1
+            out.append(e)
+    return out
+
+
+def _rotor_line_entries(prob) -> list[dict]:
+    """`unexplained` entries for the wheels whose spin line stands out in the logged rates."""
+    out = []
+    for ln in prob.aliased_rotor_lines():
+        k = ln["wheel"]
+        ratio = max(x for x in ln["line_power_over_floor"] if x is not None)
+        out.append({"signature": f"a torque turning with wheel {k}'s rotor: its spin line "
+                                 f"(|Ω_{k}|/2π, folded into the log's band) stands "
+                                 f"{ratio:.3g}× above the rate noise (an imbalance or another "
+                                 "rotor-synchronous torque"
+                                 + (")" if ln["coherent"] else
+                                    ", faster than the log follows: its phase is not resolved)"),
+                    "wheel": k, "channel": "omega_rad_s",
+                    "rms": None,
+                    "evidence": {"signal": f"rotor_line{k}",
+                                 "line_power_over_floor": ln["line_power_over_floor"],
+                                 "meaning": "mean periodogram power of Δ³ω in the bins of this "
+                                            "wheel's spin line (and no other's), over the white "
+                                            "floor of the other bins (1 for noise)"}})
+    return out
+
+
 def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     from ground.identify import diagnose
     from ground.identify.spacecraft import SpacecraftProblem
@@ -475,10 +638,26 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
     effects, plots = [], []
     js = prob.judge(final)
     structured = any(not j["consistent_with_noise"] for j in js)
+    found = None
+    if structured:
+        # the generic library (ground/identify/discovery.py): screened on what is left, added
+        found = _sc_discovery(prob, sel, opts, hold if hold.size else slice(None),
+                              train if hold.size else slice(None))
+        if found is not None and found["adopted"]:
+            sel, final = found["selection"], found["selection"].final
+            js = prob.judge(final)
+            structured = any(not j["consistent_with_noise"] for j in js)
     groups = prob.diagnostic_groups(rows=train if hold.size else slice(None))
     fl = max(j["noise_floor"] for j in js)
     ent = diagnose.diagnose("torque_residual_Nm", final.residuals[0], fl, groups, structured,
                             float(np.median(prob.T)), series=3)
+    if structured:
+        # a wheel whose aliased spin line stands out in the rates: what the residual follows,
+        # said first (the window-level groups then fit parts of an aliased torque)
+        ent = _rotor_line_entries(prob) + ent
+    ent += _wheel_row_entries(prob, final, js, train if hold.size else slice(None))
+    if found is not None and not found["adopted"] and ent:
+        ent.append(_discovered_in_part_entry(found))
     for step in sel.steps:
         j = final.terms.index(step.term)
         st = engine.Step(step.term, engine.Fit(final.terms[: j + 1], final.base,
@@ -488,6 +667,17 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
                          step.delta_bic, step.z, step.gain)
         recs = _group_records(st, prob, opts.get("z_min", 4.0)) \
             if getattr(step.term, "group", False) else [report.effect_record(st, prob)]
+        if getattr(step.term, "candidate", None) is not None:
+            # a term of the generic library (ground/identify/discovery.py)
+            from ground.identify import discovery
+            discovery.record(recs[0], step.term, final.values[j], final.cov[j], final.base)
+            recs[0]["evidence"].update({
+                "held_out_before_over_floor": found["before_over_floor"],
+                "held_out_after_over_floor": found["after_over_floor"],
+                "held_out_before": found["before"], "held_out_after": found["after"],
+                "note": "held-out error of the model without the discovered terms (the "
+                        "vocabulary's best) and with them, in units of the noise floor (RMS "
+                        "over the body axes, and the wheel's own rows for a wheel's term)"})
         for rec in recs:
             rec["explains_all"] = not ent
             if ent:
@@ -541,8 +731,11 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
               "below_resolution": [below] if below is not None else [],
               "noise": {"before": prob.judge(base_fit), "after": js,
                         "measurement_sigma": {"omega_rad_s": [float(x) for x in prob._sigma_omega],
-                                              "note": "white rate noise of the logged ω (Δ³ of "
-                                                      "the raw samples, robust)"}},
+                                              "method": prob._sigma_method,
+                                              "note": "white rate noise of the logged ω, from "
+                                                      "what no model of the log predicts: the "
+                                                      "high band of the raw samples' spectrum "
+                                                      "with every rotor's line left out"}},
               "held_out": _held_out_blocks(prob.t_mid, prob.T[:, 0], hold),
               "error_before": errs(base_fit), "error_after": errs(final),
               "stop_reason": sel.stop_reason, "window_s": window_s,

@@ -17,7 +17,6 @@ pytestmark = pytest.mark.foreign
 
 # case -> why it is still wrong (measured; see docs/guide/identification.md)
 STILL_WRONG = {
-    "o1_wheel_imbalance": "rate-noise estimate 4.6e-5 rad/s: the aliased imbalance counted as noise",
 }
 
 _ROWS: dict = {}
