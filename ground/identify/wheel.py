@@ -392,15 +392,27 @@ class WheelModelSim:
         if K <= 0 or vel.size <= K:
             return vel
         ro = self.readout
+        n = vel.size
         if ro.default:
-            S = self.phi_out[: vel.size]
-        else:
-            S = self._read_vel(self.phi_sub, ro, self.t[: vel.size], self.t_sub, self.period,
-                               self.h_sub)
+            # segment k is rows kK … kK + K − 1: sums by reduceat, no segment index kept
+            # (a long log's fit holds a million rows), one row-sized temporary
+            S = self.phi_out[:n]
+            starts = np.arange(0, n, K)
+            r = np.subtract(y, vel)
+            r *= S
+            num = np.add.reduceat(r, starts)
+            np.multiply(S, S, out=r)
+            den = np.add.reduceat(r, starts)
+            d = np.where(den > 1e-9, num / np.maximum(den, 1e-300), 0.0)
+            d[0] = 0.0
+            np.multiply(np.repeat(d, K)[:n], S, out=r)
+            r += vel
+            return r
+        S = self._read_vel(self.phi_sub, ro, self.t[:n], self.t_sub, self.period, self.h_sub)
         read_s = ro.vel_offset_s - (0.5 * self.period if ro.vel_mean else 0.0)
-        key = (read_s, vel.size, K)
+        key = (read_s, n, K)
         if getattr(self, "_seg_key", None) != key:
-            i = np.clip(np.searchsorted(self.t, self.t[: vel.size] + read_s + 1e-9 * self.period,
+            i = np.clip(np.searchsorted(self.t, self.t[:n] + read_s + 1e-9 * self.period,
                                         side="right") - 1, 0, None)
             self._seg, self._seg_key = i // K, key
         seg = self._seg
