@@ -638,7 +638,7 @@ def _spacecraft_level(model, log_path, window_s, opts, columns=None):
         # the alignment and the selection again on the other reading
         prob, conv, changed = conventions.wheel_speed_with_effects(
             make_problem, _interleaved_split, prob, conv, sel.final.terms, alignment["shift_s"],
-            opts.get("bic_threshold", 10.0))
+            opts.get("bic_threshold", 10.0), absorbed=below is not None)
         if changed:
             below = prob.below_resolution
             alignment = _sc_alignment(prob, dt, opts.get("bic_threshold", 10.0), sel.final.terms,

@@ -448,20 +448,21 @@ def fit_spacecraft(make_problem, split, fixed: dict | None = None, fixed_by: dic
 
 
 def wheel_speed_with_effects(make_problem, split, prob, conv: dict, terms, shift_s: float,
-                             bic_threshold: float):
+                             bic_threshold: float, absorbed: bool = False):
     """The wheel-speed reading decided again with the effects the selection chose in the model
     (an unmodelled effect one wheel carries, a viscous friction on wheel 4 of 1e-6 N·m·s/rad,
     fills the residual of both readings and hides the ĝᵢᵀω̇ term: gain 0.7 where it is 220
     with the effect in). Returns (problem, conventions, changed); the other reading's problem
     is returned when it is better by more than ``MARGIN`` + ln N with the same terms, prepared
-    as the first was (alignment, a below-resolution inertia absorbed: its record is
-    ``problem.below_resolution``, θ_ref the first's)."""
+    as the first was (alignment; a below-resolution inertia absorbed if ``absorbed``, its
+    record ``problem.below_resolution``; θ_ref the first's)."""
     other = "inertial" if prob.wheel_speed == "relative" else "relative"
     pr = make_problem(other)
     train, hold = split(pr.T.shape[0])
     pr.set_train(train if hold.size else None)
     pr.set_alignment(shift_s)
-    pr.below_resolution = pr.absorb_unresolved_inertia(bic_threshold)
+    # (a below-resolution inertia absorbed in the other reading only where the first has one)
+    pr.below_resolution = pr.absorb_unresolved_inertia(bic_threshold) if absorbed else None
     pr.theta_ref = np.array(prob.theta_ref, dtype=float)
     keys = {t.key for t in terms}
     mine = [t for t in pr.candidates() if t.key in keys]
