@@ -169,6 +169,24 @@ def snapshot(x: np.ndarray) -> dict:
             "max_us": round(float(x.max()) * 1e6, 3)}
 
 
+def window_rounding_bounds_us(a_us, b_us):
+    """Bounds on a window's mean and sample std (µs) taken from two cumulative counter
+    snapshots (prefix ``a``, then ``a`` + ``b``) whose mean and std the datagram rounds to 1 ns.
+    Mean: ~n_total · 0.5 ns / n_window. Std: the window's sum of squares is a difference of two
+    rounded prefixes; bound its error E from the 0.5 ns rounding of each mean and std, then
+    |std − true| <= sqrt(E / (n − 1))."""
+    tol_us = 1e-3 * (len(a_us) + len(b_us)) / len(b_us) + 1e-6
+    d = 0.5e-3
+    e_sq = 0.0
+    for x in (a_us, np.concatenate([a_us, b_us])):
+        if len(x) == 0:
+            continue
+        n, m, s = len(x), x.mean(), (x.std(ddof=1) if len(x) > 1 else 0.0)
+        e_sq += 2 * n * m * d + 2 * (n - 1) * s * d + 2 * n * d * d
+    e_sq += 2 * len(b_us) * b_us.mean() * tol_us + len(b_us) * tol_us ** 2
+    return tol_us, math.sqrt(e_sq / (len(b_us) - 1)) + 1e-6
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.floats(1e-4, 0.05), min_size=1, max_size=300),
        st.lists(st.floats(1e-4, 0.05), min_size=2, max_size=300))
@@ -176,18 +194,9 @@ def test_window_counter_matches_numpy_on_the_window_samples(before, during):
     a, b = np.array(before), np.array(during)
     w = window_counter(snapshot(a), snapshot(np.concatenate([a, b])))
     assert w["count"] == len(b)
-    # rounding to 1 ns in the datagram bounds the error: ~n_total * 0.5 ns / n_window
-    tol_us = 1e-3 * (len(a) + len(b)) / len(b) + 1e-6
-    assert abs(w["mean_us"] - b.mean() * 1e6) <= tol_us
-    # the window's sum of squares is a difference of two rounded prefixes: bound its error E
-    # from the 0.5 ns rounding of each mean and std; then |std - true| <= sqrt(E / (n - 1))
-    d = 0.5e-3
-    e_sq = 0.0
-    for x in (a, np.concatenate([a, b])):
-        n, m, s = len(x), x.mean() * 1e6, (x.std(ddof=1) * 1e6 if len(x) > 1 else 0.0)
-        e_sq += 2 * n * m * d + 2 * (n - 1) * s * d + 2 * n * d * d
-    e_sq += 2 * len(b) * b.mean() * 1e6 * tol_us + len(b) * tol_us ** 2
-    assert abs(w["std_us"] - b.std(ddof=1) * 1e6) <= math.sqrt(e_sq / (len(b) - 1)) + 1e-6
+    tol_mean_us, tol_std_us = window_rounding_bounds_us(a * 1e6, b * 1e6)
+    assert abs(w["mean_us"] - b.mean() * 1e6) <= tol_mean_us
+    assert abs(w["std_us"] - b.std(ddof=1) * 1e6) <= tol_std_us
     if round(b.max() * 1e6, 3) > round(a.max() * 1e6, 3):     # as the datagrams carry them
         assert abs(w["max_us"] - b.max() * 1e6) < 1e-2
     else:
@@ -252,8 +261,11 @@ def test_profile_of_a_running_service(fakes, tmp_path):
     # that they are the stand-in's own, counted and summed right, is not
     assert win["count"] == hi - lo == len(cycles) and win["count"] >= 2
     assert cycles.min() >= 4000.0                         # all phase-2 cycles (4 ms busy-waits)
-    assert abs(win["mean_us"] - cycles.mean()) < 0.01
-    assert abs(win["std_us"] - cycles.std(ddof=1)) < 0.05 * cycles.std(ddof=1) + 2.0
+    # (the datagram rounds each cumulative mean and std to 1 ns: the window's figures carry
+    # that rounding, amplified by the prefix's length; a flat 2 µs was below it on quiet runs)
+    tol_mean_us, tol_std_us = window_rounding_bounds_us(durations_us[:lo], cycles)
+    assert abs(win["mean_us"] - cycles.mean()) < max(0.01, tol_mean_us)
+    assert abs(win["std_us"] - cycles.std(ddof=1)) <= 0.05 * cycles.std(ddof=1) + tol_std_us
     # since start: the service's own cumulative figures, including the 12 ms phase
     allc = durations_us[:hi]
     assert abs(since["mean_us"] - allc.mean()) < 0.01 and abs(since["max_us"] - allc.max()) < 0.01
